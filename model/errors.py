@@ -1,0 +1,21 @@
+"""Errors that cross the model package's boundary, each with a message that says what to fix."""
+
+
+class FishDreamerError(Exception):
+    """Base class: a failure the caller can act on (bad input, bad file), never a bug."""
+
+
+class ImageError(FishDreamerError, ValueError):
+    """The image cannot be used: undecodable, too small, too large, unsupported mode."""
+
+
+class FovError(FishDreamerError, ValueError):
+    """The field-of-view circle is invalid for this image."""
+
+
+class WeightsError(FishDreamerError):
+    """A weights file is missing, truncated or incompatible with the model."""
+
+
+class CheckpointError(WeightsError):
+    """The authors' checkpoint is unreadable, unsafe or does not match the manifest."""

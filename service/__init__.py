@@ -1,0 +1,1 @@
+"""Transport and operations around the FishDreamer model: settings, batching, HTTP, gRPC, CLI."""
