@@ -1,0 +1,130 @@
+"""Polar-aware Cross Attention (PCA): ring masks split a feature map by radius, patch tokens of the
+masked copies attend from one sub-task's features to the other's.
+
+Tensor names match the release (``to_patch_embedding.{1,2,3}``, ``pos_embedding``, ``cls_token``,
+``attention.to_q/to_kv/to_out.0``, ``linear``). Token layout: ``b c (h p1) (w p2) -> b (h w) (p1 p2 c)``.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from model.config import PcaConfig
+
+# Ring boundaries as fractions of the map's half side, per mask count (OFFICIAL.md: on the 128 map
+# 2 masks split at r=32; 4 at 32/48/64; 8 at 16, 24, ..., 64). The last region is the blind corners.
+RING_FRACTIONS: dict[int, tuple[float, ...]] = {
+    1: (),
+    2: (0.5,),
+    4: (0.5, 0.75, 1.0),
+    8: (0.25, 0.375, 0.5, 0.625, 0.75, 0.875, 1.0),
+}
+
+
+@functools.lru_cache(maxsize=16)
+def _polar_rings_cpu(num_masks: int, height: int, width: int) -> Tensor:
+    try:
+        fractions = RING_FRACTIONS[num_masks]
+    except KeyError:
+        raise ValueError(f"num_masks must be one of {sorted(RING_FRACTIONS)}, got {num_masks}") from None
+    cy, cx = height // 2, width // 2
+    ys = torch.arange(height, dtype=torch.float32)[:, None] - cy
+    xs = torch.arange(width, dtype=torch.float32)[None, :] - cx
+    dist2 = ys**2 + xs**2
+    half = min(height, width) / 2
+    # Filled circles (dist <= r) as a rasteriser draws them; each ring is a difference of two discs.
+    discs = [dist2 <= (f * half) ** 2 for f in fractions]
+    masks, inner = [], torch.zeros(height, width, dtype=torch.bool)
+    for disc in discs:
+        masks.append(disc & ~inner)
+        inner = inner | disc
+    masks.append(~inner)
+    return torch.stack(masks).float()
+
+
+def polar_rings(num_masks: int, height: int, width: int, device: torch.device | None = None,
+                dtype: torch.dtype = torch.float32) -> Tensor:
+    """``[num_masks, H, W]`` binary masks centred on the map: an inner disc, rings, and the outside."""
+    return _polar_rings_cpu(num_masks, height, width).to(device=device, dtype=dtype)
+
+
+class CrossAttention(nn.Module):
+    def __init__(self, dim: int, heads: int, dim_head: int) -> None:
+        super().__init__()
+        inner = heads * dim_head
+        self.heads = heads
+        self.scale = dim_head**-0.5
+        self.to_q = nn.Linear(dim, inner, bias=False)
+        self.to_kv = nn.Linear(dim, inner * 2, bias=False)
+        self.to_out = nn.Sequential(nn.Linear(inner, dim), nn.Dropout(0.0))
+
+    def forward(self, x: Tensor, y: Tensor) -> Tensor:
+        b, n, _ = x.shape
+        q = self.to_q(x)
+        k, v = self.to_kv(y).chunk(2, dim=-1)
+        q, k, v = (t.view(b, -1, self.heads, t.shape[-1] // self.heads).transpose(1, 2) for t in (q, k, v))
+        attn = (q @ k.transpose(-2, -1)) * self.scale
+        out = (attn.softmax(dim=-1) @ v).transpose(1, 2).reshape(b, n, -1)
+        return self.to_out(out)
+
+
+class PolarCrossAttention(nn.Module):
+    """Query features X attend to key/value features Y, both ``[B, C, H, W]``; returns ``[B, M*C, H, W]``."""
+
+    def __init__(self, channels: int, config: PcaConfig, native_grid: int) -> None:
+        super().__init__()
+        self.config = config
+        self.native_grid = native_grid
+        token_dim = channels * config.num_masks * config.patch_size**2
+        self.to_patch_embedding = nn.Sequential(
+            nn.Identity(),  # index 0 is the release's (parameter-free) Rearrange
+            nn.LayerNorm(token_dim),
+            nn.Linear(token_dim, config.dim),
+            nn.LayerNorm(config.dim),
+        )
+        self.pos_embedding = nn.Parameter(torch.randn(1, native_grid**2 + 1, config.dim))
+        self.cls_token = nn.Parameter(torch.randn(1, 1, config.dim))  # kept for checkpoint parity; unused
+        self.attention = CrossAttention(config.dim, config.heads, config.dim_head)
+        self.linear = nn.Linear(config.dim, token_dim)
+
+    def _tokens(self, x: Tensor, rings: Tensor) -> Tensor:
+        b, c, h, w = x.shape
+        p = self.config.patch_size
+        masked = (x.unsqueeze(1) * rings.unsqueeze(1)).reshape(b, -1, h, w)  # [B, M*C, H, W], mask-major
+        tokens = masked.view(b, -1, h // p, p, w // p, p).permute(0, 2, 4, 3, 5, 1)
+        return tokens.reshape(b, (h // p) * (w // p), -1)
+
+    def _positions(self, grid_h: int, grid_w: int) -> Tensor:
+        pos = self.pos_embedding[:, : self.native_grid**2]
+        if (grid_h, grid_w) == (self.native_grid, self.native_grid):
+            return pos
+        # Other input sizes: resample the learned grid (as timm does for ViT position embeddings).
+        grid = pos.reshape(1, self.native_grid, self.native_grid, -1).permute(0, 3, 1, 2)
+        grid = F.interpolate(grid, size=(grid_h, grid_w), mode="bicubic", align_corners=False)
+        return grid.permute(0, 2, 3, 1).reshape(1, grid_h * grid_w, -1)
+
+    def forward(self, x: Tensor, y: Tensor) -> Tensor:
+        b, c, h, w = x.shape
+        p = self.config.patch_size
+        if h % p or w % p:
+            raise ValueError(f"PCA needs a feature map divisible by the patch size {p}, got {h}x{w}")
+        rings = polar_rings(self.config.num_masks, h, w, x.device, x.dtype)
+        pos = self._positions(h // p, w // p)
+        qx = self.to_patch_embedding(self._tokens(x, rings)) + pos
+        ky = self.to_patch_embedding(self._tokens(y, rings)) + pos
+        out = self.linear(self.attention(qx, ky))
+        out = out.view(b, h // p, w // p, p, p, -1).permute(0, 5, 1, 3, 2, 4)
+        return out.reshape(b, -1, h, w)
+
+
+def native_pca_grid(img_size: int, patch_size: int) -> int:
+    """Token grid side at the config's native input size (PCA runs on the stride-4 map)."""
+    side = img_size // 4
+    if side % patch_size:
+        raise ValueError(f"img_size/4 = {side} is not divisible by the PCA patch size {patch_size}")
+    return side // patch_size
+
