@@ -132,7 +132,8 @@ FISHDREAMER_COMPACT = register(
 
 def _ablation(base: FishDreamerConfig, suffix: str, **pca_changes: object) -> FishDreamerConfig:
     pca = dataclasses.replace(base.pca, **pca_changes)  # type: ignore[arg-type]
-    return register(base.replace(name=f"{base.name}-{suffix}", pca=pca, description=f"Ablation of {base.name}: {suffix}"))
+    name = f"{base.name}-{suffix}"
+    return register(base.replace(name=name, pca=pca, description=f"Ablation of {base.name}: {suffix}"))
 
 
 # The paper's ablations (Table 3): number of polar masks, fusion direction, no polar mask.

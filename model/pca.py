@@ -92,7 +92,7 @@ class PolarCrossAttention(nn.Module):
         self.linear = nn.Linear(config.dim, token_dim)
 
     def _tokens(self, x: Tensor, rings: Tensor) -> Tensor:
-        b, c, h, w = x.shape
+        b, _, h, w = x.shape
         p = self.config.patch_size
         masked = (x.unsqueeze(1) * rings.unsqueeze(1)).reshape(b, -1, h, w)  # [B, M*C, H, W], mask-major
         tokens = masked.view(b, -1, h // p, p, w // p, p).permute(0, 2, 4, 3, 5, 1)
@@ -108,7 +108,7 @@ class PolarCrossAttention(nn.Module):
         return grid.permute(0, 2, 3, 1).reshape(1, grid_h * grid_w, -1)
 
     def forward(self, x: Tensor, y: Tensor) -> Tensor:
-        b, c, h, w = x.shape
+        b, _, h, w = x.shape
         p = self.config.patch_size
         if h % p or w % p:
             raise ValueError(f"PCA needs a feature map divisible by the patch size {p}, got {h}x{w}")
