@@ -1,0 +1,254 @@
+"""Find and check the fisheye field-of-view circle.
+
+Coordinates: x right, y down, continuous, with pixel (col i, row j) covering [i, i+1) × [j, j+1),
+so its centre is (i + 0.5, j + 0.5) and a circle inscribed in a W×H frame is (W/2, H/2, min/2).
+
+Detection, for an RGB frame whose unobserved border is dark (the usual fisheye picture):
+1. Work on the luminance, area-downscaled to at most ``_WORK_SIDE`` px per side.
+2. Dark = luminance at or below ``black level + margin`` (black level: 1st percentile; margin: 10 %
+   of the bright range, kept within 10..40 grey levels) — robust to JPEG noise and video black 16.
+3. The observed region is everything *not* in a dark component touching the frame edge (dark
+   scene content inside the circle stays observed; bright overlays in the corners fall away as
+   small separate pieces), keeping its largest component.
+4. Its outer contour, without the points lying on the frame edge (a clipped circle's chords), is
+   fitted with a trimmed geometric least-squares circle; points well inside the fit (dark scene
+   content touching the rim) are dropped as outliers.
+5. The fit is refined on the full-resolution luminance along radial rays (sub-pixel mid-level
+   crossing of the rim), which removes the downscaling error.
+
+No dark border (or nothing circle-like to fit) → the inscribed circle of the frame, which is what a
+frame already cropped to its FoV means. A caller who knows better passes the circle explicitly.
+"""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+
+from model.errors import FovError
+from model.frame import FovCircle
+
+_WORK_SIDE = 640  # coarse detection resolution; the radial refinement restores full precision
+_MIN_DARK_FRACTION = 0.01  # less dark border than this: treat the frame as already cropped to its FoV
+_MIN_REGION_IOU = 0.85  # observed region vs. fitted circle ∩ frame: below this it is not a fisheye disc
+_MIN_RIM_POINTS = 24
+_RAYS = 720
+MIN_OBSERVED_PIXELS = 1024  # a FoV with fewer observed pixels (32×32) carries nothing to complete from
+
+
+def inscribed_circle(width: int, height: int) -> FovCircle:
+    """The largest circle centred in the frame: the FoV of a frame already cropped to it."""
+    return FovCircle(cx=width / 2.0, cy=height / 2.0, r=min(width, height) / 2.0)
+
+
+def luminance(rgb: np.ndarray) -> np.ndarray:
+    """RGB uint8 [H, W, 3] → float32 [H, W] luma (BT.601 weights)."""
+    return cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2GRAY).astype(np.float32)
+
+
+def _dark_threshold(luma: np.ndarray) -> float:
+    black, bright = np.percentile(luma, [1.0, 99.0])
+    margin = float(np.clip(0.1 * (bright - black), 10.0, 40.0))
+    return float(black) + margin
+
+
+def _observed_region(dark: np.ndarray) -> np.ndarray | None:
+    """uint8 mask of the largest region not connected to the frame edge through dark pixels."""
+    _, dark_labels = cv2.connectedComponents(dark.astype(np.uint8), connectivity=8)
+    edge_labels = np.unique(
+        np.concatenate([dark_labels[0], dark_labels[-1], dark_labels[:, 0], dark_labels[:, -1]])
+    )
+    edge_labels = edge_labels[edge_labels > 0]
+    if edge_labels.size == 0:
+        return None
+    border_dark = np.isin(dark_labels, edge_labels)
+    if border_dark.mean() < _MIN_DARK_FRACTION:
+        return None
+    observed = (~border_dark).astype(np.uint8)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(observed, connectivity=4)
+    if n <= 1:
+        return None
+    largest = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    return (labels == largest).astype(np.uint8)
+
+
+def _fit_circle(points: np.ndarray, iterations: int = 6) -> tuple[float, float, float, np.ndarray] | None:
+    """Trimmed least-squares circle through [N, 2] points; returns (cx, cy, r, inlier mask)."""
+    inliers = np.ones(len(points), dtype=bool)
+    cx = cy = r = 0.0
+    for _ in range(iterations):
+        pts = points[inliers]
+        if len(pts) < _MIN_RIM_POINTS:
+            return None
+        x, y = pts[:, 0], pts[:, 1]
+        # Kåsa algebraic fit: x² + y² = 2·cx·x + 2·cy·y + c, linear in (cx, cy, c).
+        design = np.stack([2 * x, 2 * y, np.ones_like(x)], axis=1)
+        solution, *_ = np.linalg.lstsq(design, x * x + y * y, rcond=None)
+        cx, cy = float(solution[0]), float(solution[1])
+        r_squared = float(solution[2]) + cx * cx + cy * cy
+        if not r_squared > 0:
+            return None
+        r = math.sqrt(r_squared)
+        residual = np.hypot(points[:, 0] - cx, points[:, 1] - cy) - r
+        spread = 1.4826 * float(np.median(np.abs(residual[inliers] - np.median(residual[inliers]))))
+        tolerance = max(1.5, 3.0 * spread)
+        # Dark content at the rim only pulls the contour inwards, so trim harder on the inside.
+        updated = (residual > -tolerance) & (residual < 2 * tolerance)
+        if np.array_equal(updated, inliers):
+            break
+        inliers = updated
+    return cx, cy, r, inliers
+
+
+def _coarse_circle(luma: np.ndarray) -> FovCircle | None:
+    height, width = luma.shape
+    scale = min(1.0, _WORK_SIDE / max(width, height))
+    work = luma
+    if scale < 1.0:
+        size = (max(1, round(width * scale)), max(1, round(height * scale)))
+        work = cv2.resize(luma, size, interpolation=cv2.INTER_AREA)
+    scale_x, scale_y = work.shape[1] / width, work.shape[0] / height
+    region = _observed_region(work <= _dark_threshold(work))
+    if region is None:
+        return None
+    contours, _ = cv2.findContours(region, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    rim = max(contours, key=len).reshape(-1, 2).astype(np.float64)
+    work_h, work_w = region.shape
+    on_frame = (rim[:, 0] <= 0) | (rim[:, 1] <= 0) | (rim[:, 0] >= work_w - 1) | (rim[:, 1] >= work_h - 1)
+    rim = rim[~on_frame] + 0.5  # pixel centres
+    fit = _fit_circle(rim)
+    if fit is None:
+        return None
+    cx, cy, r, inliers = fit
+    r += 0.5  # the rim pixels' centres lie half a pixel inside the edge
+    if inliers.mean() < 0.5 or not _looks_like_disc(region, cx, cy, r):
+        return None
+    return FovCircle(cx=cx / scale_x, cy=cy / scale_y, r=r / math.sqrt(scale_x * scale_y))
+
+
+def _looks_like_disc(region: np.ndarray, cx: float, cy: float, r: float) -> bool:
+    height, width = region.shape
+    ys = (np.arange(height, dtype=np.float32) + 0.5 - cy) ** 2
+    xs = (np.arange(width, dtype=np.float32) + 0.5 - cx) ** 2
+    disc = (xs[None, :] + ys[:, None]) <= r * r
+    observed = region.astype(bool)
+    union = np.count_nonzero(disc | observed)
+    return union > 0 and np.count_nonzero(disc & observed) / union >= _MIN_REGION_IOU
+
+
+def _refine_on_rays(luma: np.ndarray, coarse: FovCircle, band: float) -> FovCircle:
+    """Sub-pixel rim points along radial rays at full resolution, refitted; coarse if that fails."""
+    height, width = luma.shape
+    angles = np.linspace(0.0, 2 * np.pi, _RAYS, endpoint=False)
+    step = 0.25
+    offsets = np.arange(-band, band + step, step)
+    radii = coarse.r + offsets
+    xs = coarse.cx + np.cos(angles)[:, None] * radii[None, :]
+    ys = coarse.cy + np.sin(angles)[:, None] * radii[None, :]
+    # Keep rays whose whole profile is inside the frame (a clipped rim is not an edge of the disc).
+    inside = (xs.min(1) >= 0.5) & (xs.max(1) <= width - 0.5) & (ys.min(1) >= 0.5) & (ys.max(1) <= height - 0.5)
+    if inside.sum() < _MIN_RIM_POINTS:
+        return coarse
+    xs, ys, angles = xs[inside], ys[inside], angles[inside]
+    # remap samples at pixel-index coordinates: continuous coordinate minus the half-pixel offset.
+    profile = cv2.remap(
+        luma, (xs - 0.5).astype(np.float32), (ys - 0.5).astype(np.float32), cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_REPLICATE,
+    )
+    quarter = max(2, len(offsets) // 4)
+    level_in = np.median(profile[:, :quarter], axis=1)
+    level_out = np.median(profile[:, -quarter:], axis=1)
+    contrast = level_in - level_out
+    usable = contrast > 8.0
+    if usable.sum() < _MIN_RIM_POINTS:
+        return coarse
+    profile, level_in, level_out = profile[usable], level_in[usable], level_out[usable]
+    angles = angles[usable]
+    mid = ((level_in + level_out) / 2)[:, None]
+    above = profile >= mid
+    # The rim is the outermost sample still above mid level, interpolated to the next sample.
+    last_above = above.shape[1] - 1 - np.argmax(above[:, ::-1], axis=1)
+    last_above = np.minimum(last_above, above.shape[1] - 2)
+    rows = np.arange(len(profile))
+    v0, v1 = profile[rows, last_above], profile[rows, last_above + 1]
+    frac = np.clip((v0 - mid[:, 0]) / np.maximum(v0 - v1, 1e-6), 0.0, 1.0)
+    edge_r = coarse.r + offsets[last_above] + frac * step
+    points = np.stack(
+        [coarse.cx + np.cos(angles) * edge_r, coarse.cy + np.sin(angles) * edge_r], axis=1
+    )
+    fit = _fit_circle(points)
+    if fit is None:
+        return coarse
+    cx, cy, r, inliers = fit
+    if inliers.mean() < 0.5 or math.hypot(cx - coarse.cx, cy - coarse.cy) > band or abs(r - coarse.r) > band:
+        return coarse
+    return FovCircle(cx=cx, cy=cy, r=r)
+
+
+def detect_fov_circle(rgb: np.ndarray) -> FovCircle:
+    """Find the fisheye FoV circle of an RGB uint8 [H, W, 3] frame (see the module docstring)."""
+    if rgb.ndim != 3 or rgb.shape[2] != 3:
+        raise FovError(f"FoV detection needs an RGB image [H, W, 3], got shape {rgb.shape}")
+    height, width = rgb.shape[:2]
+    luma = luminance(rgb)
+    coarse = _coarse_circle(luma)
+    if coarse is None:
+        return inscribed_circle(width, height)
+    downscale = max(width, height) / min(max(width, height), _WORK_SIDE)
+    return _refine_on_rays(luma, coarse, band=max(4.0, 3.0 * downscale))
+
+
+def observed_pixel_count(circle: FovCircle, width: int, height: int) -> int:
+    """Number of pixel centres of the W×H frame inside the circle (exact, one row at a time)."""
+    rows = np.arange(height, dtype=np.float64) + 0.5
+    half_chord_sq = circle.r * circle.r - (rows - circle.cy) ** 2
+    half_chord = np.sqrt(np.clip(half_chord_sq, 0.0, None))
+    # Columns i with |i + 0.5 - cx| <= half_chord.
+    first = np.clip(np.ceil(circle.cx - half_chord - 0.5), 0, width)
+    last = np.clip(np.floor(circle.cx + half_chord - 0.5), -1, width - 1)
+    counts = np.where(half_chord_sq >= 0, np.maximum(last - first + 1, 0), 0)
+    return int(counts.sum())
+
+
+def validate_fov_circle(
+    circle: FovCircle,
+    width: int,
+    height: int,
+    *,
+    min_observed_pixels: int = MIN_OBSERVED_PIXELS,
+    max_radius_factor: float = 1.0,
+) -> FovCircle:
+    """Check a (caller-supplied or detected) circle against a W×H frame; ``FovError`` if unusable.
+
+    The radius may be at most ``max_radius_factor`` × the frame's longer side (a full-frame fisheye
+    has r ≈ half the diagonal, ≈ 0.6 × the longer side); beyond that the canvas is mostly padding.
+    """
+    values = {"cx": circle.cx, "cy": circle.cy, "r": circle.r}
+    for name, value in values.items():
+        if not isinstance(value, (int, float, np.floating, np.integer)) or not math.isfinite(value):
+            raise FovError(f"FoV circle {name}={value!r} is not a finite number")
+    if circle.r <= 0:
+        raise FovError(f"FoV circle radius must be positive, got r={circle.r:g}")
+    limit = max_radius_factor * max(width, height)
+    if circle.r > limit:
+        raise FovError(
+            f"FoV circle radius {circle.r:g} px is too large for a {width}×{height} image "
+            f"(at most {limit:g} px)"
+        )
+    # Distance from the centre to the nearest point of the frame rectangle.
+    dx = max(0.0, -circle.cx, circle.cx - width)
+    dy = max(0.0, -circle.cy, circle.cy - height)
+    if math.hypot(dx, dy) >= circle.r:
+        raise FovError(
+            f"FoV circle (cx={circle.cx:g}, cy={circle.cy:g}, r={circle.r:g}) does not overlap the "
+            f"{width}×{height} image; coordinates are in input pixels, origin top-left"
+        )
+    observed = observed_pixel_count(circle, width, height)
+    if observed < min_observed_pixels:
+        raise FovError(
+            f"FoV circle (cx={circle.cx:g}, cy={circle.cy:g}, r={circle.r:g}) covers only {observed} "
+            f"pixels of the {width}×{height} image; at least {min_observed_pixels} are needed"
+        )
+    return circle
