@@ -1,0 +1,89 @@
+# syntax=docker/dockerfile:1
+# FishDreamer Serving: HTTP + gRPC fisheye semantic completion on the embedded default weights.
+#   CPU (default):  docker build -t fishdreamer-serving:cpu .
+#   CUDA:           docker build --build-arg VARIANT=cuda -t fishdreamer-serving:cuda .
+#                   docker run --gpus all -p 8000:8000 -p 50051:50051 fishdreamer-serving:cuda
+
+ARG VARIANT=cpu
+ARG CPU_BASE_IMAGE=python:3.11-slim-bookworm
+ARG CUDA_BASE_IMAGE=nvidia/cuda:12.8.1-cudnn-runtime-ubuntu24.04
+
+# ---- one Python base per variant; builder and runtime share it so the venv's interpreter path holds
+FROM ${CPU_BASE_IMAGE} AS base-cpu
+
+FROM ${CUDA_BASE_IMAGE} AS base-cuda
+# The CUDA image has no Python of its own; Ubuntu's python3 (3.12) satisfies requires-python >= 3.10.
+# Ubuntu's own python3 for the base's release; apt pins would break on every security update.
+# hadolint ignore=DL3008
+RUN apt-get update \
+ && apt-get install -y --no-install-recommends python3 python3-venv \
+ && rm -rf /var/lib/apt/lists/*
+
+# A stage alias picked by VARIANT, not a registry image, so there is no tag to pin.
+# hadolint ignore=DL3006
+FROM base-${VARIANT} AS base
+ENV PYTHONDONTWRITEBYTECODE=1 \
+    PYTHONUNBUFFERED=1 \
+    PIP_NO_CACHE_DIR=1 \
+    PIP_DISABLE_PIP_VERSION_CHECK=1 \
+    PATH=/opt/venv/bin:$PATH
+
+# ---- builder: a venv with the variant's torch and onnxruntime, then the project (weights included)
+FROM base AS builder
+ARG VARIANT
+ARG TORCH_VERSION=2.13.0
+ARG TORCH_INDEX_CPU=https://download.pytorch.org/whl/cpu
+ARG TORCH_INDEX_CUDA=https://download.pytorch.org/whl/cu128
+ARG ONNXRUNTIME_GPU_VERSION=1.32.0
+SHELL ["/bin/sh", "-eux", "-c"]
+RUN python3 -m venv /opt/venv
+# torch first, from the variant's wheel index, so the project's loose `torch>=2.3` is already met.
+RUN case "${VARIANT}" in \
+      cpu) index="${TORCH_INDEX_CPU}" ;; \
+      cuda) index="${TORCH_INDEX_CUDA}" ;; \
+      *) echo "VARIANT must be cpu or cuda, got '${VARIANT}'" >&2; exit 2 ;; \
+    esac; \
+    pip install --index-url "${index}" "torch==${TORCH_VERSION}"
+WORKDIR /src
+COPY pyproject.toml README.md constraints.txt ./
+COPY model ./model
+COPY service ./service
+COPY proto ./proto
+RUN pip install -c constraints.txt .
+# onnxruntime and onnxruntime-gpu install the same module: swap, never both.
+RUN if [ "${VARIANT}" = cuda ]; then \
+      pip uninstall -y onnxruntime; \
+      pip install "onnxruntime-gpu==${ONNXRUNTIME_GPU_VERSION}"; \
+    fi
+# Fail the build, not the first request, when the wheel lost its embedded weights or demo page.
+RUN python3 -c "import pathlib, model, service; \
+w = pathlib.Path(model.__file__).parent / 'weights' / 'default'; \
+s = pathlib.Path(service.__file__).parent / 'static'; \
+missing = [str(p) for p in (w / 'model.safetensors', w / 'config.json', s / 'index.html') if not p.is_file()]; \
+assert not missing, f'not in the installed package: {missing}'"
+
+# ---- runtime: the venv, the bundled sample frames, a non-root user
+FROM base AS runtime
+ARG VARIANT
+LABEL org.opencontainers.image.title="fishdreamer-serving" \
+      org.opencontainers.image.description="FishDreamer fisheye semantic completion over HTTP and gRPC" \
+      org.opencontainers.image.licenses="Apache-2.0" \
+      io.fishdreamer.variant="${VARIANT}"
+RUN groupadd --system --gid 10001 fishdreamer \
+ && useradd --system --uid 10001 --gid fishdreamer --create-home --home-dir /home/fishdreamer fishdreamer
+COPY --from=builder /opt/venv /opt/venv
+# The fleet-client demo streams these over gRPC; writable so `fishdreamer batch` can put outputs beside them.
+COPY --chown=fishdreamer:fishdreamer service/static/samples /samples
+# Bind every interface inside the container; the ports are the service's defaults (service/settings.py).
+ENV FISHDREAMER_HTTP_HOST=0.0.0.0 \
+    FISHDREAMER_GRPC_HOST=0.0.0.0 \
+    FISHDREAMER_HTTP_PORT=8000 \
+    FISHDREAMER_GRPC_PORT=50051
+USER 10001:10001
+WORKDIR /home/fishdreamer
+EXPOSE 8000 50051
+# Ready = warmed up; reads the port from the same variable the service does, so no curl is needed.
+HEALTHCHECK --interval=10s --timeout=5s --start-period=120s --retries=3 \
+  CMD ["python3", "-c", "import os, urllib.request; urllib.request.urlopen('http://127.0.0.1:' + os.environ.get('FISHDREAMER_HTTP_PORT', '8000') + '/readyz', timeout=4)"]
+ENTRYPOINT ["fishdreamer"]
+CMD ["serve"]

@@ -1,0 +1,411 @@
+// FishDreamer demo page: choose a frame, POST it to /complete, render what comes back.
+// Plain browser JavaScript with no dependencies, so the page works offline.
+"use strict";
+
+(() => {
+  const $ = (id) => document.getElementById(id);
+
+  const els = {
+    form: $("complete-form"),
+    file: $("image-file"),
+    sample: $("sample-select"),
+    selected: $("selected-source"),
+    cx: $("fov-cx"),
+    cy: $("fov-cy"),
+    r: $("fov-r"),
+    includeConfidence: $("include-confidence"),
+    button: $("complete-button"),
+    status: $("status"),
+    error: $("error"),
+    modelInfo: $("model-info"),
+    results: $("results"),
+    inputImage: $("input-image"),
+    completedImage: $("completed-image"),
+    overlayBase: $("overlay-base"),
+    labelImage: $("label-image"),
+    confidenceFigure: $("confidence-figure"),
+    confidenceImage: $("confidence-image"),
+    opacity: $("overlay-opacity"),
+    opacityValue: $("overlay-opacity-value"),
+    showFov: $("show-fov"),
+    legendBody: document.querySelector("#legend tbody"),
+    metrics: $("metrics"),
+  };
+
+  // The chosen frame: {kind: "file" | "sample", name, file?, url?}; null until the user picks one.
+  let source = null;
+  let inputObjectUrl = null;
+  // Class names and colours from GET /v1/model, keyed by class name.
+  let classColors = new Map();
+  let classOrder = [];
+
+  // ---- messages ---------------------------------------------------------------------------
+
+  function setStatus(text) {
+    els.status.textContent = text;
+  }
+
+  function showError(text) {
+    els.error.textContent = text;
+    els.error.hidden = false;
+    setStatus("");
+  }
+
+  function clearError() {
+    els.error.hidden = true;
+    els.error.textContent = "";
+  }
+
+  // Turn a failed response into one sentence that says what happened and what to do.
+  async function describeFailure(response) {
+    let code = "";
+    let detail = "";
+    const body = await response.text();
+    try {
+      const parsed = JSON.parse(body);
+      code = parsed.error || "";
+      detail = typeof parsed.detail === "string" ? parsed.detail : JSON.stringify(parsed.detail ?? parsed);
+    } catch (_) {
+      detail = body.trim().slice(0, 300) || response.statusText;
+    }
+    const what = `HTTP ${response.status}${code ? `, ${code}` : ""}`;
+    if (response.status === 429 || response.status === 503) {
+      const retry = response.headers.get("Retry-After");
+      const wait = retry ? ` Try again in ${retry} s.` : " Try again in a moment.";
+      return `The service is busy (${what}): ${detail}.${wait}`;
+    }
+    if (response.status >= 400 && response.status < 500) {
+      return `The service could not use this input (${what}): ${detail}`;
+    }
+    return `The service failed (${what}): ${detail}`;
+  }
+
+  // ---- model information and samples -----------------------------------------------------
+
+  function paletteColor(entry) {
+    if (Array.isArray(entry) && entry.length >= 3) return `rgb(${entry[0]}, ${entry[1]}, ${entry[2]})`;
+    if (typeof entry === "string") return entry;
+    return null;
+  }
+
+  // Accepts {classes: [name...], palette: [[r,g,b]...]} or {classes: [{name, color}...]}.
+  function readClasses(info) {
+    const classes = Array.isArray(info.classes) ? info.classes : info.class_names || [];
+    const palette = Array.isArray(info.palette) ? info.palette : [];
+    classColors = new Map();
+    classOrder = [];
+    classes.forEach((entry, index) => {
+      const name = typeof entry === "string" ? entry : entry.name;
+      if (!name) return;
+      const color = paletteColor(typeof entry === "string" ? palette[index] : entry.color ?? palette[index]);
+      classOrder.push(name);
+      classColors.set(name, color);
+    });
+  }
+
+  async function loadModelInfo() {
+    try {
+      const response = await fetch("/v1/model", { headers: { Accept: "application/json" } });
+      if (!response.ok) throw new Error(await describeFailure(response));
+      const info = await response.json();
+      readClasses(info);
+      const parts = [
+        info.variant && `model ${info.variant}`,
+        info.input_size && `input ${info.input_size} px`,
+        info.runtime && `runtime ${info.runtime}`,
+        info.device && `device ${info.device}`,
+        info.precision && `precision ${info.precision}`,
+      ].filter(Boolean);
+      els.modelInfo.textContent = parts.length ? `Serving ${parts.join(" · ")}.` : "Model information is available.";
+    } catch (err) {
+      els.modelInfo.textContent = `Model information is unavailable (${err.message}); the legend will show class names without colours.`;
+    }
+  }
+
+  async function loadSamples() {
+    try {
+      const response = await fetch("/samples", { headers: { Accept: "application/json" } });
+      if (!response.ok) throw new Error(await describeFailure(response));
+      const samples = await response.json();
+      els.sample.replaceChildren();
+      const placeholder = new Option(samples.length ? "Choose a sample…" : "No samples bundled", "");
+      els.sample.append(placeholder);
+      for (const sample of samples) {
+        const option = new Option(`${sample.name} (${sample.width}×${sample.height})`, sample.url);
+        option.dataset.name = sample.name;
+        els.sample.append(option);
+      }
+    } catch (err) {
+      els.sample.replaceChildren(new Option("Samples unavailable", ""));
+      els.sample.disabled = true;
+      showError(`Could not list the bundled samples: ${err.message}. You can still upload an image.`);
+    }
+  }
+
+  // ---- choosing a frame -------------------------------------------------------------------
+
+  function describeSource() {
+    if (!source) {
+      els.selected.textContent = "No frame chosen yet.";
+    } else if (source.kind === "file") {
+      els.selected.textContent = `Chosen: your file ${source.name} (${(source.file.size / 1024).toFixed(0)} KB).`;
+    } else {
+      els.selected.textContent = `Chosen: the sample ${source.name}.`;
+    }
+  }
+
+  els.file.addEventListener("change", () => {
+    clearError();
+    const file = els.file.files && els.file.files[0];
+    if (!file) {
+      source = null;
+    } else {
+      source = { kind: "file", name: file.name, file };
+      els.sample.value = "";
+    }
+    describeSource();
+  });
+
+  els.sample.addEventListener("change", () => {
+    clearError();
+    const option = els.sample.selectedOptions[0];
+    if (!els.sample.value || !option) {
+      source = null;
+    } else {
+      source = { kind: "sample", name: option.dataset.name || els.sample.value, url: els.sample.value };
+      els.file.value = "";
+    }
+    describeSource();
+  });
+
+  // ---- the request ------------------------------------------------------------------------
+
+  // The FoV circle fields are all-or-nothing; returns null (use the default) or {cx, cy, r}.
+  function readFovCircle() {
+    const raw = { cx: els.cx.value.trim(), cy: els.cy.value.trim(), r: els.r.value.trim() };
+    const given = Object.values(raw).filter((v) => v !== "").length;
+    if (given === 0) return null;
+    if (given < 3) throw new Error("Give the centre x, centre y and radius of the field-of-view circle together, or leave all three empty.");
+    const circle = { cx: Number(raw.cx), cy: Number(raw.cy), r: Number(raw.r) };
+    if (!Object.values(circle).every(Number.isFinite)) throw new Error("The field-of-view circle must be three numbers.");
+    if (circle.r <= 0) throw new Error("The field-of-view radius must be greater than 0.");
+    return circle;
+  }
+
+  async function sourceBlob() {
+    if (source.kind === "file") return source.file;
+    let response;
+    try {
+      response = await fetch(source.url);
+    } catch (err) {
+      throw new Error(`Could not load the sample ${source.name}: ${err.message}.`);
+    }
+    if (!response.ok) throw new Error(`Could not load the sample ${source.name} (HTTP ${response.status}).`);
+    return response.blob();
+  }
+
+  async function complete(event) {
+    event.preventDefault();
+    clearError();
+    if (!source) {
+      showError("Choose a frame first: upload an image or pick one of the bundled samples.");
+      (els.file.disabled ? els.sample : els.file).focus();
+      return;
+    }
+    let circle;
+    try {
+      circle = readFovCircle();
+    } catch (err) {
+      showError(err.message);
+      els.cx.focus();
+      return;
+    }
+
+    els.button.disabled = true;
+    els.results.setAttribute("aria-busy", "true");
+    setStatus(`Completing ${source.name}…`);
+    const started = performance.now();
+    try {
+      const blob = await sourceBlob();
+      const form = new FormData();
+      form.append("image", blob, source.name);
+      if (circle) {
+        form.append("cx", String(circle.cx));
+        form.append("cy", String(circle.cy));
+        form.append("r", String(circle.r));
+      }
+      form.append("include_confidence", els.includeConfidence.checked ? "true" : "false");
+
+      let response;
+      try {
+        response = await fetch("/complete", { method: "POST", body: form, headers: { Accept: "application/json" } });
+      } catch (err) {
+        throw new Error(`Could not reach the service (${err.message}). Is it still running?`);
+      }
+      if (!response.ok) throw new Error(await describeFailure(response));
+      const result = await response.json();
+      await render(result, blob);
+      const roundTrip = performance.now() - started;
+      setStatus(`Done: ${source.name} completed in ${roundTrip.toFixed(0)} ms (round trip).`);
+    } catch (err) {
+      showError(err.message);
+    } finally {
+      els.button.disabled = false;
+      els.results.removeAttribute("aria-busy");
+    }
+  }
+
+  els.form.addEventListener("submit", complete);
+
+  // ---- rendering --------------------------------------------------------------------------
+
+  function pngDataUrl(base64) {
+    return `data:image/png;base64,${base64}`;
+  }
+
+  // Resolves once the image has decoded, so callers (and tests) see a rendered result.
+  function setImage(img, src, what) {
+    return new Promise((resolve, reject) => {
+      img.onload = () => resolve();
+      img.onerror = () => reject(new Error(`The ${what} could not be displayed by this browser.`));
+      img.src = src;
+    });
+  }
+
+  function drawFovCircles(result) {
+    const circle = result.fov_circle || (result.metrics && result.metrics.fov_circle);
+    for (const svg of document.querySelectorAll(".fov-overlay")) {
+      svg.setAttribute("viewBox", `0 0 ${result.width} ${result.height}`);
+      svg.setAttribute("preserveAspectRatio", "none");
+      const shape = svg.querySelector("circle");
+      if (circle) {
+        shape.setAttribute("cx", circle.cx);
+        shape.setAttribute("cy", circle.cy);
+        shape.setAttribute("r", circle.r);
+      }
+      shape.style.display = circle ? "" : "none";
+    }
+  }
+
+  function percent(fraction) {
+    if (typeof fraction !== "number") return "—";
+    return `${(fraction * 100).toFixed(fraction < 0.01 ? 2 : 1)} %`;
+  }
+
+  function renderLegend(classFractions) {
+    const inFov = (classFractions && classFractions.in_fov) || {};
+    const beyond = (classFractions && classFractions.beyond_fov) || {};
+    const names = new Set([...classOrder, ...Object.keys(inFov), ...Object.keys(beyond)]);
+    const rows = [...names]
+      .map((name) => ({ name, inFov: inFov[name] ?? 0, beyond: beyond[name] ?? 0 }))
+      .filter((row) => row.inFov >= 0.0005 || row.beyond >= 0.0005)
+      .sort((a, b) => b.inFov + b.beyond - (a.inFov + a.beyond));
+    els.legendBody.replaceChildren();
+    for (const row of rows) {
+      const tr = document.createElement("tr");
+      const swatchCell = document.createElement("td");
+      const swatch = document.createElement("span");
+      swatch.className = "swatch";
+      const color = classColors.get(row.name);
+      if (color) swatch.style.background = color;
+      swatch.setAttribute("aria-hidden", "true");
+      swatchCell.append(swatch);
+      const nameCell = document.createElement("td");
+      nameCell.textContent = row.name;
+      const inCell = document.createElement("td");
+      inCell.className = "num";
+      inCell.textContent = percent(row.inFov);
+      const beyondCell = document.createElement("td");
+      beyondCell.className = "num";
+      beyondCell.textContent = percent(row.beyond);
+      tr.append(swatchCell, nameCell, inCell, beyondCell);
+      els.legendBody.append(tr);
+    }
+  }
+
+  function ms(value) {
+    return typeof value === "number" ? `${value.toFixed(1)} ms` : "—";
+  }
+
+  function renderMetrics(result) {
+    const m = result.metrics || {};
+    const t = m.timings_ms || {};
+    const conf = m.mean_confidence || {};
+    const circle = result.fov_circle || m.fov_circle;
+    const entries = [
+      ["Image", `${result.width}×${result.height} px`],
+      ["FoV circle", circle ? `centre (${circle.cx.toFixed(1)}, ${circle.cy.toFixed(1)}), radius ${circle.r.toFixed(1)} px` : "—"],
+      ["Blind area", percent(m.blind_fraction)],
+      ["Mean confidence in FoV", percent(conf.in_fov)],
+      ["Mean confidence beyond FoV", percent(conf.beyond_fov)],
+      ["Decode", ms(t.decode)],
+      ["Queue wait", ms(t.queue_wait)],
+      ["Inference", ms(t.inference)],
+      ["Post-processing", ms(t.postprocess)],
+      ["Encode", ms(t.encode)],
+      ["Total (server)", ms(t.total)],
+      ["Batch size", m.batch_size ?? "—"],
+      ["Runtime", [m.runtime, m.device, m.precision].filter(Boolean).join(" · ") || "—"],
+    ];
+    if (m.quality && typeof m.quality === "object") {
+      for (const [key, value] of Object.entries(m.quality)) {
+        entries.push([`Quality: ${key}`, typeof value === "number" ? value.toFixed(4) : String(value)]);
+      }
+    }
+    entries.push(["Request id", result.request_id ?? "—"]);
+    els.metrics.replaceChildren();
+    for (const [term, value] of entries) {
+      const dt = document.createElement("dt");
+      dt.textContent = term;
+      const dd = document.createElement("dd");
+      dd.textContent = String(value);
+      els.metrics.append(dt, dd);
+    }
+  }
+
+  async function render(result, inputBlob) {
+    if (inputObjectUrl) URL.revokeObjectURL(inputObjectUrl);
+    inputObjectUrl = URL.createObjectURL(inputBlob);
+    const completed = pngDataUrl(result.completed_image_png);
+    els.results.hidden = false;
+    drawFovCircles(result);
+    renderLegend(result.metrics && result.metrics.class_fractions);
+    renderMetrics(result);
+    const loads = [
+      setImage(els.completedImage, completed, "completed image"),
+      setImage(els.overlayBase, completed, "completed image"),
+      setImage(els.labelImage, pngDataUrl(result.label_color_png), "segmentation"),
+    ];
+    if (result.confidence_png) {
+      els.confidenceFigure.hidden = false;
+      loads.push(setImage(els.confidenceImage, pngDataUrl(result.confidence_png), "confidence map"));
+    } else {
+      els.confidenceFigure.hidden = true;
+      els.confidenceImage.removeAttribute("src");
+    }
+    // The browser may not display every format the service decodes (e.g. TIFF): say so, keep the rest.
+    const inputLoad = setImage(els.inputImage, inputObjectUrl, "input").catch(() => {
+      setStatus("");
+      els.inputImage.alt = "Your browser cannot display this file type; the results below are still valid.";
+    });
+    await Promise.all([...loads, inputLoad]);
+  }
+
+  // ---- view controls ----------------------------------------------------------------------
+
+  function applyOpacity() {
+    const value = Number(els.opacity.value);
+    els.labelImage.style.opacity = String(value / 100);
+    els.opacityValue.textContent = `${value} %`;
+    els.opacity.setAttribute("aria-valuetext", `${value} percent`);
+  }
+
+  els.opacity.addEventListener("input", applyOpacity);
+  els.showFov.addEventListener("change", () => {
+    els.results.classList.toggle("hide-fov", !els.showFov.checked);
+  });
+
+  applyOpacity();
+  loadModelInfo();
+  loadSamples();
+})();

@@ -1,0 +1,81 @@
+"""The demo page: ``GET /`` (the page), ``GET /static/...`` (its assets) and ``GET /samples``.
+
+Everything the page needs ships inside the package (no CDN), so it works offline. The page itself
+talks only to the public API (``POST /complete``, ``GET /v1/model``).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from fastapi import APIRouter, HTTPException
+from fastapi.responses import FileResponse, HTMLResponse
+from PIL import Image, UnidentifiedImageError
+from pydantic import BaseModel
+
+STATIC_DIR = Path(__file__).resolve().parent / "static"
+SAMPLES_DIR = STATIC_DIR / "samples"
+SAMPLE_SUFFIXES = (".png", ".jpg", ".jpeg")
+# Assets change with the code, not per request: let the browser revalidate instead of guessing.
+_NO_CACHE = {"Cache-Control": "no-cache"}
+
+router = APIRouter()
+
+
+class Sample(BaseModel):
+    """One bundled fisheye frame the page offers instead of an upload."""
+
+    name: str
+    url: str
+    width: int
+    height: int
+    bytes: int
+
+
+@router.get("/", response_class=HTMLResponse, include_in_schema=False)
+def demo_page() -> FileResponse:
+    return FileResponse(STATIC_DIR / "index.html", media_type="text/html", headers=_NO_CACHE)
+
+
+@router.get("/static/{asset_path:path}", include_in_schema=False)
+def static_asset(asset_path: str) -> FileResponse:
+    asset = _resolve_asset(asset_path)
+    if asset is None:
+        raise HTTPException(status_code=404, detail=f"no static file {asset_path!r}")
+    return FileResponse(asset, headers=_NO_CACHE)
+
+
+@router.get("/samples", response_model=list[Sample], tags=["demo"])
+def list_samples() -> list[Sample]:
+    """The bundled sample frames (SynthStreet fisheye renders), for the demo page and quick tries."""
+    return bundled_samples()
+
+
+def bundled_samples(samples_dir: Path = SAMPLES_DIR) -> list[Sample]:
+    samples = []
+    for path in sorted(samples_dir.glob("*")):
+        if path.suffix.lower() not in SAMPLE_SUFFIXES or not path.is_file():
+            continue
+        try:
+            with Image.open(path) as image:  # header only: no pixels are decoded
+                width, height = image.size
+        except (OSError, UnidentifiedImageError):
+            continue  # a stray non-image file is not a sample
+        samples.append(
+            Sample(
+                name=path.name,
+                url=f"/static/samples/{path.name}",
+                width=width,
+                height=height,
+                bytes=path.stat().st_size,
+            )
+        )
+    return samples
+
+
+def _resolve_asset(asset_path: str) -> Path | None:
+    """The file under STATIC_DIR that ``asset_path`` names, or None (missing, a folder, or outside)."""
+    candidate = (STATIC_DIR / asset_path).resolve()
+    if not candidate.is_relative_to(STATIC_DIR) or not candidate.is_file():
+        return None
+    return candidate
