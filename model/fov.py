@@ -130,9 +130,7 @@ def _coarse_circle(luma: np.ndarray) -> FovCircle | None:
 
 def _looks_like_disc(region: np.ndarray, cx: float, cy: float, r: float) -> bool:
     height, width = region.shape
-    ys = (np.arange(height, dtype=np.float32) + 0.5 - cy) ** 2
-    xs = (np.arange(width, dtype=np.float32) + 0.5 - cx) ** 2
-    disc = (xs[None, :] + ys[:, None]) <= r * r
+    disc = inside_circle_mask(FovCircle(cx=cx, cy=cy, r=r), width, height)
     observed = region.astype(bool)
     union = np.count_nonzero(disc | observed)
     return union > 0 and np.count_nonzero(disc & observed) / union >= _MIN_REGION_IOU
@@ -200,16 +198,33 @@ def detect_fov_circle(rgb: np.ndarray) -> FovCircle:
     return _refine_on_rays(luma, coarse, band=max(4.0, 3.0 * downscale))
 
 
-def observed_pixel_count(circle: FovCircle, width: int, height: int) -> int:
-    """Number of pixel centres of the W×H frame inside the circle (exact, one row at a time)."""
+def _row_chords(circle: FovCircle, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per row, the first and last column whose pixel centre is inside the circle (last < first: none)."""
     rows = np.arange(height, dtype=np.float64) + 0.5
     half_chord_sq = circle.r * circle.r - (rows - circle.cy) ** 2
     half_chord = np.sqrt(np.clip(half_chord_sq, 0.0, None))
     # Columns i with |i + 0.5 - cx| <= half_chord.
-    first = np.clip(np.ceil(circle.cx - half_chord - 0.5), 0, width)
-    last = np.clip(np.floor(circle.cx + half_chord - 0.5), -1, width - 1)
-    counts = np.where(half_chord_sq >= 0, np.maximum(last - first + 1, 0), 0)
-    return int(counts.sum())
+    first = np.clip(np.ceil(circle.cx - half_chord - 0.5), 0, width).astype(np.int64)
+    last = np.clip(np.floor(circle.cx + half_chord - 0.5), -1, width - 1).astype(np.int64)
+    last = np.where(half_chord_sq >= 0, last, -1)
+    return first, last
+
+
+def inside_circle_mask(circle: FovCircle, width: int, height: int) -> np.ndarray:
+    """bool [H, W]: True where the pixel centre lies inside (or on) the circle.
+
+    The one rule shared by pre- and post-processing, so the model-size and input-size blind masks
+    agree wherever the two grids coincide.
+    """
+    first, last = _row_chords(circle, width, height)
+    columns = np.arange(width, dtype=np.int64)[None, :]
+    return (columns >= first[:, None]) & (columns <= last[:, None])
+
+
+def observed_pixel_count(circle: FovCircle, width: int, height: int) -> int:
+    """Number of pixel centres of the W×H frame inside the circle."""
+    first, last = _row_chords(circle, width, height)
+    return int(np.maximum(last - first + 1, 0).sum())
 
 
 def validate_fov_circle(
