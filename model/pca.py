@@ -7,8 +7,6 @@ Tensor names match the release (``to_patch_embedding.{1,2,3}``, ``pos_embedding`
 
 from __future__ import annotations
 
-import functools
-
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
@@ -25,7 +23,6 @@ RING_FRACTIONS: dict[int, tuple[float, ...]] = {
 }
 
 
-@functools.lru_cache(maxsize=16)
 def _polar_rings_cpu(num_masks: int, height: int, width: int) -> Tensor:
     try:
         fractions = RING_FRACTIONS[num_masks]

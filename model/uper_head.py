@@ -45,9 +45,26 @@ class PyramidPooling(nn.ModuleList):
     def forward(self, x: Tensor) -> Tensor:
         outs = [x]
         for scale, stage in zip(self.scales, self, strict=True):
-            pooled = F.adaptive_avg_pool2d(x, scale) if self.mode == "paper" else x
+            pooled = adaptive_avg_pool(x, scale) if self.mode == "paper" else x
             outs.append(resize(stage(pooled), x.shape[2:]))
         return torch.cat(outs, dim=1)
+
+
+def _pooling_matrix(size: int, bins: int) -> Tensor:
+    # Row i averages [floor(i*n/s), ceil((i+1)*n/s)): exactly adaptive_avg_pool's bins. Python ints, so an
+    # ONNX trace records a constant (ONNX integer division truncates, unlike Python's floor division).
+    rows = []
+    for i in range(bins):
+        start, end = (i * size) // bins, -((-(i + 1) * size) // bins)
+        rows.append([1.0 / (end - start) if start <= j < end else 0.0 for j in range(size)])
+    return torch.tensor(rows)
+
+
+def adaptive_avg_pool(x: Tensor, bins: int) -> Tensor:
+    """``adaptive_avg_pool2d`` as two small matmuls: identical values, and it exports to ONNX."""
+    rows = _pooling_matrix(x.shape[2], bins).to(x)
+    cols = _pooling_matrix(x.shape[3], bins).to(x)
+    return rows @ x @ cols.T
 
 
 def init_conv_weights(module: nn.Module) -> None:
