@@ -1,0 +1,104 @@
+"""Model commands: ``info``, ``import-official``, ``export-onnx``, ``init-weights``, ``variants``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("info", help="print a weights directory's variant, size, parameters and provenance")
+    p.add_argument("weights", nargs="?", default=None, help="weights directory (default: the embedded weights)")
+    p.add_argument("--json", action="store_true", help="print JSON instead of text")
+    p.set_defaults(handler=cmd_info)
+
+    p = subparsers.add_parser("import-official", help="convert the authors' Lightning checkpoint (fishdreamer-s)")
+    p.add_argument("checkpoint", type=Path, help="the released *.ckpt file")
+    p.add_argument("out_dir", type=Path, help="output weights directory")
+    p.add_argument("--ppm-seed", type=int, default=0, help="seed for the PPM weights the release lacks (default 0)")
+    p.set_defaults(handler=cmd_import_official)
+
+    p = subparsers.add_parser("export-onnx", help="export weights to ONNX with a dynamic batch axis")
+    p.add_argument("weights", nargs="?", default=None, help="weights directory (default: the embedded weights)")
+    p.add_argument("--out", type=Path, default=None, help="output .onnx (default: WEIGHTS/model.onnx)")
+    p.add_argument("--opset", type=int, default=17)
+    p.set_defaults(handler=cmd_export_onnx)
+
+    p = subparsers.add_parser("init-weights", help="write seeded, untrained weights of a variant (tests, benchmarks)")
+    p.add_argument("variant", help="variant name, see `fishdreamer variants`")
+    p.add_argument("out_dir", type=Path)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--img-size", type=int, default=None, help="native input size (multiple of 32)")
+    p.set_defaults(handler=cmd_init_weights)
+
+    p = subparsers.add_parser("variants", help="list the registered model variants")
+    p.set_defaults(handler=cmd_variants)
+
+
+def cmd_info(args: argparse.Namespace) -> int:
+    from model.weights import EMBEDDED_DEFAULT, read_weights_info
+
+    info = read_weights_info(args.weights or EMBEDDED_DEFAULT, verify_hash=True)
+    summary = {
+        "path": str(info.path),
+        "variant": info.variant,
+        "parameters": info.parameters,
+        "tensors": info.tensors,
+        "input_size": info.input_size,
+        "num_classes": info.config.num_classes,
+        "sha256": info.sha256,
+        "provenance": info.provenance,
+    }
+    if args.json:
+        print(json.dumps(summary, indent=2))
+        return 0
+    print(f"weights     {summary['path']}")
+    print(f"variant     {info.variant}  ({info.config.description})")
+    print(f"parameters  {info.parameters:,} in {info.tensors} tensors")
+    print(f"input size  {info.input_size}x{info.input_size}, {info.config.num_classes} classes")
+    print(f"sha256      {info.sha256}")
+    print("provenance  " + json.dumps(info.provenance, indent=2).replace("\n", "\n            "))
+    return 0
+
+
+def cmd_import_official(args: argparse.Namespace) -> int:
+    from model.official import import_official
+
+    out = import_official(args.checkpoint, args.out_dir, ppm_seed=args.ppm_seed)
+    print(f"wrote {out} (fishdreamer-s, 472 release tensors + seeded PPM)")
+    return 0
+
+
+def cmd_export_onnx(args: argparse.Namespace) -> int:
+    from model.export import export_onnx
+    from model.weights import load_weights
+
+    model, info = load_weights(args.weights)
+    out = args.out or info.path / "model.onnx"
+    export_onnx(model, info.input_size, out, opset=args.opset)
+    print(f"wrote {out} ({info.variant}, input [batch, 3, {info.input_size}, {info.input_size}])")
+    return 0
+
+
+def cmd_init_weights(args: argparse.Namespace) -> int:
+    import torch
+
+    from model.config import create_model, get_config
+    from model.weights import save_weights
+
+    overrides = {"img_size": args.img_size} if args.img_size else {}
+    config = get_config(args.variant, **overrides)
+    torch.manual_seed(args.seed)
+    model = create_model(config)
+    provenance = {"source": "init-weights (untrained)", "seed": args.seed}
+    print(f"wrote {save_weights(model, config, args.out_dir, provenance)} (untrained {config.name})")
+    return 0
+
+
+def cmd_variants(args: argparse.Namespace) -> int:
+    from model.config import get_config, list_variants
+
+    for name in list_variants():
+        print(f"{name:32s} {get_config(name).description}")
+    return 0
