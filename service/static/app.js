@@ -339,6 +339,7 @@
       ["Mean confidence in FoV", percent(conf.in_fov)],
       ["Mean confidence beyond FoV", percent(conf.beyond_fov)],
       ["Decode", ms(t.decode)],
+      ["Prepare", ms(t.prepare)],
       ["Queue wait", ms(t.queue_wait)],
       ["Inference", ms(t.inference)],
       ["Post-processing", ms(t.postprocess)],

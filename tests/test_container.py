@@ -1,0 +1,247 @@
+"""The container files: the Dockerfile lints and matches the service, compose validates, the demo stack
+is wired consistently, and the image's entry command and HEALTHCHECK work against a real server.
+
+``docker build`` cannot run here (no daemon, no registry), so the image is checked through its
+parts: hadolint on the Dockerfile, ``docker-compose config`` on the compose file, and the entry
+command, environment and health check taken from the Dockerfile and run as a local process.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+import urllib.request
+from pathlib import Path
+
+import pytest
+import yaml
+from container_entry import (
+    COMPOSE_FILE,
+    DOCKERFILE,
+    REPO,
+    SERVE_COMMAND,
+    dockerfile_stages,
+    entry_command,
+    final_stage_chain,
+    free_port,
+    healthcheck_command,
+    image_env,
+    serve_entry_command,
+)
+from prometheus_client.parser import text_string_to_metric_families
+
+from service.settings import ENV_PREFIX, ServiceSettings
+
+DOCKER_DIR = REPO / "docker"
+DASHBOARD = DOCKER_DIR / "grafana" / "dashboards" / "fishdreamer.json"
+DEFAULTS = {name: field.default for name, field in ServiceSettings.model_fields.items()}
+
+
+def require_tool(name: str, candidates: list[Path]) -> str:
+    """The tool's path; a skip with the install command when absent, a failure in CI (which installs it)."""
+    for candidate in candidates:
+        if candidate.exists():
+            return str(candidate)
+    found = shutil.which(name)
+    if found:
+        return found
+    message = f"{name} is not installed; run scripts/ci_system_deps"
+    if os.environ.get("CI"):
+        pytest.fail(message + " (CI must install it)")
+    pytest.skip(message)
+
+
+@pytest.fixture(scope="module")
+def compose_config() -> dict:
+    """The compose file as docker-compose itself resolves it (anchors, defaults, paths)."""
+    tool = require_tool("docker-compose", [])
+    result = subprocess.run(
+        [tool, "-f", str(COMPOSE_FILE), "config"], capture_output=True, text=True, timeout=60, check=False
+    )
+    assert result.returncode == 0, f"docker-compose config rejected {COMPOSE_FILE}:\n{result.stderr}"
+    return yaml.safe_load(result.stdout)
+
+
+# --- Dockerfile ----------------------------------------------------------------------------------
+def test_hadolint_is_clean_on_the_dockerfile() -> None:
+    hadolint = require_tool("hadolint", [Path(sys.executable).parent / "hadolint"])
+    result = subprocess.run(
+        [hadolint, "--no-color", str(DOCKERFILE)], capture_output=True, text=True, timeout=60, check=False
+    )
+    assert result.returncode == 0, f"hadolint findings:\n{result.stdout}{result.stderr}"
+
+
+def test_entry_command_is_the_documented_serve_command() -> None:
+    assert entry_command() == SERVE_COMMAND
+    # The console script the image's venv puts on PATH.
+    pyproject = (REPO / "pyproject.toml").read_text()
+    assert re.search(rf'^{SERVE_COMMAND[0]} = "service\.cli:main"$', pyproject, re.MULTILINE)
+
+
+def test_dockerfile_is_multi_stage_with_a_cpu_default_and_a_cuda_variant() -> None:
+    text = DOCKERFILE.read_text()
+    stages = dockerfile_stages(text)
+    names = [stage.name for stage in stages]
+    assert {"base-cpu", "base-cuda", "builder", "runtime"} <= set(names)
+    assert re.search(r"^ARG VARIANT=cpu$", text, re.MULTILINE)
+    assert [stage.name for stage in final_stage_chain(stages)] == ["base", "runtime"]
+    runtime = stages[-1]
+    assert any("--from=builder" in args for args in runtime.all("COPY")), "runtime must copy the builder's venv"
+    # The CPU image gets the pinned CPU torch wheel; the CUDA one swaps in the GPU builds.
+    assert "https://download.pytorch.org/whl/cpu" in text
+    assert "onnxruntime-gpu" in text
+    assert stages[names.index("base-cuda")].parent.startswith("${CUDA_BASE_IMAGE")
+
+
+def test_torch_pin_matches_constraints() -> None:
+    torch_arg = re.search(r"^ARG TORCH_VERSION=(\S+)$", DOCKERFILE.read_text(), re.MULTILINE)
+    pinned = re.search(r"^torch==(\S+)$", (REPO / "constraints.txt").read_text(), re.MULTILINE)
+    assert torch_arg and pinned
+    assert torch_arg.group(1) == pinned.group(1)
+
+
+def test_image_runs_as_an_unprivileged_user() -> None:
+    runtime = dockerfile_stages()[-1]
+    user = runtime.last("USER")
+    assert user is not None, "the runtime stage must set USER"
+    uid = user.split(":")[0]
+    assert uid.isdigit() and int(uid) != 0
+    assert any(f"--uid {uid}" in args for args in runtime.all("RUN")), "USER must name the uid useradd created"
+
+
+def test_exposed_ports_and_env_are_the_service_settings() -> None:
+    runtime = dockerfile_stages()[-1]
+    exposed = {int(word.split("/")[0]) for args in runtime.all("EXPOSE") for word in args.split()}
+    assert exposed == {DEFAULTS["http_port"], DEFAULTS["grpc_port"]}
+    env = image_env()
+    service_env = {key: value for key, value in env.items() if key.startswith(ENV_PREFIX)}
+    unknown = {key for key in service_env if key[len(ENV_PREFIX) :].lower() not in DEFAULTS}
+    assert not unknown, f"ENV names that are not service settings: {sorted(unknown)}"
+    assert env[ENV_PREFIX + "HTTP_PORT"] == str(DEFAULTS["http_port"])
+    assert env[ENV_PREFIX + "GRPC_PORT"] == str(DEFAULTS["grpc_port"])
+    assert env[ENV_PREFIX + "HTTP_HOST"] == env[ENV_PREFIX + "GRPC_HOST"] == "0.0.0.0"
+
+
+def test_healthcheck_polls_readyz_without_curl() -> None:
+    command = healthcheck_command()
+    assert command[:2] == ["python3", "-c"]
+    assert "/readyz" in command[2] and "urllib" in command[2]
+
+
+def test_dockerignore_keeps_what_the_build_copies() -> None:
+    ignored = {
+        line.strip()
+        for line in (REPO / ".dockerignore").read_text().splitlines()
+        if line.strip() and not line.startswith("#")
+    }
+    assert {".git", ".venv", "tests"} <= ignored
+    for stage in dockerfile_stages():
+        for args in stage.all("COPY"):
+            if "--from=" in args:
+                continue
+            sources = [word for word in args.split() if not word.startswith("--")][:-1]
+            for source in sources:
+                assert source.split("/")[0] not in ignored, f".dockerignore drops {source!r}, which COPY needs"
+                assert (REPO / source).exists(), f"COPY {source}: not in the repository"
+
+
+# --- compose ---------------------------------------------------------------------------------------
+def test_compose_has_the_demo_stack(compose_config: dict) -> None:
+    services = compose_config["services"]
+    assert set(services) == {"service", "prometheus", "grafana", "fleet-client"}
+    service = services["service"]
+    published = {(int(p["published"]), int(p["target"])) for p in service["ports"]}
+    assert published == {(DEFAULTS["http_port"],) * 2, (DEFAULTS["grpc_port"],) * 2}
+    assert service["build"]["args"]["VARIANT"] == "cpu"
+    assert Path(service["build"]["context"]).resolve() == REPO
+
+
+def test_fleet_client_streams_the_samples_over_grpc_once_ready(compose_config: dict) -> None:
+    fleet = compose_config["services"]["fleet-client"]
+    assert fleet["image"] == compose_config["services"]["service"]["image"]
+    assert fleet["command"] == ["batch", "/samples", "--grpc", f"service:{DEFAULTS['grpc_port']}"]
+    assert fleet["depends_on"]["service"]["condition"] == "service_healthy"
+    # /samples in the image holds the page's bundled frames (the Dockerfile copies them there).
+    assert any(
+        args.split()[-2:] == ["service/static/samples", "/samples"] for args in dockerfile_stages()[-1].all("COPY")
+    )
+
+
+def test_prometheus_scrapes_the_service_metrics(compose_config: dict) -> None:
+    prometheus = compose_config["services"]["prometheus"]
+    mounts = {volume.split(":")[1]: Path(volume.split(":")[0]) for volume in prometheus["volumes"]}
+    config_path = mounts["/etc/prometheus/prometheus.yml"]
+    assert config_path.resolve() == (DOCKER_DIR / "prometheus" / "prometheus.yml").resolve()
+    config = yaml.safe_load(config_path.read_text())
+    [job] = config["scrape_configs"]
+    assert job.get("metrics_path", "/metrics") == "/metrics"
+    assert job["static_configs"][0]["targets"] == [f"service:{DEFAULTS['http_port']}"]
+
+
+def test_grafana_is_provisioned_with_the_dashboard_and_anonymous_viewers(compose_config: dict) -> None:
+    grafana = compose_config["services"]["grafana"]
+    env = grafana["environment"]
+    assert env["GF_AUTH_ANONYMOUS_ENABLED"] == "true"
+    assert env["GF_AUTH_ANONYMOUS_ORG_ROLE"] == "Viewer"
+    mounts = {volume.split(":")[1]: Path(volume.split(":")[0]) for volume in grafana["volumes"]}
+    provisioning = mounts["/etc/grafana/provisioning"]
+    [datasource] = yaml.safe_load((provisioning / "datasources" / "prometheus.yml").read_text())["datasources"]
+    assert datasource["url"] == "http://prometheus:9090"
+    [provider] = yaml.safe_load((provisioning / "dashboards" / "fishdreamer.yml").read_text())["providers"]
+    dashboards_mount = provider["options"]["path"]
+    assert (mounts[dashboards_mount] / DASHBOARD.name).resolve() == DASHBOARD.resolve()
+    dashboard = json.loads(DASHBOARD.read_text())
+    for panel in dashboard["panels"]:
+        assert panel["datasource"]["uid"] == datasource["uid"], panel["title"]
+
+
+def test_dashboard_covers_requests_latency_batching_queue_and_inference() -> None:
+    expressions = " ".join(target["expr"] for target in _dashboard_targets())
+    for metric in (
+        "fishdreamer_requests_total",
+        "fishdreamer_request_latency_seconds_bucket",
+        "fishdreamer_batch_size_bucket",
+        "fishdreamer_queue_depth",
+        "fishdreamer_inference_seconds_bucket",
+    ):
+        assert metric in expressions, f"no dashboard panel queries {metric}"
+
+
+def _dashboard_targets() -> list[dict]:
+    return [target for panel in json.loads(DASHBOARD.read_text())["panels"] for target in panel["targets"]]
+
+
+def _dashboard_metric_names() -> set[str]:
+    names = set()
+    for target in _dashboard_targets():
+        names.update(re.findall(r"\bfishdreamer_[a-z_]+", target["expr"]))
+    return names
+
+
+# --- the entry command, for real -------------------------------------------------------------------
+@pytest.mark.slow
+def test_entry_command_serves_and_the_healthcheck_follows_readiness(tmp_path: Path) -> None:
+    healthcheck = healthcheck_command()
+    probe = [sys.executable, *healthcheck[1:]]  # the image's python3 is the venv's interpreter
+
+    def run_probe(port: int) -> int:
+        env = {**os.environ, "FISHDREAMER_HTTP_PORT": str(port)}
+        return subprocess.run(probe, env=env, capture_output=True, timeout=30, check=False).returncode
+
+    assert run_probe(free_port()) != 0, "the health check must fail when nothing listens"
+    with serve_entry_command(tmp_path) as server:
+        assert run_probe(server.http_port) == 0, server.log_tail()
+        with urllib.request.urlopen(server.base_url + "/metrics", timeout=10) as response:
+            exposition = response.read().decode()
+        families = {family.name for family in text_string_to_metric_families(exposition)}
+        exposed = families | {name + "_total" for name in families}
+        for suffix in ("_bucket", "_sum", "_count"):
+            exposed |= {name + suffix for name in families}
+        missing = _dashboard_metric_names() - exposed
+        assert not missing, f"the dashboard queries metrics the service does not export: {sorted(missing)}"
+        process = server.process
+    assert process.returncode == 0, "SIGTERM must stop the server cleanly (exit 0)"
