@@ -1,0 +1,228 @@
+"""The serving core every front end shares: model, batcher, pipeline, metrics and readiness.
+
+HTTP and gRPC are thin translators onto :meth:`ServingCore.complete`; errors are classified once
+here (:func:`classify`) into the code, HTTP status and gRPC status each transport answers with.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import time
+from enum import Enum
+from typing import Any
+
+import grpc
+import numpy as np
+
+from model.errors import FishDreamerError, FovError, ImageError, WeightsError
+from service.batcher import (
+    Batcher,
+    BatcherClosedError,
+    DeadlineExceededError,
+    InferenceError,
+    QueueFullError,
+)
+from service.metrics import ServiceMetrics
+from service.pipeline import CompletionPipeline, CompletionRequest, CompletionResult
+from service.settings import ServiceSettings
+
+log = logging.getLogger(__name__)
+
+
+class CoreState(str, Enum):
+    STARTING = "starting"  # loading weights / warming up
+    READY = "ready"
+    DRAINING = "draining"  # shutting down: finishing in-flight requests
+    FAILED = "failed"  # the model could not be loaded
+
+
+class NotReadyError(Exception):
+    def __init__(self, state: CoreState) -> None:
+        reason = {
+            CoreState.STARTING: "the model is still loading and warming up; retry in a few seconds",
+            CoreState.DRAINING: "the server is shutting down; send the request to another instance",
+            CoreState.FAILED: "the model failed to load; see the server log",
+        }.get(state, "the server is not ready")
+        super().__init__(reason)
+        self.state = state
+
+
+class ServiceError(Exception):
+    """A failure as every transport reports it: a stable code, a message, and both status codes."""
+
+    def __init__(
+        self,
+        code: str,
+        detail: str,
+        http_status: int,
+        grpc_status: grpc.StatusCode,
+        retry_after_s: float | None = None,
+    ) -> None:
+        super().__init__(code, detail)
+        self.code = code
+        self.detail = detail
+        self.http_status = http_status
+        self.grpc_status = grpc_status
+        self.retry_after_s = retry_after_s
+
+    def __str__(self) -> str:
+        return f"{self.code}: {self.detail}"
+
+
+def classify(exc: BaseException) -> ServiceError:
+    """Map any exception from the core onto the one error vocabulary of the service."""
+    if isinstance(exc, ServiceError):
+        return exc
+    if isinstance(exc, FovError):
+        return ServiceError("invalid_fov_circle", str(exc), 422, grpc.StatusCode.INVALID_ARGUMENT)
+    if isinstance(exc, ImageError):
+        return ServiceError("invalid_image", str(exc), 400, grpc.StatusCode.INVALID_ARGUMENT)
+    if isinstance(exc, QueueFullError):
+        return ServiceError("queue_full", str(exc), 429, grpc.StatusCode.RESOURCE_EXHAUSTED, exc.retry_after_s)
+    if isinstance(exc, DeadlineExceededError):
+        return ServiceError("deadline_exceeded", str(exc), 504, grpc.StatusCode.DEADLINE_EXCEEDED)
+    if isinstance(exc, NotReadyError | BatcherClosedError):
+        return ServiceError("not_ready", str(exc), 503, grpc.StatusCode.UNAVAILABLE, 1.0)
+    if isinstance(exc, FishDreamerError):
+        return ServiceError("invalid_request", str(exc), 400, grpc.StatusCode.INVALID_ARGUMENT)
+    if isinstance(exc, InferenceError):
+        return ServiceError("inference_failed", str(exc), 500, grpc.StatusCode.INTERNAL)
+    log.error("unexpected error", exc_info=exc)
+    return ServiceError("internal", "internal error; see the server log", 500, grpc.StatusCode.INTERNAL)
+
+
+def load_predictor(settings: ServiceSettings) -> Any:
+    """The model the settings name (embedded default weights when none is given)."""
+    from model.predictor import Predictor
+
+    if settings.torch_threads:
+        import torch
+
+        torch.set_num_threads(settings.torch_threads)
+    return Predictor.load(
+        weights_path=settings.weights, runtime=settings.runtime, device=settings.device, precision=settings.precision
+    )
+
+
+def check_weights(settings: ServiceSettings) -> None:
+    """Fail fast (before binding any port) when the weights cannot be found or read."""
+    from model.weights import EMBEDDED_DEFAULT, TENSORS_FILE, read_weights_info
+
+    if settings.weights is None and not (EMBEDDED_DEFAULT / TENSORS_FILE).exists():
+        raise WeightsError(
+            f"the embedded default weights are missing from {EMBEDDED_DEFAULT}; pass --weights DIR "
+            "(or FISHDREAMER_WEIGHTS) pointing at a weights directory"
+        )
+    read_weights_info(settings.weights or EMBEDDED_DEFAULT)
+
+
+class ServingCore:
+    """One model instance behind one batcher; the state machine starting → ready → draining."""
+
+    def __init__(self, settings: ServiceSettings) -> None:
+        self.settings = settings
+        self.metrics = ServiceMetrics(settings.max_batch_size)
+        self.state = CoreState.STARTING
+        self.predictor: Any = None
+        self.batcher: Batcher | None = None
+        self.pipeline: CompletionPipeline | None = None
+        self.started_at = time.time()
+        self._ready_listeners: list[Any] = []
+
+    @property
+    def ready(self) -> bool:
+        return self.state is CoreState.READY
+
+    def on_state_change(self, listener: Any) -> None:
+        """``listener(state)`` is called on every state change (gRPC health follows readiness)."""
+        self._ready_listeners.append(listener)
+
+    def _set_state(self, state: CoreState) -> None:
+        self.state = state
+        self.metrics.ready.set(1.0 if state is CoreState.READY else 0.0)
+        for listener in self._ready_listeners:
+            listener(state)
+
+    async def start(self, predictor: Any | None = None) -> None:
+        """Load the model (unless given), start the batcher, warm up, then report ready."""
+        try:
+            self.predictor = predictor or await asyncio.to_thread(load_predictor, self.settings)
+            settings = self.settings
+            self.batcher = Batcher(
+                self.predictor.run_batch,
+                max_batch_size=settings.max_batch_size,
+                max_delay_s=settings.max_batch_delay_s,
+                max_queue=settings.max_queue,
+                on_batch=self.metrics.observe_batch,
+                on_drop=self.metrics.observe_drop,
+            )
+            self.metrics.track_queue_depth(lambda: self.batcher.queue_depth if self.batcher else 0)
+            self.batcher.start()
+            size = self.predictor.spec.input_size
+            await self.batcher.warm_up(np.zeros((3, size, size), dtype=np.float32), settings.warmup_batches)
+            self.pipeline = CompletionPipeline(
+                self.predictor, self.batcher, max_pixels=settings.max_pixels, threads=settings.pipeline_threads
+            )
+        except Exception:
+            self._set_state(CoreState.FAILED)
+            raise
+        self._set_state(CoreState.READY)
+        spec = self.predictor.spec
+        log.info(
+            "ready: %s %d px on %s/%s/%s, max batch %d, max delay %.1f ms, queue %d",
+            spec.variant, spec.input_size, spec.runtime, spec.device, spec.precision,
+            settings.max_batch_size, settings.max_batch_delay_ms, settings.max_queue,
+        )
+
+    def begin_drain(self) -> None:
+        """Readiness goes false; requests already inside keep being served."""
+        if self.state is CoreState.READY or self.state is CoreState.STARTING:
+            self._set_state(CoreState.DRAINING)
+
+    async def close(self) -> None:
+        """After the transports finished their in-flight requests: finish the queue, stop threads."""
+        self.begin_drain()
+        if self.batcher is not None:
+            await self.batcher.close()
+        if self.pipeline is not None:
+            self.pipeline.close()
+
+    async def complete(self, request: CompletionRequest) -> CompletionResult:
+        # While draining, requests that already reached a handler are still served (none is lost);
+        # the transports stop taking new ones.
+        if self.pipeline is None or self.state not in (CoreState.READY, CoreState.DRAINING):
+            raise NotReadyError(self.state)
+        result = await self.pipeline.run(request)
+        self.metrics.queue_wait.observe(result.metrics["timings_ms"]["queue_wait"] / 1000.0)
+        return result
+
+    def deadline_after(self, seconds: float | None) -> float:
+        """Loop-time deadline: the caller's budget capped by the configured request timeout."""
+        budget = self.settings.request_timeout_s if seconds is None else min(seconds, self.settings.request_timeout_s)
+        return asyncio.get_running_loop().time() + budget
+
+    def model_info(self) -> dict[str, Any]:
+        if self.predictor is None:
+            raise NotReadyError(self.state)
+        spec = self.predictor.spec
+        palette = [list(map(int, color)) for color in spec.palette]
+        return {
+            "variant": spec.variant,
+            "input_size": int(spec.input_size),
+            "num_classes": int(spec.num_classes),
+            "classes": [
+                {"train_id": index, "name": name, "color": palette[index] if index < len(palette) else [0, 0, 0]}
+                for index, name in enumerate(spec.class_names)
+            ],
+            "runtime": spec.runtime,
+            "device": spec.device,
+            "precision": spec.precision,
+            "provenance": {str(k): v for k, v in dict(spec.provenance or {}).items()},
+            "batching": {
+                "max_batch_size": self.settings.max_batch_size,
+                "max_batch_delay_ms": self.settings.max_batch_delay_ms,
+                "max_queue": self.settings.max_queue,
+            },
+            "limits": {"max_body_bytes": self.settings.max_body_bytes, "max_pixels": self.settings.max_pixels},
+        }

@@ -1,0 +1,92 @@
+"""Prometheus metrics of one serving process, on a registry of its own (no global state)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from prometheus_client import (
+    CONTENT_TYPE_LATEST,
+    CollectorRegistry,
+    Counter,
+    Gauge,
+    Histogram,
+    disable_created_metrics,
+    generate_latest,
+)
+
+disable_created_metrics()  # the *_created series double the output and no dashboard of ours reads them
+
+LATENCY_BUCKETS_S = (0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0, 30.0)
+INFERENCE_BUCKETS_S = (0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0)
+
+
+class ServiceMetrics:
+    """Requests by route and status, latencies, batch sizes, queue depth and inference time."""
+
+    content_type = CONTENT_TYPE_LATEST
+
+    def __init__(self, max_batch_size: int) -> None:
+        self.registry = CollectorRegistry(auto_describe=True)
+        self.requests = Counter(
+            "fishdreamer_requests",
+            "Requests answered, by route (HTTP path or gRPC method) and status (HTTP code or gRPC code).",
+            ["route", "status"],
+            registry=self.registry,
+        )
+        self.latency = Histogram(
+            "fishdreamer_request_latency_seconds",
+            "Time from request received to response ready, by route.",
+            ["route"],
+            buckets=LATENCY_BUCKETS_S,
+            registry=self.registry,
+        )
+        self.batch_size = Histogram(
+            "fishdreamer_batch_size",
+            "Frames per inference batch.",
+            buckets=_batch_buckets(max_batch_size),
+            registry=self.registry,
+        )
+        self.inference_time = Histogram(
+            "fishdreamer_inference_seconds",
+            "Model time per batch.",
+            buckets=INFERENCE_BUCKETS_S,
+            registry=self.registry,
+        )
+        self.queue_wait = Histogram(
+            "fishdreamer_queue_wait_seconds",
+            "Time a frame waited in the queue before its batch started.",
+            buckets=INFERENCE_BUCKETS_S,
+            registry=self.registry,
+        )
+        self.queue_depth = Gauge(
+            "fishdreamer_queue_depth", "Frames waiting for inference.", registry=self.registry
+        )
+        self.dropped = Counter(
+            "fishdreamer_dropped_frames",
+            "Frames dropped before inference, by reason (cancelled = caller left, deadline = too late).",
+            ["reason"],
+            registry=self.registry,
+        )
+        self.ready = Gauge("fishdreamer_ready", "1 when warmed up and accepting requests.", registry=self.registry)
+
+    def track_queue_depth(self, depth: Callable[[], int]) -> None:
+        self.queue_depth.set_function(lambda: float(depth()))
+
+    def observe_batch(self, batch_size: int, inference_s: float) -> None:
+        self.batch_size.observe(batch_size)
+        self.inference_time.observe(inference_s)
+
+    def observe_drop(self, reason: str) -> None:
+        self.dropped.labels(reason=reason).inc()
+
+    def observe_request(self, route: str, status: str | int, latency_s: float) -> None:
+        self.requests.labels(route=route, status=str(status)).inc()
+        self.latency.labels(route=route).observe(latency_s)
+
+    def render(self) -> bytes:
+        return generate_latest(self.registry)
+
+
+def _batch_buckets(max_batch_size: int) -> tuple[float, ...]:
+    sizes = sorted({1, 2, 4, 8, 16, 32, 64, 128, 256, max_batch_size})
+    return tuple(float(s) for s in sizes if s <= max_batch_size)

@@ -1,0 +1,113 @@
+"""Every knob of the service in one object: environment variables ``FISHDREAMER_*`` and CLI flags.
+
+A flag given to ``fishdreamer serve`` wins over the environment, which wins over the default.
+"""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any, Literal, get_args, get_origin
+
+from pydantic import Field, model_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+ENV_PREFIX = "FISHDREAMER_"
+
+
+class ServiceSettings(BaseSettings):
+    """Settings of one serving process (one model instance, one batching core, HTTP + gRPC)."""
+
+    model_config = SettingsConfigDict(env_prefix=ENV_PREFIX, extra="ignore", protected_namespaces=())
+
+    # Model
+    weights: str | None = Field(
+        None, description="Weights directory (model.safetensors + config.json); unset = embedded default."
+    )
+    runtime: Literal["torch", "onnxruntime"] = Field("torch", description="Inference runtime.")
+    device: Literal["auto", "cpu", "cuda"] = Field("auto", description="Device; auto = cuda when available.")
+    precision: Literal["fp32", "bf16", "fp16"] = Field("fp32", description="Inference precision.")
+    torch_threads: int = Field(0, ge=0, description="CPU threads for torch inference; 0 = library default.")
+
+    # Batching core
+    max_batch_size: int = Field(8, ge=1, le=256, description="A batch closes when it holds this many frames.")
+    max_batch_delay_ms: float = Field(
+        5.0, ge=0, le=10_000, description="...or when its first frame has waited this long (ms)."
+    )
+    max_queue: int = Field(
+        64, ge=1, description="Frames waiting for inference; beyond this, requests are rejected at once."
+    )
+    request_timeout_s: float = Field(
+        30.0, gt=0, description="Deadline of a request without its own (gRPC deadline wins when shorter)."
+    )
+    warmup_batches: int = Field(1, ge=0, description="Full-size batches run at start before readiness.")
+    pipeline_threads: int = Field(
+        4, ge=1, description="Threads for decode / prepare / finish / encode (off the event loop)."
+    )
+    stream_max_in_flight: int = Field(
+        32, ge=1, description="Frames one CompleteStream may have in flight on the server."
+    )
+
+    # Limits, enforced before expensive work
+    max_body_bytes: int = Field(
+        32 * 1024 * 1024, ge=1024, description="Largest request body / gRPC message (bytes)."
+    )
+    max_pixels: int = Field(
+        4096 * 4096, ge=64, description="Largest image (width × height), checked before full decode."
+    )
+
+    # Transports
+    http_host: str = Field("127.0.0.1", description="HTTP bind address.")
+    http_port: int = Field(8000, ge=0, le=65535, description="HTTP port; 0 disables HTTP.")
+    grpc_host: str = Field("127.0.0.1", description="gRPC bind address.")
+    grpc_port: int = Field(50051, ge=0, le=65535, description="gRPC port; 0 disables gRPC.")
+    drain_timeout_s: float = Field(
+        30.0, ge=0, description="On SIGTERM/SIGINT, how long in-flight requests may take to finish."
+    )
+
+    # Operations
+    log_level: Literal["debug", "info", "warning", "error"] = Field("info", description="Log level.")
+    log_format: Literal["text", "json"] = Field("text", description="Log line format.")
+
+    @model_validator(mode="after")
+    def _one_transport(self) -> ServiceSettings:
+        if self.http_port == 0 and self.grpc_port == 0:
+            raise ValueError("http_port and grpc_port are both 0: enable at least one transport")
+        return self
+
+    @property
+    def max_batch_delay_s(self) -> float:
+        return self.max_batch_delay_ms / 1000.0
+
+
+def flag_name(field_name: str) -> str:
+    return "--" + field_name.replace("_", "-")
+
+
+def add_settings_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add one flag per setting; defaults stay unset so the environment still applies."""
+    group = parser.add_argument_group("service settings (also FISHDREAMER_<NAME> environment variables)")
+    for name, field in ServiceSettings.model_fields.items():
+        annotation = field.annotation
+        env = ENV_PREFIX + name.upper()
+        help_text = f"{field.description} [env {env}, default {field.default!r}]"
+        kwargs: dict[str, Any] = {"dest": name, "default": argparse.SUPPRESS, "help": help_text}
+        choices = _literal_choices(annotation)
+        if choices:
+            kwargs["choices"] = choices
+        elif annotation is bool:
+            kwargs["action"] = argparse.BooleanOptionalAction
+        elif annotation in (int, float):
+            kwargs["type"] = annotation
+        group.add_argument(flag_name(name), **kwargs)
+
+
+def settings_from_args(args: argparse.Namespace) -> ServiceSettings:
+    """Settings from the environment, overridden by the flags actually given."""
+    given = {name: getattr(args, name) for name in ServiceSettings.model_fields if hasattr(args, name)}
+    return ServiceSettings(**given)
+
+
+def _literal_choices(annotation: Any) -> list[str] | None:
+    if get_origin(annotation) is Literal:
+        return list(get_args(annotation))
+    return None

@@ -1,0 +1,130 @@
+"""Shared pieces of the service tests: small real weights, generated fisheye frames, real servers.
+
+The weights are conftest's ``compact_weights`` (seeded, untrained ``fishdreamer-compact`` at 128 px,
+fast on 2 CPU cores); the server is the real ``fishdreamer serve`` process.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import httpx
+import numpy as np
+from PIL import Image
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def load_predictor(weights: Path):
+    """The real Predictor on the CPU with one thread (the test machine has two shared cores)."""
+    import torch
+
+    from model.predictor import Predictor
+
+    torch.set_num_threads(1)
+    return Predictor.load(weights, runtime="torch", device="cpu")
+
+
+def fisheye_png(size: tuple[int, int] = (96, 80), seed: int = 0, radius_frac: float = 0.45) -> bytes:
+    """A textured disc (the observed fisheye circle) on black, as PNG; distinct per seed."""
+    width, height = size
+    rng = np.random.default_rng(seed)
+    yy, xx = np.mgrid[0:height, 0:width]
+    base = rng.integers(40, 215, size=3)
+    texture = np.stack(
+        [(base[c] + 30 * np.sin(xx / (3 + c + seed % 5)) + 20 * np.cos(yy / (4 + c))) for c in range(3)], axis=-1
+    )
+    texture += rng.normal(0, 8, texture.shape)
+    radius = radius_frac * min(width, height)
+    inside = (xx + 0.5 - width / 2) ** 2 + (yy + 0.5 - height / 2) ** 2 <= radius**2
+    rgb = np.where(inside[..., None], np.clip(texture, 1, 255), 0).astype(np.uint8)
+    return png_bytes(rgb)
+
+
+def png_bytes(array: np.ndarray, mode: str | None = None) -> bytes:
+    buffer = io.BytesIO()
+    Image.fromarray(array, mode=mode).save(buffer, format="PNG")
+    return buffer.getvalue()
+
+
+def decode_png(data: bytes) -> np.ndarray:
+    image = Image.open(io.BytesIO(data))
+    assert image.format == "PNG"
+    return np.asarray(image)
+
+
+def free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+class ServerProcess:
+    """``fishdreamer serve`` as a child process on free loopback ports."""
+
+    def __init__(self, weights: Path, **settings: object) -> None:
+        self.http_port = free_port()
+        self.grpc_port = free_port()
+        env = {k: v for k, v in os.environ.items() if not k.startswith("FISHDREAMER_")}
+        env.update(
+            FISHDREAMER_WEIGHTS=str(weights),
+            FISHDREAMER_DEVICE="cpu",
+            FISHDREAMER_TORCH_THREADS="1",
+            FISHDREAMER_HTTP_PORT=str(self.http_port),
+            FISHDREAMER_GRPC_PORT=str(self.grpc_port),
+            FISHDREAMER_LOG_LEVEL="info",
+        )
+        env.update({f"FISHDREAMER_{k.upper()}": str(v) for k, v in settings.items()})
+        self.log_path = Path(os.environ.get("TMPDIR", "/tmp")) / f"fishdreamer-serve-{self.http_port}.log"
+        self._log = self.log_path.open("wb")
+        self.process = subprocess.Popen(
+            [sys.executable, "-c", "import sys; from service.cli import main; sys.exit(main())", "serve"],
+            cwd=REPO, env=env, stdout=self._log, stderr=subprocess.STDOUT,
+        )
+        self.url = f"http://127.0.0.1:{self.http_port}"
+        self.grpc_address = f"127.0.0.1:{self.grpc_port}"
+
+    def wait_ready(self, timeout: float = 120.0) -> None:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if self.process.poll() is not None:
+                raise RuntimeError(f"server exited with {self.process.returncode}:\n{self.log()}")
+            try:
+                if httpx.get(self.url + "/readyz", timeout=2).status_code == 200:
+                    return
+            except httpx.HTTPError:
+                pass
+            time.sleep(0.2)
+        raise RuntimeError(f"server not ready after {timeout} s:\n{self.log()}")
+
+    def log(self) -> str:
+        self._log.flush()
+        return self.log_path.read_text(errors="replace")[-5000:]
+
+    def terminate(self, timeout: float = 60.0) -> int:
+        if self.process.poll() is None:
+            self.process.send_signal(signal.SIGTERM)
+            try:
+                self.process.wait(timeout=timeout)
+            except subprocess.TimeoutExpired:
+                self.process.kill()
+                self.process.wait()
+        self._log.close()
+        return self.process.returncode
+
+
+def start_server(weights: Path, **settings: object) -> ServerProcess:
+    server = ServerProcess(weights, **settings)
+    try:
+        server.wait_ready()
+    except Exception:
+        server.terminate()
+        raise
+    return server
