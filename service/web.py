@@ -15,6 +15,7 @@ from pydantic import BaseModel
 
 STATIC_DIR = Path(__file__).resolve().parent / "static"
 SAMPLES_DIR = STATIC_DIR / "samples"
+TRUTH_DIRNAME = "truth"  # samples/truth/<stem>.image.jpg and <stem>.label.png: optional ground truth
 SAMPLE_SUFFIXES = (".png", ".jpg", ".jpeg")
 # Assets change with the code, not per request: let the browser revalidate instead of guessing.
 _NO_CACHE = {"Cache-Control": "no-cache"}
@@ -30,6 +31,8 @@ class Sample(BaseModel):
     width: int
     height: int
     bytes: int
+    truth_image_url: str | None = None  # the complete fisheye image, for PSNR / SSIM
+    truth_label_url: str | None = None  # its trainId label PNG (255 = void), for mIoU
 
 
 @router.get("/", response_class=HTMLResponse, include_in_schema=False)
@@ -61,6 +64,8 @@ def bundled_samples(samples_dir: Path = SAMPLES_DIR) -> list[Sample]:
                 width, height = image.size
         except (OSError, UnidentifiedImageError):
             continue  # a stray non-image file is not a sample
+        truth_image = _first_existing(samples_dir / TRUTH_DIRNAME, path.stem + ".image", SAMPLE_SUFFIXES)
+        truth_label = _first_existing(samples_dir / TRUTH_DIRNAME, path.stem + ".label", (".png",))
         samples.append(
             Sample(
                 name=path.name,
@@ -68,9 +73,15 @@ def bundled_samples(samples_dir: Path = SAMPLES_DIR) -> list[Sample]:
                 width=width,
                 height=height,
                 bytes=path.stat().st_size,
+                truth_image_url=truth_image and f"/static/samples/{TRUTH_DIRNAME}/{truth_image.name}",
+                truth_label_url=truth_label and f"/static/samples/{TRUTH_DIRNAME}/{truth_label.name}",
             )
         )
     return samples
+
+
+def _first_existing(folder: Path, stem: str, suffixes: tuple[str, ...]) -> Path | None:
+    return next((folder / (stem + s) for s in suffixes if (folder / (stem + s)).is_file()), None)
 
 
 def _resolve_asset(asset_path: str) -> Path | None:

@@ -18,6 +18,9 @@ CHROMIUM = Path("/usr/bin/chromium")
 SAMPLES_DIR = REPO / "service" / "static" / "samples"
 ARTIFACTS = REPO / "artifacts"
 RESULT_TIMEOUT_MS = 180_000  # one CPU inference on a shared 2-core machine, with margin
+RESULT_OR_ERROR_SHOWN = (
+    "document.getElementById('status').textContent.startsWith('Done') || !document.getElementById('error').hidden"
+)
 CHROMIUM_ARGS = [
     "--headless",
     "--no-sandbox",
@@ -66,6 +69,7 @@ def page(server: RunningServer, tmp_path: Path) -> Iterator[object]:
             browser_page.set_default_timeout(30_000)
             browser_page.console_errors = []  # type: ignore[attr-defined]
             browser_page.foreign_requests = []  # type: ignore[attr-defined]
+            browser_page.failed_responses = []  # type: ignore[attr-defined]
             browser_page.on(
                 "console",
                 lambda message: message.type == "error" and browser_page.console_errors.append(message.text),
@@ -77,6 +81,12 @@ def page(server: RunningServer, tmp_path: Path) -> Iterator[object]:
                     browser_page.foreign_requests.append(url)
 
             browser_page.on("request", note_request)
+            browser_page.on(
+                "response",
+                lambda response: (
+                    response.status >= 400 and browser_page.failed_responses.append(f"{response.status} {response.url}")
+                ),
+            )
             yield browser_page
         finally:
             context.close()
@@ -111,11 +121,7 @@ def test_upload_a_sample_and_see_the_completion(page, server: RunningServer) -> 
     page.set_input_files("#image-file", str(sample))
     assert sample.name in page.inner_text("#selected-source")
     page.click("#complete-button")
-    page.wait_for_function(
-        "document.getElementById('status').textContent.startsWith('Done')"
-        " || !document.getElementById('error').hidden",
-        timeout=RESULT_TIMEOUT_MS,
-    )
+    page.wait_for_function(RESULT_OR_ERROR_SHOWN, timeout=RESULT_TIMEOUT_MS)
     assert page.is_hidden("#error"), page.inner_text("#error")
     assert page.is_visible("#results")
 
@@ -163,6 +169,7 @@ def test_upload_a_sample_and_see_the_completion(page, server: RunningServer) -> 
     assert page.eval_on_selector(".fov-overlay", "svg => getComputedStyle(svg).display") == "none"
 
     assert not page.foreign_requests, f"the page reached outside the service: {page.foreign_requests}"
+    assert not page.failed_responses, f"requests that failed: {page.failed_responses}"
     assert not page.console_errors, f"console errors: {page.console_errors}"
 
 
@@ -175,14 +182,14 @@ def test_pick_a_sample_with_the_keyboard_only(page, server: RunningServer) -> No
     assert chosen and chosen in page.inner_text("#selected-source")
     _tab_to(page, "complete-button")
     page.keyboard.press("Enter")
-    page.wait_for_function(
-        "document.getElementById('status').textContent.startsWith('Done')"
-        " || !document.getElementById('error').hidden",
-        timeout=RESULT_TIMEOUT_MS,
-    )
+    page.wait_for_function(RESULT_OR_ERROR_SHOWN, timeout=RESULT_TIMEOUT_MS)
     assert page.is_hidden("#error"), page.inner_text("#error")
     assert chosen in page.inner_text("#status")
     assert _natural_size(page, "#completed-image")[0] > 0
+    # Bundled samples carry their ground truth, which the page sends by default: quality is shown.
+    metrics = page.inner_text("#metrics")
+    assert re.search(r"PSNR, whole image\s+\d+\.\d+ dB", metrics), metrics
+    assert re.search(r"mIoU, whole image\s+\d+(\.\d+)? %", metrics), metrics
 
 
 def test_a_file_that_is_not_an_image_gets_a_clear_message(page, server: RunningServer) -> None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import io
 import re
 
@@ -79,3 +80,33 @@ def test_samples_skip_files_that_are_not_images(tmp_path) -> None:
     (tmp_path / "notes.txt").write_text("hello")
     listed = web.bundled_samples(tmp_path)
     assert [(s.name, s.width, s.height) for s in listed] == [("frame.png", 32, 24)]
+
+
+def test_each_sample_has_its_ground_truth(client: TestClient) -> None:
+    for sample in client.get("/samples").json():
+        image = client.get(sample["truth_image_url"])
+        label = client.get(sample["truth_label_url"])
+        assert image.status_code == label.status_code == 200, sample
+        with Image.open(io.BytesIO(image.content)) as truth, Image.open(io.BytesIO(label.content)) as labels:
+            assert truth.size == labels.size == (sample["width"], sample["height"])
+            assert labels.mode == "L"
+
+
+def test_bundled_samples_are_what_make_samples_generates(tmp_path) -> None:
+    import numpy as np
+
+    spec = importlib.util.spec_from_file_location(
+        "make_samples", web.STATIC_DIR.parents[1] / "scripts" / "make_samples.py"
+    )
+    make_samples = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(make_samples)
+    seed = make_samples.SAMPLE_SEEDS[0]
+    make_samples.write_samples(tmp_path, seeds=(seed,))
+    name = make_samples.sample_name(seed)
+    for relative in (f"{name}.jpg", f"truth/{name}.image.jpg", f"truth/{name}.label.png"):
+        fresh = np.asarray(Image.open(tmp_path / relative), dtype=np.int16)
+        bundled = np.asarray(Image.open(web.SAMPLES_DIR / relative), dtype=np.int16)
+        assert fresh.shape == bundled.shape, relative
+        # JPEG decoders may differ by a level or two across libjpeg builds; labels must match exactly.
+        tolerance = 0 if relative.endswith(".png") else 2.0
+        assert np.abs(fresh - bundled).mean() <= tolerance, f"{relative} is stale: run scripts/make_samples"

@@ -14,6 +14,7 @@
     cy: $("fov-cy"),
     r: $("fov-r"),
     includeConfidence: $("include-confidence"),
+    sendTruth: $("send-truth"),
     button: $("complete-button"),
     status: $("status"),
     error: $("error"),
@@ -32,7 +33,8 @@
     metrics: $("metrics"),
   };
 
-  // The chosen frame: {kind: "file" | "sample", name, file?, url?}; null until the user picks one.
+  // The chosen frame: {kind: "file" | "sample", name, file?, url?, truthImageUrl?, truthLabelUrl?};
+  // null until the user picks one.
   let source = null;
   let inputObjectUrl = null;
   // Class names and colours from GET /v1/model, keyed by class name.
@@ -133,6 +135,8 @@
       for (const sample of samples) {
         const option = new Option(`${sample.name} (${sample.width}×${sample.height})`, sample.url);
         option.dataset.name = sample.name;
+        if (sample.truth_image_url) option.dataset.truthImage = sample.truth_image_url;
+        if (sample.truth_label_url) option.dataset.truthLabel = sample.truth_label_url;
         els.sample.append(option);
       }
     } catch (err) {
@@ -145,6 +149,7 @@
   // ---- choosing a frame -------------------------------------------------------------------
 
   function describeSource() {
+    els.sendTruth.disabled = !(source && (source.truthImageUrl || source.truthLabelUrl));
     if (!source) {
       els.selected.textContent = "No frame chosen yet.";
     } else if (source.kind === "file") {
@@ -172,7 +177,13 @@
     if (!els.sample.value || !option) {
       source = null;
     } else {
-      source = { kind: "sample", name: option.dataset.name || els.sample.value, url: els.sample.value };
+      source = {
+        kind: "sample",
+        name: option.dataset.name || els.sample.value,
+        url: els.sample.value,
+        truthImageUrl: option.dataset.truthImage,
+        truthLabelUrl: option.dataset.truthLabel,
+      };
       els.file.value = "";
     }
     describeSource();
@@ -192,16 +203,31 @@
     return circle;
   }
 
-  async function sourceBlob() {
-    if (source.kind === "file") return source.file;
+  async function fetchBlob(url, what) {
     let response;
     try {
-      response = await fetch(source.url);
+      response = await fetch(url);
     } catch (err) {
-      throw new Error(`Could not load the sample ${source.name}: ${err.message}.`);
+      throw new Error(`Could not load ${what}: ${err.message}.`);
     }
-    if (!response.ok) throw new Error(`Could not load the sample ${source.name} (HTTP ${response.status}).`);
+    if (!response.ok) throw new Error(`Could not load ${what} (HTTP ${response.status}).`);
     return response.blob();
+  }
+
+  function sourceBlob() {
+    if (source.kind === "file") return Promise.resolve(source.file);
+    return fetchBlob(source.url, `the sample ${source.name}`);
+  }
+
+  // Ground truth goes with a bundled sample when asked for: the service then adds quality metrics.
+  async function appendTruth(form) {
+    if (source.kind !== "sample" || els.sendTruth.disabled || !els.sendTruth.checked) return;
+    if (source.truthImageUrl) {
+      form.append("gt_image", await fetchBlob(source.truthImageUrl, "the sample's ground-truth image"), "gt_image");
+    }
+    if (source.truthLabelUrl) {
+      form.append("gt_label", await fetchBlob(source.truthLabelUrl, "the sample's ground-truth labels"), "gt_label.png");
+    }
   }
 
   async function complete(event) {
@@ -235,6 +261,7 @@
         form.append("r", String(circle.r));
       }
       form.append("include_confidence", els.includeConfidence.checked ? "true" : "false");
+      await appendTruth(form);
 
       let response;
       try {
@@ -327,6 +354,21 @@
     return typeof value === "number" ? `${value.toFixed(1)} ms` : "—";
   }
 
+  const QUALITY_LABELS = {
+    psnr: "PSNR, whole image",
+    psnr_blind: "PSNR, beyond FoV",
+    ssim: "SSIM, whole image",
+    miou: "mIoU, whole image",
+    miou_beyond_fov: "mIoU, beyond FoV",
+  };
+
+  function formatQuality(key, value) {
+    if (typeof value !== "number") return String(value);
+    if (key.startsWith("psnr")) return `${value.toFixed(2)} dB`;
+    if (key.startsWith("miou")) return percent(value);
+    return value.toFixed(4);
+  }
+
   function renderMetrics(result) {
     const m = result.metrics || {};
     const t = m.timings_ms || {};
@@ -350,7 +392,8 @@
     ];
     if (m.quality && typeof m.quality === "object") {
       for (const [key, value] of Object.entries(m.quality)) {
-        entries.push([`Quality: ${key}`, typeof value === "number" ? value.toFixed(4) : String(value)]);
+        if (value === null || value === undefined) continue;
+        entries.push([QUALITY_LABELS[key] || `Quality: ${key}`, formatQuality(key, value)]);
       }
     }
     entries.push(["Request id", result.request_id ?? "—"]);
