@@ -1,0 +1,112 @@
+"""Write SynthStreet scenes in the official Cityscapes layout, so ``derive`` treats them like Cityscapes.
+
+    OUT/leftImg8bit/<split>/synthstreet/<stem>_leftImg8bit.png
+    OUT/gtFine/<split>/synthstreet/<stem>_gtFine_labelIds.png       (Cityscapes labelIds)
+    OUT/gtFine/<split>/synthstreet/<stem>_gtFine_labelTrainIds.png  (trainIds)
+
+Sample ``k`` of a run with base seed ``S`` is rendered from seed ``S + k`` and named
+``synthstreet_<S + k:08d>``. Finished samples are skipped, so an interrupted run resumes.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from functools import partial
+from pathlib import Path
+
+import numpy as np
+from cityscapesscripts.helpers.labels import labels as cityscapes_labels
+
+from model.data import DatasetError
+from model.data.parallel import run_parallel
+from model.data.pngio import encode_png, write_atomic
+from model.data.synthstreet import DEFAULT_HEIGHT, DEFAULT_WIDTH, render
+from model.labels import NUM_CLASSES
+
+CITY = "synthstreet"
+GENERATOR_VERSION = 1  # bump when the renderer changes what a seed produces
+
+
+def _train_id_to_label_id() -> np.ndarray:
+    lut = np.zeros(256, dtype=np.uint8)  # void → labelId 0 "unlabeled"
+    for lab in cityscapes_labels:
+        if 0 <= lab.trainId < NUM_CLASSES and lab.id >= 0:
+            lut[lab.trainId] = lab.id
+    return lut
+
+
+TRAINID_TO_LABELID = _train_id_to_label_id()
+
+
+@dataclass(frozen=True)
+class SynthJob:
+    out: Path
+    split: str
+    width: int
+    height: int
+
+
+def sample_stem(seed: int) -> str:
+    return f"{CITY}_{seed:08d}"
+
+
+def sample_paths(out: Path, split: str, seed: int) -> dict[str, Path]:
+    stem = sample_stem(seed)
+    image_dir = out / "leftImg8bit" / split / CITY
+    label_dir = out / "gtFine" / split / CITY
+    return {
+        "image": image_dir / f"{stem}_leftImg8bit.png",
+        "label_ids": label_dir / f"{stem}_gtFine_labelIds.png",
+        "train_ids": label_dir / f"{stem}_gtFine_labelTrainIds.png",
+    }
+
+
+def _write_sample(job: SynthJob, seed: int) -> bool:
+    """Render and write one scene; False when it was already there."""
+    paths = sample_paths(job.out, job.split, seed)
+    if all(p.exists() for p in paths.values()):
+        return False
+    image, train_ids = render(seed, job.width, job.height)
+    write_atomic(paths["label_ids"], encode_png(TRAINID_TO_LABELID[train_ids]))
+    write_atomic(paths["train_ids"], encode_png(train_ids))
+    write_atomic(paths["image"], encode_png(image, rgb=True))  # last: its presence marks the sample done
+    return True
+
+
+def synthesize(
+    out: Path,
+    count: int,
+    seed: int,
+    split: str = "train",
+    workers: int = 1,
+    width: int = DEFAULT_WIDTH,
+    height: int = DEFAULT_HEIGHT,
+    progress: bool = True,
+) -> dict[str, object]:
+    """Generate ``count`` scenes from seeds ``seed .. seed + count - 1``; returns the run record."""
+    if count < 1:
+        raise DatasetError(f"count must be at least 1, got {count}")
+    if seed < 0:
+        raise DatasetError(f"seed must be non-negative, got {seed}")
+    if width < 64 or height < 64:
+        raise DatasetError(f"scenes of {width}×{height} px are too small; use at least 64×64")
+    if not split or "/" in split or split.startswith("."):
+        raise DatasetError(f"split name {split!r} is not a plain folder name")
+    job = SynthJob(Path(out), split, width, height)
+    seeds = list(range(seed, seed + count))
+    written = sum(run_parallel(partial(_write_sample, job), seeds, workers, f"synth {split}", progress))
+    record = {
+        "generator": "synthstreet",
+        "generator_version": GENERATOR_VERSION,
+        "split": split,
+        "seed": seed,
+        "count": count,
+        "width": width,
+        "height": height,
+        "written": written,
+        "skipped": count - written,
+    }
+    runs_file = Path(out) / f"synthstreet_{split}.json"
+    runs_file.write_text(json.dumps({k: v for k, v in record.items() if k not in ("written", "skipped")}, indent=2))
+    return record
