@@ -1,0 +1,208 @@
+"""POST /complete and the operational endpoints against a real ``fishdreamer serve`` process."""
+
+from __future__ import annotations
+
+import asyncio
+import base64
+import io
+import re
+import struct
+import zlib
+
+import httpx
+import numpy as np
+import pytest
+from PIL import Image
+from service_support import decode_png, fisheye_png, png_bytes, start_server
+
+from model.fov import inside_circle_mask
+from model.frame import FovCircle
+
+MAX_BODY = 1024 * 1024
+MAX_PIXELS = 1024 * 1024
+
+
+@pytest.fixture(scope="module")
+def server(compact_weights):
+    process = start_server(
+        compact_weights, max_batch_size=4, max_batch_delay_ms=60, max_body_bytes=MAX_BODY, max_pixels=MAX_PIXELS
+    )
+    yield process
+    assert process.terminate() == 0, process.log()
+
+
+@pytest.fixture(scope="module")
+def client(server):
+    with httpx.Client(base_url=server.url, timeout=60) as http:
+        yield http
+
+
+def assert_observed_pixels_kept(body: dict, image_png: bytes) -> np.ndarray:
+    original = decode_png(image_png)
+    completed = decode_png(base64.b64decode(body["completed_image_png"]))
+    assert completed.shape == original.shape == (body["height"], body["width"], 3)
+    circle = FovCircle(**body["fov_circle"])
+    inside = inside_circle_mask(circle, body["width"], body["height"])
+    assert inside.sum() > 0.3 * inside.size
+    np.testing.assert_array_equal(completed[inside], original[inside])
+    return completed
+
+
+def test_multipart_round_trip_keeps_observed_pixels_and_reports_metrics(client):
+    image = fisheye_png((96, 80), seed=1)
+    response = client.post("/complete", files={"image": ("frame.png", image, "image/png")})
+    assert response.status_code == 200, response.text
+    body = response.json()
+    assert (body["width"], body["height"]) == (96, 80)
+    assert response.headers["x-request-id"] == body["request_id"]
+    assert_observed_pixels_kept(body, image)
+
+    labels = decode_png(base64.b64decode(body["label_png"]))
+    assert labels.shape == (80, 96) and labels.dtype == np.uint8
+    assert set(np.unique(labels)) <= set(range(19)) | {255}
+    assert decode_png(base64.b64decode(body["label_color_png"])).shape == (80, 96, 3)
+    assert body["confidence_png"] is None
+
+    metrics = body["metrics"]
+    timings = metrics["timings_ms"]
+    assert set(timings) >= {"decode", "queue_wait", "inference", "postprocess", "encode", "total"}
+    assert all(v >= 0 for v in timings.values()) and timings["inference"] > 0
+    assert timings["total"] >= timings["inference"] + timings["decode"]
+    assert metrics["batch_size"] >= 1
+    assert (metrics["runtime"], metrics["device"], metrics["precision"]) == ("torch", "cpu", "fp32")
+    r = body["fov_circle"]["r"]
+    assert metrics["blind_fraction"] == pytest.approx(1 - np.pi * r * r / (96 * 80), abs=0.03)
+    for region in ("in_fov", "beyond_fov"):
+        assert sum(metrics["class_fractions"][region].values()) == pytest.approx(1.0, abs=1e-6)
+        assert 0 < metrics["mean_confidence"][region] <= 1
+    assert metrics["quality"] is None
+
+
+def test_raw_body_with_fov_circle_and_confidence(client):
+    image = fisheye_png((64, 64), seed=2)
+    response = client.post(
+        "/complete",
+        content=image,
+        headers={"content-type": "image/png"},
+        params={"cx": 32, "cy": 32, "r": 28, "include_confidence": "true"},
+    )
+    assert response.status_code == 200, response.text
+    body = response.json()
+    assert body["fov_circle"] == {"cx": 32.0, "cy": 32.0, "r": 28.0}
+    assert_observed_pixels_kept(body, image)
+    confidence = decode_png(base64.b64decode(body["confidence_png"]))
+    assert confidence.shape == (64, 64) and confidence.dtype == np.uint8 and confidence.max() > 0
+
+
+def test_accept_png_returns_only_the_completed_image(client):
+    image = fisheye_png((64, 48), seed=3)
+    response = client.post(
+        "/complete", content=image, headers={"content-type": "application/octet-stream", "accept": "image/png"}
+    )
+    assert response.status_code == 200, response.text
+    assert response.headers["content-type"] == "image/png"
+    assert decode_png(response.content).shape == (48, 64, 3)
+
+
+def test_concurrent_requests_each_get_their_own_result_in_shared_batches(client, server):
+    images = [fisheye_png((72, 64), seed=100 + i) for i in range(8)]
+
+    async def send_all() -> list[httpx.Response]:
+        async with httpx.AsyncClient(base_url=server.url, timeout=60) as http:
+            return await asyncio.gather(
+                *(http.post("/complete", content=im, headers={"content-type": "image/png"}) for im in images)
+            )
+
+    responses = asyncio.run(send_all())
+    assert [r.status_code for r in responses] == [200] * 8
+    bodies = [r.json() for r in responses]
+    completed = [assert_observed_pixels_kept(body, im) for body, im in zip(bodies, images, strict=True)]
+    assert len({c.tobytes() for c in completed}) == 8
+    assert len({b["request_id"] for b in bodies}) == 8
+    assert max(b["metrics"]["batch_size"] for b in bodies) > 1
+    exposition = client.get("/metrics").text
+    assert float(re.search(r'fishdreamer_batch_size_bucket\{le="1.0"\} (\S+)', exposition).group(1)) < float(
+        re.search(r"fishdreamer_batch_size_count (\S+)", exposition).group(1)
+    )
+
+
+def _png_header_only(width: int, height: int) -> bytes:
+    """A PNG whose header claims width×height, with (almost) no pixel data."""
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+
+    ihdr = struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0)
+    return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", zlib.compress(b"\0" * 64)) + chunk(b"IEND", b"")
+
+
+def _bomb_png() -> bytes:
+    """A valid 6000×6000 PNG of zeros: ~36 MP that compresses to a few tens of kB."""
+    buffer = io.BytesIO()
+    Image.new("L", (6000, 6000)).save(buffer, format="PNG", compress_level=9)
+    return buffer.getvalue()
+
+
+def _cmyk_jpeg() -> bytes:
+    buffer = io.BytesIO()
+    Image.new("CMYK", (64, 64), (10, 20, 30, 40)).save(buffer, format="JPEG")
+    return buffer.getvalue()
+
+
+PNG = {"content-type": "image/png"}
+BAD_REQUESTS = {
+    "empty body": (dict(content=b"", headers=PNG), {400}, "empty"),
+    "not an image": (dict(content=b"hello, this is text" * 10, headers=PNG), {400}, "not a recognised image"),
+    "truncated png": (dict(content=fisheye_png((96, 96), seed=4)[:300], headers=PNG), {400}, "truncated"),
+    "1x1 px": (dict(content=png_bytes(np.zeros((1, 1, 3), np.uint8)), headers=PNG), {400, 422}, "too small"),
+    "huge dimensions": (dict(content=_png_header_only(30000, 30000), headers=PNG), {400, 413}, "limit"),
+    "decompression bomb": (dict(content=_bomb_png(), headers=PNG), {400, 413}, "limit"),
+    "unsupported mode": (dict(content=_cmyk_jpeg(), headers={"content-type": "image/jpeg"}), {400, 415}, "CMYK"),
+    "wrong content type": (dict(content=b"{}", headers={"content-type": "application/json"}), {415}, "multipart"),
+    "body over the limit": (dict(content=b"\0" * (MAX_BODY + 10), headers=PNG), {413}, "limit"),
+    "multipart without image": (dict(files={"picture": ("a.png", b"x", "image/png")}), {400}, "'image'"),
+    "negative radius": (dict(content=fisheye_png(seed=5), headers=PNG, params={"cx": 40, "cy": 40, "r": -3}),
+                        {422}, "positive"),
+    "partial circle": (dict(content=fisheye_png(seed=5), headers=PNG, params={"cx": 40}), {422}, "missing"),
+    "circle off the image": (dict(content=fisheye_png(seed=5), headers=PNG, params={"cx": 900, "cy": 900, "r": 30}),
+                             {422}, "overlap"),
+    "circle not a number": (dict(content=fisheye_png(seed=5), headers=PNG, params={"cx": "x", "cy": 1, "r": 2}),
+                            {422}, "cx"),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD_REQUESTS))
+def test_bad_input_gets_a_4xx_with_a_message(client, case):
+    kwargs, statuses, message = BAD_REQUESTS[case]
+    response = client.post("/complete", **kwargs)
+    assert response.status_code in statuses, response.text
+    body = response.json()
+    assert set(body) == {"error", "detail"}
+    assert message.lower() in body["detail"].lower(), body
+
+
+def test_service_still_healthy_after_bad_inputs(client):
+    assert client.get("/readyz").status_code == 200
+    response = client.post("/complete", content=fisheye_png(seed=6), headers=PNG)
+    assert response.status_code == 200
+
+
+def test_operational_endpoints(client):
+    assert client.get("/healthz").json()["status"] == "ok"
+    assert client.get("/readyz").json() == {"status": "ready"}
+    info = client.get("/v1/model").json()
+    assert info["variant"] == "fishdreamer-compact" and info["input_size"] == 128
+    assert info["classes"][0] == {"train_id": 0, "name": "road", "color": [128, 64, 128]}
+    assert info["runtime"] == "torch" and info["device"] == "cpu"
+    assert "source" in info["provenance"]
+    schema = client.get("/openapi.json").json()
+    assert "multipart/form-data" in schema["paths"]["/complete"]["post"]["requestBody"]["content"]
+    assert client.get("/docs").status_code == 200
+    missing = client.get("/no-such-route")
+    assert missing.status_code == 404 and missing.json()["error"] == "not_found"
+    exposition = client.get("/metrics").text
+    for name in ("fishdreamer_requests_total", "fishdreamer_request_latency_seconds_bucket",
+                 "fishdreamer_batch_size_bucket", "fishdreamer_queue_depth", "fishdreamer_inference_seconds_bucket"):
+        assert name in exposition
+    assert re.search(r'fishdreamer_requests_total\{route="POST /complete",status="200"\} [1-9]', exposition)
+    assert re.search(r'fishdreamer_requests_total\{route="POST /complete",status="415"\} [1-9]', exposition)
