@@ -1,0 +1,255 @@
+"""gRPC front end (grpc.aio): ``fishdreamer.v1.FishDreamer`` plus standard health and reflection.
+
+Thin translation onto :class:`ServingCore`; status codes come from :func:`service.core.classify`.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import time
+import uuid
+from collections.abc import AsyncIterator
+from typing import Any
+
+import grpc
+from grpc_health.v1 import health, health_pb2, health_pb2_grpc
+from grpc_reflection.v1alpha import reflection
+
+from service.core import CoreState, NotReadyError, ServiceError, ServingCore, classify
+from service.grpc_gen import fishdreamer_pb2 as pb
+from service.grpc_gen import fishdreamer_pb2_grpc as pb_grpc
+from service.pipeline import CompletionRequest, CompletionResult, OutputOptions, checked_fov_circle
+
+log = logging.getLogger(__name__)
+
+SERVICE_NAME = pb.DESCRIPTOR.services_by_name["FishDreamer"].full_name  # "fishdreamer.v1.FishDreamer"
+METHOD_COMPLETE = f"/{SERVICE_NAME}/Complete"
+METHOD_STREAM = f"/{SERVICE_NAME}/CompleteStream"
+METHOD_MODEL_INFO = f"/{SERVICE_NAME}/GetModelInfo"
+# Responses carry up to four PNGs of the input's size, so they may be larger than the request.
+MAX_SEND_MESSAGE_BYTES = 256 * 1024 * 1024
+CLIENT_OPTIONS = [("grpc.max_receive_message_length", MAX_SEND_MESSAGE_BYTES), ("grpc.max_send_message_length", -1)]
+
+
+# --- translation ---------------------------------------------------------------------------------
+def to_completion_request(message: pb.CompleteRequest, deadline: float) -> CompletionRequest:
+    if not message.image:
+        raise ServiceError("empty_body", "CompleteRequest.image is empty; send the encoded image bytes", 400,
+                           grpc.StatusCode.INVALID_ARGUMENT)
+    fov_circle = None
+    if message.HasField("fov_circle"):
+        circle = message.fov_circle
+        fov_circle = checked_fov_circle(circle.cx, circle.cy, circle.r)
+    return CompletionRequest(
+        image=message.image,
+        fov_circle=fov_circle,
+        gt_image=message.gt_image or None,
+        gt_label=message.gt_label or None,
+        outputs=OutputOptions(include_label=not message.omit_label, include_confidence=message.include_confidence),
+        request_id=message.request_id or uuid.uuid4().hex,
+        deadline=deadline,
+    )
+
+
+def to_complete_response(result: CompletionResult) -> pb.CompleteResponse:
+    metrics = result.metrics
+    confidence = metrics.get("mean_confidence") or {}
+    fractions = metrics.get("class_fractions") or {}
+    quality = {k: float(v) for k, v in (metrics.get("quality") or {}).items() if isinstance(v, int | float)}
+    outputs = result.outputs
+    return pb.CompleteResponse(
+        request_id=result.request_id,
+        width=result.width,
+        height=result.height,
+        fov_circle=pb.FovCircle(cx=result.fov_circle.cx, cy=result.fov_circle.cy, r=result.fov_circle.r),
+        completed_image_png=outputs.completed_image_png or b"",
+        label_png=outputs.label_png or b"",
+        label_color_png=outputs.label_color_png or b"",
+        confidence_png=outputs.confidence_png or b"",
+        metrics=pb.CompletionMetrics(
+            timings_ms=pb.Timings(**metrics["timings_ms"]),
+            batch_size=metrics["batch_size"],
+            runtime=metrics["runtime"],
+            device=metrics["device"],
+            precision=metrics["precision"],
+            blind_fraction=float(metrics.get("blind_fraction", 0.0)),
+            class_fractions=pb.RegionValues(
+                in_fov=fractions.get("in_fov", {}), beyond_fov=fractions.get("beyond_fov", {})
+            ),
+            mean_confidence_in_fov=float(confidence.get("in_fov") or 0.0),
+            mean_confidence_beyond_fov=float(confidence.get("beyond_fov") or 0.0),
+            quality=quality,
+        ),
+    )
+
+
+def to_model_info(info: dict[str, Any]) -> pb.ModelInfo:
+    provenance = {k: v if isinstance(v, str) else json.dumps(v, sort_keys=True) for k, v in info["provenance"].items()}
+    return pb.ModelInfo(
+        variant=info["variant"],
+        input_size=info["input_size"],
+        num_classes=info["num_classes"],
+        classes=[pb.ClassInfo(train_id=c["train_id"], name=c["name"], color=c["color"]) for c in info["classes"]],
+        runtime=info["runtime"],
+        device=info["device"],
+        precision=info["precision"],
+        provenance=provenance,
+        max_batch_size=info["batching"]["max_batch_size"],
+        max_batch_delay_ms=info["batching"]["max_batch_delay_ms"],
+        max_queue=info["batching"]["max_queue"],
+    )
+
+
+def to_frame_error(error: ServiceError) -> pb.FrameError:
+    return pb.FrameError(
+        code=error.grpc_status.value[0],
+        code_name=error.grpc_status.name,
+        error=error.code,
+        detail=error.detail,
+        retry_after_s=error.retry_after_s or 0.0,
+    )
+
+
+# --- the servicer --------------------------------------------------------------------------------
+class FishDreamerServicer(pb_grpc.FishDreamerServicer):
+    def __init__(self, core: ServingCore) -> None:
+        self.core = core
+
+    def _deadline(self, context: grpc.aio.ServicerContext) -> float:
+        return self.core.deadline_after(context.time_remaining())
+
+    async def _abort(self, context: grpc.aio.ServicerContext, error: ServiceError) -> None:
+        metadata: list[tuple[str, str]] = [("fishdreamer-error", error.code)]
+        if error.retry_after_s:
+            metadata.append(("retry-after-s", f"{error.retry_after_s:.0f}"))
+        context.set_trailing_metadata(tuple(metadata))
+        await context.abort(error.grpc_status, error.detail)
+
+    async def Complete(self, request: pb.CompleteRequest, context: grpc.aio.ServicerContext) -> pb.CompleteResponse:
+        started = time.perf_counter()
+        status = grpc.StatusCode.OK
+        try:
+            if not self.core.ready:
+                raise NotReadyError(self.core.state)
+            result = await self.core.complete(to_completion_request(request, self._deadline(context)))
+            return to_complete_response(result)
+        except asyncio.CancelledError:
+            status = grpc.StatusCode.CANCELLED
+            raise
+        except Exception as exc:
+            error = classify(exc)
+            status = error.grpc_status
+            await self._abort(context, error)
+            raise  # unreachable: abort raises
+        finally:
+            self.core.metrics.observe_request(METHOD_COMPLETE, status.name, time.perf_counter() - started)
+
+    async def CompleteStream(
+        self, request_iterator: AsyncIterator[pb.StreamFrame], context: grpc.aio.ServicerContext
+    ) -> AsyncIterator[pb.StreamResult]:
+        if not self.core.ready:
+            await self._abort(context, classify(NotReadyError(self.core.state)))
+        results: asyncio.Queue[pb.StreamResult | BaseException | None] = asyncio.Queue()
+        in_flight = asyncio.Semaphore(self.core.settings.stream_max_in_flight)
+        tasks: set[asyncio.Task[None]] = set()
+
+        async def complete_frame(frame: pb.StreamFrame) -> None:
+            started = time.perf_counter()
+            try:
+                request = to_completion_request(frame.request, self._deadline(context))
+                result = await self.core.complete(request)
+                message = pb.StreamResult(frame_id=frame.frame_id, result=to_complete_response(result))
+                status = "OK"
+            except Exception as exc:
+                error = classify(exc)
+                message = pb.StreamResult(frame_id=frame.frame_id, error=to_frame_error(error))
+                status = error.grpc_status.name
+            finally:
+                in_flight.release()
+            self.core.metrics.observe_request(METHOD_STREAM, status, time.perf_counter() - started)
+            await results.put(message)
+
+        async def read_frames() -> None:
+            try:
+                async for frame in request_iterator:
+                    await in_flight.acquire()  # back-pressure: stop reading while the window is full
+                    task = asyncio.create_task(complete_frame(frame))
+                    tasks.add(task)
+                    task.add_done_callback(tasks.discard)
+                while tasks:
+                    await asyncio.gather(*tasks)
+                await results.put(None)
+            except BaseException as exc:
+                await results.put(exc)
+                raise
+
+        reader = asyncio.create_task(read_frames())
+        try:
+            while True:
+                item = await results.get()
+                if item is None:
+                    return
+                if isinstance(item, BaseException):
+                    raise item
+                yield item
+        finally:
+            reader.cancel()
+            for task in list(tasks):
+                task.cancel()
+
+    async def GetModelInfo(self, request: pb.GetModelInfoRequest, context: grpc.aio.ServicerContext) -> pb.ModelInfo:
+        try:
+            return to_model_info(self.core.model_info())
+        except Exception as exc:
+            await self._abort(context, classify(exc))
+            raise
+
+
+# --- the server ----------------------------------------------------------------------------------
+class GrpcFrontEnd:
+    """The grpc.aio server with the FishDreamer, health and reflection services."""
+
+    def __init__(self, core: ServingCore) -> None:
+        self.core = core
+        settings = core.settings
+        self.server = grpc.aio.server(
+            options=[
+                ("grpc.max_receive_message_length", settings.max_body_bytes),
+                ("grpc.max_send_message_length", MAX_SEND_MESSAGE_BYTES),
+                ("grpc.so_reuseport", 0),
+            ]
+        )
+        pb_grpc.add_FishDreamerServicer_to_server(FishDreamerServicer(core), self.server)
+        self.health = health.aio.HealthServicer()
+        health_pb2_grpc.add_HealthServicer_to_server(self.health, self.server)
+        reflection.enable_server_reflection(
+            (SERVICE_NAME, health_pb2.DESCRIPTOR.services_by_name["Health"].full_name, reflection.SERVICE_NAME),
+            self.server,
+        )
+        self.address = f"{settings.grpc_host}:{settings.grpc_port}"
+        self.port = self.server.add_insecure_port(self.address)
+        if self.port == 0:
+            raise OSError(f"cannot bind gRPC to {self.address}")
+        core.on_state_change(self._follow_state)
+
+    async def start(self) -> None:
+        await self._set_health(self.core.state)
+        await self.server.start()
+        log.info("gRPC listening on %s:%d", self.core.settings.grpc_host, self.port)
+
+    def _follow_state(self, state: CoreState) -> None:
+        asyncio.get_running_loop().create_task(self._set_health(state))
+
+    async def _set_health(self, state: CoreState) -> None:
+        serving = health_pb2.HealthCheckResponse.SERVING if state is CoreState.READY else (
+            health_pb2.HealthCheckResponse.NOT_SERVING
+        )
+        for name in ("", SERVICE_NAME):
+            await self.health.set(name, serving)
+
+    async def stop(self, grace_s: float) -> None:
+        """Refuse new RPCs, let the running ones finish for up to ``grace_s``."""
+        await self.health.enter_graceful_shutdown()
+        await self.server.stop(grace_s)
