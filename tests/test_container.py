@@ -31,6 +31,7 @@ from container_entry import (
     healthcheck_command,
     image_env,
     serve_entry_command,
+    venv_executable,
 )
 from prometheus_client.parser import text_string_to_metric_families
 
@@ -211,6 +212,21 @@ def test_dashboard_covers_requests_latency_batching_queue_and_inference() -> Non
         assert metric in expressions, f"no dashboard panel queries {metric}"
 
 
+def _compose_fleet_command() -> list[str]:
+    compose = yaml.safe_load(COMPOSE_FILE.read_text())
+    return list(compose["services"]["fleet-client"]["command"])
+
+
+def test_compose_commands_parse_with_the_cli() -> None:
+    """The fleet client's command line and the image's entry command are both valid `fishdreamer` calls."""
+    from service.cli import build_parser
+
+    parser = build_parser()
+    for argv in (_compose_fleet_command(), entry_command()[1:]):
+        args = parser.parse_args(argv)
+        assert callable(getattr(args, "handler", None)), argv
+
+
 def _dashboard_targets() -> list[dict]:
     return [target for panel in json.loads(DASHBOARD.read_text())["panels"] for target in panel["targets"]]
 
@@ -243,5 +259,23 @@ def test_entry_command_serves_and_the_healthcheck_follows_readiness(tmp_path: Pa
             exposed |= {name + suffix for name in families}
         missing = _dashboard_metric_names() - exposed
         assert not missing, f"the dashboard queries metrics the service does not export: {sorted(missing)}"
+
+        # The compose fleet client's own command, aimed at this server instead of `service:50051`.
+        samples = tmp_path / "samples"
+        shutil.copytree(REPO / "service" / "static" / "samples", samples, ignore=shutil.ignore_patterns("truth"))
+        fleet_command = _compose_fleet_command()
+        fleet_command[fleet_command.index("/samples")] = str(samples)
+        fleet_command[fleet_command.index("--grpc") + 1] = f"127.0.0.1:{server.grpc_port}"
+        fleet = subprocess.run(
+            [venv_executable(SERVE_COMMAND[0]), *fleet_command],
+            capture_output=True,
+            text=True,
+            timeout=300,
+            check=False,
+        )
+        frames = sorted(p.name for p in samples.iterdir() if p.is_file())
+        assert fleet.returncode == 0, fleet.stdout + fleet.stderr
+        assert f"{len(frames)}/{len(frames)} frames completed" in fleet.stdout, fleet.stdout
+        assert (samples / "completed" / "metrics.csv").is_file()
         process = server.process
     assert process.returncode == 0, "SIGTERM must stop the server cleanly (exit 0)"
