@@ -6,6 +6,7 @@ out as label value 255 (the release maps 255 to 19 in training).
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 from cityscapesscripts.helpers.labels import labels as _cityscapes_labels
 
@@ -53,11 +54,14 @@ def _build_model_index_lut() -> np.ndarray:
 TRAINID_TO_COLOR: np.ndarray = _build_color_lut()  # [256, 3], index with a trainId map
 LABELID_TO_TRAINID: np.ndarray = _build_label_id_lut()  # [256], index with a Cityscapes labelId map
 MODEL_INDEX_TO_TRAINID: np.ndarray = _build_model_index_lut()  # [256], index with an argmax map
+_COLOR_LUT_CV = np.ascontiguousarray(TRAINID_TO_COLOR.reshape(256, 1, 3))
 
 
 def colorize(label_map: np.ndarray) -> np.ndarray:
     """Render a trainId map (uint8 [H, W], 255 = void) as RGB uint8 [H, W, 3]; void is black."""
-    return TRAINID_TO_COLOR[np.asarray(label_map, dtype=np.uint8)]
+    label_map = np.ascontiguousarray(label_map, dtype=np.uint8)
+    # cv2.LUT is ~4× faster than numpy fancy indexing for a per-request full-size map.
+    return cv2.LUT(cv2.merge([label_map, label_map, label_map]), _COLOR_LUT_CV)
 
 
 def label_ids_to_train_ids(label_ids: np.ndarray) -> np.ndarray:

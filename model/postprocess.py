@@ -1,0 +1,268 @@
+"""Map a runtime's raw outputs back onto the input frame and composite them with what was observed.
+
+Decisions:
+- ``completed = input`` wherever the input pixel's centre is inside the FoV circle (exactly, byte
+  for byte); the model's image elsewhere.
+- Labels are the argmax of the logits bilinearly resampled to input pixels (as the release does),
+  computed exactly but only where the four model pixels around an input pixel disagree: where they
+  agree, that class wins every convex combination of their logits.
+- Confidence is the model-size softmax maximum, resampled bilinearly.
+- Input pixels outside the canvas (beyond the circle's bounding square: the dark side bands of a
+  non-square fisheye frame) have no model output: they keep the input pixel, label 255 (void) and
+  confidence 0, and are blind. ``summarize`` counts them apart as "uncovered".
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from model.fov import inside_circle_mask
+from model.frame import Completion, FrameGeometry, PreparedFrame
+from model.labels import CLASS_NAMES, MODEL_VOID_INDEX, NUM_CLASSES, VOID, colorize
+
+_MAX_CANDIDATES = 3  # classes evaluated per mixed model quad before falling back to all of them
+_DENSE_FRACTION = 0.3  # above this share of mixed pixels, the sparse label resampling is slower
+
+
+def _region(geometry: FrameGeometry) -> tuple[int, int, int, int]:
+    """The canvas' overlap with the input (x0, y0, x1, y1), in input pixels."""
+    width, height = geometry.input_size
+    left, top, right, bottom = geometry.crop_box
+    return max(left, 0), max(top, 0), min(right, width), min(bottom, height)
+
+
+def _sample_axis(start: int, stop: int, origin: int, scale: float, size: int) -> tuple[np.ndarray, ...]:
+    """For input pixels [start, stop) of one axis: model-grid neighbours i0, i1 and the weight of i1."""
+    position = (np.arange(start, stop, dtype=np.float64) + 0.5 - origin) * scale - 0.5
+    position = np.clip(position, 0.0, size - 1.0)  # edge replication, like cv2's resize
+    i0 = np.floor(position).astype(np.intp)
+    i1 = np.minimum(i0 + 1, size - 1)
+    return i0, i1, (position - i0).astype(np.float32)
+
+
+def _argmax_and_max(logits: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """[K, ...] → (argmax uint8, max float32) over axis 0, one vectorised pass per class."""
+    best = logits[0].astype(np.float32, copy=True)
+    index = np.zeros(best.shape, dtype=np.uint8)
+    for k in range(1, logits.shape[0]):
+        better = logits[k] > best
+        index[better] = k
+        np.maximum(best, logits[k], out=best)
+    return index, best
+
+
+def _softmax_max(logits: np.ndarray, max_logit: np.ndarray) -> np.ndarray:
+    total = np.zeros(max_logit.shape, dtype=np.float32)
+    term = np.empty_like(total)
+    for k in range(logits.shape[0]):
+        np.subtract(logits[k], max_logit, out=term)
+        np.exp(term, out=term)
+        total += term
+    return 1.0 / total
+
+
+def _uniform_quads(index: np.ndarray) -> np.ndarray:
+    """bool [S, S]: the 2×2 model pixels starting at (i, j) (edge-replicated) share one class."""
+    padded = np.pad(index, ((0, 1), (0, 1)), mode="edge")
+    here = padded[:-1, :-1]
+    return (here == padded[:-1, 1:]) & (here == padded[1:, :-1]) & (here == padded[1:, 1:])
+
+
+def _bilinear_argmax(corners: np.ndarray, fy: np.ndarray, fx: np.ndarray) -> np.ndarray:
+    """corners [4, L, N] (top-left, top-right, bottom-left, bottom-right) → argmax over L of the mix."""
+    upper = corners[0] + fx * (corners[1] - corners[0])
+    lower = corners[2] + fx * (corners[3] - corners[2])
+    upper += fy * (lower - upper)
+    return _argmax_and_max(upper)[0]
+
+
+def _top_classes(upper: np.ndarray, count: int) -> np.ndarray:
+    """[K, M] → [count, M] indices of the largest entries per column (count rounds of argmax)."""
+    work = upper.copy()
+    columns = np.arange(upper.shape[1])
+    picked = np.empty((count, upper.shape[1]), dtype=np.intp)
+    for rank in range(count):
+        picked[rank] = _argmax_and_max(work)[0]
+        work[picked[rank], columns] = -np.inf
+    return picked
+
+
+def _resampled_argmax(logits: np.ndarray, index: np.ndarray, rows: tuple, cols: tuple) -> np.ndarray | None:
+    """Argmax of the bilinearly resampled logits on the (rows × cols) input grid, as model indices.
+
+    Only "mixed" model quads (corners of different classes) need work. In each, a class can win
+    only if its largest corner logit reaches the best smallest-corner logit of any class; usually
+    2-3 classes do, so the mix is evaluated for the ``_MAX_CANDIDATES`` best and for all classes
+    only in the rare quads with more. Returns None when most pixels are mixed (see ``_DENSE_FRACTION``).
+    """
+    y0, wy = rows[0], rows[2]
+    x0, wx = cols[0], cols[2]
+    labels = np.ascontiguousarray(index[y0][:, x0])
+    mixed = ~_uniform_quads(index)
+    pixels = np.flatnonzero(mixed[y0][:, x0])
+    if pixels.size == 0:
+        return labels
+    if pixels.size > _DENSE_FRACTION * labels.size:
+        return None  # noisy logits: resampling every class densely is cheaper
+    ys, xs = np.divmod(pixels, labels.shape[1])
+    size, classes = index.shape[0], logits.shape[0]
+    quad_rows, quad_cols = np.nonzero(mixed)
+    quad_id = np.full((size, size), -1, dtype=np.intp)
+    quad_id[quad_rows, quad_cols] = np.arange(quad_rows.size)
+    below, right = np.minimum(quad_rows + 1, size - 1), np.minimum(quad_cols + 1, size - 1)
+    corner_pixels = np.stack(
+        [quad_rows * size + quad_cols, quad_rows * size + right, below * size + quad_cols, below * size + right]
+    )
+    corners = np.take(logits.reshape(classes, -1), corner_pixels, axis=1).transpose(1, 0, 2)  # [4, K, M]
+    bound = np.minimum(np.minimum(corners[0], corners[1]), np.minimum(corners[2], corners[3])).max(axis=0)
+    upper = np.maximum(np.maximum(corners[0], corners[1]), np.maximum(corners[2], corners[3]))
+    needs_all = np.count_nonzero(upper >= bound, axis=0) > _MAX_CANDIDATES
+    candidates = _top_classes(upper, _MAX_CANDIDATES)  # [C, M]; holds every possible winner otherwise
+    # One row per mixed quad: the candidates' corner logits then their class ids, gathered per pixel.
+    table = np.concatenate(
+        [corners[:, candidates, np.arange(quad_rows.size)].reshape(-1, quad_rows.size), candidates.astype(np.float32)]
+    )  # [5·C, M]
+    quad = quad_id[y0[ys], x0[xs]]
+    fy, fx = wy[ys], wx[xs]
+    per_pixel = np.take(table, quad, axis=1)  # [5·C, N]
+    count = _MAX_CANDIDATES
+    winner = _bilinear_argmax(per_pixel[: 4 * count].reshape(4, count, -1), fy, fx)
+    result = np.take_along_axis(per_pixel[4 * count :], winner[None].astype(np.intp), axis=0)[0].astype(np.intp)
+    full = np.nonzero(needs_all[quad])[0]
+    if full.size:
+        result[full] = _bilinear_argmax(corners[:, :, quad[full]], fy[full], fx[full])
+    labels.ravel()[pixels] = result.astype(np.uint8)  # labels is a fresh contiguous array
+    return labels
+
+
+def _warp_to_region(array: np.ndarray, geometry: FrameGeometry, region: tuple[int, int, int, int]) -> np.ndarray:
+    """Bilinearly resample a model-size [S, S(, C)] array onto the input pixels of ``region``."""
+    left, top, right, _ = geometry.crop_box
+    scale = geometry.model_size / (right - left)
+    x0, y0, x1, y1 = region
+    transform = np.array(
+        [[scale, 0.0, (x0 + 0.5 - left) * scale - 0.5], [0.0, scale, (y0 + 0.5 - top) * scale - 0.5]]
+    )
+    return cv2.warpAffine(
+        array, transform, (x1 - x0, y1 - y0), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+        borderMode=cv2.BORDER_REPLICATE,
+    )
+
+
+def input_blind_mask(prepared: PreparedFrame) -> np.ndarray:
+    """uint8 [H, W], 1 = outside the FoV circle (pixel-centre rule shared with pre-processing)."""
+    geometry = prepared.geometry
+    width, height = geometry.input_size
+    identity = geometry.crop_box == (0, 0, width, height) and width == height == geometry.model_size
+    if identity:
+        return prepared.blind_mask.astype(np.uint8, copy=True)  # honours a dataset's own mask
+    return (~inside_circle_mask(geometry.fov_circle, width, height)).astype(np.uint8)
+
+
+def finish_frame(prepared: PreparedFrame, predicted_image: np.ndarray, logits: np.ndarray) -> Completion:
+    """Raw outputs (image [3, S, S], logits [K, S, S]) → ``Completion`` at the input's geometry."""
+    geometry = prepared.geometry
+    size = geometry.model_size
+    if predicted_image.shape != (3, size, size):
+        raise ValueError(f"predicted image must be [3, {size}, {size}], got {predicted_image.shape}")
+    if logits.ndim != 3 or logits.shape[1:] != (size, size) or not 1 < logits.shape[0] <= 255:
+        raise ValueError(f"logits must be [K, {size}, {size}], got {logits.shape}")
+    logits = np.asarray(logits, dtype=np.float32)
+    width, height = geometry.input_size
+    input_rgb = prepared.input_rgb
+    x0, y0, x1, y1 = region = _region(geometry)
+
+    model_index, max_logit = _argmax_and_max(logits)
+    confidence_model = _softmax_max(logits, max_logit)
+    image_model = np.rint(np.clip(predicted_image, 0.0, 1.0).transpose(1, 2, 0) * 255.0).astype(np.uint8)
+
+    left, top, right, _ = geometry.crop_box
+    scale = size / (right - left)
+    rows = _sample_axis(y0, y1, top, scale, size)
+    cols = _sample_axis(x0, x1, left, scale, size)
+    index_region = _resampled_argmax(logits, model_index, rows, cols)
+    if index_region is None:
+        per_class = _warp_to_region(np.ascontiguousarray(logits.transpose(1, 2, 0)), geometry, region)
+        index_region = np.argmax(per_class, axis=2).astype(np.uint8)
+    index_region[index_region >= MODEL_VOID_INDEX] = MODEL_VOID_INDEX
+
+    label_map = np.full((height, width), VOID, dtype=np.uint8)
+    label_map[y0:y1, x0:x1] = np.where(index_region == MODEL_VOID_INDEX, VOID, index_region)
+    confidence = np.zeros((height, width), dtype=np.float32)
+    confidence[y0:y1, x0:x1] = np.clip(_warp_to_region(confidence_model, geometry, region), 0.0, 1.0)
+
+    blind_mask = input_blind_mask(prepared)
+    completed = input_rgb.copy()
+    blind_region = blind_mask[y0:y1, x0:x1].astype(bool)
+    completed_region = completed[y0:y1, x0:x1]
+    np.copyto(completed_region, _warp_to_region(image_model, geometry, region), where=blind_region[:, :, None])
+
+    blind_pixels = int(blind_mask.sum())
+    completed_pixels = int(blind_region.sum())
+    extras = {
+        "blind_fraction": blind_pixels / blind_mask.size,
+        "completed_fraction": completed_pixels / blind_mask.size,
+        "uncovered_fraction": (blind_pixels - completed_pixels) / blind_mask.size,
+        "canvas_left": float(left),
+        "canvas_top": float(top),
+        "canvas_side": float(right - left),
+    }
+    return Completion(
+        completed_image=completed,
+        label_map=label_map,
+        label_color=colorize(label_map),
+        confidence=confidence,
+        blind_mask=blind_mask,
+        fov_circle=geometry.fov_circle,
+        extras=extras,
+    )
+
+
+def _canvas_coverage(completion: Completion) -> np.ndarray:
+    """bool [H, W]: input pixels inside the canvas (those with a model output)."""
+    height, width = completion.blind_mask.shape
+    extras = completion.extras
+    if "canvas_side" not in extras:
+        return np.ones((height, width), dtype=bool)
+    left, top = int(extras["canvas_left"]), int(extras["canvas_top"])
+    side = int(extras["canvas_side"])
+    covered = np.zeros((height, width), dtype=bool)
+    covered[max(top, 0) : max(min(top + side, height), 0), max(left, 0) : max(min(left + side, width), 0)] = True
+    return covered
+
+
+def _class_fractions(labels: np.ndarray) -> dict[str, float]:
+    counts = np.bincount(labels.ravel(), minlength=256)
+    total = max(int(labels.size), 1)
+    fractions = {name: float(counts[i]) / total for i, name in enumerate(CLASS_NAMES)}
+    fractions["void"] = float(counts[NUM_CLASSES:].sum()) / total
+    return fractions
+
+
+def summarize(completion: Completion) -> dict[str, object]:
+    """Per-frame metrics: blind fraction, class pixel fractions and mean confidence in / beyond the FoV.
+
+    "Beyond the FoV" means the blind pixels the model completed (inside the canvas); blind pixels
+    outside the canvas are reported only as ``uncovered_fraction``.
+    """
+    blind = completion.blind_mask.astype(bool)
+    beyond = blind & _canvas_coverage(completion)
+    in_fov = ~blind
+    total = blind.size
+    labels, confidence = completion.label_map, completion.confidence
+
+    def mean_or_none(values: np.ndarray) -> float | None:
+        return float(values.mean()) if values.size else None
+
+    circle = completion.fov_circle
+    return {
+        "fov_circle": {"cx": float(circle.cx), "cy": float(circle.cy), "r": float(circle.r)},
+        "blind_fraction": float(blind.sum()) / total,
+        "completed_fraction": float(beyond.sum()) / total,
+        "uncovered_fraction": float((blind & ~beyond).sum()) / total,
+        "class_fractions_in_fov": _class_fractions(labels[in_fov]),
+        "class_fractions_beyond_fov": _class_fractions(labels[beyond]),
+        "mean_confidence_in_fov": mean_or_none(confidence[in_fov]),
+        "mean_confidence_beyond_fov": mean_or_none(confidence[beyond]),
+    }
