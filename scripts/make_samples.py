@@ -1,7 +1,8 @@
 """Regenerate the demo page's bundled sample frames (service/static/samples/) from SynthStreet.
 
-Each sample is a held-out (validation-stream) SynthStreet scene seen through the project's default
-fisheye derivation, with the blind area outside the FoV circle blacked out as a camera delivers it.
+Each sample is a held-out (validation-stream) SynthStreet scene put through the same per-sample
+derivation as ``model.data.derive`` (``FisheyeDistortion.apply`` with the defaults, at 448 px), with
+the blind area outside the FoV circle blacked out as a camera delivers it.
 Beside it, ``truth/`` holds the complete fisheye image and its trainId label map, which the page can
 send as ground truth for the quality metrics. Same seeds → same files.
 
@@ -24,15 +25,15 @@ from model.data.distortion import FisheyeDistortion  # noqa: E402
 from model.data.synthstreet import VAL_SEED, render  # noqa: E402
 
 DEFAULT_OUT = REPO / "service" / "static" / "samples"
-# Validation-stream scenes picked for variety: a crosswalk with people, a tall urban street, a bus,
-# a park at dusk.
+# Validation-stream scenes picked for variety: people on a crosswalk, a tall urban street, buses by a
+# park, a truck at dusk.
 SAMPLE_SEEDS = (VAL_SEED + 2, VAL_SEED + 3, VAL_SEED + 6, VAL_SEED + 7)
 SAMPLE_SIZE = 448  # px square; the service resizes to the model's 512
 JPEG_QUALITY = 90  # keeps each frame near 30 KB (a PNG of this noise-textured scene is ~170 KB)
 
 
 def sample_name(seed: int) -> str:
-    return f"synthstreet-{seed}"
+    return f"synthstreet_{seed:08d}"  # the stem model.data.synthesize gives the same scene
 
 
 def make_sample(seed: int, size: int = SAMPLE_SIZE) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -47,7 +48,7 @@ def make_sample(seed: int, size: int = SAMPLE_SIZE) -> tuple[np.ndarray, np.ndar
 def write_samples(out_dir: Path, seeds: tuple[int, ...] = SAMPLE_SEEDS) -> list[Path]:
     truth_dir = out_dir / "truth"
     truth_dir.mkdir(parents=True, exist_ok=True)
-    for stale in [*out_dir.glob("synthstreet-*"), *truth_dir.glob("synthstreet-*")]:
+    for stale in [*out_dir.glob("synthstreet[-_]*"), *truth_dir.glob("synthstreet[-_]*")]:
         stale.unlink()
     written = []
     for seed in seeds:
