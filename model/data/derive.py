@@ -43,38 +43,58 @@ def output_paths(out: Path, split: str, city: str, stem: str) -> dict[str, Path]
 
 
 def _derive_one(job: DeriveJob, pair: SourcePair) -> dict[str, object]:
+    done = existing_record(job, pair)
+    if done is not None:
+        return done
+    image = read_rgb(pair.image)
+    raw = read_gray(pair.label)
+    if raw.shape != image.shape[:2]:
+        raise DatasetError(
+            f"label {pair.label} is {raw.shape[1]}×{raw.shape[0]} px but image {pair.image} is "
+            f"{image.shape[1]}×{image.shape[0]} px"
+        )
+    train_ids = label_ids_to_train_ids(raw) if pair.label_format == "labelIds" else _checked_train_ids(raw, pair)
+    return derive_arrays(job, pair, image, train_ids)
+
+
+def derive_arrays(job: DeriveJob, pair: SourcePair, image: np.ndarray, train_ids: np.ndarray) -> dict[str, object]:
+    """Distort one perspective image + trainId map and write the sample; returns its manifest record."""
     paths = output_paths(job.out, pair.split, pair.city, pair.stem)
-    if all(p.exists() for p in paths.values()):
-        label = read_gray(paths["label"])
-        hashes = {name: sha256_file(path) for name, path in paths.items()}
-        resumed = True
-    else:
-        image = read_rgb(pair.image)
-        raw = read_gray(pair.label)
-        if raw.shape != image.shape[:2]:
-            raise DatasetError(
-                f"label {pair.label} is {raw.shape[1]}×{raw.shape[0]} px but image {pair.image} is "
-                f"{image.shape[1]}×{image.shape[0]} px"
-            )
-        train_ids = label_ids_to_train_ids(raw) if pair.label_format == "labelIds" else _checked_train_ids(raw, pair)
-        fisheye, label, mask = job.distortion.apply(image, train_ids)
-        assert label is not None
-        hashes = {
-            "label": write_atomic(paths["label"], encode_png(label)),
-            "mask": write_atomic(paths["mask"], encode_png(mask)),
-            "image": write_atomic(paths["image"], encode_png(fisheye, rgb=True)),  # last marks completion
-        }
-        resumed = False
+    fisheye, label, mask = job.distortion.apply(image, train_ids)
+    assert label is not None
+    hashes = {
+        "label": write_atomic(paths["label"], encode_png(label)),
+        "mask": write_atomic(paths["mask"], encode_png(mask)),
+        "image": write_atomic(paths["image"], encode_png(fisheye, rgb=True)),  # last: marks the sample complete
+    }
+    return _record(pair, job.source_root, hashes, label, resumed=False)
+
+
+def existing_record(job: DeriveJob, pair: SourcePair) -> dict[str, object] | None:
+    """The record of an already derived sample, or None when it is not complete yet."""
+    paths = output_paths(job.out, pair.split, pair.city, pair.stem)
+    if not all(p.exists() for p in paths.values()):
+        return None
+    return _record(pair, job.source_root, _hashes(paths), read_gray(paths["label"]), resumed=True)
+
+
+def _hashes(paths: dict[str, Path]) -> dict[str, str]:
+    return {name: sha256_file(path) for name, path in paths.items()}
+
+
+def _record(
+    pair: SourcePair, source_root: Path, hashes: dict[str, str], label: np.ndarray, resumed: bool
+) -> dict[str, object]:
     counts = np.bincount(label.ravel(), minlength=256)
     return {
         "split": pair.split,
         "city": pair.city,
         "stem": pair.stem,
-        "source_image": _relative(pair.image, job.source_root),
-        "source_label": _relative(pair.label, job.source_root),
+        "source_image": _relative(pair.image, source_root),
+        "source_label": _relative(pair.label, source_root),
         "sha256": hashes,
         "class_pixels": counts[:NUM_CLASSES].tolist(),
-        "void_pixels": int(counts[VOID] + counts[NUM_CLASSES:VOID].sum() + counts[VOID + 1 :].sum()),
+        "void_pixels": int(counts[NUM_CLASSES:].sum()),
         "resumed": resumed,
     }
 
@@ -108,22 +128,34 @@ def derive(
     limit: int | None = None,
     label_format: str = "trainIds",
     progress: bool = True,
+    source_record: dict[str, object] | None = None,
 ) -> dict[str, object]:
-    """Derive every pair of ``source`` into ``out``; returns the manifest (also written to disk)."""
+    """Derive every pair of ``source`` into ``out``; returns the manifest (also written to disk).
+
+    ``source_record`` replaces the manifest's default description of the source (path and layout).
+    """
     distortion = distortion or FisheyeDistortion()
     out = Path(out)
-    _check_previous_parameters(out, distortion)
+    check_previous_parameters(out, distortion)
     pairs = discover(Path(source), layout, splits=splits, every=every, label_format=label_format)
     if limit is not None:
         pairs = pairs[:limit]
     job = DeriveJob(out, Path(source), distortion)
     records = list(run_parallel(partial(_derive_one, job), pairs, workers, f"derive {layout}", progress))
-    manifest = _manifest(records, Path(source), layout, distortion, out)
+    source_record = source_record or {"path": str(source), "layout": layout}
+    return write_manifest(records, source_record, distortion, out)
+
+
+def write_manifest(
+    records: list[dict[str, object]], source: dict[str, object], distortion: FisheyeDistortion, out: Path
+) -> dict[str, object]:
+    """Merge ``records`` with any earlier manifest in ``out`` and write ``out/manifest.json``."""
+    manifest = _manifest(records, source, distortion, out)
     write_atomic(out / MANIFEST_NAME, (json.dumps(manifest, indent=1, sort_keys=True) + "\n").encode())
     return manifest
 
 
-def _check_previous_parameters(out: Path, distortion: FisheyeDistortion) -> None:
+def check_previous_parameters(out: Path, distortion: FisheyeDistortion) -> None:
     manifest_path = out / MANIFEST_NAME
     if not manifest_path.is_file():
         return
@@ -138,7 +170,7 @@ def _check_previous_parameters(out: Path, distortion: FisheyeDistortion) -> None
 
 
 def _manifest(
-    records: list[dict[str, object]], source: Path, layout: str, distortion: FisheyeDistortion, out: Path
+    records: list[dict[str, object]], source: dict[str, object], distortion: FisheyeDistortion, out: Path
 ) -> dict[str, object]:
     # merge with samples of earlier runs into the same folder (e.g. another split derived before)
     previous_files: dict[tuple[str, str, str], dict[str, object]] = {}
@@ -161,7 +193,7 @@ def _manifest(
     circle = distortion.fov_circle()
     return {
         "format": MANIFEST_FORMAT,
-        "source": {"path": str(source), "layout": layout},
+        "source": source,
         "distortion": distortion.as_dict(),
         "fov_circle": {"cx": circle.cx, "cy": circle.cy, "r": circle.r},
         "class_names": list(CLASS_NAMES),

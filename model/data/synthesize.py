@@ -19,6 +19,9 @@ import numpy as np
 from cityscapesscripts.helpers.labels import labels as cityscapes_labels
 
 from model.data import DatasetError
+from model.data.derive import DeriveJob, check_previous_parameters, derive_arrays, existing_record, write_manifest
+from model.data.distortion import FisheyeDistortion
+from model.data.layouts import SourcePair
 from model.data.parallel import run_parallel
 from model.data.pngio import encode_png, write_atomic
 from model.data.synthstreet import DEFAULT_HEIGHT, DEFAULT_WIDTH, render
@@ -74,6 +77,17 @@ def _write_sample(job: SynthJob, seed: int) -> bool:
     return True
 
 
+def _check_arguments(count: int, seed: int, split: str, width: int, height: int) -> None:
+    if count < 1:
+        raise DatasetError(f"count must be at least 1, got {count}")
+    if seed < 0:
+        raise DatasetError(f"seed must be non-negative, got {seed}")
+    if width < 64 or height < 64:
+        raise DatasetError(f"scenes of {width}×{height} px are too small; use at least 64×64")
+    if not split or "/" in split or split.startswith("."):
+        raise DatasetError(f"split name {split!r} is not a plain folder name")
+
+
 def synthesize(
     out: Path,
     count: int,
@@ -85,14 +99,7 @@ def synthesize(
     progress: bool = True,
 ) -> dict[str, object]:
     """Generate ``count`` scenes from seeds ``seed .. seed + count - 1``; returns the run record."""
-    if count < 1:
-        raise DatasetError(f"count must be at least 1, got {count}")
-    if seed < 0:
-        raise DatasetError(f"seed must be non-negative, got {seed}")
-    if width < 64 or height < 64:
-        raise DatasetError(f"scenes of {width}×{height} px are too small; use at least 64×64")
-    if not split or "/" in split or split.startswith("."):
-        raise DatasetError(f"split name {split!r} is not a plain folder name")
+    _check_arguments(count, seed, split, width, height)
     job = SynthJob(Path(out), split, width, height)
     seeds = list(range(seed, seed + count))
     written = sum(run_parallel(partial(_write_sample, job), seeds, workers, f"synth {split}", progress))
@@ -110,3 +117,65 @@ def synthesize(
     runs_file = Path(out) / f"synthstreet_{split}.json"
     runs_file.write_text(json.dumps({k: v for k, v in record.items() if k not in ("written", "skipped")}, indent=2))
     return record
+
+
+@dataclass(frozen=True)
+class SynthDeriveJob:
+    derive: DeriveJob
+    width: int
+    height: int
+
+
+def _source_pair(source_root: Path, split: str, seed: int) -> SourcePair:
+    """The pair the two-step path (synth to ``source_root``, then derive) would read for this seed."""
+    paths = sample_paths(source_root, split, seed)
+    return SourcePair(paths["image"], paths["label_ids"], "labelIds", split, CITY, sample_stem(seed))
+
+
+def _synth_derive_one(job: SynthDeriveJob, item: tuple[str, int]) -> dict[str, object]:
+    split, seed = item
+    pair = _source_pair(job.derive.source_root, split, seed)
+    done = existing_record(job.derive, pair)
+    if done is not None:
+        return done
+    image, train_ids = render(seed, job.width, job.height)
+    return derive_arrays(job.derive, pair, image, train_ids)
+
+
+def source_record(source_root: Path, runs: list[tuple[str, int, int]], width: int, height: int) -> dict[str, object]:
+    """How a SynthStreet-BF manifest describes its source: the generator, its version and the seeds."""
+    return {
+        "path": source_root.name,  # relative to the derived set, so equal runs give equal manifests
+        "layout": "cityscapes",
+        "generator": "synthstreet",
+        "generator_version": GENERATOR_VERSION,
+        "width": width,
+        "height": height,
+        "runs": [{"split": split, "count": count, "seed": seed} for split, count, seed in runs],
+    }
+
+
+def synthesize_derived(
+    out: Path,
+    runs: list[tuple[str, int, int]],
+    distortion: FisheyeDistortion,
+    workers: int = 1,
+    width: int = DEFAULT_WIDTH,
+    height: int = DEFAULT_HEIGHT,
+    progress: bool = True,
+) -> dict[str, object]:
+    """Render and derive in one pass, without writing the perspective scenes.
+
+    ``runs`` lists ``(split, count, base_seed)``. The derived files are byte-identical to running
+    ``synthesize`` into ``out/source`` and then ``derive`` (PNG is lossless and labelIds map back to
+    the same trainIds), and so is the manifest.
+    """
+    out = Path(out)
+    for split, count, seed in runs:
+        _check_arguments(count, seed, split, width, height)
+    check_previous_parameters(out, distortion)
+    source_root = out / "source"
+    job = SynthDeriveJob(DeriveJob(out, source_root, distortion), width, height)
+    items = [(split, seed + k) for split, count, seed in runs for k in range(count)]
+    records = list(run_parallel(partial(_synth_derive_one, job), items, workers, "synthstreet-bf", progress))
+    return write_manifest(records, source_record(source_root, runs, width, height), distortion, out)

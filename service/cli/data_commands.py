@@ -128,8 +128,9 @@ def _register_synthstreet_bf(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
         "synthstreet-bf",
         help="generate and derive the fixed SynthStreet-BF train and val splits in one command",
-        description=f"Render train (seeds {TRAIN_SEED}+k) and val (seeds {VAL_SEED}+k) scenes into "
-        "OUT/source (Cityscapes layout), then derive them into OUT/train and OUT/val.",
+        description=f"Render train (seeds {TRAIN_SEED}+k) and val (seeds {VAL_SEED}+k) scenes and derive "
+        "them into OUT/train and OUT/val (byte-identical to `synth` into OUT/source followed by `derive`; "
+        "--keep-source does exactly that). Resumable.",
     )
     parser.add_argument("out", type=Path)
     parser.add_argument("--train", type=int, default=4000, help="train samples")
@@ -141,32 +142,33 @@ def _register_synthstreet_bf(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _synthstreet_bf(args: argparse.Namespace) -> int:
-    import shutil
-
     from model.data.derive import derive
-    from model.data.synthesize import synthesize
-    from model.data.synthstreet import TRAIN_SEED, VAL_SEED
+    from model.data.synthesize import source_record, synthesize, synthesize_derived
+    from model.data.synthstreet import DEFAULT_HEIGHT, DEFAULT_WIDTH, TRAIN_SEED, VAL_SEED
 
     if args.train < 0 or args.val < 0 or args.train + args.val == 0:
         raise CommandError("--train and --val must be non-negative and not both 0")
     workers = args.workers or _workers_default()
-    source = args.out / "source"
+    runs = [
+        (split, n, seed) for split, n, seed in (("train", args.train, TRAIN_SEED), ("val", args.val, VAL_SEED)) if n
+    ]
+    distortion = _distortion_from(args)
     started = time.perf_counter()
-    for split, count, seed in (("train", args.train, TRAIN_SEED), ("val", args.val, VAL_SEED)):
-        if count:
+    if args.keep_source:
+        source = args.out / "source"
+        for split, count, seed in runs:
             synthesize(source, count, seed, split, workers)
-    generated = time.perf_counter()
-    splits = tuple(s for s, n in (("train", args.train), ("val", args.val)) if n)
-    manifest = derive(source, args.out, "cityscapes", _distortion_from(args), workers, splits=splits)
-    finished = time.perf_counter()
-    if not args.keep_source:
-        shutil.rmtree(source)
+        record = source_record(source, runs, DEFAULT_WIDTH, DEFAULT_HEIGHT)
+        splits = tuple(split for split, _, _ in runs)
+        manifest = derive(source, args.out, "cityscapes", distortion, workers, splits=splits, source_record=record)
+    else:
+        manifest = synthesize_derived(args.out, runs, distortion, workers)
+    elapsed = time.perf_counter() - started
     counts = ", ".join(f"{name} {s['count']}" for name, s in manifest["splits"].items())  # type: ignore[union-attr]
-    total = args.train + args.val
+    total = sum(n for _, n, _ in runs)
     print(
-        f"synthstreet-bf: {counts} → {args.out}; generate {generated - started:.1f} s "
-        f"({total / max(generated - started, 1e-9) * 60:.0f} samples/min), derive {finished - generated:.1f} s, "
-        f"{workers} workers"
+        f"synthstreet-bf: {counts} → {args.out} in {elapsed:.1f} s ({total / max(elapsed, 1e-9) * 60:.0f} "
+        f"samples/min incl. resumed ones, {workers} workers)"
     )
     return 0
 
