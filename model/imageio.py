@@ -1,9 +1,11 @@
 """Decode untrusted image bytes into RGB uint8 safely, and encode results as PNG.
 
 Decisions (documented here because every caller inherits them):
-- Size limits are checked from the header, before any pixel is decoded. Pillow's own
-  ``Image.MAX_IMAGE_PIXELS`` guard stays at its default as a backstop; its
-  ``DecompressionBombError`` is turned into an ``ImageError`` too.
+- Size limits are checked from the header, before any pixel is decoded. Pillow's own guard
+  (``Image.MAX_IMAGE_PIXELS``, process-wide, left at Pillow's default of ~89 MP so other code is
+  unaffected) is a backstop: its ``DecompressionBombError`` (headers over ~179 MP, raised while
+  opening) becomes an ``ImageError`` too, and its warning band never reaches decoding because the
+  caller's ``max_pixels`` is checked first.
 - Transparency is composited over black: a transparent pixel carries no observation, and black is
   what the fisheye's dark border looks like, so FoV detection treats it as blind.
 - 16-bit and 32-bit integer greyscale is scaled linearly from the full 16-bit range
@@ -15,6 +17,7 @@ Decisions (documented here because every caller inherits them):
 from __future__ import annotations
 
 import io
+import re
 
 import numpy as np
 from PIL import Image, ImageOps, UnidentifiedImageError
@@ -105,7 +108,15 @@ def to_rgb(image: Image.Image) -> Image.Image:
     return Image.fromarray(rgb_array(image), mode="RGB")
 
 
-def _open_lazily(data: bytes) -> Image.Image:
+def _bomb_error(exc: Exception, max_pixels: int | None) -> ImageError:
+    """Pillow's guard fired while reading the header; it reports the pixel count, not the sides."""
+    claimed = re.search(r"\((\d+) pixels\)", str(exc))
+    size = f"{_megapixels(int(claimed.group(1)))} " if claimed else ""
+    limit = f", the limit is {_megapixels(max_pixels)}" if max_pixels else ""
+    return ImageError(f"image header claims {size}(a decompression bomb){limit}; refused before decoding")
+
+
+def _open_lazily(data: bytes, max_pixels: int | None) -> Image.Image:
     if not data:
         raise ImageError("image is empty (0 bytes); send the file's contents")
     try:
@@ -115,7 +126,7 @@ def _open_lazily(data: bytes) -> Image.Image:
             f"data is not a recognised image ({len(data)} bytes); send a PNG, JPEG, WebP, BMP or TIFF file"
         ) from None
     except Image.DecompressionBombError as exc:
-        raise ImageError(f"image refused as a decompression bomb: {exc}") from None
+        raise _bomb_error(exc, max_pixels) from None
     except _ERRORS_WHILE_DECODING as exc:
         raise ImageError(f"image header is corrupt: {exc}") from None
 
@@ -124,7 +135,7 @@ def _load_pixels(image: Image.Image) -> None:
     try:
         image.load()
     except Image.DecompressionBombError as exc:
-        raise ImageError(f"image refused as a decompression bomb: {exc}") from None
+        raise _bomb_error(exc, None) from None
     except _ERRORS_WHILE_DECODING as exc:
         raise ImageError(
             f"image data is truncated or corrupt ({image.format or 'unknown format'} "
@@ -148,7 +159,7 @@ def decode_image(
     checked from the header before the pixels are decoded. EXIF orientation is applied, and the
     result is always mode RGB (see the module docstring for how other modes are converted).
     """
-    image = _open_lazily(bytes(data) if not isinstance(data, bytes) else data)
+    image = _open_lazily(bytes(data) if not isinstance(data, bytes) else data, max_pixels)
     _check_size(image.width, image.height, max_pixels, max_side, min_side)
     _load_pixels(image)
     image = _apply_exif_orientation(image)
@@ -172,7 +183,7 @@ def decode_label_png(data: bytes, max_pixels: int | None = None) -> np.ndarray:
 
     Mode P files give their palette indices (the labels), not the palette colours.
     """
-    image = _open_lazily(data)
+    image = _open_lazily(data, max_pixels)
     if max_pixels is not None:
         _check_size(image.width, image.height, max_pixels, None, 1)
     _load_pixels(image)
