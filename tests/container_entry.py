@@ -19,6 +19,7 @@ import sys
 import time
 import urllib.error
 import urllib.request
+import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -177,6 +178,23 @@ def _wait_until_ready(server: RunningServer, timeout_s: float) -> None:
     raise TimeoutError(f"not ready after {timeout_s:.0f} s:\n" + server.log_tail())
 
 
+def stand_in_weights(folder: Path) -> dict[str, str]:
+    """Env that points the server at seeded compact weights when the embedded default is absent.
+
+    The image always carries the embedded default (its build fails otherwise); a checkout may not
+    have it yet, and then the tests still run the real model, with untrained weights, and say so.
+    """
+    from model.weights import EMBEDDED_DEFAULT, TENSORS_FILE
+
+    if os.environ.get("FISHDREAMER_WEIGHTS") or (EMBEDDED_DEFAULT / TENSORS_FILE).exists():
+        return {}
+    target = folder / "stand-in-weights"
+    command = [venv_executable("fishdreamer"), "init-weights", "fishdreamer-compact", str(target), "--img-size", "128"]
+    subprocess.run(command, check=True, capture_output=True, timeout=300)
+    warnings.warn(f"{EMBEDDED_DEFAULT} has no weights yet; serving seeded untrained weights instead", stacklevel=2)
+    return {"FISHDREAMER_WEIGHTS": str(target)}
+
+
 @contextlib.contextmanager
 def serve_entry_command(log_dir: Path, extra_env: dict[str, str] | None = None) -> Iterator[RunningServer]:
     """Run the image's entry command on loopback, wait for /readyz, stop it with SIGTERM afterwards."""
@@ -192,6 +210,7 @@ def serve_entry_command(log_dir: Path, extra_env: dict[str, str] | None = None) 
         # Small batches keep warm-up cheap on a shared 2-core machine; one thread per process.
         "FISHDREAMER_MAX_BATCH_SIZE": "2",
         "FISHDREAMER_TORCH_THREADS": "1",
+        **stand_in_weights(log_dir),
         **(extra_env or {}),
     }
     log_path = log_dir / "server.log"
