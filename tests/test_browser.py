@@ -12,7 +12,8 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from container_entry import REPO, RunningServer, serve_entry_command
+
+from tests.container_entry import REPO, RunningServer, serve_entry_command
 
 CHROMIUM = Path("/usr/bin/chromium")
 SAMPLES_DIR = REPO / "service" / "static" / "samples"

@@ -15,11 +15,15 @@ import shutil
 import subprocess
 import sys
 import urllib.request
+import zipfile
 from pathlib import Path
 
 import pytest
 import yaml
-from container_entry import (
+from prometheus_client.parser import text_string_to_metric_families
+
+from service.settings import ENV_PREFIX, ServiceSettings
+from tests.container_entry import (
     COMPOSE_FILE,
     DOCKERFILE,
     REPO,
@@ -33,9 +37,6 @@ from container_entry import (
     serve_entry_command,
     venv_executable,
 )
-from prometheus_client.parser import text_string_to_metric_families
-
-from service.settings import ENV_PREFIX, ServiceSettings
 
 DOCKER_DIR = REPO / "docker"
 DASHBOARD = DOCKER_DIR / "grafana" / "dashboards" / "fishdreamer.json"
@@ -148,6 +149,27 @@ def test_dockerignore_keeps_what_the_build_copies() -> None:
             for source in sources:
                 assert source.split("/")[0] not in ignored, f".dockerignore drops {source!r}, which COPY needs"
                 assert (REPO / source).exists(), f"COPY {source}: not in the repository"
+
+
+@pytest.mark.slow
+def test_the_wheel_the_image_installs_carries_the_page_samples_and_weights(tmp_path: Path) -> None:
+    """The builder stage runs `pip install .`: whatever package-data misses, the image misses."""
+    result = subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", "--no-deps", "--quiet", "-w", str(tmp_path), str(REPO)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+    )
+    assert result.returncode == 0, result.stderr
+    [wheel] = tmp_path.glob("*.whl")
+    shipped = set(zipfile.ZipFile(wheel).namelist())
+    static = REPO / "service" / "static"
+    expected = {str(p.relative_to(REPO)) for p in static.rglob("*") if p.is_file()}
+    weights = REPO / "model" / "weights" / "default"
+    expected |= {str(p.relative_to(REPO)) for p in weights.glob("*") if p.is_file()}
+    assert expected - shipped == set(), "files the image needs but the wheel lacks"
+    assert "service/cli/__init__.py" in shipped and "model/frame.py" in shipped
 
 
 # --- compose ---------------------------------------------------------------------------------------
