@@ -11,8 +11,9 @@ Detection, for an RGB frame whose unobserved border is dark (the usual fisheye p
    scene content inside the circle stays observed; bright overlays in the corners fall away as
    small separate pieces), keeping its largest component.
 4. Its outer contour, without the points lying on the frame edge (a clipped circle's chords), is
-   fitted with a trimmed geometric least-squares circle; points well inside the fit (dark scene
-   content touching the rim) are dropped as outliers.
+   fitted robustly (RANSAC on point triples, least squares on the consensus), so dark scene
+   content touching the rim does not drag the circle; the result must look like a disc (inliers
+   spread over ≥ 120° of arc, little observed area outside it, frame not entirely inside it).
 5. The fit is refined on the full-resolution luminance along radial rays (sub-pixel mid-level
    crossing of the rim), which removes the downscaling error.
 
@@ -32,8 +33,13 @@ from model.frame import FovCircle
 
 _WORK_SIDE = 640  # coarse detection resolution; the radial refinement restores full precision
 _MIN_DARK_FRACTION = 0.01  # less dark border than this: treat the frame as already cropped to its FoV
-_MIN_REGION_IOU = 0.85  # observed region vs. fitted circle ∩ frame: below this it is not a fisheye disc
+_MAX_REGION_OUTSIDE = 0.03  # share of the observed region allowed outside the fitted circle
+_MIN_DISC_COVERAGE = 0.3  # share of the circle (in frame) that must be observed (dark sky may fill the rest)
+_MIN_ARC_DEGREES = 120.0  # the fit's inliers must spread over this much of the rim (a line is no circle)
 _MIN_RIM_POINTS = 24
+_MIN_INLIER_SHARE = 0.4  # of the rim points off the frame edge; the rest is dark content at the rim
+_RANSAC_TRIALS = 256
+_RANSAC_SCORING_POINTS = 400
 _RAYS = 720
 MIN_OBSERVED_PIXELS = 1024  # a FoV with fewer observed pixels (32×32) carries nothing to complete from
 
@@ -49,7 +55,7 @@ def luminance(rgb: np.ndarray) -> np.ndarray:
 
 
 def _dark_threshold(luma: np.ndarray) -> float:
-    black, bright = np.percentile(luma, [1.0, 99.0])
+    black, bright = np.percentile(luma[::2, ::2], [1.0, 99.0])  # a quarter of the pixels suffices
     margin = float(np.clip(0.1 * (bright - black), 10.0, 40.0))
     return float(black) + margin
 
@@ -74,28 +80,51 @@ def _observed_region(dark: np.ndarray) -> np.ndarray | None:
     return (labels == largest).astype(np.uint8)
 
 
-def _fit_circle(points: np.ndarray, iterations: int = 6) -> tuple[float, float, float, np.ndarray] | None:
-    """Trimmed least-squares circle through [N, 2] points; returns (cx, cy, r, inlier mask)."""
-    inliers = np.ones(len(points), dtype=bool)
-    cx = cy = r = 0.0
-    for _ in range(iterations):
-        pts = points[inliers]
-        if len(pts) < _MIN_RIM_POINTS:
+def _kasa_fit(points: np.ndarray) -> tuple[float, float, float] | None:
+    """Algebraic circle fit: x² + y² = 2·cx·x + 2·cy·y + c is linear in (cx, cy, c)."""
+    x, y = points[:, 0], points[:, 1]
+    design = np.stack([2 * x, 2 * y, np.ones_like(x)], axis=1)
+    solution, *_ = np.linalg.lstsq(design, x * x + y * y, rcond=None)
+    cx, cy = float(solution[0]), float(solution[1])
+    r_squared = float(solution[2]) + cx * cx + cy * cy
+    return (cx, cy, math.sqrt(r_squared)) if r_squared > 0 else None
+
+
+def _fit_circle(points: np.ndarray, tolerance: float) -> tuple[float, float, float, np.ndarray] | None:
+    """Robust circle through [N, 2] rim points: RANSAC on point triples, then least squares on inliers.
+
+    Dark scene content touching the rim (night sky, a dark car) adds long non-circular stretches to
+    the contour; a consensus fit ignores them where a plain least-squares fit would be dragged off.
+    Returns (cx, cy, r, inlier mask).
+    """
+    count = len(points)
+    if count < _MIN_RIM_POINTS:
+        return None
+    rng = np.random.default_rng(0)  # fixed: the same frame always gives the same circle
+    a, b, c = (points[rng.integers(0, count, _RANSAC_TRIALS)] for _ in range(3))
+    # Circumcentre of each triple, vectorised.
+    d = 2 * (a[:, 0] * (b[:, 1] - c[:, 1]) + b[:, 0] * (c[:, 1] - a[:, 1]) + c[:, 0] * (a[:, 1] - b[:, 1]))
+    valid = np.abs(d) > 1e-9
+    a, b, c, d = a[valid], b[valid], c[valid], d[valid]
+    if d.size == 0:
+        return None
+    na, nb, nc = (p[:, 0] ** 2 + p[:, 1] ** 2 for p in (a, b, c))
+    ux = (na * (b[:, 1] - c[:, 1]) + nb * (c[:, 1] - a[:, 1]) + nc * (a[:, 1] - b[:, 1])) / d
+    uy = (na * (c[:, 0] - b[:, 0]) + nb * (a[:, 0] - c[:, 0]) + nc * (b[:, 0] - a[:, 0])) / d
+    ur = np.hypot(a[:, 0] - ux, a[:, 1] - uy)
+    scoring = points[:: max(1, count // _RANSAC_SCORING_POINTS)]  # an even subset ranks hypotheses as well
+    residual = np.abs(np.hypot(scoring[None, :, 0] - ux[:, None], scoring[None, :, 1] - uy[:, None]) - ur[:, None])
+    best = int(np.argmax(np.count_nonzero(residual <= tolerance, axis=1)))
+    cx, cy, r = float(ux[best]), float(uy[best]), float(ur[best])
+    inliers = np.abs(np.hypot(points[:, 0] - cx, points[:, 1] - cy) - r) <= tolerance
+    for _ in range(4):  # least-squares polish on the consensus set
+        if inliers.sum() < _MIN_RIM_POINTS:
             return None
-        x, y = pts[:, 0], pts[:, 1]
-        # Kåsa algebraic fit: x² + y² = 2·cx·x + 2·cy·y + c, linear in (cx, cy, c).
-        design = np.stack([2 * x, 2 * y, np.ones_like(x)], axis=1)
-        solution, *_ = np.linalg.lstsq(design, x * x + y * y, rcond=None)
-        cx, cy = float(solution[0]), float(solution[1])
-        r_squared = float(solution[2]) + cx * cx + cy * cy
-        if not r_squared > 0:
+        fit = _kasa_fit(points[inliers])
+        if fit is None:
             return None
-        r = math.sqrt(r_squared)
-        residual = np.hypot(points[:, 0] - cx, points[:, 1] - cy) - r
-        spread = 1.4826 * float(np.median(np.abs(residual[inliers] - np.median(residual[inliers]))))
-        tolerance = max(1.5, 3.0 * spread)
-        # Dark content at the rim only pulls the contour inwards, so trim harder on the inside.
-        updated = (residual > -tolerance) & (residual < 2 * tolerance)
+        cx, cy, r = fit
+        updated = np.abs(np.hypot(points[:, 0] - cx, points[:, 1] - cy) - r) <= tolerance
         if np.array_equal(updated, inliers):
             break
         inliers = updated
@@ -118,22 +147,33 @@ def _coarse_circle(luma: np.ndarray) -> FovCircle | None:
     work_h, work_w = region.shape
     on_frame = (rim[:, 0] <= 0) | (rim[:, 1] <= 0) | (rim[:, 0] >= work_w - 1) | (rim[:, 1] >= work_h - 1)
     rim = rim[~on_frame] + 0.5  # pixel centres
-    fit = _fit_circle(rim)
+    fit = _fit_circle(rim, tolerance=1.5)
     if fit is None:
         return None
     cx, cy, r, inliers = fit
     r += 0.5  # the rim pixels' centres lie half a pixel inside the edge
-    if inliers.mean() < 0.5 or not _looks_like_disc(region, cx, cy, r):
+    if inliers.mean() < _MIN_INLIER_SHARE or not _looks_like_disc(region, rim[inliers], cx, cy, r):
         return None
     return FovCircle(cx=cx / scale_x, cy=cy / scale_y, r=r / math.sqrt(scale_x * scale_y))
 
 
-def _looks_like_disc(region: np.ndarray, cx: float, cy: float, r: float) -> bool:
+def _looks_like_disc(region: np.ndarray, rim: np.ndarray, cx: float, cy: float, r: float) -> bool:
+    """Is the observed region a fisheye disc with this circle as its rim (not a dark band or blob)?"""
     height, width = region.shape
+    farthest_corner = max(math.hypot(x - cx, y - cy) for x in (0, width) for y in (0, height))
+    if r >= farthest_corner:
+        return False  # the circle covers the whole frame, so the "dark border" was scene content
+    angles = np.degrees(np.arctan2(rim[:, 1] - cy, rim[:, 0] - cx))
+    occupied = np.unique(np.floor((angles + 180.0) / 10.0).astype(int)).size
+    if occupied * 10.0 < _MIN_ARC_DEGREES:
+        return False
     disc = inside_circle_mask(FovCircle(cx=cx, cy=cy, r=r), width, height)
     observed = region.astype(bool)
-    union = np.count_nonzero(disc | observed)
-    return union > 0 and np.count_nonzero(disc & observed) / union >= _MIN_REGION_IOU
+    outside = np.count_nonzero(observed & ~disc)
+    covered = np.count_nonzero(observed & disc)
+    return outside <= _MAX_REGION_OUTSIDE * np.count_nonzero(observed) and (
+        covered >= _MIN_DISC_COVERAGE * np.count_nonzero(disc)
+    )
 
 
 def _refine_on_rays(luma: np.ndarray, coarse: FovCircle, band: float) -> FovCircle:
@@ -176,11 +216,12 @@ def _refine_on_rays(luma: np.ndarray, coarse: FovCircle, band: float) -> FovCirc
     points = np.stack(
         [coarse.cx + np.cos(angles) * edge_r, coarse.cy + np.sin(angles) * edge_r], axis=1
     )
-    fit = _fit_circle(points)
+    fit = _fit_circle(points, tolerance=1.0)
     if fit is None:
         return coarse
     cx, cy, r, inliers = fit
-    if inliers.mean() < 0.5 or math.hypot(cx - coarse.cx, cy - coarse.cy) > band or abs(r - coarse.r) > band:
+    moved = max(math.hypot(cx - coarse.cx, cy - coarse.cy), abs(r - coarse.r))
+    if inliers.mean() < _MIN_INLIER_SHARE or moved > band:
         return coarse
     return FovCircle(cx=cx, cy=cy, r=r)
 
