@@ -1,0 +1,29 @@
+"""Shared fixtures: small seeded weights so tests exercise the real model at low CPU cost."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import torch
+
+from model.config import create_model, get_config
+from model.weights import save_weights
+
+# Native size of the test weights: the smallest size at which every component is exercised
+# (stride-32 map 4x4, PCA on a 32x32 map with 8x8 patches -> 4x4 tokens).
+TEST_MODEL_SIZE = 128
+
+
+def make_weights(out_dir: Path, variant: str = "fishdreamer-compact", img_size: int = TEST_MODEL_SIZE,
+                 seed: int = 0) -> Path:
+    config = get_config(variant, img_size=img_size)
+    torch.manual_seed(seed)
+    model = create_model(config)
+    return save_weights(model, config, out_dir, {"source": "tests (untrained)", "seed": seed})
+
+
+@pytest.fixture(scope="session")
+def compact_weights(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Seeded, untrained compact weights at 128 px (a directory in the project's format)."""
+    return make_weights(tmp_path_factory.mktemp("weights") / "compact-128")
