@@ -8,11 +8,11 @@ import zlib
 
 import numpy as np
 import pytest
-from fisheye_frames import encoded, random_rgb
 from PIL import Image
 
 from model.errors import ImageError
 from model.imageio import decode_image, decode_label_png, encode_png, rgb_array
+from tests.fisheye_frames import encoded, random_rgb
 
 LIMIT = 4096 * 4096
 
