@@ -36,9 +36,10 @@ def _check_model_size(model_size: int) -> None:
 def canvas_box(circle: FovCircle, model_size: int) -> tuple[tuple[int, int, int, int], int]:
     """Integer crop box (left, top, right, bottom) of the square canvas, and its area-reduction step.
 
-    The side is ``round(2r)`` grown to a multiple of the step ``k`` (≥ 1), so a large canvas can be
-    shrunk by exact k×k block averages first without materialising it; growing by < k px moves the
-    circle by < 0.25 model px.
+    The side is ``round(2r)`` grown to a multiple of the step ``k`` (≥ 1), so a canvas over 4× the
+    model size is first shrunk by k×k block averages without materialising it (then area-resized
+    from 2-4× the model size, which matches one direct area resize except within a pixel of sharp
+    edges); growing by < k px moves the circle by < 0.25 model px.
     """
     side = max(1, round(2.0 * circle.r))
     step = max(1, side // (2 * model_size))
