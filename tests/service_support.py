@@ -60,6 +60,22 @@ def decode_png(data: bytes) -> np.ndarray:
     return np.asarray(image)
 
 
+def assert_observed_pixels_kept(body: dict, image_png: bytes) -> np.ndarray:
+    """The JSON response's completed image equals the input wherever the input was observed."""
+    import base64
+
+    from model.fov import inside_circle_mask
+    from model.frame import FovCircle
+
+    original = decode_png(image_png)
+    completed = decode_png(base64.b64decode(body["completed_image_png"]))
+    assert completed.shape == original.shape == (body["height"], body["width"], 3)
+    inside = inside_circle_mask(FovCircle(**body["fov_circle"]), body["width"], body["height"])
+    assert inside.sum() > 0.3 * inside.size
+    np.testing.assert_array_equal(completed[inside], original[inside])
+    return completed
+
+
 def free_port() -> int:
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))

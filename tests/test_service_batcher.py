@@ -7,9 +7,9 @@ import threading
 
 import numpy as np
 import pytest
-from service_support import load_predictor
 
 from service.batcher import Batcher, BatcherClosedError, DeadlineExceededError, QueueFullError
+from tests.service_support import load_predictor
 
 
 class RecordingRuntime:

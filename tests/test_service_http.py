@@ -9,14 +9,13 @@ import re
 import struct
 import zlib
 
+import grpc
 import httpx
 import numpy as np
 import pytest
 from PIL import Image
-from service_support import decode_png, fisheye_png, png_bytes, start_server
 
-from model.fov import inside_circle_mask
-from model.frame import FovCircle
+from tests.service_support import assert_observed_pixels_kept, decode_png, fisheye_png, png_bytes, start_server
 
 MAX_BODY = 1024 * 1024
 MAX_PIXELS = 1024 * 1024
@@ -25,7 +24,7 @@ MAX_PIXELS = 1024 * 1024
 @pytest.fixture(scope="module")
 def server(compact_weights):
     process = start_server(
-        compact_weights, max_batch_size=4, max_batch_delay_ms=60, max_body_bytes=MAX_BODY, max_pixels=MAX_PIXELS
+        compact_weights, max_batch_size=4, max_batch_delay_ms=100, max_body_bytes=MAX_BODY, max_pixels=MAX_PIXELS
     )
     yield process
     assert process.terminate() == 0, process.log()
@@ -35,17 +34,6 @@ def server(compact_weights):
 def client(server):
     with httpx.Client(base_url=server.url, timeout=60) as http:
         yield http
-
-
-def assert_observed_pixels_kept(body: dict, image_png: bytes) -> np.ndarray:
-    original = decode_png(image_png)
-    completed = decode_png(base64.b64decode(body["completed_image_png"]))
-    assert completed.shape == original.shape == (body["height"], body["width"], 3)
-    circle = FovCircle(**body["fov_circle"])
-    inside = inside_circle_mask(circle, body["width"], body["height"])
-    assert inside.sum() > 0.3 * inside.size
-    np.testing.assert_array_equal(completed[inside], original[inside])
-    return completed
 
 
 def test_multipart_round_trip_keeps_observed_pixels_and_reports_metrics(client):
@@ -206,3 +194,25 @@ def test_operational_endpoints(client):
         assert name in exposition
     assert re.search(r'fishdreamer_requests_total\{route="POST /complete",status="200"\} [1-9]', exposition)
     assert re.search(r'fishdreamer_requests_total\{route="POST /complete",status="415"\} [1-9]', exposition)
+
+
+def test_http_and_grpc_requests_share_batches(server):
+    """Two HTTP and two gRPC requests at once: a batch larger than 2 must mix the transports."""
+    from service.grpc_gen import fishdreamer_pb2 as pb
+    from service.grpc_gen import fishdreamer_pb2_grpc as pb_grpc
+    from service.grpc_server import CLIENT_OPTIONS
+
+    images = [fisheye_png((64, 64), seed=600 + i) for i in range(4)]
+
+    async def send_all() -> list[int]:
+        async with httpx.AsyncClient(base_url=server.url, timeout=60) as http, grpc.aio.insecure_channel(
+            server.grpc_address, options=CLIENT_OPTIONS
+        ) as channel:
+            stub = pb_grpc.FishDreamerStub(channel)
+            replies = await asyncio.gather(
+                *(http.post("/complete", content=im, headers=PNG) for im in images[:2]),
+                *(stub.Complete(pb.CompleteRequest(image=im), timeout=60) for im in images[2:]),
+            )
+        return [r.json()["metrics"]["batch_size"] for r in replies[:2]] + [r.metrics.batch_size for r in replies[2:]]
+
+    assert max(asyncio.run(send_all())) > 2
