@@ -1,0 +1,242 @@
+"""Evaluate a model (through ``model.predictor.Predictor``) or a classical baseline on a derived set.
+
+Each sample is fed as the paper's task poses it: the complete fisheye image with its blind area
+zeroed, and the FoV circle taken from the sample's mask. The completion is compared with the
+complete image and label map: PSNR, SSIM, FID (only with user-supplied Inception weights) and mIoU
+as in the paper's Table 2, plus the same restricted to the blind area (beyond-FoV) and the in-FoV
+mIoU. See ``model.metrics`` for the exact definitions.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from model.baselines import BaselineSpec, PolarMajority, complete_image, parse_baseline
+from model.data import MANIFEST_NAME, DatasetError
+from model.data.dataset import DerivedSample, list_samples, load_sample
+from model.frame import FovCircle
+from model.metrics import CompletionMeter, FidAccumulator, InceptionFeatures
+
+FIT_SPLIT = "train"
+
+
+def circle_from_mask(blind: np.ndarray) -> FovCircle:
+    """The FoV circle of a blind mask: centroid of the observed pixels, radius from their area."""
+    observed = ~np.asarray(blind, dtype=bool)
+    count = int(observed.sum())
+    if count == 0:
+        raise DatasetError("the sample's mask is blind everywhere; it has no FoV circle")
+    ys, xs = np.nonzero(observed)
+    return FovCircle(cx=float(xs.mean()) + 0.5, cy=float(ys.mean()) + 0.5, r=math.sqrt(count / math.pi))
+
+
+def _is_inscribed(circle: FovCircle, side: int) -> bool:
+    half = side / 2.0
+    return abs(circle.cx - half) < 1.0 and abs(circle.cy - half) < 1.0 and abs(circle.r - half) < 1.5
+
+
+def _samples(data: Path, split: str, limit: int | None) -> list[DerivedSample]:
+    if not (Path(data) / MANIFEST_NAME).is_file():
+        raise DatasetError(f"{data} is not a derived set (no {MANIFEST_NAME}); create one with `fishdreamer derive`")
+    samples = list_samples(Path(data), split)
+    return samples[:limit] if limit else samples
+
+
+def _resolve_device(device: str) -> str:
+    if device != "auto":
+        return device
+    import torch
+
+    return "cuda" if torch.cuda.is_available() else "cpu"
+
+
+# --- the ring tables -----------------------------------------------------------------------------
+def _listing_digest(samples: list[DerivedSample]) -> str:
+    return hashlib.sha256("\n".join(f"{s.city}/{s.name}" for s in samples).encode()).hexdigest()
+
+
+def fit_segmenter(data: Path, spec: BaselineSpec, progress: bool = True) -> PolarMajority:
+    """Fit the majority table of ``spec`` on the data set's training split."""
+    samples = list_samples(Path(data), FIT_SPLIT)
+    rings, sectors = spec.cells
+
+    def labelled() -> Iterator[tuple[np.ndarray, FovCircle]]:
+        for sample in tqdm(samples, desc=f"fit {spec.segmenter}", unit="sample", disable=not progress):
+            _, label, blind = load_sample(sample)
+            yield label, circle_from_mask(blind)
+
+    return PolarMajority.fit(labelled(), rings, sectors)
+
+
+def load_or_fit_segmenter(
+    data: Path, spec: BaselineSpec, table_path: Path | None = None, progress: bool = True
+) -> tuple[PolarMajority, str]:
+    """An explicit table, else the cached fit in ``DATA/baselines/``, else a fresh fit (then cached).
+
+    The cache remembers which training samples it was fitted on and is refitted when they change.
+    """
+    if table_path is not None:
+        table = PolarMajority.load(table_path)
+        if (table.rings, table.sectors) != spec.cells:
+            raise DatasetError(
+                f"{table_path} has {table.rings} rings × {table.sectors} sectors; {spec.segmenter} uses "
+                f"{spec.cells[0]} × {spec.cells[1]}"
+            )
+        return table, str(table_path)
+    if not (Path(data) / FIT_SPLIT).is_dir():
+        raise DatasetError(
+            f"{spec.segmenter} is fitted on {data}/{FIT_SPLIT}, which does not exist; pass --table with a fitted table"
+        )
+    cache = Path(data) / "baselines" / f"{spec.segmenter}.json"
+    digest = _listing_digest(list_samples(Path(data), FIT_SPLIT))
+    if cache.is_file():
+        try:
+            if json.loads(cache.read_text()).get("fitted_on", {}).get("listing_sha256") == digest:
+                return PolarMajority.load(cache), str(cache)
+        except (OSError, json.JSONDecodeError):
+            pass  # an unreadable cache is simply refitted
+    table = fit_segmenter(Path(data), spec, progress)
+    payload = table.to_json()
+    payload["fitted_on"] = {"split": FIT_SPLIT, "listing_sha256": digest}
+    cache.parent.mkdir(parents=True, exist_ok=True)
+    cache.write_text(json.dumps(payload) + "\n")
+    return table, str(cache)
+
+
+# --- evaluation loops ----------------------------------------------------------------------------
+def _fid(fid_weights: Path | None, device: str) -> FidAccumulator | None:
+    return FidAccumulator(InceptionFeatures(fid_weights, _resolve_device(device))) if fid_weights else None
+
+
+def _result(
+    kind: str, name: str, data: Path, split: str, meter: CompletionMeter, fid: FidAccumulator | None,
+    started: float, details: dict[str, object],
+) -> dict[str, object]:  # fmt: skip
+    summary = meter.summary()
+    return {
+        "method": kind,
+        "name": name,
+        "data": str(data),
+        "split": split,
+        "fid": fid.value() if fid is not None else None,
+        **summary,
+        "seconds": round(time.perf_counter() - started, 2),
+        "details": details,
+    }
+
+
+def evaluate_baseline(
+    data: Path,
+    baseline: str,
+    split: str = "val",
+    table_path: Path | None = None,
+    limit: int | None = None,
+    fid_weights: Path | None = None,
+    device: str = "auto",
+    progress: bool = True,
+) -> dict[str, object]:
+    spec = parse_baseline(baseline)
+    samples = _samples(data, split, limit)
+    table, table_source = load_or_fit_segmenter(Path(data), spec, table_path, progress)
+    fid = _fid(fid_weights, device)
+    meter = CompletionMeter()
+    started = time.perf_counter()
+    for sample in tqdm(samples, desc=f"evaluate {spec.name}", unit="sample", disable=not progress):
+        image, label, blind = load_sample(sample)
+        circle = circle_from_mask(blind)
+        observed = np.where(blind[..., None], 0, image).astype(np.uint8)  # the baseline never sees the blind area
+        completed = complete_image(spec.image, observed, blind, circle)
+        predicted = table.predict(label.shape[0], label.shape[1], circle)
+        meter.update(image, completed, label, predicted, blind)
+        if fid is not None:
+            fid.update(image[None], completed[None])
+    details = {"image": spec.image, "segmenter": spec.segmenter, "table": table_source}
+    return _result("baseline", spec.name, Path(data), split, meter, fid, started, details)
+
+
+def evaluate_predictor(
+    data: Path,
+    weights: Path | None = None,
+    split: str = "val",
+    limit: int | None = None,
+    batch_size: int = 4,
+    device: str = "auto",
+    runtime: str = "torch",
+    precision: str = "fp32",
+    fid_weights: Path | None = None,
+    progress: bool = True,
+    predictor=None,
+) -> dict[str, object]:
+    """Evaluate ``weights`` (None: the embedded default) or an already loaded ``predictor``."""
+    from PIL import Image
+
+    from model.predictor import Predictor
+    from model.preprocess import prepare_square_sample
+
+    if batch_size < 1:
+        raise DatasetError(f"batch size must be at least 1, got {batch_size}")
+    samples = _samples(data, split, limit)
+    if predictor is None:
+        predictor = Predictor.load(weights, runtime=runtime, device=device, precision=precision)
+    fid = _fid(fid_weights, device)
+    meter = CompletionMeter()
+    started = time.perf_counter()
+    size = predictor.spec.input_size
+    bar = tqdm(total=len(samples), desc=f"evaluate {predictor.spec.variant}", unit="sample", disable=not progress)
+    for first in range(0, len(samples), batch_size):
+        batch = [load_sample(s) for s in samples[first : first + batch_size]]
+        frames = []
+        for image, _, blind in batch:
+            observed = np.where(blind[..., None], 0, image).astype(np.uint8)
+            circle = circle_from_mask(blind)
+            if image.shape[0] == image.shape[1] and _is_inscribed(circle, image.shape[0]):
+                frames.append(prepare_square_sample(observed, size, blind.astype(np.uint8)))
+            else:
+                frames.append(predictor.prepare(Image.fromarray(observed), circle))
+        completions = predictor.complete(frames)
+        for (image, label, blind), completion in zip(batch, completions, strict=True):
+            meter.update(image, completion.completed_image, label, completion.label_map, blind)
+            if fid is not None:
+                fid.update(image[None], completion.completed_image[None])
+        bar.update(len(batch))
+    bar.close()
+    spec = predictor.spec
+    details = {
+        "variant": spec.variant, "input_size": spec.input_size, "runtime": spec.runtime, "device": spec.device,
+        "precision": spec.precision, "weights": spec.weights_path, "weights_sha256": spec.weights_sha256,
+    }  # fmt: skip
+    return _result("model", spec.variant, Path(data), split, meter, fid, started, details)
+
+
+# --- presentation --------------------------------------------------------------------------------
+_COLUMNS = (
+    ("PSNR", "psnr", "{:.2f}"),
+    ("SSIM", "ssim", "{:.3f}"),
+    ("FID", "fid", "{:.2f}"),
+    ("mIoU", "miou", "{:.2f}"),
+    ("PSNR blind", "psnr_blind", "{:.2f}"),
+    ("SSIM blind", "ssim_blind", "{:.3f}"),
+    ("mIoU in-FoV", "miou_in_fov", "{:.2f}"),
+    ("mIoU beyond-FoV", "miou_beyond_fov", "{:.2f}"),
+)
+
+
+def format_table(results: list[dict[str, object]]) -> str:
+    """A Markdown table: the paper's Table 2 columns, then the blind-area (beyond-FoV) ones."""
+    header = "| Method | " + " | ".join(title for title, _, _ in _COLUMNS) + " | n |"
+    rule = "|---|" + "---:|" * (len(_COLUMNS) + 1)
+    rows = [header, rule]
+    for result in results:
+        cells = [
+            "n/a" if result.get(key) is None else fmt.format(result[key]) for _, key, fmt in _COLUMNS
+        ]  # fmt: skip
+        rows.append(f"| {result['name']} | " + " | ".join(cells) + f" | {result['count']} |")
+    return "\n".join(rows)
