@@ -63,14 +63,17 @@ class RegionConfidence(BaseModel):
 
 
 class Quality(BaseModel):
-    """Quality against the ground truth sent with the request; keys absent when not computable."""
+    """Quality against the ground truth sent with the request (PSNR in dB, mIoU in %); null = not computable."""
 
     model_config = ConfigDict(extra="allow")
-    psnr: float | None = None
+    psnr: float | None = Field(None, description="Whole frame, from gt_image.")
     ssim: float | None = None
-    psnr_blind: float | None = None
-    miou: float | None = None
+    psnr_blind: float | None = Field(None, description="Blind area (beyond the FoV) only.")
+    ssim_blind: float | None = None
+    miou: float | None = Field(None, description="Whole frame, from gt_label (19 classes, 255 ignored).")
+    miou_in_fov: float | None = None
     miou_beyond_fov: float | None = None
+    pixel_accuracy: float | None = None
 
 
 class CompletionMetrics(BaseModel):

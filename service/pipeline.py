@@ -135,10 +135,35 @@ def summarize_stage(predictor: Any, completion: Completion, decoded: DecodedRequ
 
 
 def quality_stage(completion: Completion, decoded: DecodedRequest) -> dict[str, float | None]:
-    """PSNR / SSIM (whole image and blind area) and mIoU (whole and beyond the FoV) against ground truth."""
-    from model.metrics import completion_quality
+    """Quality against ground truth, with ``model.metrics``' conventions (PSNR in dB, mIoU in %).
 
-    return completion_quality(completion, gt_image=decoded.gt_image, gt_label=decoded.gt_label)
+    From ``gt_image``: psnr, ssim (whole frame) and psnr_blind, ssim_blind (the blind area). From
+    ``gt_label``: miou, miou_in_fov, miou_beyond_fov and pixel_accuracy. None where not computable.
+    """
+    from model.metrics import ConfusionMatrix, MetricsError, mean_ssim, psnr_from_mse, ssim_map
+
+    blind = completion.blind_mask.astype(bool)
+    quality: dict[str, float | None] = {}
+    if decoded.gt_image is not None:
+        error = (decoded.gt_image.astype(np.float64) - completion.completed_image.astype(np.float64)) ** 2
+        similarity = ssim_map(decoded.gt_image, completion.completed_image)
+        quality["psnr"] = psnr_from_mse(float(error.mean()))
+        quality["ssim"] = mean_ssim(similarity)
+        quality["psnr_blind"] = psnr_from_mse(float(error[blind].mean())) if blind.any() else None
+        try:
+            quality["ssim_blind"] = mean_ssim(similarity, blind)
+        except MetricsError:  # the blind area lies entirely in the SSIM border
+            quality["ssim_blind"] = None
+    if decoded.gt_label is not None:
+        for name, region in (("miou", None), ("miou_in_fov", ~blind), ("miou_beyond_fov", blind)):
+            confusion = ConfusionMatrix()
+            confusion.update(decoded.gt_label, completion.label_map, region)
+            value = confusion.miou()
+            quality[name] = None if math.isnan(value) else 100.0 * value
+            if region is None:
+                accuracy = confusion.pixel_accuracy()
+                quality["pixel_accuracy"] = None if math.isnan(accuracy) else 100.0 * accuracy
+    return quality
 
 
 def encode_stage(completion: Completion, options: OutputOptions) -> EncodedOutputs:

@@ -32,8 +32,8 @@ def load_predictor(weights: Path):
     return Predictor.load(weights, runtime="torch", device="cpu")
 
 
-def fisheye_png(size: tuple[int, int] = (96, 80), seed: int = 0, radius_frac: float = 0.45) -> bytes:
-    """A textured disc (the observed fisheye circle) on black, as PNG; distinct per seed."""
+def fisheye_frame(size: tuple[int, int] = (96, 80), seed: int = 0, radius_frac: float = 0.45):
+    """(observed, complete) RGB uint8 arrays: a textured scene, and the same with only a disc kept."""
     width, height = size
     rng = np.random.default_rng(seed)
     yy, xx = np.mgrid[0:height, 0:width]
@@ -42,10 +42,15 @@ def fisheye_png(size: tuple[int, int] = (96, 80), seed: int = 0, radius_frac: fl
         [(base[c] + 30 * np.sin(xx / (3 + c + seed % 5)) + 20 * np.cos(yy / (4 + c))) for c in range(3)], axis=-1
     )
     texture += rng.normal(0, 8, texture.shape)
+    complete = np.clip(texture, 1, 255).astype(np.uint8)
     radius = radius_frac * min(width, height)
     inside = (xx + 0.5 - width / 2) ** 2 + (yy + 0.5 - height / 2) ** 2 <= radius**2
-    rgb = np.where(inside[..., None], np.clip(texture, 1, 255), 0).astype(np.uint8)
-    return png_bytes(rgb)
+    return np.where(inside[..., None], complete, 0).astype(np.uint8), complete
+
+
+def fisheye_png(size: tuple[int, int] = (96, 80), seed: int = 0, radius_frac: float = 0.45) -> bytes:
+    """A textured disc (the observed fisheye circle) on black, as PNG; distinct per seed."""
+    return png_bytes(fisheye_frame(size, seed, radius_frac)[0])
 
 
 def png_bytes(array: np.ndarray, mode: str | None = None) -> bytes:

@@ -15,7 +15,14 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from tests.service_support import assert_observed_pixels_kept, decode_png, fisheye_png, png_bytes, start_server
+from tests.service_support import (
+    assert_observed_pixels_kept,
+    decode_png,
+    fisheye_frame,
+    fisheye_png,
+    png_bytes,
+    start_server,
+)
 
 MAX_BODY = 1024 * 1024
 MAX_PIXELS = 1024 * 1024
@@ -80,6 +87,29 @@ def test_raw_body_with_fov_circle_and_confidence(client):
     assert_observed_pixels_kept(body, image)
     confidence = decode_png(base64.b64decode(body["confidence_png"]))
     assert confidence.shape == (64, 64) and confidence.dtype == np.uint8 and confidence.max() > 0
+
+
+def test_ground_truth_gives_quality_metrics(client):
+    observed, complete = fisheye_frame((64, 64), seed=7)
+    labels = np.random.default_rng(7).integers(0, 19, size=(64, 64)).astype(np.uint8)
+    labels[:4] = 255
+    files = {
+        "image": ("frame.png", png_bytes(observed), "image/png"),
+        "gt_image": ("gt.png", png_bytes(complete), "image/png"),
+        "gt_label": ("gt_label.png", png_bytes(labels), "image/png"),
+    }
+    response = client.post("/complete", files=files)
+    assert response.status_code == 200, response.text
+    quality = response.json()["metrics"]["quality"]
+    # Observed pixels are exact, so the whole-frame error is the blind error diluted: PSNR is higher.
+    assert 0 < quality["psnr_blind"] < quality["psnr"]
+    assert -1 <= quality["ssim_blind"] <= quality["ssim"] <= 1
+    for key in ("miou", "miou_in_fov", "miou_beyond_fov", "pixel_accuracy"):
+        assert 0 <= quality[key] <= 100
+
+    files["gt_label"] = ("gt_label.png", png_bytes(labels[:32]), "image/png")
+    mismatch = client.post("/complete", files=files)
+    assert mismatch.status_code == 400 and "pixel for pixel" in mismatch.json()["detail"]
 
 
 def test_accept_png_returns_only_the_completed_image(client):

@@ -1,0 +1,138 @@
+"""``fishdreamer serve``, ``fishdreamer complete`` and ``fishdreamer batch``."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import logging
+import signal
+import socket
+from collections.abc import Iterator
+
+import uvicorn
+from pydantic import ValidationError
+
+from service.cli import CommandError
+from service.settings import ServiceSettings, add_settings_arguments, settings_from_args
+
+log = logging.getLogger("fishdreamer.serve")
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    serve = subparsers.add_parser(
+        "serve",
+        help="run the HTTP and gRPC service (one process, one shared batching core)",
+        description="Serve POST /complete over HTTP and fishdreamer.v1 over gRPC from one batched model. "
+        "Every flag can also be set as an environment variable FISHDREAMER_<NAME>.",
+    )
+    add_settings_arguments(serve)
+    serve.set_defaults(handler=run_serve)
+
+    from service.cli import client_commands
+
+    client_commands.register(subparsers)
+
+
+def settings_or_error(args: argparse.Namespace) -> ServiceSettings:
+    try:
+        return settings_from_args(args)
+    except ValidationError as exc:
+        problems = "; ".join(f"{'.'.join(map(str, e['loc'])) or 'settings'}: {e['msg']}" for e in exc.errors())
+        raise CommandError(f"invalid settings: {problems}") from None
+
+
+def run_serve(args: argparse.Namespace) -> int:
+    from service.core import check_weights
+    from service.logging import configure_logging
+
+    settings = settings_or_error(args)
+    configure_logging(settings.log_level, settings.log_format)
+    check_weights(settings)
+    return asyncio.run(serve(settings))
+
+
+def bind_socket(host: str, port: int, what: str) -> socket.socket:
+    """Bind before starting anything, so a taken port is a one-line error, not a traceback."""
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    sock = socket.socket(family, socket.SOCK_STREAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    try:
+        sock.bind((host, port))
+    except OSError as exc:
+        sock.close()
+        raise CommandError(f"cannot bind {what} to {host}:{port}: {exc.strerror}; choose another port") from None
+    sock.set_inheritable(True)
+    return sock
+
+
+class _UvicornServer(uvicorn.Server):
+    """uvicorn without its own signal handling: ``serve`` decides when to stop both transports."""
+
+    @contextlib.contextmanager
+    def capture_signals(self) -> Iterator[None]:
+        yield
+
+
+async def serve(settings: ServiceSettings) -> int:
+    """Run until SIGTERM/SIGINT, then stop accepting, finish what is in flight, and return 0."""
+    from service.core import ServingCore
+    from service.grpc_server import GrpcFrontEnd
+    from service.http_app import create_app
+
+    loop = asyncio.get_running_loop()
+    stop = asyncio.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        loop.add_signal_handler(sig, stop.set)
+
+    core = ServingCore(settings)
+    http_server = http_task = grpc_front = None
+    if settings.http_port:
+        http_socket = bind_socket(settings.http_host, settings.http_port, "HTTP")
+        config = uvicorn.Config(
+            create_app(core),
+            log_config=None,
+            access_log=False,
+            lifespan="off",
+            timeout_graceful_shutdown=max(1, int(settings.drain_timeout_s)),
+            timeout_keep_alive=30,
+        )
+        http_server = _UvicornServer(config)
+        http_task = asyncio.create_task(http_server.serve(sockets=[http_socket]), name="http")
+    if settings.grpc_port:
+        try:
+            grpc_front = GrpcFrontEnd(core)
+        except (OSError, RuntimeError) as exc:
+            raise CommandError(f"cannot bind gRPC to {settings.grpc_host}:{settings.grpc_port}: {exc}") from None
+        await grpc_front.start()
+
+    start_task = asyncio.create_task(core.start(), name="model-start")
+    stop_task = asyncio.create_task(stop.wait())
+    watched = {start_task, stop_task} | ({http_task} if http_task else set())
+    exit_code = 0
+    while True:
+        done, _ = await asyncio.wait(watched, return_when=asyncio.FIRST_COMPLETED)
+        if start_task in done:
+            watched.discard(start_task)
+            if start_task.exception() is not None:
+                log.error("the model failed to start: %s", start_task.exception())
+                exit_code = 1
+                break
+            continue
+        break  # a stop signal, or the HTTP server ended on its own
+
+    log.info("shutting down: refusing new requests, finishing the ones in flight")
+    core.begin_drain()
+    if not start_task.done():
+        start_task.cancel()
+    if http_server is not None:
+        http_server.should_exit = True
+    await asyncio.gather(
+        http_task if http_task is not None else asyncio.sleep(0),
+        grpc_front.stop(settings.drain_timeout_s) if grpc_front is not None else asyncio.sleep(0),
+        return_exceptions=True,
+    )
+    await core.close()
+    stop_task.cancel()
+    log.info("stopped")
+    return exit_code

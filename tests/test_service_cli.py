@@ -1,0 +1,127 @@
+"""``fishdreamer complete`` (in-process, --url, --grpc), ``fishdreamer batch`` and the serve flags."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from service.settings import ServiceSettings, flag_name
+from tests.service_support import REPO, decode_png, fisheye_png, start_server
+
+
+def fishdreamer(*args: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess:
+    base = {k: v for k, v in os.environ.items() if not k.startswith("FISHDREAMER_")}
+    base["FISHDREAMER_TORCH_THREADS"] = "1"
+    return subprocess.run(
+        [sys.executable, "-c", "import sys; from service.cli import main; sys.exit(main())", *args],
+        cwd=REPO, env={**base, **(env or {})}, capture_output=True, text=True, timeout=300,
+    )
+
+
+@pytest.fixture(scope="module")
+def server(compact_weights):
+    # A queue of one frame: a folder streamed with many frames in flight must be retried through it.
+    process = start_server(compact_weights, max_batch_size=1, max_batch_delay_ms=0, max_queue=1)
+    yield process
+    assert process.terminate() == 0, process.log()
+
+
+def check_outputs(folder, stem: str, size: tuple[int, int]) -> dict:
+    width, height = size
+    assert decode_png((folder / f"{stem}_completed.png").read_bytes()).shape == (height, width, 3)
+    assert decode_png((folder / f"{stem}_label.png").read_bytes()).shape == (height, width)
+    assert decode_png((folder / f"{stem}_label_color.png").read_bytes()).shape == (height, width, 3)
+    summary = json.loads((folder / f"{stem}_metrics.json").read_text())
+    assert (summary["width"], summary["height"]) == size
+    return summary
+
+
+def test_complete_in_process_writes_outputs_beside_the_image(tmp_path, compact_weights):
+    image = tmp_path / "street.png"
+    image.write_bytes(fisheye_png((80, 64), seed=21))
+    result = fishdreamer("complete", str(image), "--weights", str(compact_weights), "--device", "cpu",
+                         "--include-confidence")
+    assert result.returncode == 0, result.stderr
+    summary = check_outputs(tmp_path, "street", (80, 64))
+    assert summary["metrics"]["batch_size"] == 1 and summary["metrics"]["runtime"] == "torch"
+    assert decode_png((tmp_path / "street_confidence.png").read_bytes()).shape == (64, 80)
+
+
+@pytest.mark.parametrize("transport", ["--url", "--grpc"])
+def test_complete_through_a_server(tmp_path, server, transport):
+    image = tmp_path / "frame.png"
+    image.write_bytes(fisheye_png((72, 64), seed=22))
+    address = server.url if transport == "--url" else server.grpc_address
+    result = fishdreamer("complete", str(image), transport, address, "--cx", "36", "--cy", "32", "--r", "30")
+    assert result.returncode == 0, result.stderr
+    summary = check_outputs(tmp_path, "frame", (72, 64))
+    assert summary["fov_circle"] == {"cx": 36.0, "cy": 32.0, "r": 30.0}
+
+
+def test_complete_reports_a_server_error_in_one_line(tmp_path, server):
+    image = tmp_path / "bad.png"
+    image.write_bytes(b"not an image")
+    result = fishdreamer("complete", str(image), "--url", server.url)
+    assert result.returncode == 2
+    assert "invalid_image" in result.stderr and "Traceback" not in result.stderr
+
+
+def test_batch_streams_a_folder_retrying_a_full_queue(tmp_path, server):
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    for index in range(6):
+        (frames / f"f{index}.png").write_bytes(fisheye_png((64, 64), seed=30 + index))
+    (frames / "broken.png").write_bytes(b"\x89PNG\r\n\x1a\nnot really")
+    out = tmp_path / "out"
+    result = fishdreamer("batch", str(frames), "--grpc", server.grpc_address, "--out", str(out),
+                         "--max-in-flight", "6", "--backoff", "0.05", "--retries", "20")
+    assert result.returncode == 1, result.stderr  # one frame cannot be completed
+    assert "6/7 frames completed" in result.stdout
+    rows = {row["frame"]: row for row in csv.DictReader((out / "metrics.csv").open())}
+    assert set(rows) == {f"f{i}.png" for i in range(6)} | {"broken.png"}
+    assert rows["broken.png"]["status"] == "failed" and "INVALID_ARGUMENT" in rows["broken.png"]["error"]
+    completed = []
+    for index in range(6):
+        row = rows[f"f{index}.png"]
+        assert row["status"] == "ok" and row["batch_size"] == "1"
+        check_outputs(out, f"f{index}", (64, 64))
+        completed.append(decode_png((out / f"f{index}_completed.png").read_bytes()))
+    assert max(int(row["attempts"]) for row in rows.values()) > 1, "a queue of one should have refused some frames"
+    assert len({c.tobytes() for c in completed}) == 6
+    assert not np.array_equal(completed[0], completed[1])
+
+
+def test_every_setting_is_a_serve_flag():
+    help_text = fishdreamer("serve", "--help").stdout
+    for name in ServiceSettings.model_fields:
+        assert flag_name(name) in help_text, name
+        assert f"FISHDREAMER_{name.upper()}" in help_text
+
+
+def test_flags_override_the_environment_and_bad_values_are_one_line_errors():
+    from service.cli import build_parser
+    from service.settings import settings_from_args
+
+    args = build_parser().parse_args(["serve", "--max-batch-size", "3", "--log-format", "json"])
+    env = {"FISHDREAMER_MAX_BATCH_SIZE": "7", "FISHDREAMER_MAX_QUEUE": "9"}
+    old = {k: os.environ.get(k) for k in env}
+    os.environ.update(env)
+    try:
+        settings = settings_from_args(args)
+    finally:
+        for key, value in old.items():
+            if value is None:
+                os.environ.pop(key, None)
+            else:
+                os.environ[key] = value
+    assert (settings.max_batch_size, settings.max_queue, settings.log_format) == (3, 9, "json")
+    result = fishdreamer("serve", "--max-batch-size", "0")
+    assert result.returncode == 2 and "max_batch_size" in result.stderr and "Traceback" not in result.stderr
+    taken = fishdreamer("serve", "--weights", "/nonexistent/weights")
+    assert taken.returncode == 2 and "/nonexistent/weights" in taken.stderr
