@@ -244,15 +244,15 @@ def _row_chords(circle: FovCircle, width: int, height: int) -> tuple[np.ndarray,
     rows = np.arange(height, dtype=np.float64) + 0.5
     half_chord_sq = circle.r * circle.r - (rows - circle.cy) ** 2
     half_chord = np.sqrt(np.clip(half_chord_sq, 0.0, None))
-    # Columns i with |i + 0.5 - cx| <= half_chord.
-    first = np.clip(np.ceil(circle.cx - half_chord - 0.5), 0, width).astype(np.int64)
-    last = np.clip(np.floor(circle.cx + half_chord - 0.5), -1, width - 1).astype(np.int64)
-    last = np.where(half_chord_sq >= 0, last, -1)
+    # Columns i with |i + 0.5 - cx| < half_chord (strictly: a centre on the circle is outside).
+    first = np.clip(np.floor(circle.cx - half_chord - 0.5) + 1, 0, width).astype(np.int64)
+    last = np.clip(np.ceil(circle.cx + half_chord - 0.5) - 1, -1, width - 1).astype(np.int64)
+    last = np.where(half_chord_sq > 0, last, -1)
     return first, last
 
 
 def inside_circle_mask(circle: FovCircle, width: int, height: int) -> np.ndarray:
-    """bool [H, W]: True where the pixel centre lies inside (or on) the circle.
+    """bool [H, W]: True where the pixel centre lies strictly inside the circle.
 
     The one rule shared by pre- and post-processing, so the model-size and input-size blind masks
     agree wherever the two grids coincide.

@@ -23,6 +23,7 @@ from model.labels import CLASS_NAMES, MODEL_VOID_INDEX, NUM_CLASSES, VOID, color
 
 _MAX_CANDIDATES = 3  # classes evaluated per mixed model quad before falling back to all of them
 _DENSE_FRACTION = 0.3  # above this share of mixed pixels, the sparse label resampling is slower
+_DENSE_BAND_ELEMENTS = 1 << 22  # floats per band of the dense path (16 MiB), bounds its memory
 
 
 def _region(geometry: FrameGeometry) -> tuple[int, int, int, int]:
@@ -136,6 +137,22 @@ def _resampled_argmax(logits: np.ndarray, index: np.ndarray, rows: tuple, cols: 
     return labels
 
 
+def _dense_resampled_argmax(logits: np.ndarray, rows: tuple, cols: tuple) -> np.ndarray:
+    """The same argmax, resampling every class for every pixel, a band of rows at a time."""
+    y0, y1, wy = rows
+    x0, x1, wx = cols
+    labels = np.empty((y0.size, x0.size), dtype=np.uint8)
+    band = max(1, _DENSE_BAND_ELEMENTS // (logits.shape[0] * x0.size))
+    for start in range(0, y0.size, band):
+        rows_here = slice(start, start + band)
+        fy = wy[rows_here][None, :, None]
+        top, bottom = logits[:, y0[rows_here]], logits[:, y1[rows_here]]
+        row_mix = top + fy * (bottom - top)  # [K, band, S]
+        left, right = row_mix[:, :, x0], row_mix[:, :, x1]
+        labels[rows_here] = _argmax_and_max(left + wx * (right - left))[0]
+    return labels
+
+
 def _warp_to_region(array: np.ndarray, geometry: FrameGeometry, region: tuple[int, int, int, int]) -> np.ndarray:
     """Bilinearly resample a model-size [S, S(, C)] array onto the input pixels of ``region``."""
     left, top, right, _ = geometry.crop_box
@@ -183,8 +200,7 @@ def finish_frame(prepared: PreparedFrame, predicted_image: np.ndarray, logits: n
     cols = _sample_axis(x0, x1, left, scale, size)
     index_region = _resampled_argmax(logits, model_index, rows, cols)
     if index_region is None:
-        per_class = _warp_to_region(np.ascontiguousarray(logits.transpose(1, 2, 0)), geometry, region)
-        index_region = np.argmax(per_class, axis=2).astype(np.uint8)
+        index_region = _dense_resampled_argmax(logits, rows, cols)
     index_region[index_region >= MODEL_VOID_INDEX] = MODEL_VOID_INDEX
 
     label_map = np.full((height, width), VOID, dtype=np.uint8)

@@ -36,16 +36,21 @@ def _check_model_size(model_size: int) -> None:
 def canvas_box(circle: FovCircle, model_size: int) -> tuple[tuple[int, int, int, int], int]:
     """Integer crop box (left, top, right, bottom) of the square canvas, and its area-reduction step.
 
-    The side is ``round(2r)`` grown to a multiple of the step ``k`` (≥ 1), so a canvas over 4× the
-    model size is first shrunk by k×k block averages without materialising it (then area-resized
-    from 2-4× the model size, which matches one direct area resize except within a pixel of sharp
-    edges); growing by < k px moves the circle by < 0.25 model px.
+    The box holds every pixel whose centre is inside the circle; its side is ``round(2r)`` (or the
+    circle's pixel span, if larger) grown to a multiple of the step ``k`` (≥ 1), so a canvas over 4×
+    the model size is first shrunk by k×k block averages without materialising it (then
+    area-resized from 2-4× the model size, which matches one direct area resize except within a
+    pixel of sharp edges). Growing by < k px moves the circle by < 0.25 model px.
     """
-    side = max(1, round(2.0 * circle.r))
+    # Pixel index spans of the circle: centres i + 0.5 strictly within (c - r, c + r).
+    first_x, last_x = math.floor(circle.cx - circle.r - 0.5) + 1, math.ceil(circle.cx + circle.r - 0.5) - 1
+    first_y, last_y = math.floor(circle.cy - circle.r - 0.5) + 1, math.ceil(circle.cy + circle.r - 0.5) - 1
+    span_x, span_y = last_x - first_x + 1, last_y - first_y + 1
+    side = max(1, round(2.0 * circle.r), span_x, span_y)
     step = max(1, side // (2 * model_size))
     side = math.ceil(side / step) * step
-    left = round(circle.cx - side / 2.0)
-    top = round(circle.cy - side / 2.0)
+    left = first_x - (side - span_x) // 2
+    top = first_y - (side - span_y) // 2
     return (left, top, left + side, top + side), step
 
 

@@ -114,10 +114,13 @@ def test_detection_refuses_non_rgb_arrays():
         detect_fov_circle(np.zeros((32, 32), dtype=np.uint8))
 
 
-@pytest.mark.parametrize("circle", [FovCircle(10.3, 7.2, 5.5), FovCircle(-3, 7.2, 5.5), FovCircle(10, 7.5, 40)])
+@pytest.mark.parametrize(
+    "circle",
+    [FovCircle(10.3, 7.2, 5.5), FovCircle(-3, 7.2, 5.5), FovCircle(10, 7.5, 40), FovCircle(10.5, 7.5, 4.0)],
+)
 def test_inside_circle_mask_matches_pixel_centre_distances(circle):
     xx, yy = centre_grid(20, 15)
-    expected = (xx - circle.cx) ** 2 + (yy - circle.cy) ** 2 <= circle.r**2
+    expected = (xx - circle.cx) ** 2 + (yy - circle.cy) ** 2 < circle.r**2
     mask = inside_circle_mask(circle, 20, 15)
     assert mask.dtype == bool and np.array_equal(mask, expected)
     assert observed_pixel_count(circle, 20, 15) == int(expected.sum())

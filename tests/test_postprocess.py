@@ -1,0 +1,177 @@
+"""Post-processing: composite keeps observed pixels exactly, outputs map back to the input geometry.
+
+The "model outputs" here are random or hand-made arrays: post-processing is tested on its own,
+which needs no network.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from model.fov import inside_circle_mask
+from model.frame import FovCircle
+from model.labels import CLASS_NAMES, MODEL_NUM_CLASSES, PALETTE, VOID
+from model.postprocess import finish_frame, summarize
+from model.preprocess import prepare_array, prepare_square_sample
+from tests.fisheye_frames import fisheye_frame, random_rgb
+
+GEOMETRIES = [
+    (157, 103, FovCircle(78.5, 51.5, 50.0)),  # centred: dark side bands outside the canvas
+    (157, 103, FovCircle(40.2, 70.7, 45.3)),  # off-centre, canvas leaves the image
+    (101, 77, FovCircle(50.5, 38.5, 55.0)),  # clipped top and bottom: the canvas exceeds the frame
+    (64, 64, FovCircle(32.0, 32.0, 32.0)),  # the release geometry (identity)
+    (45, 161, FovCircle(22.5, 80.5, 20.0)),  # portrait, canvas smaller than the model size
+]
+
+
+def random_outputs(size: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    image = rng.uniform(-0.3, 1.3, (3, size, size)).astype(np.float32)  # raw: needs clipping
+    logits = rng.normal(0.0, 2.0, (MODEL_NUM_CLASSES, size, size)).astype(np.float32)
+    return image, logits
+
+
+def smooth_logits(size: int, cell: int = 8, seed: int = 0) -> np.ndarray:
+    """Blobby class layout like a real segmentation (many boundaries, few near-ties)."""
+    rng = np.random.default_rng(seed)
+    coarse = rng.normal(0.0, 3.0, (MODEL_NUM_CLASSES, size // cell, size // cell)).astype(np.float32)
+    return np.stack([cv2.resize(c, (size, size), interpolation=cv2.INTER_CUBIC) for c in coarse])
+
+
+def canvas_overlap(prepared):
+    width, height = prepared.geometry.input_size
+    left, top, right, bottom = prepared.geometry.crop_box
+    return max(left, 0), max(top, 0), min(right, width), min(bottom, height)
+
+
+@pytest.mark.parametrize(("width", "height", "circle"), GEOMETRIES)
+def test_observed_pixels_are_kept_exactly_and_shapes_match_the_input(width, height, circle):
+    rgb = random_rgb(width, height, seed=width)
+    prepared = prepare_array(rgb, 64, circle)
+    completion = finish_frame(prepared, *random_outputs(64))
+    assert completion.completed_image.shape == (height, width, 3) and completion.completed_image.dtype == np.uint8
+    assert completion.label_map.shape == (height, width) and completion.label_map.dtype == np.uint8
+    assert completion.label_color.shape == (height, width, 3)
+    assert completion.confidence.shape == (height, width) and completion.confidence.dtype == np.float32
+    assert completion.blind_mask.shape == (height, width)
+    expected_blind = ~inside_circle_mask(circle, width, height)
+    assert np.array_equal(completion.blind_mask.astype(bool), expected_blind)
+    observed = ~expected_blind
+    assert np.array_equal(completion.completed_image[observed], rgb[observed])
+    assert set(np.unique(completion.label_map)) <= set(range(19)) | {VOID}
+    assert completion.confidence.min() >= 0.0 and completion.confidence.max() <= 1.0
+    assert completion.fov_circle == circle
+
+
+@pytest.mark.parametrize(("width", "height", "circle"), GEOMETRIES[:3])
+def test_blind_pixels_get_the_clipped_model_image_and_uncovered_pixels_stay_input(width, height, circle):
+    rgb = random_rgb(width, height, seed=3)
+    prepared = prepare_array(rgb, 64, circle)
+    image = np.full((3, 64, 64), 0.5, dtype=np.float32)
+    image[1] = 2.0  # clipped to 1
+    image[2] = -1.0  # clipped to 0
+    completion = finish_frame(prepared, image, smooth_logits(64))
+    x0, y0, x1, y1 = canvas_overlap(prepared)
+    in_canvas = np.zeros((height, width), dtype=bool)
+    in_canvas[y0:y1, x0:x1] = True
+    completed_area = completion.blind_mask.astype(bool) & in_canvas
+    assert completed_area.any()
+    assert np.all(completion.completed_image[completed_area] == (128, 255, 0))
+    uncovered = ~in_canvas
+    assert np.array_equal(completion.completed_image[uncovered], rgb[uncovered])
+    assert np.all(completion.label_map[uncovered] == VOID)
+    assert np.all(completion.confidence[uncovered] == 0.0)
+    extras = completion.extras
+    assert extras["blind_fraction"] == pytest.approx(completion.blind_mask.mean())
+    assert extras["completed_fraction"] == pytest.approx(completed_area.mean())
+    assert extras["uncovered_fraction"] == pytest.approx(uncovered.mean())
+
+
+@pytest.mark.parametrize("model_class", [0, 13, 18, 19])
+def test_constant_class_gives_its_label_and_palette_colour(model_class):
+    prepared = prepare_array(fisheye_frame(80, 64, 40, 32, 30), 64, FovCircle(40, 32, 30))
+    logits = np.zeros((MODEL_NUM_CLASSES, 64, 64), dtype=np.float32)
+    logits[model_class] = 10.0
+    completion = finish_frame(prepared, np.zeros((3, 64, 64), np.float32), logits)
+    x0, y0, x1, y1 = canvas_overlap(prepared)
+    label = VOID if model_class == 19 else model_class
+    assert np.all(completion.label_map[y0:y1, x0:x1] == label)
+    colour = (0, 0, 0) if label == VOID else tuple(PALETTE[label])
+    assert np.all(completion.label_color[y0:y1, x0:x1] == colour)
+    expected_confidence = 1.0 / (1.0 + 19.0 * np.exp(-10.0))
+    assert np.allclose(completion.confidence[y0:y1, x0:x1], expected_confidence, atol=1e-5)
+
+
+def test_uniform_logits_give_confidence_one_over_the_class_count():
+    prepared = prepare_array(random_rgb(70, 50), 64, FovCircle(35, 25, 24))
+    completion = finish_frame(prepared, np.zeros((3, 64, 64), np.float32), np.zeros((20, 64, 64), np.float32))
+    x0, y0, x1, y1 = canvas_overlap(prepared)
+    assert np.allclose(completion.confidence[y0:y1, x0:x1], 1.0 / 20.0, atol=1e-6)
+
+
+@pytest.mark.parametrize(
+    ("width", "height", "circle", "size"),
+    [
+        (201, 150, FovCircle(100.5, 75.0, 74.0), 64),  # canvas 148 → labels upsampled ×2.3
+        (201, 150, FovCircle(60.0, 90.0, 70.0), 64),  # canvas partly outside the image
+        (90, 70, FovCircle(45.0, 35.0, 20.0), 64),  # canvas 40 < model size: labels downsampled
+    ],
+)
+def test_labels_equal_argmax_of_bilinearly_resampled_logits(width, height, circle, size):
+    prepared = prepare_array(random_rgb(width, height), size, circle)
+    logits = smooth_logits(size)
+    completion = finish_frame(prepared, np.zeros((3, size, size), np.float32), logits)
+    left, top, right, _ = prepared.geometry.crop_box
+    side = right - left
+    dense = torch.nn.functional.interpolate(
+        torch.from_numpy(logits)[None], size=(side, side), mode="bilinear", align_corners=False
+    )[0].argmax(0).numpy()
+    reference = np.where(dense == 19, VOID, dense).astype(np.uint8)
+    x0, y0, x1, y1 = canvas_overlap(prepared)
+    found = completion.label_map[y0:y1, x0:x1]
+    expected = reference[y0 - top : y1 - top, x0 - left : x1 - left]
+    assert (found == expected).mean() >= 0.9999  # float rounding may flip an exact tie
+
+
+def test_summarize_reports_fractions_and_confidences_by_region():
+    prepared = prepare_array(fisheye_frame(120, 80, 60, 40, 36), 64, FovCircle(60, 40, 36))
+    logits = np.zeros((MODEL_NUM_CLASSES, 64, 64), dtype=np.float32)
+    logits[10] = 5.0  # sky everywhere...
+    logits[0, 24:40, 24:40] = 9.0  # ...but road in the centre of the FoV
+    completion = finish_frame(prepared, np.zeros((3, 64, 64), np.float32), logits)
+    summary = summarize(completion)
+    assert summary["fov_circle"] == {"cx": 60.0, "cy": 40.0, "r": 36.0}
+    assert summary["blind_fraction"] == pytest.approx(completion.blind_mask.mean())
+    assert summary["completed_fraction"] + summary["uncovered_fraction"] == pytest.approx(summary["blind_fraction"])
+    assert summary["uncovered_fraction"] > 0  # the dark side bands beyond the canvas
+    for region in ("class_fractions_in_fov", "class_fractions_beyond_fov"):
+        fractions = summary[region]
+        assert set(fractions) == {*CLASS_NAMES, "void"}
+        assert sum(fractions.values()) == pytest.approx(1.0)
+    assert summary["class_fractions_beyond_fov"]["sky"] == pytest.approx(1.0)
+    assert summary["class_fractions_beyond_fov"]["void"] == 0.0  # uncovered pixels are not counted
+    road_share = (16 / 64) ** 2 / (np.pi / 4)  # a 16×16 block of the 64×64 canvas, over the disc
+    assert summary["class_fractions_in_fov"]["road"] == pytest.approx(road_share, abs=0.01)
+    assert summary["mean_confidence_beyond_fov"] == pytest.approx(1 / (1 + 19 * np.exp(-5.0)), abs=1e-4)
+    assert 0 < summary["mean_confidence_in_fov"] <= 1
+
+
+def test_square_sample_mask_is_the_completion_mask():
+    rgb = random_rgb(64, 64, seed=9)
+    mask = np.zeros((64, 64), dtype=np.uint8)
+    mask[:20] = 1
+    completion = finish_frame(prepare_square_sample(rgb, 64, mask), *random_outputs(64))
+    assert np.array_equal(completion.blind_mask, mask)
+    assert np.array_equal(completion.completed_image[20:], rgb[20:])
+
+
+def test_wrong_output_shapes_are_refused():
+    prepared = prepare_array(random_rgb(64, 64), 64, FovCircle(32, 32, 32))
+    image, logits = random_outputs(64)
+    with pytest.raises(ValueError, match=r"predicted image must be \[3, 64, 64\]"):
+        finish_frame(prepared, image[:, :32], logits)
+    with pytest.raises(ValueError, match=r"logits must be \[K, 64, 64\]"):
+        finish_frame(prepared, image, logits[:, :, :32])
