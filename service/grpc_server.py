@@ -144,7 +144,11 @@ class FishDreamerServicer(pb_grpc.FishDreamerServicer):
             await self._abort(context, error)
             raise  # unreachable: abort raises
         finally:
-            self.core.metrics.observe_request(METHOD_COMPLETE, status.name, time.perf_counter() - started)
+            elapsed = time.perf_counter() - started
+            self.core.metrics.observe_request(METHOD_COMPLETE, status.name, elapsed)
+            log.info("%s %s %.1f ms", METHOD_COMPLETE, status.name, elapsed * 1000,
+                     extra={"transport": "grpc", "route": METHOD_COMPLETE, "status": status.name,
+                            "latency_ms": round(elapsed * 1000, 2)})
 
     async def CompleteStream(
         self, request_iterator: AsyncIterator[pb.StreamFrame], context: grpc.aio.ServicerContext

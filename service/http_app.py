@@ -342,7 +342,11 @@ class RequestMetricsMiddleware:
         finally:
             route = scope.get("route")
             path = getattr(route, "path", None) or "unmatched"
-            self.core.metrics.observe_request(f"{scope['method']} {path}", status, time.perf_counter() - started)
+            elapsed = time.perf_counter() - started
+            self.core.metrics.observe_request(f"{scope['method']} {path}", status, elapsed)
+            level = logging.INFO if path == "/complete" or status >= 500 else logging.DEBUG
+            fields = {"transport": "http", "route": path, "status": status, "latency_ms": round(elapsed * 1000, 2)}
+            log.log(level, "%s %s %d %.1f ms", scope["method"], scope["path"], status, elapsed * 1000, extra=fields)
 
 
 # --- the app -------------------------------------------------------------------------------------

@@ -17,7 +17,7 @@ from model.frame import FovCircle
 from service.grpc_gen import fishdreamer_pb2 as pb
 from service.grpc_gen import fishdreamer_pb2_grpc as pb_grpc
 from service.grpc_server import CLIENT_OPTIONS
-from tests.service_support import decode_png, fisheye_png, png_bytes, start_server
+from tests.service_support import decode_png, fisheye_frame, fisheye_png, png_bytes, start_server
 
 
 @pytest.fixture(scope="module")
@@ -75,6 +75,15 @@ def test_fov_circle_given_and_label_omitted(stub):
     assert (response.fov_circle.cx, response.fov_circle.cy, response.fov_circle.r) == (32, 32, 27)
     assert response.label_png == b"" and response.label_color_png == b""
     assert_observed_pixels_kept(response, image)
+
+
+def test_ground_truth_gives_quality(stub):
+    observed, complete = fisheye_frame((64, 64), seed=16)
+    labels = np.random.default_rng(16).integers(0, 19, size=(64, 64)).astype(np.uint8)
+    request = pb.CompleteRequest(image=png_bytes(observed), gt_image=png_bytes(complete), gt_label=png_bytes(labels))
+    quality = stub.Complete(request, timeout=60).metrics.quality
+    assert 0 < quality["psnr_blind"] < quality["psnr"]
+    assert 0 <= quality["miou_beyond_fov"] <= 100 and 0 <= quality["miou"] <= 100
 
 
 def test_model_info(stub):

@@ -125,3 +125,15 @@ def test_flags_override_the_environment_and_bad_values_are_one_line_errors():
     assert result.returncode == 2 and "max_batch_size" in result.stderr and "Traceback" not in result.stderr
     taken = fishdreamer("serve", "--weights", "/nonexistent/weights")
     assert taken.returncode == 2 and "/nonexistent/weights" in taken.stderr
+
+
+def test_json_log_lines_carry_the_extra_fields():
+    import logging
+
+    from service.logging import JsonFormatter
+
+    record = logging.makeLogRecord({"name": "service.http_app", "levelname": "INFO", "msg": "POST %s %d",
+                                    "args": ("/complete", 200), "status": 200, "route": "/complete"})
+    line = json.loads(JsonFormatter().format(record))
+    assert line["message"] == "POST /complete 200" and line["level"] == "info"
+    assert line["status"] == 200 and line["route"] == "/complete" and line["ts"].endswith("Z")
