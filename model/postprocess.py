@@ -5,7 +5,8 @@ Decisions:
   for byte); the model's image elsewhere.
 - Labels are the argmax of the logits bilinearly resampled to input pixels (as the release does),
   computed exactly but only where the four model pixels around an input pixel disagree: where they
-  agree, that class wins every convex combination of their logits.
+  agree, that class wins every convex combination of their logits. Noisy logits (most quads
+  mixed) take a dense path instead: each class resized once, a running argmax.
 - Confidence is the model-size softmax maximum, resampled bilinearly.
 - Input pixels outside the canvas (beyond the circle's bounding square: the dark side bands of a
   non-square fisheye frame) have no model output: they keep the input pixel, label 255 (void) and
@@ -137,8 +138,25 @@ def _resampled_argmax(logits: np.ndarray, index: np.ndarray, rows: tuple, cols: 
     return labels
 
 
+def _canvas_resampled_argmax(
+    logits: np.ndarray, geometry: FrameGeometry, region: tuple[int, int, int, int]
+) -> np.ndarray:
+    """The same argmax via one exact OpenCV bilinear resize of each class to the whole canvas."""
+    left, top, right, _ = geometry.crop_box
+    side = right - left
+    x0, y0, x1, y1 = region
+    rows, cols = slice(y0 - top, y1 - top), slice(x0 - left, x1 - left)
+    best = cv2.resize(logits[0], (side, side), interpolation=cv2.INTER_LINEAR)[rows, cols].copy()
+    labels = np.zeros(best.shape, dtype=np.uint8)
+    for k in range(1, logits.shape[0]):
+        resized = cv2.resize(logits[k], (side, side), interpolation=cv2.INTER_LINEAR)[rows, cols]
+        np.copyto(labels, np.uint8(k), where=resized > best)
+        np.maximum(best, resized, out=best)
+    return labels
+
+
 def _dense_resampled_argmax(logits: np.ndarray, rows: tuple, cols: tuple) -> np.ndarray:
-    """The same argmax, resampling every class for every pixel, a band of rows at a time."""
+    """The same argmax in numpy, a band of rows at a time (for canvases much larger than the image)."""
     y0, y1, wy = rows
     x0, x1, wx = cols
     labels = np.empty((y0.size, x0.size), dtype=np.uint8)
@@ -199,7 +217,9 @@ def finish_frame(prepared: PreparedFrame, predicted_image: np.ndarray, logits: n
     rows = _sample_axis(y0, y1, top, scale, size)
     cols = _sample_axis(x0, x1, left, scale, size)
     index_region = _resampled_argmax(logits, model_index, rows, cols)
-    if index_region is None:
+    if index_region is None and (right - left) ** 2 <= 4 * (x1 - x0) * (y1 - y0):
+        index_region = _canvas_resampled_argmax(logits, geometry, region)
+    elif index_region is None:
         index_region = _dense_resampled_argmax(logits, rows, cols)
     index_region[index_region >= MODEL_VOID_INDEX] = MODEL_VOID_INDEX
 
