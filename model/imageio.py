@@ -19,13 +19,14 @@ from __future__ import annotations
 import io
 import re
 
+import cv2
 import numpy as np
 from PIL import Image, ImageOps, UnidentifiedImageError
 
 from model.errors import ImageError
 
 MIN_SIDE = 16  # below this a fisheye frame carries no usable content
-DEFAULT_PNG_COMPRESS_LEVEL = 1  # zlib level: 1 is ~2× faster than 6 for a few % more bytes
+DEFAULT_PNG_COMPRESS_LEVEL = 1  # zlib level 0-9; with the RLE strategy higher levels gain little
 
 _SUPPORTED_MODES = "RGB, RGBA, RGBX, L, LA, 1, P, PA, I;16 (all byte orders), I, F"
 _ERRORS_WHILE_DECODING = (OSError, SyntaxError, ValueError, EOFError, IndexError, TypeError, MemoryError)
@@ -167,15 +168,23 @@ def decode_image(
 
 
 def encode_png(array: np.ndarray, compress_level: int = DEFAULT_PNG_COMPRESS_LEVEL) -> bytes:
-    """Encode uint8 [H, W] (grey / label map), [H, W, 3] (RGB) or [H, W, 4] (RGBA) as PNG bytes."""
+    """Encode uint8 [H, W] (grey / label map), [H, W, 3] (RGB) or [H, W, 4] (RGBA) as PNG bytes.
+
+    OpenCV's encoder with zlib's run-length strategy: on this project's outputs (photos, label
+    maps, palette renderings) it is faster than Pillow's and gives files up to 2× smaller.
+    """
     array = np.asarray(array)
     if array.dtype != np.uint8:
         raise ValueError(f"encode_png needs uint8, got {array.dtype}")
     if array.ndim not in (2, 3) or (array.ndim == 3 and array.shape[2] not in (3, 4)):
         raise ValueError(f"encode_png needs [H, W], [H, W, 3] or [H, W, 4], got shape {array.shape}")
-    buffer = io.BytesIO()
-    Image.fromarray(np.ascontiguousarray(array)).save(buffer, format="PNG", compress_level=compress_level)
-    return buffer.getvalue()
+    if array.ndim == 3:
+        array = cv2.cvtColor(array, cv2.COLOR_RGB2BGR if array.shape[2] == 3 else cv2.COLOR_RGBA2BGRA)
+    params = [cv2.IMWRITE_PNG_COMPRESSION, compress_level, cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE]
+    ok, encoded = cv2.imencode(".png", np.ascontiguousarray(array), params)
+    if not ok:
+        raise ValueError(f"PNG encoding failed for an array of shape {array.shape}")
+    return encoded.tobytes()
 
 
 def decode_label_png(data: bytes, max_pixels: int | None = None) -> np.ndarray:

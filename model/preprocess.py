@@ -109,12 +109,13 @@ def model_blind_mask(geometry: FrameGeometry) -> np.ndarray:
 
 def _to_model_input(canvas: np.ndarray, model_size: int, blind_mask: np.ndarray) -> np.ndarray:
     side = canvas.shape[0]
-    canvas_f = canvas.astype(np.float32)
-    if side != model_size:
-        shrink = side > model_size
-        canvas_f = cv2.resize(
-            canvas_f, (model_size, model_size), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR
-        )
+    if side > model_size:
+        # Shrinking in uint8 reads 4× less memory; rounding the area average costs ≤ 0.5/255.
+        canvas_f = cv2.resize(canvas, (model_size, model_size), interpolation=cv2.INTER_AREA).astype(np.float32)
+    elif side < model_size:
+        canvas_f = cv2.resize(canvas.astype(np.float32), (model_size, model_size), interpolation=cv2.INTER_LINEAR)
+    else:
+        canvas_f = canvas.astype(np.float32)
     canvas_f *= ((1 - blind_mask) * np.float32(1.0 / 255.0))[:, :, None]  # to [0, 1], blind area zeroed
     return np.ascontiguousarray(canvas_f.transpose(2, 0, 1))
 

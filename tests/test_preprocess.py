@@ -82,7 +82,7 @@ def test_large_canvas_block_reduction_is_close_to_a_direct_area_resize(circle):
     direct = cv2.resize(reference_canvas(rgb, box).astype(np.float32), (32, 32), interpolation=cv2.INTER_AREA)
     direct = direct.transpose(2, 0, 1) / 255.0 * (1 - frame.blind_mask)
     difference = np.abs(frame.model_input - direct)
-    assert difference.mean() <= 0.5 / 255.0 and difference.max() <= 16.0 / 255.0
+    assert difference.mean() <= 1.0 / 255.0 and difference.max() <= 16.0 / 255.0  # two uint8 roundings
 
 
 def test_circle_becomes_the_inscribed_circle_of_the_canvas():
