@@ -245,14 +245,14 @@ def frechet_distance(mu1: np.ndarray, sigma1: np.ndarray, mu2: np.ndarray, sigma
 class InceptionFeatures:
     """Image features from a user-supplied Inception, for FID. Nothing is downloaded.
 
-    Accepts a TorchScript file, e.g. the ``inception-2015-12-05.pt`` feature extractor used by
+    Accepts a TorchScript file (or a ``torch.export`` program saved as ``.pt2``), e.g. the
+    ``inception-2015-12-05.pt`` feature extractor used by
     StyleGAN2-ADA / StyleGAN3 metrics (called with ``return_features=True`` on float RGB in 0..255,
     [B, 3, 299, 299]); any TorchScript module mapping such a batch to [B, D] (or [B, D, 1, 1])
     works. ``input_range`` changes the scaling ("0-255", "0-1", "-1-1") for other modules.
     """
 
     def __init__(self, path: str | Path, device: str = "cpu", input_range: str = "0-255", size: int = 299) -> None:
-        import torch
 
         path = Path(path)
         if not path.is_file():
@@ -262,13 +262,7 @@ class InceptionFeatures:
             )
         if input_range not in ("0-255", "0-1", "-1-1"):
             raise MetricsError(f"input_range {input_range!r} is unknown; use 0-255, 0-1 or -1-1")
-        try:
-            self.module = torch.jit.load(str(path), map_location=device).eval()
-        except (RuntimeError, ValueError) as exc:
-            raise MetricsError(
-                f"{path} is not a TorchScript module ({exc.__class__.__name__}); FID accepts TorchScript "
-                "Inception feature extractors only (a plain state dict has no architecture to run)"
-            ) from exc
+        self.module = _load_program(path, device)
         self.device, self.input_range, self.size = device, input_range, size
         self._accepts_return_features: bool | None = None
 
@@ -301,6 +295,25 @@ class InceptionFeatures:
                     raise
                 self._accepts_return_features = False
         return self.module(batch)
+
+
+def _load_program(path: Path, device: str):
+    """A TorchScript module or a torch.export program; a plain state dict has no architecture to run."""
+    import warnings
+
+    import torch
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", DeprecationWarning)  # TorchScript is how these extractors ship
+            if path.suffix == ".pt2":
+                return torch.export.load(str(path)).module().to(device)
+            return torch.jit.load(str(path), map_location=device).eval()
+    except (RuntimeError, ValueError, OSError) as exc:
+        raise MetricsError(
+            f"{path} is not a TorchScript module or torch.export program ({exc.__class__.__name__}); FID "
+            "accepts only those (a plain state dict has no architecture to run)"
+        ) from exc
 
 
 class FidAccumulator:
