@@ -41,7 +41,8 @@ _MIN_INLIER_SHARE = 0.4  # of the rim points off the frame edge; the rest is dar
 _RANSAC_TRIALS = 256
 _RANSAC_SCORING_POINTS = 400
 _RAYS = 720
-MIN_OBSERVED_PIXELS = 1024  # a FoV with fewer observed pixels (32×32) carries nothing to complete from
+MIN_OBSERVED_PIXELS = 128  # below this nothing is left to complete from; the smallest frame the decoder
+# accepts (16×16, model.imageio.MIN_SIDE) has ~200 px in its inscribed circle, so it passes
 
 
 def inscribed_circle(width: int, height: int) -> FovCircle:

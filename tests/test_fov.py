@@ -129,6 +129,10 @@ def test_inside_circle_mask_matches_pixel_centre_distances(circle):
 # --- validation ------------------------------------------------------------------------------------
 
 
+def test_the_smallest_decodable_frame_has_a_valid_inscribed_circle():
+    assert validate_fov_circle(inscribed_circle(16, 16), 16, 16)
+
+
 def test_valid_circles_pass_through():
     circle = FovCircle(160.0, 120.0, 115.0)
     assert validate_fov_circle(circle, 320, 240) is circle
@@ -145,8 +149,8 @@ def test_valid_circles_pass_through():
         (FovCircle(160, 120, 1000), r"radius 1000 px is too large for a 320×240 image"),
         (FovCircle(900, 120, 100), r"does not overlap the 320×240 image"),
         (FovCircle(-150, -150, 100), r"does not overlap"),
-        (FovCircle(160, 120, 10), r"covers only \d+ pixels .* at least 1024"),
-        (FovCircle(-95, 120, 100), r"covers only \d+ pixels"),  # overlaps by a sliver only
+        (FovCircle(160, 120, 6), r"covers only \d+ pixels .* at least 128"),
+        (FovCircle(-99, 120, 100), r"covers only \d+ pixels"),  # overlaps by a sliver only
     ],
 )
 def test_unusable_circles_are_refused_with_a_reason(circle, message):

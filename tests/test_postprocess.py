@@ -168,6 +168,18 @@ def test_square_sample_mask_is_the_completion_mask():
     assert np.array_equal(completion.completed_image[20:], rgb[20:])
 
 
+def test_non_finite_outputs_give_finite_results():
+    prepared = prepare_array(random_rgb(80, 64), 64, FovCircle(40, 32, 30))
+    image, logits = random_outputs(64)
+    image[0, :8] = np.nan
+    logits[:, 10:20] = np.nan
+    logits[3, 30:40] = np.inf
+    completion = finish_frame(prepared, image, logits)
+    assert np.isfinite(completion.confidence).all()
+    summary = summarize(completion)
+    assert np.isfinite(summary["mean_confidence_in_fov"]) and np.isfinite(summary["mean_confidence_beyond_fov"])
+
+
 def test_wrong_output_shapes_are_refused():
     prepared = prepare_array(random_rgb(64, 64), 64, FovCircle(32, 32, 32))
     image, logits = random_outputs(64)
