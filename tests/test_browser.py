@@ -191,6 +191,8 @@ def test_pick_a_sample_with_the_keyboard_only(page, server: RunningServer) -> No
     metrics = page.inner_text("#metrics")
     assert re.search(r"PSNR, whole image\s+\d+\.\d+ dB", metrics), metrics
     assert re.search(r"mIoU, whole image\s+\d+(\.\d+)? %", metrics), metrics
+    ARTIFACTS.mkdir(exist_ok=True)
+    page.screenshot(path=str(ARTIFACTS / "browser-demo-sample-with-truth.png"), full_page=True)
 
 
 def test_a_file_that_is_not_an_image_gets_a_clear_message(page, server: RunningServer) -> None:
