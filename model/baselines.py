@@ -23,6 +23,7 @@ import json
 import math
 from collections.abc import Iterable
 from dataclasses import dataclass
+from functools import lru_cache
 from pathlib import Path
 
 import cv2
@@ -77,15 +78,18 @@ def complete_image(name: str, image: np.ndarray, blind_mask: np.ndarray, fov_cir
 
 
 # --- segmenters ----------------------------------------------------------------------------------
+@lru_cache(maxsize=8)
 def polar_cells(height: int, width: int, fov_circle: FovCircle, rings: int, sectors: int) -> np.ndarray:
-    """Cell index (ring · sectors + sector) of every pixel; ρ beyond √2 falls in the last ring."""
+    """Cell index (ring · sectors + sector) of every pixel; ρ beyond √2 falls in the last ring (read-only)."""
     ys, xs = np.mgrid[0:height, 0:width].astype(np.float64) + 0.5
     dx, dy = xs - fov_circle.cx, ys - fov_circle.cy
     rho = np.hypot(dx, dy) / fov_circle.r
     ring = np.minimum((rho / MAX_RADIUS * rings).astype(np.int64), rings - 1)
     angle = np.arctan2(dy, dx) + math.pi  # [0, 2π]
     sector = np.minimum((angle / (2 * math.pi) * sectors).astype(np.int64), sectors - 1)
-    return ring * sectors + sector
+    cells = ring * sectors + sector
+    cells.flags.writeable = False  # cached: shared by every frame with this geometry
+    return cells
 
 
 @dataclass
