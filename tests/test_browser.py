@@ -190,7 +190,9 @@ def test_pick_a_sample_with_the_keyboard_only(page, server: RunningServer) -> No
     # Bundled samples carry their ground truth, which the page sends by default: quality is shown.
     metrics = page.inner_text("#metrics")
     assert re.search(r"PSNR, whole image\s+\d+\.\d+ dB", metrics), metrics
-    assert re.search(r"mIoU, whole image\s+\d+(\.\d+)? %", metrics), metrics
+    miou = re.search(r"mIoU, whole image\s+(\d+\.\d) %", metrics)
+    assert miou and 0.0 <= float(miou.group(1)) <= 100.0, metrics
+    assert re.search(r"SSIM, beyond FoV\s+-?\d\.\d{4}", metrics), metrics
     ARTIFACTS.mkdir(exist_ok=True)
     page.screenshot(path=str(ARTIFACTS / "browser-demo-sample-with-truth.png"), full_page=True)
 

@@ -354,18 +354,22 @@
     return typeof value === "number" ? `${value.toFixed(1)} ms` : "—";
   }
 
+  // The service's conventions (model.metrics): PSNR in dB, SSIM in [0, 1], mIoU and accuracy in %.
   const QUALITY_LABELS = {
     psnr: "PSNR, whole image",
     psnr_blind: "PSNR, beyond FoV",
     ssim: "SSIM, whole image",
+    ssim_blind: "SSIM, beyond FoV",
     miou: "mIoU, whole image",
+    miou_in_fov: "mIoU, in FoV",
     miou_beyond_fov: "mIoU, beyond FoV",
+    pixel_accuracy: "Pixel accuracy",
   };
 
   function formatQuality(key, value) {
     if (typeof value !== "number") return String(value);
     if (key.startsWith("psnr")) return `${value.toFixed(2)} dB`;
-    if (key.startsWith("miou")) return percent(value);
+    if (key.startsWith("miou") || key === "pixel_accuracy") return `${value.toFixed(1)} %`;
     return value.toFixed(4);
   }
 
