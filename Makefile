@@ -18,6 +18,7 @@ run: $(STAMP)
 	$(BIN)/fishdreamer demo --out out/demo
 
 test: $(STAMP)
+	bash scripts/ci_system_deps
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -q
 
