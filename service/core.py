@@ -96,12 +96,12 @@ def load_predictor(settings: ServiceSettings) -> Any:
     """The model the settings name (embedded default weights when none is given)."""
     from model.predictor import Predictor
 
-    if settings.torch_threads:
-        import torch
-
-        torch.set_num_threads(settings.torch_threads)
     return Predictor.load(
-        weights_path=settings.weights, runtime=settings.runtime, device=settings.device, precision=settings.precision
+        weights_path=settings.weights,
+        runtime=settings.runtime,
+        device=settings.device,
+        precision=settings.precision,
+        threads=settings.torch_threads or None,
     )
 
 

@@ -236,6 +236,7 @@ class GrpcFrontEnd:
         self.port = self.server.add_insecure_port(self.address)
         if self.port == 0:
             raise OSError(f"cannot bind gRPC to {self.address}")
+        self._health_updates: set[asyncio.Task[None]] = set()
         core.on_state_change(self._follow_state)
 
     async def start(self) -> None:
@@ -244,7 +245,9 @@ class GrpcFrontEnd:
         log.info("gRPC listening on %s:%d", self.core.settings.grpc_host, self.port)
 
     def _follow_state(self, state: CoreState) -> None:
-        asyncio.get_running_loop().create_task(self._set_health(state))
+        task = asyncio.get_running_loop().create_task(self._set_health(state))
+        self._health_updates.add(task)  # keep a reference until it ran
+        task.add_done_callback(self._health_updates.discard)
 
     async def _set_health(self, state: CoreState) -> None:
         serving = health_pb2.HealthCheckResponse.SERVING if state is CoreState.READY else (

@@ -26,7 +26,9 @@ class ServiceSettings(BaseSettings):
     runtime: Literal["torch", "onnxruntime"] = Field("torch", description="Inference runtime.")
     device: Literal["auto", "cpu", "cuda"] = Field("auto", description="Device; auto = cuda when available.")
     precision: Literal["fp32", "bf16", "fp16"] = Field("fp32", description="Inference precision.")
-    torch_threads: int = Field(0, ge=0, description="CPU threads for torch inference; 0 = library default.")
+    torch_threads: int = Field(
+        0, ge=0, description="CPU threads for inference (torch / ONNX Runtime); 0 = library default."
+    )
 
     # Batching core
     max_batch_size: int = Field(8, ge=1, le=256, description="A batch closes when it holds this many frames.")

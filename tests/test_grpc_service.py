@@ -19,10 +19,13 @@ from service.grpc_gen import fishdreamer_pb2_grpc as pb_grpc
 from service.grpc_server import CLIENT_OPTIONS
 from tests.service_support import decode_png, fisheye_frame, fisheye_png, png_bytes, start_server
 
+MAX_MESSAGE = 1024 * 1024
+
 
 @pytest.fixture(scope="module")
 def server(compact_weights):
-    process = start_server(compact_weights, max_batch_size=4, max_batch_delay_ms=60, max_pixels=1024 * 1024)
+    process = start_server(compact_weights, max_batch_size=4, max_batch_delay_ms=60, max_pixels=1024 * 1024,
+                           max_body_bytes=MAX_MESSAGE)
     yield process
     assert process.terminate() == 0, process.log()
 
@@ -163,3 +166,10 @@ def test_deadline_shorter_than_the_work_is_deadline_exceeded_and_the_server_goes
         stub.Complete(pb.CompleteRequest(image=image), timeout=0.005)
     assert failure.value.code() == grpc.StatusCode.DEADLINE_EXCEEDED
     assert stub.Complete(pb.CompleteRequest(image=image), timeout=60).width == 96
+
+
+def test_message_over_the_limit_is_resource_exhausted(stub):
+    with pytest.raises(grpc.RpcError) as failure:
+        stub.Complete(pb.CompleteRequest(image=b"\0" * (MAX_MESSAGE + 100)), timeout=30)
+    assert failure.value.code() == grpc.StatusCode.RESOURCE_EXHAUSTED
+    assert "larger than max" in failure.value.details()
