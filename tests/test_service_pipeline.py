@@ -1,0 +1,63 @@
+"""The request stages alone, and the batched pipeline agreeing with the in-process path."""
+
+from __future__ import annotations
+
+import asyncio
+
+import numpy as np
+import pytest
+
+from model.errors import FovError, ImageError
+from service.batcher import Batcher
+from service.pipeline import (
+    CompletionPipeline,
+    CompletionRequest,
+    OutputOptions,
+    checked_fov_circle,
+    complete_now,
+    decode_stage,
+)
+from tests.service_support import decode_png, fisheye_frame, fisheye_png, load_predictor, png_bytes
+
+
+@pytest.fixture(scope="module")
+def predictor(compact_weights):
+    return load_predictor(compact_weights)
+
+
+def test_decode_stage_checks_ground_truth_size():
+    observed, complete = fisheye_frame((64, 48), seed=1)
+    decoded = decode_stage(CompletionRequest(png_bytes(observed), gt_image=png_bytes(complete)), 1 << 20)
+    assert decoded.image.size == (64, 48) and decoded.gt_image.shape == (48, 64, 3)
+    with pytest.raises(ImageError, match="pixel for pixel"):
+        decode_stage(CompletionRequest(png_bytes(observed), gt_image=png_bytes(complete[:40])), 1 << 20)
+
+
+@pytest.mark.parametrize("circle", [(1, 2, 0), (1, 2, -4), (float("inf"), 2, 3), (1, float("nan"), 3)])
+def test_impossible_fov_circles_are_refused_before_decoding(circle):
+    with pytest.raises(FovError):
+        checked_fov_circle(*circle)
+
+
+def test_batched_pipeline_matches_the_in_process_path(predictor):
+    image = fisheye_png((80, 72), seed=2)
+    options = OutputOptions(include_confidence=True)
+    alone = complete_now(predictor, CompletionRequest(image, outputs=options), 1 << 20)
+
+    async def served():
+        batcher = Batcher(predictor.run_batch, max_batch_size=4, max_delay_s=0.0, max_queue=8)
+        batcher.start()
+        pipeline = CompletionPipeline(predictor, batcher, max_pixels=1 << 20, threads=2)
+        try:
+            return await pipeline.run(CompletionRequest(image, outputs=options))
+        finally:
+            await batcher.close()
+            pipeline.close()
+
+    result = asyncio.run(served())
+    assert result.metrics["batch_size"] == 1
+    for name in ("completed_image_png", "label_png", "label_color_png", "confidence_png"):
+        served_png, alone_png = getattr(result.outputs, name), getattr(alone.outputs, name)
+        np.testing.assert_array_equal(decode_png(served_png), decode_png(alone_png))
+    assert result.metrics["class_fractions"] == alone.metrics["class_fractions"]
+    assert set(result.metrics["timings_ms"]) == set(alone.metrics["timings_ms"])
