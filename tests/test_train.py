@@ -177,9 +177,11 @@ def test_configs_load_and_default_to_the_paper_settings(tmp_path: Path) -> None:
 
 
 # --- training -------------------------------------------------------------------------------------
-def test_losses_are_finite_and_fall_on_a_fixed_batch(tiny_set: Path, tmp_path: Path) -> None:
+@pytest.mark.parametrize("amp", ["off", "bf16"])
+def test_losses_are_finite_and_fall_on_a_fixed_batch(tiny_set: Path, tmp_path: Path, amp: str) -> None:
     config = _smoke_config(tiny_set, tmp_path / "run")
     config.data.hflip = False
+    config.run.amp = amp  # bf16 autocast also runs on a CPU (the default CPU run uses it)
     trainer = Trainer(config)
     batch = next(iter(torch.utils.data.DataLoader(trainer.train_set, batch_size=2)))
     history = [trainer.train_step(batch) for _ in range(20)]
@@ -232,7 +234,8 @@ def test_resume_from_a_checkpoint_continues_exactly(tiny_set: Path, tmp_path: Pa
 
     log = [json.loads(line) for line in (tmp_path / "split" / "metrics.jsonl").read_text().splitlines()]
     assert [r["step"] for r in log if r["kind"] == "train"] == [2, 3, 4, 6]
-    assert [r["step"] for r in log if r["kind"] == "val"] == [3, 6]
+    # the interrupted run validated at its last step 3 as well; that must not have changed the result
+    assert [r["step"] for r in log if r["kind"] == "val"] == [3, 4, 6]
 
 
 def test_resume_refuses_a_checkpoint_trained_with_other_settings(tiny_set: Path, tmp_path: Path) -> None:

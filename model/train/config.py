@@ -92,6 +92,7 @@ class RunSection:
     steps: int = 1000
     seed: int = 0
     device: str = "auto"  # auto | cpu | cuda | cuda:N
+    threads: int = 0  # torch intra-op CPU threads; 0 = torch's default (one per core)
     amp: str = "auto"  # auto (bf16/fp16 autocast on CUDA, off on CPU) | off | bf16 | fp16
     out_dir: str = "runs/train"
     log_interval: int = 10
@@ -126,6 +127,7 @@ class TrainConfig:
         run = data.pop("run")
         data["run"] = {"seed": run["seed"], "amp": run["amp"]}
         data["data"].pop("num_workers")
+        data["data"].pop("root")  # a moved set is still the same set
         return data
 
 
@@ -204,6 +206,7 @@ def validate(config: TrainConfig) -> None:
             "loss weights must be >= 0",
         ),
         (config.run.log_interval >= 1, "run.log_interval must be >= 1"),
+        (config.run.threads >= 0, "run.threads must be >= 0 (0 = torch's default)"),
     ]
     for ok, message in checks:
         if not ok:

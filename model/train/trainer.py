@@ -171,6 +171,8 @@ class Trainer:
         self.device = resolve_device(config.run.device)
         self.amp_dtype = resolve_amp(config.run.amp, self.device)
         self.out_dir = Path(config.run.out_dir)
+        if config.run.threads:
+            torch.set_num_threads(config.run.threads)
         if self.device.type == "cuda":
             torch.backends.cudnn.benchmark = False  # benchmark picks kernels by timing: not reproducible
             torch.backends.cudnn.deterministic = True
@@ -392,14 +394,16 @@ class Trainer:
 
         if self.val_set is None:
             return {}
-        return evaluate_generator(
-            self.generator,
-            self.val_set,
-            device=self.device,
-            batch_size=self.config.run.val_batch_size,
-            max_samples=self.config.run.val_samples,
-            autocast=self._autocast,
-        )
+        devices = [self.device] if self.device.type == "cuda" else []
+        with torch.random.fork_rng(devices=devices):  # validating at any step never changes training
+            return evaluate_generator(
+                self.generator,
+                self.val_set,
+                device=self.device,
+                batch_size=self.config.run.val_batch_size,
+                max_samples=self.config.run.val_samples,
+                autocast=self._autocast,
+            )
 
     def export(self, validation: dict[str, float]) -> Path | None:
         if self.model_config is None:  # a stand-in generator has no variant to record
