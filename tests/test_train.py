@@ -248,12 +248,15 @@ def test_resume_refuses_a_checkpoint_trained_with_other_settings(tiny_set: Path,
         Trainer(changed).load_checkpoint(tmp_path / "a" / "checkpoints" / "last.pt")
 
 
-def test_cli_trains_validates_and_exports_loadable_weights(tiny_set: Path, tmp_path: Path) -> None:
+def test_cli_trains_resumes_validates_and_exports_loadable_weights(tiny_set: Path, tmp_path: Path) -> None:
     from model.weights import load_weights
     from service.cli import main
 
     out = tmp_path / "cli"
-    assert main(["train", str(SMOKE_CONFIG), "--data", str(tiny_set), "--out", str(out), "--no-progress"]) == 0
+    command = ["train", str(SMOKE_CONFIG), "--data", str(tiny_set), "--out", str(out), "--no-progress"]
+    assert main([*command, "--max-steps", "3"]) == 0
+    assert not (out / "weights").exists()  # stopped early: only a checkpoint
+    assert main([*command, "--resume", str(out / "checkpoints" / "last.pt")]) == 0
     records = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
     validation = [r for r in records if r["kind"] == "val"]
     assert validation and {"psnr", "psnr_blind", "ssim", "miou", "miou_in_fov", "miou_beyond_fov"} <= set(
@@ -269,6 +272,17 @@ def test_cli_trains_validates_and_exports_loadable_weights(tiny_set: Path, tmp_p
     assert provenance["data"]["listing_sha256"] and provenance["hardware"]["device"] == "cpu"
     assert provenance["train_config"]["loss"]["lambda_fm"] == 200.0
     assert sorted(p.name for p in (out / "checkpoints").glob("step_*.pt")) == ["step_0000003.pt", "step_0000006.pt"]
+
+
+def test_benchmark_overrides_are_typed_and_checked() -> None:
+    from model.train.benchmark import apply_overrides
+
+    config = apply_overrides(
+        load_config(SMOKE_CONFIG), ["loss.lambda_adv=0", 'run.amp="off"', "optim.betas=[0.5, 0.9]"]
+    )
+    assert (config.loss.lambda_adv, config.run.amp, config.optim.betas) == (0.0, "off", (0.5, 0.9))
+    with pytest.raises(TrainConfigError, match="lambda_advv"):
+        apply_overrides(config, ["loss.lambda_advv=0"])
 
 
 def test_cli_reports_a_missing_config_in_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
