@@ -271,6 +271,7 @@ def test_cli_trains_resumes_validates_and_exports_loadable_weights(tiny_set: Pat
     assert provenance["steps"] == 6 and provenance["data"]["train_samples"] == 8
     assert provenance["data"]["listing_sha256"] and provenance["hardware"]["device"] == "cpu"
     assert provenance["train_config"]["loss"]["lambda_fm"] == 200.0
+    assert provenance["command"].startswith("fishdreamer train ") and "--resume" in provenance["command"]
     assert sorted(p.name for p in (out / "checkpoints").glob("step_*.pt")) == ["step_0000003.pt", "step_0000006.pt"]
 
 

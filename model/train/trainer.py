@@ -405,7 +405,7 @@ class Trainer:
                 autocast=self._autocast,
             )
 
-    def export(self, validation: dict[str, float]) -> Path | None:
+    def export(self, validation: dict[str, float], extra: dict[str, Any] | None = None) -> Path | None:
         if self.model_config is None:  # a stand-in generator has no variant to record
             return None
         from model.weights import hardware_summary, save_weights
@@ -425,6 +425,7 @@ class Trainer:
             },
             "validation": validation,
             "train_config": self.config.to_dict(),
+            **(extra or {}),
         }  # fmt: skip
         return save_weights(self.generator, self.model_config, self.out_dir / "weights", provenance)
 
@@ -452,7 +453,7 @@ class Trainer:
         kept = [line for line in log_path.read_text().splitlines() if line and json.loads(line)["step"] <= self.step]
         log_path.write_text("".join(line + "\n" for line in kept))
 
-    def fit(self, max_steps: int | None = None) -> TrainResult:
+    def fit(self, max_steps: int | None = None, provenance: dict[str, Any] | None = None) -> TrainResult:
         """Train until ``run.steps`` (or ``max_steps``, which stops early without changing the schedule)."""
         run = self.config.run
         target = run.steps if max_steps is None else max_steps
@@ -497,7 +498,7 @@ class Trainer:
         progress.close()
         if writer is not None:
             writer.close()
-        weights_dir = self.export(validation) if run.export and self.step >= run.steps else None
+        weights_dir = self.export(validation, provenance) if run.export and self.step >= run.steps else None
         return TrainResult(self.out_dir, self.step, self.elapsed_s, last_checkpoint, weights_dir, history, validation)
 
 
@@ -526,9 +527,17 @@ def _progress_bar(enabled: bool, total: int, initial: int) -> Any:
     return tqdm(total=total, initial=initial, disable=not enabled, desc="train", unit="step", dynamic_ncols=True)
 
 
-def train(config: TrainConfig, resume: str | Path | None = None, max_steps: int | None = None) -> TrainResult:
-    """Build a trainer for ``config``, optionally resume from a checkpoint, and run it."""
+def train(
+    config: TrainConfig,
+    resume: str | Path | None = None,
+    max_steps: int | None = None,
+    provenance: dict[str, Any] | None = None,
+) -> TrainResult:
+    """Build a trainer for ``config``, optionally resume from a checkpoint, and run it.
+
+    ``provenance`` entries (e.g. the command line) are added to the exported weights' record.
+    """
     trainer = Trainer(config)
     if resume is not None:
         trainer.load_checkpoint(resume)
-    return trainer.fit(max_steps=max_steps)
+    return trainer.fit(max_steps=max_steps, provenance=provenance)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shlex
 from pathlib import Path
 
 from service.cli import CommandError
@@ -48,7 +49,12 @@ def run_train(args: argparse.Namespace) -> int:
     if args.resume is not None and not args.resume.is_file():
         raise CommandError(f"--resume {args.resume}: no such checkpoint file")
     validate(config)
-    result = train(config, resume=args.resume, max_steps=args.max_steps)
+    command = ["fishdreamer", "train", str(args.config)]
+    for flag in ("resume", "max_steps", "out", "data", "device"):
+        if getattr(args, flag) is not None:
+            command += [f"--{flag.replace('_', '-')}", str(getattr(args, flag))]
+    provenance = {"command": shlex.join(command), "resumed_from": str(args.resume) if args.resume else None}
+    result = train(config, resume=args.resume, max_steps=args.max_steps, provenance=provenance)
     summary = {
         "step": result.step,
         "wall_time_s": round(result.wall_time_s, 1),
