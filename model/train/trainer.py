@@ -481,7 +481,8 @@ class Trainer:
                 progress.set_postfix({k: f"{v:.3g}" for k, v in logged.items()}, refresh=False)
                 if self.step % run.log_interval == 0 or self.step == target:
                     seconds = (time.perf_counter() - window_start) / len(window)
-                    means = {k: float(np.mean([w[k] for w in window if k in w])) for k in window[-1]}
+                    keys = dict.fromkeys(k for w in window for k in w)  # r1 appears on lazy steps only
+                    means = {k: float(np.mean([w[k] for w in window if k in w])) for k in keys}
                     record = {"step": self.step, "kind": "train", **means, "lr": self.sched_g.get_last_lr()[0],
                               "sec_per_step": seconds, "elapsed_s": self.elapsed_s}  # fmt: skip
                     _write_record(log, writer, record)
