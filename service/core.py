@@ -16,6 +16,7 @@ import grpc
 import numpy as np
 
 from model.errors import FishDreamerError, FovError, ImageError, WeightsError
+from service import faults
 from service.batcher import (
     Batcher,
     BatcherClosedError,
@@ -149,8 +150,9 @@ class ServingCore:
         try:
             self.predictor = predictor or await asyncio.to_thread(load_predictor, self.settings)
             settings = self.settings
+            injector = faults.from_environment(self.predictor.run_batch)  # None unless a fault test asks
             self.batcher = Batcher(
-                self.predictor.run_batch,
+                injector or self.predictor.run_batch,
                 max_batch_size=settings.max_batch_size,
                 max_delay_s=settings.max_batch_delay_s,
                 max_queue=settings.max_queue,
@@ -161,6 +163,8 @@ class ServingCore:
             self.batcher.start()
             size = self.predictor.spec.input_size
             await self.batcher.warm_up(np.zeros((3, size, size), dtype=np.float32), settings.warmup_batches)
+            if injector is not None:
+                injector.arm()  # warm-up batches are never faulted
             self.pipeline = CompletionPipeline(
                 self.predictor, self.batcher, max_pixels=settings.max_pixels, threads=settings.pipeline_threads
             )
@@ -193,7 +197,11 @@ class ServingCore:
         # the transports stop taking new ones.
         if self.pipeline is None or self.state not in (CoreState.READY, CoreState.DRAINING):
             raise NotReadyError(self.state)
-        result = await self.pipeline.run(request)
+        try:
+            result = await self.pipeline.run(request)
+        except InferenceError as exc:  # the server's fault: log it under the id the caller is given
+            log.error("request %s failed: %s", request.request_id, exc, extra={"request_id": request.request_id})
+            raise
         self.metrics.queue_wait.observe(result.metrics["timings_ms"]["queue_wait"] / 1000.0)
         return result
 

@@ -34,7 +34,9 @@ CLIENT_OPTIONS = [("grpc.max_receive_message_length", MAX_SEND_MESSAGE_BYTES), (
 
 
 # --- translation ---------------------------------------------------------------------------------
-def to_completion_request(message: pb.CompleteRequest, deadline: float) -> CompletionRequest:
+def to_completion_request(
+    message: pb.CompleteRequest, deadline: float, request_id: str | None = None
+) -> CompletionRequest:
     if not message.image:
         raise ServiceError("empty_body", "CompleteRequest.image is empty; send the encoded image bytes", 400,
                            grpc.StatusCode.INVALID_ARGUMENT)
@@ -48,7 +50,7 @@ def to_completion_request(message: pb.CompleteRequest, deadline: float) -> Compl
         gt_image=message.gt_image or None,
         gt_label=message.gt_label or None,
         outputs=OutputOptions(include_label=not message.omit_label, include_confidence=message.include_confidence),
-        request_id=message.request_id or uuid.uuid4().hex,
+        request_id=request_id or message.request_id or uuid.uuid4().hex,
         deadline=deadline,
     )
 
@@ -120,20 +122,28 @@ class FishDreamerServicer(pb_grpc.FishDreamerServicer):
     def _deadline(self, context: grpc.aio.ServicerContext) -> float:
         return self.core.deadline_after(context.time_remaining())
 
-    async def _abort(self, context: grpc.aio.ServicerContext, error: ServiceError) -> None:
+    async def _abort(
+        self, context: grpc.aio.ServicerContext, error: ServiceError, request_id: str | None = None
+    ) -> None:
         metadata: list[tuple[str, str]] = [("fishdreamer-error", error.code)]
+        detail = error.detail
         if error.retry_after_s:
             metadata.append(("retry-after-s", f"{error.retry_after_s:.0f}"))
+        if request_id is not None:
+            metadata.append(("fishdreamer-request-id", request_id))
+            if error.grpc_status in (grpc.StatusCode.INTERNAL, grpc.StatusCode.UNKNOWN):
+                detail = f"{detail} (request id {request_id})"  # the caller's handle on the server log entry
         context.set_trailing_metadata(tuple(metadata))
-        await context.abort(error.grpc_status, error.detail)
+        await context.abort(error.grpc_status, detail)
 
     async def Complete(self, request: pb.CompleteRequest, context: grpc.aio.ServicerContext) -> pb.CompleteResponse:
         started = time.perf_counter()
         status = grpc.StatusCode.OK
+        request_id = request.request_id or uuid.uuid4().hex
         try:
             if not self.core.ready:
                 raise NotReadyError(self.core.state)
-            result = await self.core.complete(to_completion_request(request, self._deadline(context)))
+            result = await self.core.complete(to_completion_request(request, self._deadline(context), request_id))
             return to_complete_response(result)
         except asyncio.CancelledError:
             status = grpc.StatusCode.CANCELLED
@@ -141,14 +151,14 @@ class FishDreamerServicer(pb_grpc.FishDreamerServicer):
         except Exception as exc:
             error = classify(exc)
             status = error.grpc_status
-            await self._abort(context, error)
+            await self._abort(context, error, request_id)
             raise  # unreachable: abort raises
         finally:
             elapsed = time.perf_counter() - started
             self.core.metrics.observe_request(METHOD_COMPLETE, status.name, elapsed)
             log.info("%s %s %.1f ms", METHOD_COMPLETE, status.name, elapsed * 1000,
                      extra={"transport": "grpc", "route": METHOD_COMPLETE, "status": status.name,
-                            "latency_ms": round(elapsed * 1000, 2)})
+                            "latency_ms": round(elapsed * 1000, 2), "request_id": request_id})
 
     async def CompleteStream(
         self, request_iterator: AsyncIterator[pb.StreamFrame], context: grpc.aio.ServicerContext

@@ -6,6 +6,7 @@ import asyncio
 import base64
 import logging
 import math
+import re
 import time
 import uuid
 from typing import Any
@@ -34,6 +35,9 @@ DISCARD_FACTOR = 4  # an oversized body is read (and dropped) up to this × the 
 class ErrorResponse(BaseModel):
     error: str = Field(description="Stable machine-readable code, e.g. invalid_image, queue_full.")
     detail: str = Field(description="What went wrong and what to do about it.")
+    request_id: str | None = Field(
+        None, description="On server-side failures (5xx): quote it when reporting. X-Request-Id carries it always."
+    )
 
 
 class FovCircleOut(BaseModel):
@@ -274,8 +278,21 @@ async def parse_complete_request(request: Request, core: ServingCore, query: dic
             include_label=_parse_bool("include_label", fields.get("include_label"), True),
             include_confidence=_parse_bool("include_confidence", fields.get("include_confidence"), False),
         ),
-        request_id=request.headers.get("x-request-id") or uuid.uuid4().hex,
+        request_id=request_id_of(request),
     )
+
+
+REQUEST_ID_PATTERN = re.compile(r"[A-Za-z0-9._:-]{1,128}")
+
+
+def request_id_of(request: Request) -> str:
+    """The caller's X-Request-Id when it is a sane token (it reaches logs and headers), else a fresh id."""
+    known = getattr(request.state, "request_id", None)
+    if known is None:
+        given = request.headers.get("x-request-id", "")
+        known = given if REQUEST_ID_PATTERN.fullmatch(given) else uuid.uuid4().hex
+        request.state.request_id = known
+    return known
 
 
 def _b64(data: bytes | None) -> str | None:
@@ -346,17 +363,22 @@ class RequestMetricsMiddleware:
             self.core.metrics.observe_request(f"{scope['method']} {path}", status, elapsed)
             level = logging.INFO if path == "/complete" or status >= 500 else logging.DEBUG
             fields = {"transport": "http", "route": path, "status": status, "latency_ms": round(elapsed * 1000, 2)}
+            if "request_id" in scope.get("state", {}):
+                fields["request_id"] = scope["state"]["request_id"]
             log.log(level, "%s %s %d %.1f ms", scope["method"], scope["path"], status, elapsed * 1000, extra=fields)
 
 
 # --- the app -------------------------------------------------------------------------------------
-def _error_json(error: ServiceError) -> JSONResponse:
+def _error_json(error: ServiceError, request_id: str | None = None) -> JSONResponse:
     headers = {}
+    body = {"error": error.code, "detail": error.detail}
     if error.retry_after_s is not None and error.http_status in (429, 503):
         headers["Retry-After"] = str(max(1, math.ceil(error.retry_after_s)))
-    return JSONResponse(
-        {"error": error.code, "detail": error.detail}, status_code=error.http_status, headers=headers
-    )
+    if request_id is not None:
+        headers["X-Request-Id"] = request_id
+        if error.http_status >= 500:  # the caller's handle on the server log entry
+            body["request_id"] = request_id
+    return JSONResponse(body, status_code=error.http_status, headers=headers)
 
 
 _HTTP_CODES = {400: "bad_request", 404: "not_found", 405: "method_not_allowed", 413: "body_too_large"}
@@ -372,8 +394,8 @@ def create_app(core: ServingCore) -> FastAPI:
     app.add_middleware(RequestMetricsMiddleware, core=core)
 
     @app.exception_handler(ServiceError)
-    async def _service_error(_: Request, exc: ServiceError) -> JSONResponse:
-        return _error_json(exc)
+    async def _service_error(request: Request, exc: ServiceError) -> JSONResponse:
+        return _error_json(exc, getattr(request.state, "request_id", None))
 
     @app.exception_handler(StarletteHTTPException)
     async def _http_error(_: Request, exc: StarletteHTTPException) -> JSONResponse:
@@ -388,8 +410,8 @@ def create_app(core: ServingCore) -> FastAPI:
         return JSONResponse({"error": "invalid_request", "detail": problems}, status_code=422)
 
     @app.exception_handler(Exception)
-    async def _unexpected(_: Request, exc: Exception) -> JSONResponse:
-        return _error_json(classify(exc))
+    async def _unexpected(request: Request, exc: Exception) -> JSONResponse:
+        return _error_json(classify(exc), getattr(request.state, "request_id", None))
 
     @app.post(
         "/complete",
@@ -409,6 +431,7 @@ def create_app(core: ServingCore) -> FastAPI:
         include_confidence: bool | None = Query(None, description="Add confidence_png."),
         include_label: bool | None = Query(None, description="Add label_png and label_color_png (default on)."),
     ) -> Response:
+        request_id_of(request)  # fixed first, so every answer, errors included, carries it
         if not core.ready:
             raise classify(NotReadyError(core.state))
         query = {"cx": cx, "cy": cy, "r": r, "include_confidence": include_confidence, "include_label": include_label}
