@@ -254,7 +254,7 @@ class CompletionPipeline:
         decoded, prepared = await loop.run_in_executor(self._pool, self._decode_and_prepare, request, timings)
         if request.deadline is not None and loop.time() >= request.deadline:
             raise DeadlineExceededError("the deadline passed while the image was being decoded")
-        inference = await self.batcher.submit(prepared.model_input, request.deadline)
+        inference = await self._infer(prepared.model_input, request.deadline)
         timings["queue_wait"] = inference.queue_wait_s
         timings["inference"] = inference.inference_s
         completion, summary, outputs = await loop.run_in_executor(
@@ -262,6 +262,22 @@ class CompletionPipeline:
         )
         timings["total"] = time.perf_counter() - started
         return _result(self.predictor, request, completion, outputs, summary, timings, inference.batch_size)
+
+    async def _infer(self, model_input: np.ndarray, deadline: float | None) -> InferenceResult:
+        """The batcher's result, or ``DeadlineExceededError`` once the deadline passes, even mid-batch.
+
+        A batch that hangs (a stuck device) cannot be interrupted, but its callers are answered at
+        their deadline instead of waiting for it; the abandoned results are discarded.
+        """
+        if deadline is None:
+            return await self.batcher.submit(model_input)
+        loop = asyncio.get_running_loop()
+        try:
+            return await asyncio.wait_for(self.batcher.submit(model_input, deadline), deadline - loop.time())
+        except TimeoutError:
+            raise DeadlineExceededError(
+                "no inference result before the request deadline (the model is overloaded or stuck); retry later"
+            ) from None
 
     def _decode_and_prepare(
         self, request: CompletionRequest, timings: dict[str, float]
