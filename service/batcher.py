@@ -158,9 +158,14 @@ class Batcher:
         if deadline is not None and now >= deadline:
             raise DeadlineExceededError("the deadline passed before the frame was queued")
         pending = _Pending(model_input, loop.create_future(), now, deadline)
+        pending.future.add_done_callback(self._on_frame_done)
         self._pending.append(pending)
         self._arrived.set()
         return await pending.future  # cancelling this await cancels the future: the worker skips it
+
+    def _on_frame_done(self, future: asyncio.Future[InferenceResult]) -> None:
+        if future.cancelled() and self._arrived is not None:
+            self._arrived.set()  # wake the batch former to prune it: the caller's queue slot comes free now
 
     def retry_after_s(self) -> float:
         """A hint for rejected callers: the time to work off the current queue, at least 1 s."""
