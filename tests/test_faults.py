@@ -1,0 +1,295 @@
+"""Fault isolation of a real ``fishdreamer serve``: failing and hanging inference, vanishing clients,
+SIGTERM under load.
+
+Faults are injected with the test-only hook ``FISHDREAMER_FAULT_INJECTION`` (``service/faults.py``):
+chosen batches after warm-up raise or hang inside the model call, as a broken or stuck device would.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import re
+import signal
+import socket
+import threading
+import time
+
+import grpc
+import httpx
+import pytest
+
+from service.grpc_gen import fishdreamer_pb2 as pb
+from service.grpc_gen import fishdreamer_pb2_grpc as pb_grpc
+from service.grpc_server import CLIENT_OPTIONS
+from tests.service_support import ServerProcess, assert_observed_pixels_kept, fisheye_png, start_server
+
+PNG = {"content-type": "image/png"}
+
+
+def _metric(url: str, sample: str) -> float:
+    text = httpx.get(url + "/metrics", timeout=5).text
+    found = re.search(rf"^{re.escape(sample)} (\S+)$", text, re.MULTILINE)
+    return float(found.group(1)) if found else 0.0
+
+
+def _wait_until(condition, timeout: float = 60.0) -> None:
+    deadline = time.monotonic() + timeout
+    while not condition():
+        assert time.monotonic() < deadline, "condition not reached in time"
+        time.sleep(0.02)
+
+
+async def _post_all(url: str, images: list[bytes], ids: list[str]) -> list[httpx.Response]:
+    async with httpx.AsyncClient(base_url=url, timeout=60) as http:
+        return await asyncio.gather(*(
+            http.post("/complete", content=image, headers={**PNG, "x-request-id": rid})
+            for image, rid in zip(images, ids, strict=True)
+        ))
+
+
+async def _grpc_complete(address: str, image: bytes, request_id: str) -> pb.CompleteResponse | grpc.aio.AioRpcError:
+    async with grpc.aio.insecure_channel(address, options=CLIENT_OPTIONS) as channel:
+        try:
+            return await pb_grpc.FishDreamerStub(channel).Complete(
+                pb.CompleteRequest(image=image, request_id=request_id), timeout=60
+            )
+        except grpc.aio.AioRpcError as error:
+            return error
+
+
+def _assert_inference_failed(response: httpx.Response, request_id: str) -> None:
+    assert response.status_code == 500, response.text
+    body = response.json()
+    assert body["error"] == "inference_failed" and "injected fault" in body["detail"]
+    assert body["request_id"] == response.headers["x-request-id"] == request_id
+
+
+# --- an exception inside inference --------------------------------------------------------------
+@pytest.fixture(scope="module")
+def failing_server(compact_weights):
+    # Batches of 3 close when full (or after 2 s): concurrent sends land in one batch. Batches 2 and 4 raise.
+    server = start_server(compact_weights, max_batch_size=3, max_batch_delay_ms=2000, fault_injection="raise@2,raise@4")
+    yield server
+    assert server.terminate() == 0, server.log()
+
+
+def test_an_inference_exception_fails_only_its_batch(failing_server):
+    server = failing_server
+    images = [fisheye_png((64, 56), seed=700 + i) for i in range(5)]
+    first = httpx.post(server.url + "/complete", content=images[0], headers=PNG, timeout=60)  # batch 1
+    assert first.status_code == 200, first.text
+
+    # Five at once: the first three to arrive fill batch 2 (raises), the other two form batch 3.
+    ids = [f"iso-{i}" for i in range(5)]
+    responses = asyncio.run(_post_all(server.url, images, ids))
+    failed = [(r, rid) for r, rid in zip(responses, ids, strict=True) if r.status_code != 200]
+    assert len(failed) == 3, [r.status_code for r in responses]
+    for response, request_id in failed:
+        _assert_inference_failed(response, request_id)
+    for response, image in zip(responses, images, strict=True):
+        if response.status_code == 200:
+            assert_observed_pixels_kept(response.json(), image)
+            assert response.json()["metrics"]["batch_size"] == 2  # batch 3, untouched by batch 2's failure
+    log = server.log()
+    for _, request_id in failed:  # operators find each failure in the log by the id the caller got
+        assert re.search(rf"request {request_id} failed: .*injected fault", log), log
+
+
+def test_grpc_and_http_requests_of_a_failing_batch_all_carry_request_ids(failing_server):
+    server = failing_server
+    images = [fisheye_png((64, 56), seed=710 + i) for i in range(3)]
+
+    async def batch_four() -> list[object]:  # two HTTP + one gRPC: one full batch (the 4th, which raises)
+        return await asyncio.gather(
+            _post_all(server.url, images[:2], ["mix-h0", "mix-h1"]),
+            _grpc_complete(server.grpc_address, images[2], "mix-g0"),
+        )
+
+    http_responses, grpc_outcome = asyncio.run(batch_four())
+    for response, request_id in zip(http_responses, ["mix-h0", "mix-h1"], strict=True):
+        _assert_inference_failed(response, request_id)
+    assert isinstance(grpc_outcome, grpc.aio.AioRpcError), grpc_outcome
+    assert grpc_outcome.code() is grpc.StatusCode.INTERNAL
+    assert "injected fault" in grpc_outcome.details() and "mix-g0" in grpc_outcome.details()
+    assert ("fishdreamer-request-id", "mix-g0") in tuple(grpc_outcome.trailing_metadata())
+
+    # The next batch (the 5th) is served normally, on both transports.
+    async def batch_five() -> list[object]:
+        return await asyncio.gather(
+            _post_all(server.url, images[:1], ["after-h"]), _grpc_complete(server.grpc_address, images[2], "after-g")
+        )
+
+    (http_after,), grpc_after = asyncio.run(batch_five())
+    assert http_after.status_code == 200
+    assert_observed_pixels_kept(http_after.json(), images[0])
+    assert isinstance(grpc_after, pb.CompleteResponse) and grpc_after.request_id == "after-g"
+    assert httpx.get(server.url + "/readyz", timeout=5).status_code == 200
+
+
+# --- a hung inference -----------------------------------------------------------------------------
+HANG_S = 8.0
+TIMEOUT_S = 2.0
+
+
+def test_a_hung_inference_is_cut_off_by_the_request_timeout(compact_weights):
+    server = start_server(compact_weights, max_batch_size=2, max_batch_delay_ms=0, request_timeout_s=TIMEOUT_S,
+                          fault_injection=f"hang@1:{HANG_S}")
+    try:
+        image = fisheye_png((64, 56), seed=720)
+        started = time.monotonic()
+        hung = httpx.post(server.url + "/complete", content=image, headers=PNG, timeout=60)
+        waited = time.monotonic() - started
+        assert hung.status_code == 504, hung.text
+        assert hung.json()["error"] == "deadline_exceeded"
+        assert waited < HANG_S - 2, f"answered after {waited:.1f} s: the caller waited for the stuck batch"
+
+        # A gRPC caller arriving while the batch is still stuck is cut off at the server's timeout too,
+        # although its own deadline is much longer.
+        outcome = asyncio.run(_grpc_complete(server.grpc_address, image, "while-hung"))
+        assert isinstance(outcome, grpc.aio.AioRpcError) and outcome.code() is grpc.StatusCode.DEADLINE_EXCEEDED
+        assert time.monotonic() - started < HANG_S, "the gRPC caller waited for the stuck batch"
+
+        _wait_until(lambda: time.monotonic() - started > HANG_S + 0.5, timeout=HANG_S + 5)
+        after = httpx.post(server.url + "/complete", content=image, headers=PNG, timeout=60)
+        assert after.status_code == 200, after.text  # once the device recovers, the next batch succeeds
+        assert_observed_pixels_kept(after.json(), image)
+        assert server.process.poll() is None
+    finally:
+        assert server.terminate() == 0, server.log()
+
+
+# --- clients that go away -------------------------------------------------------------------------
+def _abandoned_request(server: ServerProcess, image: bytes) -> socket.socket:
+    """A POST /complete on a raw socket, so the test can hang up before the answer."""
+    sock = socket.create_connection(("127.0.0.1", server.http_port), timeout=10)
+    head = f"POST /complete HTTP/1.1\r\nHost: x\r\nContent-Type: image/png\r\nContent-Length: {len(image)}\r\n\r\n"
+    sock.sendall(head.encode() + image)
+    return sock
+
+
+def test_a_client_that_disconnects_frees_its_queue_slot(compact_weights):
+    # A queue of two and a long batch delay: frames sit in the queue, so the slots are visible.
+    server = start_server(compact_weights, max_batch_size=8, max_batch_delay_ms=4000, max_queue=2)
+    try:
+        image = fisheye_png((64, 56), seed=730)
+        queue_depth = "fishdreamer_queue_depth"
+        first = _abandoned_request(server, image)
+        second = _abandoned_request(server, image)
+        _wait_until(lambda: _metric(server.url, queue_depth) == 2)
+        full = httpx.post(server.url + "/complete", content=image, headers=PNG, timeout=30)
+        assert full.status_code == 429, full.text  # both slots taken
+
+        first.close()  # the client goes away: its slot must come free at once
+        _wait_until(lambda: _metric(server.url, queue_depth) == 1, timeout=10)
+        assert _metric(server.url, 'fishdreamer_dropped_frames_total{reason="cancelled"}') == 1
+
+        # The freed slot takes a gRPC call; cancelling that call frees the slot again.
+        with grpc.insecure_channel(server.grpc_address, options=CLIENT_OPTIONS) as channel:
+            call = pb_grpc.FishDreamerStub(channel).Complete.future(pb.CompleteRequest(image=image), timeout=60)
+            _wait_until(lambda: _metric(server.url, queue_depth) == 2, timeout=10)
+            call.cancel()
+            _wait_until(lambda: _metric(server.url, queue_depth) == 1, timeout=10)
+        assert _metric(server.url, 'fishdreamer_dropped_frames_total{reason="cancelled"}') == 2
+
+        taken = httpx.post(server.url + "/complete", content=image, headers=PNG, timeout=60)
+        assert taken.status_code == 200, taken.text  # queued in the freed slot, served with the second frame
+        assert taken.json()["metrics"]["batch_size"] == 2
+        second.close()
+    finally:
+        assert server.terminate() == 0, server.log()
+
+
+# --- SIGTERM under load ---------------------------------------------------------------------------
+Spans = dict[str, tuple[float, float]]  # request id → (sent, answered), time.monotonic()
+
+
+def _http_load(url: str, images: list[bytes], worker: int, outcomes: dict[str, object], spans: Spans,
+               lock: threading.Lock, stop: threading.Event) -> None:
+    """Closed loop, a fresh connection per request, until the server refuses (or the test says stop)."""
+    for index in range(10_000):
+        request_id = f"load-{worker}-{index}"
+        image = images[index % len(images)]
+        sent = time.monotonic()
+        try:
+            with httpx.Client(timeout=120) as client:
+                response = client.post(url + "/complete", content=image, headers={**PNG, "x-request-id": request_id})
+            outcome: object = (response.status_code, response.json(), image)
+        except httpx.TransportError as exc:
+            outcome = exc
+        with lock:
+            outcomes[request_id] = outcome
+            spans[request_id] = (sent, time.monotonic())
+        if not isinstance(outcome, tuple) or outcome[0] != 200 or stop.is_set():
+            return
+
+
+def _grpc_load(address: str, images: list[bytes], outcomes: dict[str, object], lock: threading.Lock,
+               stop: threading.Event) -> None:
+    with grpc.insecure_channel(address, options=CLIENT_OPTIONS) as channel:
+        stub = pb_grpc.FishDreamerStub(channel)
+        for index in range(10_000):
+            request_id = f"grpc-{index}"
+            try:
+                outcome: object = stub.Complete(pb.CompleteRequest(image=images[index % len(images)],
+                                                                   request_id=request_id), timeout=120)
+            except grpc.RpcError as error:
+                outcome = error
+            with lock:
+                outcomes[request_id] = outcome
+            if not isinstance(outcome, pb.CompleteResponse) or stop.is_set():
+                return
+
+
+def test_sigterm_under_load_loses_no_accepted_request(compact_weights):
+    server = start_server(compact_weights, max_batch_size=4, max_batch_delay_ms=50, max_queue=64,
+                          drain_timeout_s=60, log_format="json")
+    images = [fisheye_png((64, 56), seed=740 + i) for i in range(6)]
+    outcomes: dict[str, object] = {}
+    lock, stop = threading.Lock(), threading.Event()
+    spans: Spans = {}
+    threads = [threading.Thread(target=_http_load, args=(server.url, images, w, outcomes, spans, lock, stop))
+               for w in range(6)]
+    threads.append(threading.Thread(target=_grpc_load, args=(server.grpc_address, images, outcomes, lock, stop)))
+    try:
+        for thread in threads:
+            thread.start()
+        _wait_until(lambda: len(outcomes) >= 12, timeout=120)  # under load: batches are forming
+        signalled = time.monotonic()
+        server.process.send_signal(signal.SIGTERM)
+        for thread in threads:
+            thread.join(timeout=120)
+        assert not any(thread.is_alive() for thread in threads), "a client never got an answer"
+        server.process.wait(timeout=90)  # the drain ends on its own: no second signal
+    finally:
+        stop.set()
+        code = server.terminate()
+    assert code == 0, server.log_path.read_text()[-5000:]
+
+    # The server's own record: one JSON line per request it took in, with the caller's id.
+    handled = {}
+    for line in server.log_path.read_text().splitlines():
+        entry = json.loads(line) if line.startswith("{") else {}
+        if entry.get("request_id", "").startswith(("load-", "grpc-")):
+            handled[entry["request_id"]] = entry["status"]
+    assert handled, "the server logged no requests"
+    for request_id, status in handled.items():  # every request the server accepted was answered in full
+        outcome = outcomes[request_id]
+        if isinstance(outcome, tuple):
+            assert outcome[0] == status, (request_id, outcome[0], status)
+            assert status in (200, 503), (request_id, outcome[1])
+            if status == 200:
+                assert_observed_pixels_kept(outcome[1], outcome[2])
+            else:
+                assert outcome[1]["error"] == "not_ready"
+        elif isinstance(outcome, grpc.RpcError):
+            assert outcome.code() is grpc.StatusCode.UNAVAILABLE and status == "UNAVAILABLE", (request_id, outcome)
+        else:
+            assert isinstance(outcome, pb.CompleteResponse) and status == "OK", (request_id, outcome)
+    # What the server never saw may only have been refused at the door.
+    for request_id, outcome in outcomes.items():
+        if request_id not in handled:
+            assert isinstance(outcome, httpx.TransportError | grpc.RpcError), (request_id, outcome)
+    # The signal really caught requests mid-way: sent before it, answered 200 after it.
+    caught = [rid for rid, (sent, answered) in spans.items() if sent < signalled < answered and handled.get(rid) == 200]
+    assert len(caught) >= 2, f"only {len(caught)} requests were in flight at SIGTERM; the test would prove little"
