@@ -15,7 +15,7 @@ $(STAMP): pyproject.toml constraints.txt
 venv: $(STAMP)
 
 run: $(STAMP)
-	$(BIN)/fishdreamer demo --out out/demo
+	$(BIN)/fishdreamer serve
 
 test: $(STAMP)
 	bash scripts/ci_system_deps
