@@ -8,6 +8,7 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
+import re
 import time
 import uuid
 from collections.abc import AsyncIterator
@@ -17,6 +18,7 @@ import grpc
 from grpc_health.v1 import health, health_pb2, health_pb2_grpc
 from grpc_reflection.v1alpha import reflection
 
+from service.auth import GrpcApiKeyInterceptor
 from service.core import CoreState, NotReadyError, ServiceError, ServingCore, classify
 from service.grpc_gen import fishdreamer_pb2 as pb
 from service.grpc_gen import fishdreamer_pb2_grpc as pb_grpc
@@ -30,6 +32,7 @@ METHOD_STREAM = f"/{SERVICE_NAME}/CompleteStream"
 METHOD_MODEL_INFO = f"/{SERVICE_NAME}/GetModelInfo"
 # Responses carry up to four PNGs of the input's size, so they may be larger than the request.
 MAX_SEND_MESSAGE_BYTES = 256 * 1024 * 1024
+METADATA_VALUE = re.compile(r"[\x20-\x7e]{1,256}")  # what a gRPC metadata value may carry
 CLIENT_OPTIONS = [("grpc.max_receive_message_length", MAX_SEND_MESSAGE_BYTES), ("grpc.max_send_message_length", -1)]
 
 
@@ -130,7 +133,8 @@ class FishDreamerServicer(pb_grpc.FishDreamerServicer):
         if error.retry_after_s:
             metadata.append(("retry-after-s", f"{error.retry_after_s:.0f}"))
         if request_id is not None:
-            metadata.append(("fishdreamer-request-id", request_id))
+            if METADATA_VALUE.fullmatch(request_id):  # a caller's id may hold anything; metadata is ASCII
+                metadata.append(("fishdreamer-request-id", request_id))
             if error.grpc_status in (grpc.StatusCode.INTERNAL, grpc.StatusCode.UNKNOWN):
                 detail = f"{detail} (request id {request_id})"  # the caller's handle on the server log entry
         context.set_trailing_metadata(tuple(metadata))
@@ -221,6 +225,67 @@ class FishDreamerServicer(pb_grpc.FishDreamerServicer):
             raise
 
 
+# --- request parsing -----------------------------------------------------------------------------
+class _Unparsable:
+    """Stands in for a request message whose bytes did not parse."""
+
+    def __init__(self, reason: str) -> None:
+        self.reason = reason
+
+
+class _UnparsableFrame(Exception):
+    """Raised by a stream's request iterator; the handler's own task turns it into the status."""
+
+
+class MessageGuard(grpc.aio.ServerInterceptor):
+    """Bytes that do not parse as the method's request message get INVALID_ARGUMENT with the reason.
+
+    (grpcio itself answers UNKNOWN "Unexpected DecodeError", which reads like a server bug.)
+    """
+
+    async def intercept_service(self, continuation: Any, handler_call_details: grpc.HandlerCallDetails) -> Any:
+        handler = await continuation(handler_call_details)
+        if handler is None or handler.request_deserializer is None or (
+            handler.request_streaming != handler.response_streaming  # no such methods here
+        ):
+            return handler
+        parse, method = handler.request_deserializer, handler_call_details.method
+
+        def guarded_parse(data: bytes) -> Any:
+            try:
+                return parse(data)
+            except Exception as exc:
+                return _Unparsable(f"the bytes sent to {method} are not its request message ({exc})")
+
+        if handler.request_streaming:
+            behaviour = handler.stream_stream
+
+            async def stream(requests: AsyncIterator[Any], context: grpc.aio.ServicerContext) -> AsyncIterator[Any]:
+                async def parsed() -> AsyncIterator[Any]:
+                    async for message in requests:
+                        if isinstance(message, _Unparsable):
+                            # Not context.abort() here: the iterator runs in the servicer's reader task,
+                            # and a status sent from there races the handler's own writes.
+                            raise _UnparsableFrame(message.reason)
+                        yield message
+
+                try:
+                    async for response in behaviour(parsed(), context):
+                        yield response
+                except _UnparsableFrame as exc:
+                    await context.abort(grpc.StatusCode.INVALID_ARGUMENT, str(exc))
+
+            return handler._replace(request_deserializer=guarded_parse, stream_stream=stream)
+        behaviour = handler.unary_unary
+
+        async def unary(request: Any, context: grpc.aio.ServicerContext) -> Any:
+            if isinstance(request, _Unparsable):
+                await context.abort(grpc.StatusCode.INVALID_ARGUMENT, request.reason)
+            return await behaviour(request, context)
+
+        return handler._replace(request_deserializer=guarded_parse, unary_unary=unary)
+
+
 # --- the server ----------------------------------------------------------------------------------
 class GrpcFrontEnd:
     """The grpc.aio server with the FishDreamer, health and reflection services."""
@@ -228,12 +293,17 @@ class GrpcFrontEnd:
     def __init__(self, core: ServingCore) -> None:
         self.core = core
         settings = core.settings
+        interceptors: list[grpc.aio.ServerInterceptor] = []
+        if settings.api_key is not None:  # outermost: an unauthenticated caller learns nothing else
+            interceptors.append(GrpcApiKeyInterceptor(settings.api_key.get_secret_value(), [f"/{SERVICE_NAME}/"]))
+        interceptors.append(MessageGuard())
         self.server = grpc.aio.server(
+            interceptors=interceptors,
             options=[
                 ("grpc.max_receive_message_length", settings.max_body_bytes),
                 ("grpc.max_send_message_length", MAX_SEND_MESSAGE_BYTES),
                 ("grpc.so_reuseport", 0),
-            ]
+            ],
         )
         pb_grpc.add_FishDreamerServicer_to_server(FishDreamerServicer(core), self.server)
         self.health = health.aio.HealthServicer()
@@ -243,7 +313,14 @@ class GrpcFrontEnd:
             self.server,
         )
         self.address = f"{settings.grpc_host}:{settings.grpc_port}"
-        self.port = self.server.add_insecure_port(self.address)
+        self.tls = settings.grpc_tls_cert is not None and settings.grpc_tls_key is not None
+        if settings.grpc_tls_cert is not None and settings.grpc_tls_key is not None:
+            credentials = grpc.ssl_server_credentials(
+                [(settings.grpc_tls_key.read_bytes(), settings.grpc_tls_cert.read_bytes())]
+            )
+            self.port = self.server.add_secure_port(self.address, credentials)
+        else:
+            self.port = self.server.add_insecure_port(self.address)
         if self.port == 0:
             raise OSError(f"cannot bind gRPC to {self.address}")
         self._health_updates: set[asyncio.Task[None]] = set()
@@ -252,7 +329,7 @@ class GrpcFrontEnd:
     async def start(self) -> None:
         await self._set_health(self.core.state)
         await self.server.start()
-        log.info("gRPC listening on %s:%d", self.core.settings.grpc_host, self.port)
+        log.info("gRPC listening on %s:%d%s", self.core.settings.grpc_host, self.port, " (TLS)" if self.tls else "")
 
     def _follow_state(self, state: CoreState) -> None:
         task = asyncio.get_running_loop().create_task(self._set_health(state))

@@ -22,6 +22,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from model.errors import FovError
 from model.frame import FovCircle
+from service.auth import HttpApiKeyMiddleware
 from service.core import NotReadyError, ServiceError, ServingCore, classify
 from service.pipeline import CompletionRequest, CompletionResult, OutputOptions, checked_fov_circle
 
@@ -127,6 +128,7 @@ ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
     status: {"model": ErrorResponse, "description": description}
     for status, description in {
         400: "Bad image or request (empty, undecodable, truncated, too small or too many pixels).",
+        401: "Missing or wrong API key (only when the server is configured with one).",
         413: "Body larger than the configured limit.",
         415: "Content type is neither multipart/form-data nor an image.",
         422: "Invalid parameters (e.g. the FoV circle).",
@@ -391,6 +393,8 @@ def create_app(core: ServingCore) -> FastAPI:
         version="1.0",
     )
     app.state.core = core
+    if core.settings.api_key is not None:  # added first, so the metrics middleware around it counts the 401s
+        app.add_middleware(HttpApiKeyMiddleware, api_key=core.settings.api_key.get_secret_value())
     app.add_middleware(RequestMetricsMiddleware, core=core)
 
     @app.exception_handler(ServiceError)

@@ -8,7 +8,7 @@ from __future__ import annotations
 import argparse
 from typing import Any, Literal, get_args, get_origin
 
-from pydantic import Field, model_validator
+from pydantic import Field, FilePath, SecretStr, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 ENV_PREFIX = "FISHDREAMER_"
@@ -66,6 +66,15 @@ class ServiceSettings(BaseSettings):
         30.0, ge=0, description="On SIGTERM/SIGINT, how long in-flight requests may take to finish."
     )
 
+    # Security (all off by default)
+    api_key: SecretStr | None = Field(
+        None,
+        description="Require this key: HTTP 'X-API-Key' or 'Authorization: Bearer', gRPC metadata 'authorization: "
+        "Bearer' or 'x-api-key'. Probes, docs and health stay open. Prefer the environment over the flag.",
+    )
+    grpc_tls_cert: FilePath | None = Field(None, description="PEM certificate chain: gRPC over TLS (with the key).")
+    grpc_tls_key: FilePath | None = Field(None, description="PEM private key of --grpc-tls-cert.")
+
     # Operations
     log_level: Literal["debug", "info", "warning", "error"] = Field("info", description="Log level.")
     log_format: Literal["text", "json"] = Field("text", description="Log line format.")
@@ -74,7 +83,14 @@ class ServiceSettings(BaseSettings):
     def _one_transport(self) -> ServiceSettings:
         if self.http_port == 0 and self.grpc_port == 0:
             raise ValueError("http_port and grpc_port are both 0: enable at least one transport")
+        if (self.grpc_tls_cert is None) != (self.grpc_tls_key is None):
+            raise ValueError("gRPC TLS needs both grpc_tls_cert and grpc_tls_key (PEM files), or neither")
         return self
+
+    @field_validator("api_key")
+    @classmethod
+    def _no_empty_key(cls, key: SecretStr | None) -> SecretStr | None:
+        return key if key is not None and key.get_secret_value() else None  # an empty variable means "off"
 
     @property
     def max_batch_delay_s(self) -> float:
