@@ -64,8 +64,11 @@ class BiDecoder(nn.Module):
         self.conv5 = nn.Sequential(nn.ReflectionPad2d(3), nn.Conv2d(c4, 3, 7))
 
         self.apply(init_conv_weights)
-        nn.init.normal_(self.conv_seg.weight, std=0.01)
-        nn.init.zeros_(self.conv_seg.bias)
+        # Both output layers start small (mmseg's conv_seg init): a Kaiming-initialised 7x7 output conv
+        # emits +-10 noise that a short training run spends most of its steps unlearning.
+        for head in (self.conv_seg, self.conv5[1]):
+            nn.init.normal_(head.weight, std=0.01)
+            nn.init.zeros_(head.bias)
 
     def forward(self, feats: list[Tensor]) -> tuple[Tensor, Tensor]:
         size8 = feats[1].shape[2:]
