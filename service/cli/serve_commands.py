@@ -55,7 +55,7 @@ def run_serve(args: argparse.Namespace) -> int:
 def bind_socket(host: str, port: int, what: str) -> socket.socket:
     """Bind before starting anything, so a taken port is a one-line error, not a traceback."""
     family = socket.AF_INET6 if ":" in host else socket.AF_INET
-    sock = socket.socket(family, socket.SOCK_STREAM)
+    sock = socket.socket(family, socket.SOCK_STREAM, socket.IPPROTO_TCP)  # TCP proto: asyncio then sets TCP_NODELAY
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
     try:
         sock.bind((host, port))
