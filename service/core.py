@@ -130,6 +130,7 @@ class ServingCore:
         self.pipeline: CompletionPipeline | None = None
         self.started_at = time.time()
         self._ready_listeners: list[Any] = []
+        self._in_flight = 0  # requests inside complete(): decoding, queued, in the model or encoding
 
     @property
     def ready(self) -> bool:
@@ -192,16 +193,34 @@ class ServingCore:
         if self.pipeline is not None:
             self.pipeline.close()
 
+    @property
+    def capacity(self) -> int:
+        """Requests the core holds at once: a full queue plus the batch in the model."""
+        return self.settings.max_queue + self.settings.max_batch_size
+
+    def check_admission(self) -> None:
+        """``QueueFullError`` at once, before anything is read or decoded, when the core is at capacity.
+
+        This bounds memory under overload: rejected requests cost no decoding, and no more than
+        ``capacity`` requests are ever being decoded, queued, run or encoded.
+        """
+        if self._in_flight >= self.capacity:
+            raise QueueFullError(self._in_flight, self.batcher.retry_after_s() if self.batcher else 1.0)
+
     async def complete(self, request: CompletionRequest) -> CompletionResult:
         # While draining, requests that already reached a handler are still served (none is lost);
         # the transports stop taking new ones.
         if self.pipeline is None or self.state not in (CoreState.READY, CoreState.DRAINING):
             raise NotReadyError(self.state)
+        self.check_admission()
+        self._in_flight += 1
         try:
             result = await self.pipeline.run(request)
         except InferenceError as exc:  # the server's fault: log it under the id the caller is given
             log.error("request %s failed: %s", request.request_id, exc, extra={"request_id": request.request_id})
             raise
+        finally:
+            self._in_flight -= 1
         self.metrics.queue_wait.observe(result.metrics["timings_ms"]["queue_wait"] / 1000.0)
         return result
 

@@ -23,6 +23,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 from model.errors import FovError
 from model.frame import FovCircle
 from service.auth import HttpApiKeyMiddleware
+from service.batcher import QueueFullError
 from service.core import NotReadyError, ServiceError, ServingCore, classify
 from service.pipeline import CompletionRequest, CompletionResult, OutputOptions, checked_fov_circle
 
@@ -438,6 +439,10 @@ def create_app(core: ServingCore) -> FastAPI:
         request_id_of(request)  # fixed first, so every answer, errors included, carries it
         if not core.ready:
             raise classify(NotReadyError(core.state))
+        try:
+            core.check_admission()  # a full server refuses before reading the body
+        except QueueFullError as exc:
+            raise classify(exc) from None
         query = {"cx": cx, "cy": cy, "r": r, "include_confidence": include_confidence, "include_label": include_label}
         completion_request = await parse_complete_request(request, core, query)
         wants_png = "image/png" in request.headers.get("accept", "")
