@@ -159,6 +159,38 @@ def test_a_hung_inference_is_cut_off_by_the_request_timeout(compact_weights):
         assert server.terminate() == 0, server.log()
 
 
+# --- overload ------------------------------------------------------------------------------------
+def test_a_full_server_refuses_before_decoding(compact_weights):
+    # Capacity = queue 1 + batch 1. The first batch hangs, so two requests fill the server for a while.
+    server = start_server(compact_weights, max_batch_size=1, max_batch_delay_ms=0, max_queue=1,
+                          fault_injection="hang@1:4")
+    try:
+        images = [fisheye_png((64, 56), seed=725 + i) for i in range(2)]
+
+        async def fill_then_probe() -> tuple[list[httpx.Response], httpx.Response, object]:
+            async with httpx.AsyncClient(base_url=server.url, timeout=60) as http:
+                filling = [asyncio.ensure_future(http.post("/complete", content=im, headers=PNG)) for im in images]
+                await asyncio.sleep(1.0)  # both inside: one in the hung batch, one queued
+                garbage = b"not an image at all" * 10
+                probe = await http.post("/complete", content=garbage, headers=PNG)
+                grpc_probe = await _grpc_complete(server.grpc_address, garbage, "probe")
+                return list(await asyncio.gather(*filling)), probe, grpc_probe
+
+        filled, probe, grpc_probe = asyncio.run(fill_then_probe())
+        # Undecodable input would be a 400 — a 429 proves the refusal came before any decoding.
+        assert probe.status_code == 429, probe.text
+        assert probe.json()["error"] == "queue_full" and int(probe.headers["retry-after"]) >= 1
+        assert isinstance(grpc_probe, grpc.aio.AioRpcError), grpc_probe
+        assert grpc_probe.code() is grpc.StatusCode.RESOURCE_EXHAUSTED
+        assert [r.status_code for r in filled] == [200, 200]
+        for response, image in zip(filled, images, strict=True):
+            assert_observed_pixels_kept(response.json(), image)
+        after = httpx.post(server.url + "/complete", content=b"not an image at all" * 10, headers=PNG, timeout=30)
+        assert after.status_code == 400  # with room again, the same bytes reach the decoder
+    finally:
+        assert server.terminate() == 0, server.log()
+
+
 # --- clients that go away -------------------------------------------------------------------------
 def _abandoned_request(server: ServerProcess, image: bytes) -> socket.socket:
     """A POST /complete on a raw socket, so the test can hang up before the answer."""
