@@ -7,6 +7,7 @@ import asyncio
 import base64
 import csv
 import json
+import os
 import random
 import time
 from collections import deque
@@ -44,6 +45,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     complete.add_argument("--device", choices=("auto", "cpu", "cuda"), help="in-process only")
     complete.add_argument("--precision", choices=("fp32", "bf16", "fp16"), help="in-process only")
     complete.add_argument("--timeout", type=float, default=60.0, help="seconds to wait for a server (default 60)")
+    _add_access_options(complete)
     complete.set_defaults(handler=run_complete)
 
     batch = subparsers.add_parser(
@@ -60,7 +62,47 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     batch.add_argument("--retries", type=int, default=6, help="retries per frame before giving up (default 6)")
     batch.add_argument("--backoff", type=float, default=0.25, help="first retry delay in seconds (doubles)")
     _add_frame_options(batch)
+    _add_access_options(batch)
     batch.set_defaults(handler=run_batch)
+
+
+def _add_access_options(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--api-key", default=os.environ.get("FISHDREAMER_API_KEY") or None,
+                        help="the server's API key (default: $FISHDREAMER_API_KEY; none = no auth)")
+    parser.add_argument("--tls-ca", type=Path, metavar="PEM",
+                        help="gRPC over TLS: the server certificate (or its CA) to trust")
+
+
+@dataclass(frozen=True)
+class Access:
+    """How a client reaches a server that may want a key and TLS."""
+
+    api_key: str | None = None
+    tls_ca: Path | None = None
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> Access:
+        tls_ca = getattr(args, "tls_ca", None)
+        if tls_ca is not None and not tls_ca.is_file():
+            raise CommandError(f"--tls-ca {tls_ca} is not a file; pass the server's PEM certificate")
+        return cls(getattr(args, "api_key", None), tls_ca)
+
+    def http_headers(self) -> dict[str, str]:
+        return {"x-api-key": self.api_key} if self.api_key else {}
+
+    def grpc_metadata(self) -> tuple[tuple[str, str], ...]:
+        return (("authorization", f"Bearer {self.api_key}"),) if self.api_key else ()
+
+    def channel(self, address: str, aio: bool = False) -> Any:
+        import grpc
+
+        from service.grpc_server import CLIENT_OPTIONS
+
+        module = grpc.aio if aio else grpc
+        if self.tls_ca is None:
+            return module.insecure_channel(address, options=CLIENT_OPTIONS)
+        credentials = grpc.ssl_channel_credentials(root_certificates=self.tls_ca.read_bytes())
+        return module.secure_channel(address, credentials, options=CLIENT_OPTIONS)
 
 
 def _add_frame_options(parser: argparse.ArgumentParser) -> None:
@@ -99,10 +141,11 @@ def run_complete(args: argparse.Namespace) -> int:
         raise CommandError(f"{args.image} is not a file")
     image = args.image.read_bytes()
     fov = _fov_from_args(args)
+    access = Access.from_args(args)
     if args.grpc:
-        files, metrics = _complete_grpc(args.grpc, image, fov, args.include_confidence, args.timeout)
+        files, metrics = _complete_grpc(args.grpc, image, fov, args.include_confidence, args.timeout, access)
     elif args.url:
-        files, metrics = _complete_http(args.url, image, fov, args.include_confidence, args.timeout)
+        files, metrics = _complete_http(args.url, image, fov, args.include_confidence, args.timeout, access)
     else:
         files, metrics = _complete_in_process(args, image, fov)
     written = write_outputs(args.image, args.out_dir or args.image.parent, files, metrics)
@@ -141,7 +184,8 @@ def _complete_in_process(
 
 
 def _complete_http(
-    url: str, image: bytes, fov: tuple[float, float, float] | None, include_confidence: bool, timeout: float
+    url: str, image: bytes, fov: tuple[float, float, float] | None, include_confidence: bool, timeout: float,
+    access: Access = Access(),
 ) -> tuple[dict[str, bytes], dict[str, Any]]:
     import httpx
 
@@ -152,7 +196,8 @@ def _complete_http(
     if fov:
         params.update(cx=fov[0], cy=fov[1], r=fov[2])
     try:
-        response = httpx.post(endpoint, files={"image": ("image", image)}, params=params, timeout=timeout)
+        response = httpx.post(endpoint, files={"image": ("image", image)}, params=params, timeout=timeout,
+                              headers=access.http_headers())
     except httpx.HTTPError as exc:
         raise CommandError(f"cannot reach {endpoint}: {exc}") from None
     if response.status_code != 200:
@@ -189,17 +234,18 @@ def response_summary(response: Any) -> tuple[dict[str, bytes], dict[str, Any]]:
 
 
 def _complete_grpc(
-    address: str, image: bytes, fov: tuple[float, float, float] | None, include_confidence: bool, timeout: float
+    address: str, image: bytes, fov: tuple[float, float, float] | None, include_confidence: bool, timeout: float,
+    access: Access = Access(),
 ) -> tuple[dict[str, bytes], dict[str, Any]]:
     import grpc
 
     from service.grpc_gen import fishdreamer_pb2_grpc as pb_grpc
-    from service.grpc_server import CLIENT_OPTIONS
 
-    with grpc.insecure_channel(address, options=CLIENT_OPTIONS) as channel:
+    with access.channel(address) as channel:
         stub = pb_grpc.FishDreamerStub(channel)
         try:
-            response = stub.Complete(grpc_request(image, fov, include_confidence), timeout=timeout)
+            response = stub.Complete(grpc_request(image, fov, include_confidence), timeout=timeout,
+                                     metadata=access.grpc_metadata())
         except grpc.RpcError as exc:
             raise CommandError(f"{address} answered {exc.code().name}: {exc.details()}") from None
     return response_summary(response)
@@ -232,7 +278,7 @@ def run_batch(args: argparse.Namespace) -> int:
         raise CommandError("--max-in-flight must be at least 1")
     out_dir: Path = args.out or directory / "completed"
     runner = BatchRunner(args.grpc, images, out_dir, args.max_in_flight, args.retries, args.backoff,
-                         _fov_from_args(args), args.include_confidence)
+                         _fov_from_args(args), args.include_confidence, Access.from_args(args))
     jobs = asyncio.run(runner.run())
     failed = [j for j in jobs if j.outcome.get("status") != "ok"]
     print(f"{len(jobs) - len(failed)}/{len(jobs)} frames completed; outputs and metrics.csv in {out_dir}")
@@ -254,8 +300,10 @@ class BatchRunner:
         backoff_s: float,
         fov: tuple[float, float, float] | None,
         include_confidence: bool,
+        access: Access = Access(),
     ) -> None:
         self.address = address
+        self.access = access
         self.jobs = [FrameJob(path, f"{index:06d}:{path.name}") for index, path in enumerate(images)]
         self.out_dir = out_dir
         self.max_in_flight = max_in_flight
@@ -273,13 +321,12 @@ class BatchRunner:
         from tqdm import tqdm
 
         from service.grpc_gen import fishdreamer_pb2_grpc as pb_grpc
-        from service.grpc_server import CLIENT_OPTIONS
 
         self.pending: deque[FrameJob] = deque(self.jobs)
         self.outstanding = len(self.jobs)
         self.wake = asyncio.Event()
         self.progress = tqdm(total=len(self.jobs), unit="frame", desc="completing")
-        async with grpc.aio.insecure_channel(self.address, options=CLIENT_OPTIONS) as channel:
+        async with self.access.channel(self.address, aio=True) as channel:
             stub = pb_grpc.FishDreamerStub(channel)
             stream_failures = 0
             while self.outstanding > 0:
@@ -305,7 +352,7 @@ class BatchRunner:
     async def _one_stream(self, stub: Any, in_flight: dict[str, FrameJob]) -> None:
         from service.grpc_gen import fishdreamer_pb2 as pb
 
-        call = stub.CompleteStream()
+        call = stub.CompleteStream(metadata=self.access.grpc_metadata())
         window = asyncio.Semaphore(self.max_in_flight)
 
         async def send() -> None:
