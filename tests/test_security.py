@@ -173,6 +173,33 @@ def test_grpc_tls_refuses_plaintext_and_unknown_certificates(guarded, certificat
     assert raised.value.code() is grpc.StatusCode.UNAVAILABLE
 
 
+def _cli(*args: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess:
+    environment = {k: v for k, v in os.environ.items() if not k.startswith("FISHDREAMER_")}
+    environment.update(env or {})
+    return subprocess.run([sys.executable, "-c", "import sys; from service.cli import main; sys.exit(main())", *args],
+                          cwd=REPO, env=environment, capture_output=True, text=True, timeout=300)
+
+
+def test_the_cli_clients_present_the_key_and_trust_the_certificate(guarded, certificates, tmp_path):
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    for seed in (806, 807):
+        (frames / f"f{seed}.png").write_bytes(fisheye_png((64, 56), seed=seed))
+    image, tls = frames / "f806.png", ["--tls-ca", str(certificates["cert"])]
+    refused = _cli("complete", str(image), "--grpc", guarded.grpc_address, *tls, "--out-dir", str(tmp_path / "no"))
+    assert refused.returncode == 2 and "UNAUTHENTICATED" in refused.stderr, refused.stderr
+    by_grpc = _cli("complete", str(image), "--grpc", guarded.grpc_address, *tls, "--api-key", API_KEY,
+                   "--out-dir", str(tmp_path / "grpc"))
+    assert by_grpc.returncode == 0, by_grpc.stderr
+    assert (tmp_path / "grpc" / "f806_completed.png").is_file()
+    by_http = _cli("complete", str(image), "--url", guarded.url, "--out-dir", str(tmp_path / "http"),
+                   env={"FISHDREAMER_API_KEY": API_KEY})  # the key from the environment
+    assert by_http.returncode == 0, by_http.stderr
+    streamed = _cli("batch", str(frames), "--grpc", guarded.grpc_address, *tls, "--api-key", API_KEY,
+                    "--out", str(tmp_path / "batch"))
+    assert streamed.returncode == 0 and "2/2 frames completed" in streamed.stdout, streamed.stderr[-2000:]
+
+
 def _serve_exit(args: list[str], timeout: float = 120) -> subprocess.CompletedProcess:
     environment = {k: v for k, v in os.environ.items() if not k.startswith("FISHDREAMER_")}
     return subprocess.run(
