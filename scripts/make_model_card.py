@@ -1,9 +1,9 @@
 """Write MODEL_CARD.md for a weights directory from its provenance and `fishdreamer evaluate` JSONs.
 
     .venv/bin/python scripts/make_model_card.py model/weights/default \
-        --eval runs/eval/default.json --compare runs/eval/noadv.json \
-        --baselines runs/eval/telea.json runs/eval/navier-stokes.json runs/eval/radial.json \
-                    runs/eval/radial+polar-majority.json
+        --eval E/default.json --compare E/noadv.json --notes E/card_notes.md \
+        --baselines E/telea.json E/navier-stokes.json E/radial.json E/radial+polar-majority.json
+    (E = model/weights/default/eval: the `fishdreamer evaluate --json` outputs of each row)
 
 Every number in the card comes from those files; nothing is typed in by hand.
 """
