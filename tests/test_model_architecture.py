@@ -147,3 +147,13 @@ def test_release_ppm_pools_nothing_paper_ppm_pools() -> None:
     # Paper mode at scale 1 is constant over the map; the release's unpooled branch is not.
     scale1 = p[:, 768:768 + 384]
     assert torch.allclose(scale1, scale1[..., :1, :1].expand_as(scale1))
+
+
+def test_release_variant_runs_at_its_native_512() -> None:
+    # The released weights only work at 512x512 (PCA built for the 128x128 stride-4 map).
+    torch.manual_seed(0)
+    model = create_model("fishdreamer-s").eval()
+    with torch.inference_mode():
+        image, logits = model(torch.rand(1, 3, 512, 512))
+    assert image.shape == (1, 3, 512, 512) and logits.shape == (1, 20, 512, 512)
+    assert model.bi_decoder.atten1.pos_embedding.shape == (1, 257, 512)

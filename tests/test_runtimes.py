@@ -61,8 +61,9 @@ def test_unavailable_device_and_precision_are_clear_errors(compact_weights: Path
 
 
 def test_bf16_on_cpu_agrees_with_fp32(compact_weights: Path, batch: np.ndarray) -> None:
-    fp32 = Predictor.load(compact_weights, device="cpu", precision="fp32")
-    bf16 = Predictor.load(compact_weights, device="cpu", precision="bf16")
+    weights = parity_weights(compact_weights)
+    fp32 = Predictor.load(weights, device="cpu", precision="fp32")
+    bf16 = Predictor.load(weights, device="cpu", precision="bf16")
     assert bf16.spec.precision == "bf16"
     ref_image, ref_logits = fp32.run_batch(batch[:1])
     image, logits = bf16.run_batch(batch[:1])
