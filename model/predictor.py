@@ -6,7 +6,6 @@ ONNX Runtime, CPU and CUDA, is a constructor argument.
 
 from __future__ import annotations
 
-import hashlib
 import logging
 import os
 from dataclasses import dataclass, field
@@ -43,12 +42,15 @@ class ModelSpec:
 
 
 def onnx_cache_path(info: WeightsInfo) -> Path:
-    """Where an exported ONNX model for these weights lives: beside them if writable, else a user cache."""
+    """Where the ONNX export of these weights lives: a current export beside them, else the user cache.
+
+    Never written into the weights directory, which for the embedded default is the installed package.
+    """
     beside = info.path / ONNX_FILE
-    if beside.exists() or os.access(info.path, os.W_OK):
+    if _onnx_is_current(beside, info):
         return beside
     cache = Path(os.environ.get("FISHDREAMER_CACHE", Path.home() / ".cache" / "fishdreamer"))
-    return cache / f"{info.sha256[:16] or hashlib.sha256(str(info.path).encode()).hexdigest()[:16]}.onnx"
+    return cache / f"{info.variant}-{info.sha256[:16]}.onnx"
 
 
 def _onnx_is_current(onnx_path: Path, info: WeightsInfo) -> bool:
