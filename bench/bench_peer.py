@@ -179,13 +179,20 @@ def main() -> int:
     parser.add_argument("--concurrency", nargs="+", type=int, default=[1, 8, 32])
     parser.add_argument("--requests", type=int, default=64, help="requests per level (default 64)")
     parser.add_argument("--max-seconds", type=float, default=120.0, help="time bound per level (default 120)")
-    parser.add_argument("--max-batch-size", type=int, default=8)
+    parser.add_argument("--max-batch-size", type=int, default=0,
+                        help="both servers; 0 = the service's auto default on this machine's device")
     parser.add_argument("--max-batch-delay-ms", type=float, default=5.0)
     parser.add_argument("--threads", type=int, default=1, help="torch threads, both servers (default 1)")
     parser.add_argument("--rounds", type=int, default=2, help="interleaved repetitions; medians are shown")
     parser.add_argument("--litserve-server", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--port", type=int, help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if not args.max_batch_size:  # LitServe needs a number: the one `fishdreamer serve` picks here
+        import torch
+
+        from service.settings import ServiceSettings
+
+        args.max_batch_size = ServiceSettings().batch_size_for("cuda" if torch.cuda.is_available() else "cpu")
     if args.litserve_server:
         return run_litserve(args)
 

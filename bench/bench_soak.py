@@ -9,10 +9,11 @@
 4. Open loop at --factor × R (default 2) for --duration seconds: arrivals on a fixed schedule, each
    answer classified (200 accepted / 429 rejected / other); every accepted answer is checked
    (observed pixels preserved exactly); the server's RSS is sampled throughout.
-5. Memory bound: peak RSS ≤ warm idle RSS + capacity × per-request footprint, where capacity is
-   what admission control lets in (max queue + the batch in the model) and the footprint is
-   measured: one request through every stage under tracemalloc, plus what tracemalloc cannot see
-   (Pillow's decode buffer) and the answer as it is held (base64 strings and the JSON body).
+5. Memory bound: peak RSS ≤ warm idle RSS + max queue × per-request footprint, where max queue is
+   what admission control lets in (requests held anywhere: decoding, queued, in the model,
+   encoding) and the footprint is measured: one request through every stage under tracemalloc,
+   plus what tracemalloc cannot see (Pillow's decode buffer) and the answer as it is held
+   (base64 strings and the JSON body).
 6. The server must still be ready, answer correctly, and exit 0 on SIGTERM.
 
 Loopback only, bounded in time and count. Not a test: it prints numbers and PASS/FAIL lines.
@@ -162,7 +163,7 @@ def main() -> int:
     parser.add_argument("--factor", type=float, default=2.0, help="offered rate / sustainable rate (default 2)")
     parser.add_argument("--calibrate-seconds", type=float, default=20.0, help="closed-loop calibration (default 20)")
     parser.add_argument("--max-queue", type=int, default=16)
-    parser.add_argument("--max-batch-size", type=int, default=8)
+    parser.add_argument("--max-batch-size", type=int, default=0, help="0 = the service's auto default")
     parser.add_argument("--max-batch-delay-ms", type=float, default=5.0)
     parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
     args = parser.parse_args()
@@ -182,10 +183,11 @@ def main() -> int:
             import httpx
 
             info = httpx.get(served.url + "/v1/model", timeout=10).json()
-            capacity = info["batching"]["max_queue"] + info["batching"]["max_batch_size"]
+            capacity = info["batching"]["max_queue"]  # admission control holds at most this many requests
+            batch = info["batching"]["max_batch_size"]  # resolved by the server when --max-batch-size is 0
             print(f"weights: {source}; images {width}x{height} ({args.images} distinct); {args.threads} torch "
-                  f"thread(s); max batch {args.max_batch_size}, delay {args.max_batch_delay_ms} ms, max queue "
-                  f"{args.max_queue} (capacity {capacity})", flush=True)
+                  f"thread(s); max batch {batch}, delay {args.max_batch_delay_ms} ms, max queue {capacity}",
+                  flush=True)
 
             async def checked_load(concurrency: int, requests: int, seconds: float) -> LoadResult:
                 async with httpx.AsyncClient(base_url=served.url, timeout=300) as client:
@@ -204,11 +206,11 @@ def main() -> int:
                 raise SystemExit(f"warm-up answers wrong: {warm.failures[0]}")
             answer_bytes = len(httpx.post(served.url + "/complete", content=images[0], headers=PNG, timeout=120)
                                .content)
-            calibration = asyncio.run(checked_load(2 * args.max_batch_size, 10**6, args.calibrate_seconds))
+            calibration = asyncio.run(checked_load(2 * batch, 10**6, args.calibrate_seconds))
             if calibration.failures:
                 raise SystemExit(f"calibration answers wrong: {calibration.failures[0]}")
             sustainable = calibration.throughput
-            print(f"sustainable rate (closed loop, concurrency {2 * args.max_batch_size}, "
+            print(f"sustainable rate (closed loop, concurrency {2 * batch}, "
                   f"{args.calibrate_seconds:.0f} s): {sustainable:.2f} frames/s, mean batch "
                   f"{np.mean(calibration.batch_sizes):.2f}", flush=True)
 
@@ -250,10 +252,8 @@ def main() -> int:
         print(f"  {size / MIB:8.2f} MiB  {what}")
     print(f"  {per_request / MIB:8.2f} MiB  total")
     bound = idle + capacity * per_request / MIB
-    issue_bound = idle + args.max_queue * per_request / MIB
-    print(f"memory bound = warm idle RSS + capacity × footprint = {idle:.1f} + {capacity} × {per_request / MIB:.2f} "
-          f"= {bound:.1f} MiB   (capacity = max queue {args.max_queue} + max batch {args.max_batch_size})")
-    print(f"  with max queue alone: {idle:.1f} + {args.max_queue} × {per_request / MIB:.2f} = {issue_bound:.1f} MiB")
+    print(f"memory bound = warm idle RSS + max queue × footprint = {idle:.1f} + {capacity} × "
+          f"{per_request / MIB:.2f} = {bound:.1f} MiB")
     print(f"peak RSS {peak:.1f} MiB ({'VmHWM since the reset' if peak_reset else 'max of 4 Hz samples'}; "
           f"sampled max {sampled_peak:.1f} MiB); growth over idle {peak - idle:+.1f} MiB")
 
@@ -262,7 +262,6 @@ def main() -> int:
         print(f"{'PASS' if ok else 'FAIL'}  {text}")
 
     verdict(peak <= bound, f"peak RSS {peak:.1f} MiB ≤ bound {bound:.1f} MiB")
-    verdict(peak <= issue_bound, f"peak RSS {peak:.1f} MiB ≤ idle + max queue × footprint {issue_bound:.1f} MiB")
     verdict(not result["wrong"], f"every accepted answer correct ({len(accepted) - len(result['wrong'])}/"
                                  f"{len(accepted)} with observed pixels preserved exactly)")
     verdict(len(rejected) > 0 and other == 0, "overload answered with 429 only (no 5xx, no timeouts, no resets)")

@@ -26,7 +26,7 @@ from service.batcher import (
 )
 from service.metrics import ServiceMetrics
 from service.pipeline import CompletionPipeline, CompletionRequest, CompletionResult
-from service.settings import ServiceSettings
+from service.settings import AUTO_BATCH_SIZE_CPU, AUTO_BATCH_SIZE_CUDA, ServiceSettings
 
 log = logging.getLogger(__name__)
 
@@ -123,7 +123,8 @@ class ServingCore:
 
     def __init__(self, settings: ServiceSettings) -> None:
         self.settings = settings
-        self.metrics = ServiceMetrics(settings.max_batch_size)
+        self.metrics = ServiceMetrics(settings.max_batch_size or max(AUTO_BATCH_SIZE_CPU, AUTO_BATCH_SIZE_CUDA))
+        self.max_batch_size = settings.max_batch_size  # resolved on the loaded model's device in start()
         self.state = CoreState.STARTING
         self.predictor: Any = None
         self.batcher: Batcher | None = None
@@ -151,10 +152,13 @@ class ServingCore:
         try:
             self.predictor = predictor or await asyncio.to_thread(load_predictor, self.settings)
             settings = self.settings
+            self.max_batch_size = settings.batch_size_for(self.predictor.spec.device)
+            if settings.max_queue < self.max_batch_size:
+                log.warning("max queue %d < max batch %d: batches never fill", settings.max_queue, self.max_batch_size)
             injector = faults.from_environment(self.predictor.run_batch)  # None unless a fault test asks
             self.batcher = Batcher(
                 injector or self.predictor.run_batch,
-                max_batch_size=settings.max_batch_size,
+                max_batch_size=self.max_batch_size,
                 max_delay_s=settings.max_batch_delay_s,
                 max_queue=settings.max_queue,
                 on_batch=self.metrics.observe_batch,
@@ -177,7 +181,7 @@ class ServingCore:
         log.info(
             "ready: %s %d px on %s/%s/%s, max batch %d, max delay %.1f ms, queue %d",
             spec.variant, spec.input_size, spec.runtime, spec.device, spec.precision,
-            settings.max_batch_size, settings.max_batch_delay_ms, settings.max_queue,
+            self.max_batch_size, settings.max_batch_delay_ms, settings.max_queue,
         )
 
     def begin_drain(self) -> None:
@@ -195,14 +199,15 @@ class ServingCore:
 
     @property
     def capacity(self) -> int:
-        """Requests the core holds at once: a full queue plus the batch in the model."""
-        return self.settings.max_queue + self.settings.max_batch_size
+        """Requests the core holds at once, wherever they are: decoding, queued, in the model, encoding."""
+        return self.settings.max_queue
 
     def check_admission(self) -> None:
         """``QueueFullError`` at once, before anything is read or decoded, when the core is at capacity.
 
         This bounds memory under overload: rejected requests cost no decoding, and no more than
-        ``capacity`` requests are ever being decoded, queued, run or encoded.
+        ``max_queue`` requests are ever being decoded, queued, run or encoded — so peak memory is
+        at most the idle footprint plus ``max_queue`` per-request footprints.
         """
         if self._in_flight >= self.capacity:
             raise QueueFullError(self._in_flight, self.batcher.retry_after_s() if self.batcher else 1.0)
@@ -247,7 +252,7 @@ class ServingCore:
             "precision": spec.precision,
             "provenance": {str(k): v for k, v in dict(spec.provenance or {}).items()},
             "batching": {
-                "max_batch_size": self.settings.max_batch_size,
+                "max_batch_size": self.max_batch_size,
                 "max_batch_delay_ms": self.settings.max_batch_delay_ms,
                 "max_queue": self.settings.max_queue,
             },

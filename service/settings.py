@@ -12,6 +12,8 @@ from pydantic import Field, FilePath, SecretStr, field_validator, model_validato
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 ENV_PREFIX = "FISHDREAMER_"
+AUTO_BATCH_SIZE_CPU = 2
+AUTO_BATCH_SIZE_CUDA = 8
 
 
 class ServiceSettings(BaseSettings):
@@ -31,12 +33,21 @@ class ServiceSettings(BaseSettings):
     )
 
     # Batching core
-    max_batch_size: int = Field(8, ge=1, le=256, description="A batch closes when it holds this many frames.")
+    max_batch_size: int = Field(
+        0,
+        ge=0,
+        le=256,
+        description="A batch closes when it holds this many frames; 0 = auto (8 on CUDA, 2 on CPU, where "
+        "larger batches cost more per frame).",
+    )
     max_batch_delay_ms: float = Field(
         5.0, ge=0, le=10_000, description="...or when its first frame has waited this long (ms)."
     )
     max_queue: int = Field(
-        64, ge=1, description="Frames waiting for inference; beyond this, requests are rejected at once."
+        64,
+        ge=1,
+        description="Requests the server holds at once (decoding, queued, in the model or encoding); beyond "
+        "this, requests are rejected at once, before their body is decoded.",
     )
     request_timeout_s: float = Field(
         30.0, gt=0, description="Deadline of a request without its own (gRPC deadline wins when shorter)."
@@ -95,6 +106,13 @@ class ServiceSettings(BaseSettings):
     @property
     def max_batch_delay_s(self) -> float:
         return self.max_batch_delay_ms / 1000.0
+
+    def batch_size_for(self, device: str) -> int:
+        """The batch size in effect on ``device`` (the resolved one: "cpu" or "cuda")."""
+        if self.max_batch_size:
+            return self.max_batch_size
+        # bench/bench_model.py and bench_service.py: on CPU, frames/s peak at batch 2 and fall beyond.
+        return AUTO_BATCH_SIZE_CUDA if device.startswith("cuda") else AUTO_BATCH_SIZE_CPU
 
 
 def flag_name(field_name: str) -> str:

@@ -207,8 +207,7 @@ def serve_entry_command(log_dir: Path, extra_env: dict[str, str] | None = None) 
         "FISHDREAMER_GRPC_HOST": "127.0.0.1",
         "FISHDREAMER_HTTP_PORT": str(http_port),
         "FISHDREAMER_GRPC_PORT": str(grpc_port),
-        # Small batches keep warm-up cheap on a shared 2-core machine; one thread per process.
-        "FISHDREAMER_MAX_BATCH_SIZE": "2",
+        # One thread per process on a shared 2-core machine; the batch size is the image's (auto) default.
         "FISHDREAMER_TORCH_THREADS": "1",
         **stand_in_weights(log_dir),
         **(extra_env or {}),

@@ -273,6 +273,9 @@ def test_entry_command_serves_and_the_healthcheck_follows_readiness(tmp_path: Pa
     assert run_probe(free_port()) != 0, "the health check must fail when nothing listens"
     with serve_entry_command(tmp_path) as server:
         assert run_probe(server.http_port) == 0, server.log_tail()
+        with urllib.request.urlopen(server.base_url + "/v1/model", timeout=10) as response:
+            batching = json.loads(response.read())["batching"]
+        assert batching["max_batch_size"] == 2, batching  # auto on a CPU: the best CPU batch
         with urllib.request.urlopen(server.base_url + "/metrics", timeout=10) as response:
             exposition = response.read().decode()
         families = {family.name for family in text_string_to_metric_families(exposition)}

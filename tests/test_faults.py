@@ -161,8 +161,9 @@ def test_a_hung_inference_is_cut_off_by_the_request_timeout(compact_weights):
 
 # --- overload ------------------------------------------------------------------------------------
 def test_a_full_server_refuses_before_decoding(compact_weights):
-    # Capacity = queue 1 + batch 1. The first batch hangs, so two requests fill the server for a while.
-    server = start_server(compact_weights, max_batch_size=1, max_batch_delay_ms=0, max_queue=1,
+    # Capacity = max queue 2 (held requests, wherever they are). The first batch hangs, so two requests
+    # fill the server for a while.
+    server = start_server(compact_weights, max_batch_size=1, max_batch_delay_ms=0, max_queue=2,
                           fault_injection="hang@1:4")
     try:
         images = [fisheye_png((64, 56), seed=725 + i) for i in range(2)]

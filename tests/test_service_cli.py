@@ -121,10 +121,19 @@ def test_flags_override_the_environment_and_bad_values_are_one_line_errors():
             else:
                 os.environ[key] = value
     assert (settings.max_batch_size, settings.max_queue, settings.log_format) == (3, 9, "json")
-    result = fishdreamer("serve", "--max-batch-size", "0")
+    result = fishdreamer("serve", "--max-batch-size", "-1")
     assert result.returncode == 2 and "max_batch_size" in result.stderr and "Traceback" not in result.stderr
     taken = fishdreamer("serve", "--weights", "/nonexistent/weights")
     assert taken.returncode == 2 and "/nonexistent/weights" in taken.stderr
+
+
+def test_batch_size_auto_follows_the_device_and_an_explicit_size_wins():
+    from service.settings import ServiceSettings
+
+    auto = ServiceSettings()
+    assert auto.max_batch_size == 0
+    assert (auto.batch_size_for("cpu"), auto.batch_size_for("cuda"), auto.batch_size_for("cuda:1")) == (2, 8, 8)
+    assert ServiceSettings(max_batch_size=5).batch_size_for("cuda") == 5
 
 
 def test_json_log_lines_carry_the_extra_fields():
