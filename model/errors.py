@@ -9,6 +9,10 @@ class ImageError(FishDreamerError, ValueError):
     """The image cannot be used: undecodable, too small, too large, unsupported mode."""
 
 
+class ImageTooLargeError(ImageError):
+    """The image's header claims more pixels (or a longer side) than the limit: refused before decoding."""
+
+
 class FovError(FishDreamerError, ValueError):
     """The field-of-view circle is invalid for this image."""
 

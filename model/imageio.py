@@ -23,7 +23,7 @@ import cv2
 import numpy as np
 from PIL import Image, ImageOps, UnidentifiedImageError
 
-from model.errors import ImageError
+from model.errors import ImageError, ImageTooLargeError
 
 MIN_SIDE = 16  # below this a fisheye frame carries no usable content
 DEFAULT_PNG_COMPRESS_LEVEL = 1  # zlib level 0-9; with the RLE strategy higher levels gain little
@@ -44,7 +44,7 @@ def _check_size(width: int, height: int, max_pixels: int, max_side: int | None, 
     too_wide = max_side is not None and max(width, height) > max_side
     if too_wide or width * height > max_pixels:
         limit = f"{max_side}×{max_side} ({_megapixels(max_pixels)})" if max_side else _megapixels(max_pixels)
-        raise ImageError(
+        raise ImageTooLargeError(
             f"image is {width}×{height} px ({_megapixels(width * height)}), the limit is {limit}; "
             "downscale it before sending"
         )
@@ -109,12 +109,12 @@ def to_rgb(image: Image.Image) -> Image.Image:
     return Image.fromarray(rgb_array(image), mode="RGB")
 
 
-def _bomb_error(exc: Exception, max_pixels: int | None) -> ImageError:
+def _bomb_error(exc: Exception, max_pixels: int | None) -> ImageTooLargeError:
     """Pillow's guard fired while reading the header; it reports the pixel count, not the sides."""
     claimed = re.search(r"\((\d+) pixels\)", str(exc))
     size = f"{_megapixels(int(claimed.group(1)))} " if claimed else ""
     limit = f", the limit is {_megapixels(max_pixels)}" if max_pixels else ""
-    return ImageError(f"image header claims {size}(a decompression bomb){limit}; refused before decoding")
+    return ImageTooLargeError(f"image header claims {size}(a decompression bomb){limit}; refused before decoding")
 
 
 def _open_lazily(data: bytes, max_pixels: int | None) -> Image.Image:

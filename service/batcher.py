@@ -106,6 +106,7 @@ class Batcher:
         self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="fishdreamer-infer")
         self._closing = False
         self._last_batch_s = 0.0
+        self._batch_started: float | None = None  # loop.time() when the running batch began
 
     # --- lifecycle -------------------------------------------------------------------------------
     def start(self) -> None:
@@ -166,6 +167,12 @@ class Batcher:
     def _on_frame_done(self, future: asyncio.Future[InferenceResult]) -> None:
         if future.cancelled() and self._arrived is not None:
             self._arrived.set()  # wake the batch former to prune it: the caller's queue slot comes free now
+
+    def running_for_s(self) -> float:
+        """How long the batch now in the model has been running (0 when none is)."""
+        if self._batch_started is None:
+            return 0.0
+        return asyncio.get_running_loop().time() - self._batch_started
 
     def retry_after_s(self) -> float:
         """A hint for rejected callers: the time to work off the current queue, at least 1 s."""
@@ -230,6 +237,7 @@ class Batcher:
         loop = asyncio.get_running_loop()
         started_at = loop.time()
         started = time.perf_counter()
+        self._batch_started = started_at
         try:
             images, logits = await loop.run_in_executor(
                 self._executor, self._stack_and_run, [p.model_input for p in batch]
@@ -240,6 +248,8 @@ class Batcher:
                 if not pending.future.done():
                     pending.future.set_exception(InferenceError(f"inference failed: {exc}"))
             return
+        finally:
+            self._batch_started = None
         inference_s = time.perf_counter() - started
         self._last_batch_s = inference_s
         if self._on_batch is not None:

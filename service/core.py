@@ -15,7 +15,7 @@ from typing import Any
 import grpc
 import numpy as np
 
-from model.errors import FishDreamerError, FovError, ImageError, WeightsError
+from model.errors import FishDreamerError, FovError, ImageError, ImageTooLargeError, WeightsError
 from service import faults
 from service.batcher import (
     Batcher,
@@ -34,6 +34,7 @@ log = logging.getLogger(__name__)
 class CoreState(str, Enum):
     STARTING = "starting"  # loading weights / warming up
     READY = "ready"
+    STALLED = "stalled"  # a batch has run past stall_timeout_s: a stuck device takes no new traffic
     DRAINING = "draining"  # shutting down: finishing in-flight requests
     FAILED = "failed"  # the model could not be loaded
 
@@ -43,6 +44,8 @@ class NotReadyError(Exception):
         reason = {
             CoreState.STARTING: "the model is still loading and warming up; retry in a few seconds",
             CoreState.DRAINING: "the server is shutting down; send the request to another instance",
+            CoreState.STALLED: "inference is stalled (a batch has run longer than the stall timeout); send the "
+            "request to another instance or retry later",
             CoreState.FAILED: "the model failed to load; see the server log",
         }.get(state, "the server is not ready")
         super().__init__(reason)
@@ -77,6 +80,8 @@ def classify(exc: BaseException) -> ServiceError:
         return exc
     if isinstance(exc, FovError):
         return ServiceError("invalid_fov_circle", str(exc), 422, grpc.StatusCode.INVALID_ARGUMENT)
+    if isinstance(exc, ImageTooLargeError):  # HTTP's "too large" status; for gRPC still the caller's argument
+        return ServiceError("image_too_large", str(exc), 413, grpc.StatusCode.INVALID_ARGUMENT)
     if isinstance(exc, ImageError):
         return ServiceError("invalid_image", str(exc), 400, grpc.StatusCode.INVALID_ARGUMENT)
     if isinstance(exc, QueueFullError):
@@ -132,6 +137,8 @@ class ServingCore:
         self.started_at = time.time()
         self._ready_listeners: list[Any] = []
         self._in_flight = 0  # requests inside complete(): decoding, queued, in the model or encoding
+        self.draining = asyncio.Event()  # set once shutdown begins: open streams stop reading frames
+        self._watchdog: asyncio.Task[None] | None = None
 
     @property
     def ready(self) -> bool:
@@ -143,6 +150,8 @@ class ServingCore:
 
     def _set_state(self, state: CoreState) -> None:
         self.state = state
+        if state is CoreState.DRAINING:
+            self.draining.set()
         self.metrics.ready.set(1.0 if state is CoreState.READY else 0.0)
         for listener in self._ready_listeners:
             listener(state)
@@ -177,6 +186,7 @@ class ServingCore:
             self._set_state(CoreState.FAILED)
             raise
         self._set_state(CoreState.READY)
+        self._watchdog = asyncio.get_running_loop().create_task(self._watch_for_stalls(), name="fishdreamer-watchdog")
         spec = self.predictor.spec
         log.info(
             "ready: %s %d px on %s/%s/%s, max batch %d, max delay %.1f ms, queue %d",
@@ -184,14 +194,30 @@ class ServingCore:
             self.max_batch_size, settings.max_batch_delay_ms, settings.max_queue,
         )
 
+    async def _watch_for_stalls(self) -> None:
+        """READY ⇄ STALLED as the running batch passes the stall timeout and later finishes."""
+        limit = self.settings.stall_timeout_s
+        while self.batcher is not None:
+            await asyncio.sleep(min(1.0, limit / 4))
+            running = self.batcher.running_for_s()
+            if self.state is CoreState.READY and running > limit:
+                log.error("inference stalled: a batch has run for %.1f s (stall timeout %.1f s); not ready",
+                          running, limit)
+                self._set_state(CoreState.STALLED)
+            elif self.state is CoreState.STALLED and running <= limit:
+                log.warning("inference recovered: the stalled batch finished; ready again")
+                self._set_state(CoreState.READY)
+
     def begin_drain(self) -> None:
         """Readiness goes false; requests already inside keep being served."""
-        if self.state is CoreState.READY or self.state is CoreState.STARTING:
+        if self.state in (CoreState.READY, CoreState.STARTING, CoreState.STALLED):
             self._set_state(CoreState.DRAINING)
 
     async def close(self) -> None:
         """After the transports finished their in-flight requests: finish the queue, stop threads."""
         self.begin_drain()
+        if self._watchdog is not None:
+            self._watchdog.cancel()
         if self.batcher is not None:
             await self.batcher.close()
         if self.pipeline is not None:

@@ -169,9 +169,10 @@ class FishDreamerServicer(pb_grpc.FishDreamerServicer):
     ) -> AsyncIterator[pb.StreamResult]:
         if not self.core.ready:
             await self._abort(context, classify(NotReadyError(self.core.state)))
-        results: asyncio.Queue[pb.StreamResult | BaseException | None] = asyncio.Queue()
+        results: asyncio.Queue[pb.StreamResult | BaseException | CoreState | None] = asyncio.Queue()
         in_flight = asyncio.Semaphore(self.core.settings.stream_max_in_flight)
         tasks: set[asyncio.Task[None]] = set()
+        frames_taken = 0
 
         async def complete_frame(frame: pb.StreamFrame) -> None:
             started = time.perf_counter()
@@ -190,15 +191,21 @@ class FishDreamerServicer(pb_grpc.FishDreamerServicer):
             await results.put(message)
 
         async def read_frames() -> None:
+            nonlocal frames_taken
             try:
-                async for frame in request_iterator:
+                drained = False
+                async for frame in _until(request_iterator, self.core.draining):
+                    if frame is None:  # shutdown began: no new frames, finish the ones taken
+                        drained = True
+                        break
                     await in_flight.acquire()  # back-pressure: stop reading while the window is full
+                    frames_taken += 1
                     task = asyncio.create_task(complete_frame(frame))
                     tasks.add(task)
                     task.add_done_callback(tasks.discard)
                 while tasks:
                     await asyncio.gather(*tasks)
-                await results.put(None)
+                await results.put(CoreState.DRAINING if drained else None)
             except BaseException as exc:
                 await results.put(exc)
                 raise
@@ -211,6 +218,13 @@ class FishDreamerServicer(pb_grpc.FishDreamerServicer):
                     return
                 if isinstance(item, BaseException):
                     raise item
+                if item is CoreState.DRAINING:  # every frame taken was answered; the rest go elsewhere
+                    log.info("%s ended by shutdown after %d frames", METHOD_STREAM, frames_taken)
+                    refusal = classify(NotReadyError(CoreState.DRAINING))
+                    detail = (f"{refusal.detail}: {frames_taken} frames were answered on this stream; "
+                              "frames without a result were not taken")
+                    await self._abort(context, ServiceError(refusal.code, detail, refusal.http_status,
+                                                            refusal.grpc_status, refusal.retry_after_s))
                 yield item
         finally:
             reader.cancel()
@@ -223,6 +237,29 @@ class FishDreamerServicer(pb_grpc.FishDreamerServicer):
         except Exception as exc:
             await self._abort(context, classify(exc))
             raise
+
+
+async def _until(frames: AsyncIterator[pb.StreamFrame], stop: asyncio.Event) -> AsyncIterator[pb.StreamFrame | None]:
+    """The stream's frames until it ends, or one ``None`` as soon as ``stop`` is set (even mid-read)."""
+    iterator = aiter(frames)
+    stopped = asyncio.ensure_future(stop.wait())
+    try:
+        while True:
+            frame = asyncio.ensure_future(anext(iterator))
+            await asyncio.wait({frame, stopped}, return_when=asyncio.FIRST_COMPLETED)
+            if not frame.done():  # a client idling between frames must not hold the shutdown
+                frame.cancel()
+                yield None
+                return
+            try:
+                yield frame.result()
+            except StopAsyncIteration:
+                return
+            if stopped.done():
+                yield None
+                return
+    finally:
+        stopped.cancel()
 
 
 # --- request parsing -----------------------------------------------------------------------------

@@ -128,13 +128,13 @@ class ModelInfoResponse(BaseModel):
 ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
     status: {"model": ErrorResponse, "description": description}
     for status, description in {
-        400: "Bad image or request (empty, undecodable, truncated, too small or too many pixels).",
+        400: "Bad image or request (empty, undecodable, truncated or too small).",
         401: "Missing or wrong API key (only when the server is configured with one).",
-        413: "Body larger than the configured limit.",
+        413: "Body larger than the byte limit, or an image header claiming more pixels than the pixel limit.",
         415: "Content type is neither multipart/form-data nor an image.",
         422: "Invalid parameters (e.g. the FoV circle).",
         429: "Queue full; retry after the Retry-After header's seconds.",
-        503: "Not ready (warming up or shutting down).",
+        503: "Not ready (warming up, inference stalled, or shutting down).",
         504: "The request's deadline passed before inference.",
     }.items()
 }

@@ -52,6 +52,12 @@ class ServiceSettings(BaseSettings):
     request_timeout_s: float = Field(
         30.0, gt=0, description="Deadline of a request without its own (gRPC deadline wins when shorter)."
     )
+    stall_timeout_s: float = Field(
+        60.0,
+        gt=0,
+        description="A batch still running after this long marks the server not ready (readiness 503, gRPC "
+        "health NOT_SERVING, new requests 503) until it finishes: a stuck device stops taking traffic.",
+    )
     warmup_batches: int = Field(1, ge=0, description="Full-size batches run at start before readiness.")
     pipeline_threads: int = Field(
         4, ge=1, description="Threads for decode / prepare / finish / encode (off the event loop)."
@@ -83,6 +89,8 @@ class ServiceSettings(BaseSettings):
         description="Require this key: HTTP 'X-API-Key' or 'Authorization: Bearer', gRPC metadata 'authorization: "
         "Bearer' or 'x-api-key'. Probes, docs and health stay open. Prefer the environment over the flag.",
     )
+    http_tls_cert: FilePath | None = Field(None, description="PEM certificate chain: HTTPS (with the key).")
+    http_tls_key: FilePath | None = Field(None, description="PEM private key of --http-tls-cert.")
     grpc_tls_cert: FilePath | None = Field(None, description="PEM certificate chain: gRPC over TLS (with the key).")
     grpc_tls_key: FilePath | None = Field(None, description="PEM private key of --grpc-tls-cert.")
 
@@ -96,6 +104,8 @@ class ServiceSettings(BaseSettings):
             raise ValueError("http_port and grpc_port are both 0: enable at least one transport")
         if (self.grpc_tls_cert is None) != (self.grpc_tls_key is None):
             raise ValueError("gRPC TLS needs both grpc_tls_cert and grpc_tls_key (PEM files), or neither")
+        if (self.http_tls_cert is None) != (self.http_tls_key is None):
+            raise ValueError("HTTPS needs both http_tls_cert and http_tls_key (PEM files), or neither")
         return self
 
     @field_validator("api_key")

@@ -10,6 +10,7 @@ import io
 import os
 import signal
 import socket
+import ssl
 import subprocess
 import sys
 import time
@@ -109,7 +110,9 @@ class ServerProcess:
             [sys.executable, "-c", "import sys; from service.cli import main; sys.exit(main())", "serve"],
             cwd=REPO, env=env, stdout=self._log, stderr=subprocess.STDOUT,
         )
-        self.url = f"http://127.0.0.1:{self.http_port}"
+        cert = settings.get("http_tls_cert")
+        self.verify: object = ssl.create_default_context(cafile=str(cert)) if cert else True  # HTTPS: trust it
+        self.url = f"{'https' if cert else 'http'}://127.0.0.1:{self.http_port}"
         self.grpc_address = f"127.0.0.1:{self.grpc_port}"
 
     def wait_ready(self, timeout: float = 120.0) -> None:
@@ -118,7 +121,7 @@ class ServerProcess:
             if self.process.poll() is not None:
                 raise RuntimeError(f"server exited with {self.process.returncode}:\n{self.log()}")
             try:
-                if httpx.get(self.url + "/readyz", timeout=2).status_code == 200:
+                if httpx.get(self.url + "/readyz", timeout=2, verify=self.verify).status_code == 200:
                     return
             except httpx.HTTPError:
                 pass

@@ -6,6 +6,7 @@ never used. A screenshot of the finished page is kept in artifacts/ for a human 
 
 from __future__ import annotations
 
+import contextlib
 import os
 import re
 from collections.abc import Iterator
@@ -53,6 +54,13 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[RunningServer]:
 
 @pytest.fixture()
 def page(server: RunningServer, tmp_path: Path) -> Iterator[object]:
+    with open_page(server, tmp_path) as browser_page:
+        yield browser_page
+
+
+@contextlib.contextmanager
+def open_page(server: RunningServer, tmp_path: Path) -> Iterator[object]:
+    """A fresh Chromium profile and page that records console errors, foreign and failed requests."""
     try:
         from playwright.sync_api import sync_playwright
     except ImportError:
@@ -210,3 +218,36 @@ def test_a_file_that_is_not_an_image_gets_a_clear_message(page, server: RunningS
     message = page.inner_text("#error")
     assert "could not use this input" in message and "HTTP 4" in message, message
     assert page.is_hidden("#results")
+
+
+def test_a_server_with_an_api_key_asks_for_it_and_completes_with_it(tmp_path: Path) -> None:
+    _require(CHROMIUM.exists(), f"{CHROMIUM} is not installed (Debian packages chromium, chromium-driver)")
+    key = "browser-test-key-0123"
+    (tmp_path / "keyed").mkdir()
+    with serve_entry_command(tmp_path / "keyed", {"FISHDREAMER_API_KEY": key}) as keyed, \
+            open_page(keyed, tmp_path) as page:
+        page.goto(keyed.base_url + "/")
+        page.wait_for_function("!document.getElementById('model-info').textContent.startsWith('Loading')")
+        assert "requires an API key" in page.inner_text("#model-info")
+        assert page.is_visible("#api-key")  # the 401 revealed the field
+
+        page.wait_for_function("document.querySelectorAll('#sample-select option').length > 1")
+        page.select_option("#sample-select", index=1)
+        page.fill("#api-key", "wrong-key")
+        page.click("#complete-button")
+        page.wait_for_function("!document.getElementById('error').hidden", timeout=RESULT_TIMEOUT_MS)
+        assert "API key was refused" in page.inner_text("#error")
+
+        page.fill("#api-key", key)
+        page.dispatch_event("#api-key", "change")
+        page.wait_for_function("document.getElementById('model-info').textContent.startsWith('Serving')")
+        page.click("#complete-button")
+        page.wait_for_function(RESULT_OR_ERROR_SHOWN, timeout=RESULT_TIMEOUT_MS)
+        assert page.is_hidden("#error"), page.inner_text("#error")
+        assert page.is_visible("#results")
+        legend_colors = page.eval_on_selector_all(
+            "#legend tbody tr", "rows => rows.map(r => r.cells[0].firstChild.style.background)"
+        )
+        assert legend_colors and all(legend_colors), legend_colors  # /v1/model was read with the key
+        assert not page.foreign_requests, page.foreign_requests
+        assert {entry.split()[0] for entry in page.failed_responses} == {"401"}, page.failed_responses

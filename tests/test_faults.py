@@ -8,6 +8,7 @@ chosen batches after warm-up raise or hang inside the model call, as a broken or
 from __future__ import annotations
 
 import asyncio
+import base64
 import json
 import re
 import signal
@@ -18,6 +19,7 @@ import time
 import grpc
 import httpx
 import pytest
+from grpc_health.v1 import health_pb2, health_pb2_grpc
 
 from service.grpc_gen import fishdreamer_pb2 as pb
 from service.grpc_gen import fishdreamer_pb2_grpc as pb_grpc
@@ -155,6 +157,41 @@ def test_a_hung_inference_is_cut_off_by_the_request_timeout(compact_weights):
         assert after.status_code == 200, after.text  # once the device recovers, the next batch succeeds
         assert_observed_pixels_kept(after.json(), image)
         assert server.process.poll() is None
+    finally:
+        assert server.terminate() == 0, server.log()
+
+
+def _health(address: str) -> int:
+    with grpc.insecure_channel(address) as channel:
+        request = health_pb2.HealthCheckRequest(service="fishdreamer.v1.FishDreamer")
+        return health_pb2_grpc.HealthStub(channel).Check(request, timeout=5).status
+
+
+def test_a_stalled_batch_takes_the_server_out_of_rotation_until_it_finishes(compact_weights):
+    # The first batch hangs 6 s; past the 1 s stall timeout the server must stop taking traffic.
+    server = start_server(compact_weights, max_batch_size=1, max_batch_delay_ms=0, request_timeout_s=2,
+                          stall_timeout_s=1, fault_injection="hang@1:6")
+    try:
+        image = fisheye_png((64, 56), seed=750)
+        assert _health(server.grpc_address) == health_pb2.HealthCheckResponse.SERVING
+        stuck = threading.Thread(target=httpx.post, args=(server.url + "/complete",),
+                                 kwargs={"content": image, "headers": PNG, "timeout": 60})
+        stuck.start()
+        _wait_until(lambda: httpx.get(server.url + "/readyz", timeout=5).status_code == 503, timeout=10)
+        readyz = httpx.get(server.url + "/readyz", timeout=5)
+        assert readyz.json()["error"] == "not_ready" and "stalled" in readyz.json()["detail"], readyz.text
+        assert _health(server.grpc_address) == health_pb2.HealthCheckResponse.NOT_SERVING
+        assert _metric(server.url, "fishdreamer_ready") == 0.0
+        refused = httpx.post(server.url + "/complete", content=image, headers=PNG, timeout=60)
+        assert refused.status_code == 503 and "stalled" in refused.json()["detail"], refused.text
+        assert int(refused.headers["retry-after"]) >= 1
+
+        _wait_until(lambda: httpx.get(server.url + "/readyz", timeout=5).status_code == 200, timeout=30)
+        assert _health(server.grpc_address) == health_pb2.HealthCheckResponse.SERVING
+        after = httpx.post(server.url + "/complete", content=image, headers=PNG, timeout=60)
+        assert after.status_code == 200, after.text  # the device recovered: traffic is taken again
+        assert_observed_pixels_kept(after.json(), image)
+        stuck.join(timeout=30)
     finally:
         assert server.terminate() == 0, server.log()
 
@@ -326,3 +363,60 @@ def test_sigterm_under_load_loses_no_accepted_request(compact_weights):
     # The signal really caught requests mid-way: sent before it, answered 200 after it.
     caught = [rid for rid, (sent, answered) in spans.items() if sent < signalled < answered and handled.get(rid) == 200]
     assert len(caught) >= 2, f"only {len(caught)} requests were in flight at SIGTERM; the test would prove little"
+
+
+def test_sigterm_ends_an_open_stream_after_its_taken_frames_are_answered(compact_weights):
+    # A fleet client that never stops sending must not hold the shutdown until the drain timeout:
+    # the stream stops taking frames, answers the ones it took, and ends with UNAVAILABLE.
+    drain_timeout_s = 300
+    server = start_server(compact_weights, max_batch_size=2, max_batch_delay_ms=5, drain_timeout_s=drain_timeout_s)
+    images = [fisheye_png((64, 56), seed=760 + i) for i in range(4)]
+    sent: dict[str, bytes] = {}
+    results: list[pb.StreamResult] = []
+    ended: list[grpc.RpcError] = []
+    client_done = threading.Event()
+
+    def frames():
+        for index in range(100_000):  # longer than any drain timeout: only the server can end it
+            if client_done.is_set():
+                return
+            frame_id = f"frame-{index}"
+            sent[frame_id] = images[index % len(images)]
+            yield pb.StreamFrame(frame_id=frame_id, request=pb.CompleteRequest(image=sent[frame_id]))
+            time.sleep(0.05)
+
+    def consume() -> None:
+        with grpc.insecure_channel(server.grpc_address, options=CLIENT_OPTIONS) as channel:
+            try:
+                for result in pb_grpc.FishDreamerStub(channel).CompleteStream(frames(), timeout=600):
+                    results.append(result)
+            except grpc.RpcError as error:
+                ended.append(error)
+            finally:
+                client_done.set()
+
+    reader = threading.Thread(target=consume)
+    try:
+        reader.start()
+        _wait_until(lambda: len(results) >= 4, timeout=120)
+        server.process.send_signal(signal.SIGTERM)
+        code = server.process.wait(timeout=drain_timeout_s / 2)  # well before the drain timeout
+        reader.join(timeout=60)
+    finally:
+        client_done.set()
+        server.terminate()
+    assert code == 0, server.log()
+    assert not reader.is_alive() and ended, "the stream did not end"
+    assert ended[0].code() is grpc.StatusCode.UNAVAILABLE, ended[0]
+    assert "shutting down" in ended[0].details() and "frames were answered" in ended[0].details()
+    answered = [r.frame_id for r in results]
+    assert len(answered) == len(set(answered)) and set(answered) <= set(sent)
+    for result in results:  # every frame the server took got its full answer, none an error
+        assert result.WhichOneof("outcome") == "result", result.error
+        response = result.result
+        body = {"completed_image_png": base64.b64encode(response.completed_image_png),
+                "width": response.width, "height": response.height,
+                "fov_circle": {"cx": response.fov_circle.cx, "cy": response.fov_circle.cy, "r": response.fov_circle.r}}
+        assert_observed_pixels_kept(body, sent[result.frame_id])
+    taken = int(re.search(r"(\d+) frames were answered", ended[0].details()).group(1))
+    assert taken == len(results)  # the server's count of frames taken equals the answers the client got

@@ -13,6 +13,7 @@ import os
 import re
 import select
 import socket
+import ssl
 import struct
 import subprocess
 import sys
@@ -209,6 +210,31 @@ def _serve_exit(args: list[str], timeout: float = 120) -> subprocess.CompletedPr
     )
 
 
+def test_https_serves_with_the_certificate_and_refuses_plaintext(compact_weights, certificates, tmp_path):
+    server = start_server(compact_weights, max_batch_size=2, max_batch_delay_ms=5,
+                          http_tls_cert=certificates["cert"], http_tls_key=certificates["key"])
+    try:
+        assert server.url.startswith("https://")
+        image = fisheye_png((64, 56), seed=812)
+        served = httpx.post(server.url + "/complete", content=image, headers=PNG, timeout=60, verify=server.verify)
+        assert served.status_code == 200, served.text
+        assert_observed_pixels_kept(served.json(), image)
+        with pytest.raises(httpx.ConnectError):  # a certificate nobody vouched for is refused by the client
+            httpx.get(server.url + "/readyz", timeout=10,
+                      verify=ssl.create_default_context(cafile=str(certificates["stranger"])))
+        with pytest.raises(httpx.HTTPError):  # plaintext HTTP gets no answer from a TLS socket
+            httpx.get(server.url.replace("https://", "http://") + "/readyz", timeout=10)
+        # The CLI client trusts the server certificate with --tls-ca, as it does for gRPC.
+        frame = tmp_path / "https.png"
+        frame.write_bytes(image)
+        result = _cli("complete", str(frame), "--url", server.url, "--tls-ca", str(certificates["cert"]),
+                      "--out-dir", str(tmp_path / "out"))
+        assert result.returncode == 0, result.stderr
+        assert (tmp_path / "out" / "https_completed.png").is_file()
+    finally:
+        assert server.terminate() == 0, server.log()
+
+
 def test_half_a_tls_configuration_is_refused_at_start(compact_weights, certificates, tmp_path):
     result = _serve_exit(["--weights", str(compact_weights), "--grpc-tls-cert", str(certificates["cert"])])
     assert result.returncode == 2 and "both grpc_tls_cert and grpc_tls_key" in result.stderr, result.stderr
@@ -302,7 +328,7 @@ def test_a_pixel_bomb_is_refused_from_its_header(limited):
     Path(f"/proc/{pid}/clear_refs").write_text("5")  # reset the peak-RSS mark to the current RSS
     baseline = _rss_kib(pid, "VmHWM")
     response = httpx.post(limited.url + "/complete", content=bomb, headers=PNG, timeout=60)
-    assert response.status_code == 400, response.text
+    assert response.status_code == 413 and response.json()["error"] == "image_too_large", response.text
     assert re.search(r"12000×12000 px .* the limit is", response.json()["detail"]), response.json()
     grown_mib = (_rss_kib(pid, "VmHWM") - baseline) / 1024
     # Decoding would need 144 MiB (grey) + 432 MiB (RGB); refusing from the header needs next to nothing.

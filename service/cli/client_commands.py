@@ -70,7 +70,7 @@ def _add_access_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--api-key", default=os.environ.get("FISHDREAMER_API_KEY") or None,
                         help="the server's API key (default: $FISHDREAMER_API_KEY; none = no auth)")
     parser.add_argument("--tls-ca", type=Path, metavar="PEM",
-                        help="gRPC over TLS: the server certificate (or its CA) to trust")
+                        help="TLS (gRPC, or HTTPS with an https:// --url): the server certificate or its CA to trust")
 
 
 @dataclass(frozen=True)
@@ -89,6 +89,14 @@ class Access:
 
     def http_headers(self) -> dict[str, str]:
         return {"x-api-key": self.api_key} if self.api_key else {}
+
+    def http_verify(self) -> Any:
+        """What httpx trusts for https:// URLs: the given certificate, else the system's CAs."""
+        if self.tls_ca is None:
+            return True
+        import ssl
+
+        return ssl.create_default_context(cafile=str(self.tls_ca))
 
     def grpc_metadata(self) -> tuple[tuple[str, str], ...]:
         return (("authorization", f"Bearer {self.api_key}"),) if self.api_key else ()
@@ -197,7 +205,7 @@ def _complete_http(
         params.update(cx=fov[0], cy=fov[1], r=fov[2])
     try:
         response = httpx.post(endpoint, files={"image": ("image", image)}, params=params, timeout=timeout,
-                              headers=access.http_headers())
+                              headers=access.http_headers(), verify=access.http_verify())
     except httpx.HTTPError as exc:
         raise CommandError(f"cannot reach {endpoint}: {exc}") from None
     if response.status_code != 200:

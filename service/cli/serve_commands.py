@@ -96,6 +96,8 @@ async def serve(settings: ServiceSettings) -> int:
             lifespan="off",
             timeout_graceful_shutdown=max(1, int(settings.drain_timeout_s)),
             timeout_keep_alive=30,
+            ssl_certfile=str(settings.http_tls_cert) if settings.http_tls_cert else None,
+            ssl_keyfile=str(settings.http_tls_key) if settings.http_tls_key else None,
         )
         http_server = _UvicornServer(config)
         http_task = asyncio.create_task(http_server.serve(sockets=[http_socket]), name="http")

@@ -31,7 +31,10 @@
     showFov: $("show-fov"),
     legendBody: document.querySelector("#legend tbody"),
     metrics: $("metrics"),
+    apiKeyField: $("api-key-field"),
+    apiKey: $("api-key"),
   };
+  const API_KEY_STORAGE = "fishdreamer-api-key";
 
   // The chosen frame: {kind: "file" | "sample", name, file?, url?, truthImageUrl?, truthLabelUrl?};
   // null until the user picks one.
@@ -58,6 +61,18 @@
     els.error.textContent = "";
   }
 
+  // ---- API key (only when the server is started with one) --------------------------------
+
+  // Headers for the protected routes: the key the user entered, if any.
+  function authHeaders(headers) {
+    const key = els.apiKey.value.trim();
+    return key ? { ...headers, "X-API-Key": key } : headers;
+  }
+
+  function askForApiKey() {
+    els.apiKeyField.hidden = false;
+  }
+
   // Turn a failed response into one sentence that says what happened and what to do.
   async function describeFailure(response) {
     let code = "";
@@ -71,6 +86,13 @@
       detail = body.trim().slice(0, 300) || response.statusText;
     }
     const what = `HTTP ${response.status}${code ? `, ${code}` : ""}`;
+    if (response.status === 401) {
+      askForApiKey();
+      const entered = els.apiKey.value.trim() !== "";
+      return entered
+        ? `The API key was refused (${what}). Check the key in the API key field and try again.`
+        : `This server requires an API key (${what}). Enter it in the API key field and try again.`;
+    }
     if (response.status === 429 || response.status === 503) {
       const retry = response.headers.get("Retry-After");
       const wait = retry ? ` Try again in ${retry} s.` : " Try again in a moment.";
@@ -107,7 +129,7 @@
 
   async function loadModelInfo() {
     try {
-      const response = await fetch("/v1/model", { headers: { Accept: "application/json" } });
+      const response = await fetch("/v1/model", { headers: authHeaders({ Accept: "application/json" }) });
       if (!response.ok) throw new Error(await describeFailure(response));
       const info = await response.json();
       readClasses(info);
@@ -265,7 +287,11 @@
 
       let response;
       try {
-        response = await fetch("/complete", { method: "POST", body: form, headers: { Accept: "application/json" } });
+        response = await fetch("/complete", {
+          method: "POST",
+          body: form,
+          headers: authHeaders({ Accept: "application/json" }),
+        });
       } catch (err) {
         throw new Error(`Could not reach the service (${err.message}). Is it still running?`);
       }
@@ -451,6 +477,13 @@
   els.opacity.addEventListener("input", applyOpacity);
   els.showFov.addEventListener("change", () => {
     els.results.classList.toggle("hide-fov", !els.showFov.checked);
+  });
+
+  els.apiKey.value = sessionStorage.getItem(API_KEY_STORAGE) || "";
+  if (els.apiKey.value) askForApiKey();
+  els.apiKey.addEventListener("change", () => {
+    sessionStorage.setItem(API_KEY_STORAGE, els.apiKey.value.trim());
+    loadModelInfo(); // the legend's colours come from a protected route
   });
 
   applyOpacity();
