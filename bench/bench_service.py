@@ -2,11 +2,11 @@
 
     .venv/bin/python bench/bench_service.py                                  # embedded default weights
     .venv/bin/python bench/bench_service.py --size 512 --requests 32         # seeded compact weights at 512
-    .venv/bin/python bench/bench_service.py --weights DIR --concurrency 1 4 16 --max-batch-size 8
+    .venv/bin/python bench/bench_service.py --weights DIR --concurrency 1 4 16 --max-batch-size 8   # not auto
 
 Both sides do the same work per frame on the same generated fisheye images: decode the PNG,
 prepare, run the model, finish, encode the three PNGs of the JSON response. In-process runs that
-sequentially at batch sizes 1, 2, 4 and --max-batch-size; the service is a real ``fishdreamer serve``
+sequentially at batch sizes 1, 2, 4, 8 and --max-batch-size; the service is a real ``fishdreamer serve``
 process on loopback, driven by closed-loop clients (each sends its next request when its last one
 is answered). Printed: throughput, p50 and p99 latency, and served / best in-process throughput;
 "+ms@c1" is the served p50 at concurrency 1 minus the in-process batch-1 p50.
@@ -201,12 +201,17 @@ def main() -> int:
     parser.add_argument("--images", type=int, default=16, help="distinct images (default 16)")
     parser.add_argument("--concurrency", nargs="+", type=int, default=[1, 4, 16])
     parser.add_argument("--requests", type=int, default=32, help="requests per measurement (default 32)")
-    parser.add_argument("--max-batch-size", type=int, default=8)
+    parser.add_argument("--max-batch-size", type=int, default=0,
+                        help="the service's max batch; 0 = its auto default on the CPU (default)")
     parser.add_argument("--max-batch-delay-ms", type=float, default=5.0)
     parser.add_argument("--threads", type=int, default=1, help="torch threads, both sides (default 1)")
     parser.add_argument("--rounds", type=int, default=2, help="interleaved repetitions; medians are shown")
     parser.add_argument("--transports", nargs="+", default=["http", "grpc"], choices=["http", "grpc"])
     args = parser.parse_args()
+    if not args.max_batch_size:  # what `fishdreamer serve` picks on the CPU this bench pins it to
+        from service.settings import ServiceSettings
+
+        args.max_batch_size = ServiceSettings().batch_size_for("cpu")
 
     width, height = (int(v) for v in args.image.lower().split("x"))
     images = fisheye_images(args.images, width, height)
@@ -223,7 +228,7 @@ def main() -> int:
             config = get_config("fishdreamer-compact", img_size=args.size)
             weights = str(save_weights(create_model(config), config, Path(tmp) / "w", {"source": "bench, seeded"}))
             source = f"seeded untrained fishdreamer-compact @ {args.size}"
-        batch_sizes = sorted({1, 2, 4, args.max_batch_size})
+        batch_sizes = sorted({1, 2, 4, 8, args.max_batch_size})
         print(f"weights: {source}; images {width}x{height}; {args.threads} torch threads; "
               f"max batch {args.max_batch_size}, delay {args.max_batch_delay_ms} ms; {args.requests} requests each",
               flush=True)
