@@ -82,8 +82,9 @@ ENV FISHDREAMER_HTTP_HOST=0.0.0.0 \
 USER 10001:10001
 WORKDIR /home/fishdreamer
 EXPOSE 8000 50051
-# Ready = warmed up; reads the port from the same variable the service does, so no curl is needed.
+# Ready = warmed up; reads the port (and HTTPS) from the service's own variables, so no curl is needed.
+# HTTPS is probed unverified: it is loopback, and the certificate names the service, not 127.0.0.1.
 HEALTHCHECK --interval=10s --timeout=5s --start-period=120s --retries=3 \
-  CMD ["python3", "-c", "import os, urllib.request; urllib.request.urlopen('http://127.0.0.1:' + os.environ.get('FISHDREAMER_HTTP_PORT', '8000') + '/readyz', timeout=4)"]
+  CMD ["python3", "-c", "import os, ssl, urllib.request; tls = bool(os.environ.get('FISHDREAMER_HTTP_TLS_CERT')); urllib.request.urlopen(('https' if tls else 'http') + '://127.0.0.1:' + os.environ.get('FISHDREAMER_HTTP_PORT', '8000') + '/readyz', timeout=4, context=ssl._create_unverified_context() if tls else None)"]
 ENTRYPOINT ["fishdreamer"]
 CMD ["serve"]

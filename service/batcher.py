@@ -133,7 +133,7 @@ class Batcher:
             self._arrived.set()
         if self._worker is not None:
             await self._worker
-        self._executor.shutdown(wait=True)
+        await asyncio.to_thread(self._executor.shutdown, wait=True)  # off the loop: a caller may time it out
 
     # --- submitting ------------------------------------------------------------------------------
     @property

@@ -7,8 +7,10 @@ here (:func:`classify`) into the code, HTTP status and gRPC status each transpor
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 import time
+from collections.abc import Iterator
 from enum import Enum
 from typing import Any
 
@@ -136,7 +138,7 @@ class ServingCore:
         self.pipeline: CompletionPipeline | None = None
         self.started_at = time.time()
         self._ready_listeners: list[Any] = []
-        self._in_flight = 0  # requests inside complete(): decoding, queued, in the model or encoding
+        self._in_flight = 0  # requests holding an admission slot: reading, decoding, queued, in the model, encoding
         self.draining = asyncio.Event()  # set once shutdown begins: open streams stop reading frames
         self._watchdog: asyncio.Task[None] | None = None
 
@@ -163,7 +165,8 @@ class ServingCore:
             settings = self.settings
             self.max_batch_size = settings.batch_size_for(self.predictor.spec.device)
             if settings.max_queue < self.max_batch_size:
-                log.warning("max queue %d < max batch %d: batches never fill", settings.max_queue, self.max_batch_size)
+                log.warning("max queue %d < max batch %d: batches never fill; raise --max-queue to at least %d or "
+                            "lower --max-batch-size", settings.max_queue, self.max_batch_size, self.max_batch_size)
             injector = faults.from_environment(self.predictor.run_batch)  # None unless a fault test asks
             self.batcher = Batcher(
                 injector or self.predictor.run_batch,
@@ -198,7 +201,7 @@ class ServingCore:
         """READY ⇄ STALLED as the running batch passes the stall timeout and later finishes."""
         limit = self.settings.stall_timeout_s
         while self.batcher is not None:
-            await asyncio.sleep(min(1.0, limit / 4))
+            await asyncio.sleep(min(1.0, max(0.05, limit / 4)))
             running = self.batcher.running_for_s()
             if self.state is CoreState.READY and running > limit:
                 log.error("inference stalled: a batch has run for %.1f s (stall timeout %.1f s); not ready",
@@ -213,45 +216,57 @@ class ServingCore:
         if self.state in (CoreState.READY, CoreState.STARTING, CoreState.STALLED):
             self._set_state(CoreState.DRAINING)
 
-    async def close(self) -> None:
-        """After the transports finished their in-flight requests: finish the queue, stop threads."""
+    async def close(self, timeout_s: float | None = None) -> bool:
+        """After the transports finished their in-flight requests: finish the queue, stop threads.
+
+        False when the model thread did not finish within ``timeout_s`` (a stuck device): the
+        caller should exit without waiting for it.
+        """
         self.begin_drain()
         if self._watchdog is not None:
             self._watchdog.cancel()
         if self.batcher is not None:
-            await self.batcher.close()
+            try:
+                await asyncio.wait_for(self.batcher.close(), timeout_s)
+            except TimeoutError:
+                return False
         if self.pipeline is not None:
             self.pipeline.close()
+        return True
 
     @property
     def capacity(self) -> int:
         """Requests the core holds at once, wherever they are: decoding, queued, in the model, encoding."""
         return self.settings.max_queue
 
-    def check_admission(self) -> None:
-        """``QueueFullError`` at once, before anything is read or decoded, when the core is at capacity.
+    @contextlib.contextmanager
+    def admission(self) -> Iterator[None]:
+        """Hold one of the ``max_queue`` slots for a request's whole stay; ``QueueFullError`` at once if none is free.
 
-        This bounds memory under overload: rejected requests cost no decoding, and no more than
-        ``max_queue`` requests are ever being decoded, queued, run or encoded — so peak memory is
-        at most the idle footprint plus ``max_queue`` per-request footprints.
+        Transports enter it before reading a body and leave it once the answer is built, so under
+        overload rejected requests cost no reading or decoding, and no more than ``max_queue``
+        requests are ever being read, decoded, queued, run or encoded — peak memory is at most the
+        idle footprint plus ``max_queue`` per-request footprints.
         """
         if self._in_flight >= self.capacity:
             raise QueueFullError(self._in_flight, self.batcher.retry_after_s() if self.batcher else 1.0)
+        self._in_flight += 1
+        try:
+            yield
+        finally:
+            self._in_flight -= 1
 
     async def complete(self, request: CompletionRequest) -> CompletionResult:
+        """Run one admitted request (the caller holds an :meth:`admission` slot)."""
         # While draining, requests that already reached a handler are still served (none is lost);
         # the transports stop taking new ones.
         if self.pipeline is None or self.state not in (CoreState.READY, CoreState.DRAINING):
             raise NotReadyError(self.state)
-        self.check_admission()
-        self._in_flight += 1
         try:
             result = await self.pipeline.run(request)
         except InferenceError as exc:  # the server's fault: log it under the id the caller is given
             log.error("request %s failed: %s", request.request_id, exc, extra={"request_id": request.request_id})
             raise
-        finally:
-            self._in_flight -= 1
         self.metrics.queue_wait.observe(result.metrics["timings_ms"]["queue_wait"] / 1000.0)
         return result
 

@@ -147,8 +147,9 @@ class FishDreamerServicer(pb_grpc.FishDreamerServicer):
         try:
             if not self.core.ready:
                 raise NotReadyError(self.core.state)
-            result = await self.core.complete(to_completion_request(request, self._deadline(context), request_id))
-            return to_complete_response(result)
+            with self.core.admission():  # the slot lasts until the answer message is built
+                result = await self.core.complete(to_completion_request(request, self._deadline(context), request_id))
+                return to_complete_response(result)
         except asyncio.CancelledError:
             status = grpc.StatusCode.CANCELLED
             raise
@@ -177,9 +178,10 @@ class FishDreamerServicer(pb_grpc.FishDreamerServicer):
         async def complete_frame(frame: pb.StreamFrame) -> None:
             started = time.perf_counter()
             try:
-                request = to_completion_request(frame.request, self._deadline(context))
-                result = await self.core.complete(request)
-                message = pb.StreamResult(frame_id=frame.frame_id, result=to_complete_response(result))
+                with self.core.admission():
+                    request = to_completion_request(frame.request, self._deadline(context))
+                    result = await self.core.complete(request)
+                    message = pb.StreamResult(frame_id=frame.frame_id, result=to_complete_response(result))
                 status = "OK"
             except Exception as exc:
                 error = classify(exc)
@@ -243,6 +245,7 @@ async def _until(frames: AsyncIterator[pb.StreamFrame], stop: asyncio.Event) -> 
     """The stream's frames until it ends, or one ``None`` as soon as ``stop`` is set (even mid-read)."""
     iterator = aiter(frames)
     stopped = asyncio.ensure_future(stop.wait())
+    frame: asyncio.Future[pb.StreamFrame] | None = None
     try:
         while True:
             frame = asyncio.ensure_future(anext(iterator))
@@ -260,6 +263,8 @@ async def _until(frames: AsyncIterator[pb.StreamFrame], stop: asyncio.Event) -> 
                 return
     finally:
         stopped.cancel()
+        if frame is not None and not frame.done():  # the consumer went away mid-read: stop reading too
+            frame.cancel()
 
 
 # --- request parsing -----------------------------------------------------------------------------

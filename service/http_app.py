@@ -372,6 +372,25 @@ class RequestMetricsMiddleware:
 
 
 # --- the app -------------------------------------------------------------------------------------
+async def _complete_admitted(request: Request, core: ServingCore, query: dict[str, Any]) -> Response:
+    """Read, run and answer one /complete request that holds an admission slot."""
+    completion_request = await parse_complete_request(request, core, query)
+    wants_png = "image/png" in request.headers.get("accept", "")
+    if wants_png:
+        completion_request.outputs = OutputOptions(include_label=False, include_confidence=False)
+    completion_request.deadline = core.deadline_after(None)
+    try:
+        result = await run_until_disconnect(request, core.complete(completion_request))
+    except ServiceError:
+        raise
+    except Exception as exc:
+        raise classify(exc) from None
+    headers = {"X-Request-Id": result.request_id, "X-Batch-Size": str(result.metrics["batch_size"])}
+    if wants_png:
+        return Response(result.outputs.completed_image_png, media_type="image/png", headers=headers)
+    return Response(completion_response(result).model_dump_json(), media_type="application/json", headers=headers)
+
+
 def _error_json(error: ServiceError, request_id: str | None = None) -> JSONResponse:
     headers = {}
     body = {"error": error.code, "detail": error.detail}
@@ -439,26 +458,13 @@ def create_app(core: ServingCore) -> FastAPI:
         request_id_of(request)  # fixed first, so every answer, errors included, carries it
         if not core.ready:
             raise classify(NotReadyError(core.state))
+        query = {"cx": cx, "cy": cy, "r": r, "include_confidence": include_confidence, "include_label": include_label}
         try:
-            core.check_admission()  # a full server refuses before reading the body
+            # A full server refuses before reading the body; the slot lasts until the answer is built.
+            with core.admission():
+                return await _complete_admitted(request, core, query)
         except QueueFullError as exc:
             raise classify(exc) from None
-        query = {"cx": cx, "cy": cy, "r": r, "include_confidence": include_confidence, "include_label": include_label}
-        completion_request = await parse_complete_request(request, core, query)
-        wants_png = "image/png" in request.headers.get("accept", "")
-        if wants_png:
-            completion_request.outputs = OutputOptions(include_label=False, include_confidence=False)
-        completion_request.deadline = core.deadline_after(None)
-        try:
-            result = await run_until_disconnect(request, core.complete(completion_request))
-        except ServiceError:
-            raise
-        except Exception as exc:
-            raise classify(exc) from None
-        headers = {"X-Request-Id": result.request_id, "X-Batch-Size": str(result.metrics["batch_size"])}
-        if wants_png:
-            return Response(result.outputs.completed_image_png, media_type="image/png", headers=headers)
-        return Response(completion_response(result).model_dump_json(), media_type="application/json", headers=headers)
 
     @app.get("/healthz", summary="Liveness: the process is up")
     async def healthz() -> dict[str, str]:

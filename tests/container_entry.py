@@ -14,6 +14,7 @@ import os
 import shlex
 import signal
 import socket
+import ssl
 import subprocess
 import sys
 import time
@@ -23,6 +24,7 @@ import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 REPO = Path(__file__).resolve().parent.parent
 DOCKERFILE = REPO / "Dockerfile"
@@ -154,7 +156,14 @@ class RunningServer:
 
     @property
     def base_url(self) -> str:
-        return f"http://127.0.0.1:{self.http_port}"
+        scheme = "https" if self.env.get("FISHDREAMER_HTTP_TLS_CERT") else "http"
+        return f"{scheme}://127.0.0.1:{self.http_port}"
+
+    def urlopen(self, path: str, timeout: float) -> Any:
+        """GET on the server, trusting its own certificate when it serves HTTPS."""
+        cert = self.env.get("FISHDREAMER_HTTP_TLS_CERT")
+        context = ssl.create_default_context(cafile=cert) if cert else None
+        return urllib.request.urlopen(self.base_url + path, timeout=timeout, context=context)
 
     def log_tail(self, chars: int = 4000) -> str:
         return self.log_path.read_text(errors="replace")[-chars:]
@@ -169,7 +178,7 @@ def _wait_until_ready(server: RunningServer, timeout_s: float) -> None:
                 + server.log_tail()
             )
         try:
-            with urllib.request.urlopen(server.base_url + "/readyz", timeout=2) as response:
+            with server.urlopen("/readyz", timeout=2) as response:
                 if response.status == 200:
                     return
         except (urllib.error.URLError, OSError):

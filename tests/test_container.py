@@ -134,6 +134,21 @@ def test_healthcheck_polls_readyz_without_curl() -> None:
     assert "/readyz" in command[2] and "urllib" in command[2]
 
 
+def test_healthcheck_probes_https_when_the_image_serves_it(tmp_path: Path) -> None:
+    from tests.service_support import self_signed
+
+    cert, key = self_signed(tmp_path, "service")
+    tls = {"FISHDREAMER_HTTP_TLS_CERT": str(cert), "FISHDREAMER_HTTP_TLS_KEY": str(key)}
+    probe = [sys.executable, *healthcheck_command()[1:]]
+    with serve_entry_command(tmp_path, tls) as server:
+        assert server.base_url.startswith("https://")
+        env = {**os.environ, "FISHDREAMER_HTTP_PORT": str(server.http_port)}
+        plain = subprocess.run(probe, env=env, capture_output=True, timeout=30, check=False)
+        assert plain.returncode != 0  # a plain-HTTP probe cannot see a TLS server as healthy
+        secure = subprocess.run(probe, env={**env, **tls}, capture_output=True, timeout=30, check=False)
+        assert secure.returncode == 0, secure.stderr.decode() + server.log_tail()
+
+
 def test_dockerignore_keeps_what_the_build_copies() -> None:
     ignored = {
         line.strip()

@@ -168,9 +168,9 @@ def _health(address: str) -> int:
 
 
 def test_a_stalled_batch_takes_the_server_out_of_rotation_until_it_finishes(compact_weights):
-    # The first batch hangs 6 s; past the 1 s stall timeout the server must stop taking traffic.
+    # The first batch hangs 15 s; past the 1 s stall timeout the server must stop taking traffic.
     server = start_server(compact_weights, max_batch_size=1, max_batch_delay_ms=0, request_timeout_s=2,
-                          stall_timeout_s=1, fault_injection="hang@1:6")
+                          stall_timeout_s=1, fault_injection="hang@1:15")
     try:
         image = fisheye_png((64, 56), seed=750)
         assert _health(server.grpc_address) == health_pb2.HealthCheckResponse.SERVING
@@ -181,12 +181,12 @@ def test_a_stalled_batch_takes_the_server_out_of_rotation_until_it_finishes(comp
         readyz = httpx.get(server.url + "/readyz", timeout=5)
         assert readyz.json()["error"] == "not_ready" and "stalled" in readyz.json()["detail"], readyz.text
         assert _health(server.grpc_address) == health_pb2.HealthCheckResponse.NOT_SERVING
-        assert _metric(server.url, "fishdreamer_ready") == 0.0
+        assert re.search(r"^fishdreamer_ready 0\.0$", httpx.get(server.url + "/metrics", timeout=5).text, re.MULTILINE)
         refused = httpx.post(server.url + "/complete", content=image, headers=PNG, timeout=60)
         assert refused.status_code == 503 and "stalled" in refused.json()["detail"], refused.text
         assert int(refused.headers["retry-after"]) >= 1
 
-        _wait_until(lambda: httpx.get(server.url + "/readyz", timeout=5).status_code == 200, timeout=30)
+        _wait_until(lambda: httpx.get(server.url + "/readyz", timeout=5).status_code == 200, timeout=60)
         assert _health(server.grpc_address) == health_pb2.HealthCheckResponse.SERVING
         after = httpx.post(server.url + "/complete", content=image, headers=PNG, timeout=60)
         assert after.status_code == 200, after.text  # the device recovered: traffic is taken again
@@ -194,6 +194,22 @@ def test_a_stalled_batch_takes_the_server_out_of_rotation_until_it_finishes(comp
         stuck.join(timeout=30)
     finally:
         assert server.terminate() == 0, server.log()
+
+
+def test_sigterm_with_a_batch_stuck_in_the_model_exits_1_instead_of_hanging(compact_weights):
+    # A device that never returns must not keep the process alive: after the grace it exits 1.
+    server = start_server(compact_weights, max_batch_size=1, max_batch_delay_ms=0, request_timeout_s=1,
+                          drain_timeout_s=1, fault_injection="hang@1:300")
+    try:
+        stuck = httpx.post(server.url + "/complete", content=fisheye_png((64, 56), seed=755), headers=PNG, timeout=60)
+        assert stuck.status_code == 504, stuck.text  # the caller was cut off; the batch is still in the model
+        server.process.send_signal(signal.SIGTERM)
+        code = server.process.wait(timeout=120)  # far below the 300 s hang
+    finally:
+        server.terminate()
+    log = server.log_path.read_text()
+    assert code == 1, log[-3000:]
+    assert "stuck in the model" in log
 
 
 # --- overload ------------------------------------------------------------------------------------

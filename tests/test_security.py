@@ -7,8 +7,6 @@ The container's non-root user is pinned by ``tests/test_container.py::test_image
 from __future__ import annotations
 
 import ast
-import datetime
-import ipaddress
 import os
 import re
 import select
@@ -24,16 +22,19 @@ import grpc
 import httpx
 import pytest
 import torch
-from cryptography import x509
-from cryptography.hazmat.primitives import hashes, serialization
-from cryptography.hazmat.primitives.asymmetric import ec
-from cryptography.x509.oid import NameOID
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 
 from service.grpc_gen import fishdreamer_pb2 as pb
 from service.grpc_gen import fishdreamer_pb2_grpc as pb_grpc
 from service.grpc_server import CLIENT_OPTIONS
-from tests.service_support import REPO, assert_observed_pixels_kept, fisheye_png, free_port, start_server
+from tests.service_support import (
+    REPO,
+    assert_observed_pixels_kept,
+    fisheye_png,
+    free_port,
+    self_signed,
+    start_server,
+)
 
 API_KEY = "test-key-0123456789abcdef"
 PNG = {"content-type": "image/png"}
@@ -41,29 +42,6 @@ MAX_BODY = 1024 * 1024
 MAX_PIXELS = 512 * 512
 
 
-def self_signed(directory: Path, name: str) -> tuple[Path, Path]:
-    """A throwaway EC certificate for 127.0.0.1 / localhost and its key, as PEM files."""
-    key = ec.generate_private_key(ec.SECP256R1())
-    subject = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, "localhost")])
-    now = datetime.datetime.now(datetime.timezone.utc)
-    certificate = (
-        x509.CertificateBuilder()
-        .subject_name(subject)
-        .issuer_name(subject)
-        .public_key(key.public_key())
-        .serial_number(x509.random_serial_number())
-        .not_valid_before(now - datetime.timedelta(minutes=5))
-        .not_valid_after(now + datetime.timedelta(days=1))
-        .add_extension(x509.SubjectAlternativeName([x509.DNSName("localhost"),
-                                                    x509.IPAddress(ipaddress.ip_address("127.0.0.1"))]), False)
-        .add_extension(x509.BasicConstraints(ca=True, path_length=None), critical=True)
-        .sign(key, hashes.SHA256())
-    )
-    cert_path, key_path = directory / f"{name}.crt", directory / f"{name}.key"
-    cert_path.write_bytes(certificate.public_bytes(serialization.Encoding.PEM))
-    key_path.write_bytes(key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
-                                           serialization.NoEncryption()))
-    return cert_path, key_path
 
 
 @pytest.fixture(scope="module")
@@ -233,6 +211,26 @@ def test_https_serves_with_the_certificate_and_refuses_plaintext(compact_weights
         assert (tmp_path / "out" / "https_completed.png").is_file()
     finally:
         assert server.terminate() == 0, server.log()
+
+
+def test_a_tls_ca_that_is_not_pem_is_a_one_line_error(tmp_path):
+    frame, bogus = tmp_path / "frame.png", tmp_path / "ca.pem"
+    frame.write_bytes(fisheye_png((64, 56), seed=813))
+    bogus.write_text("not a certificate\n")
+    result = _cli("complete", str(frame), "--grpc", f"127.0.0.1:{free_port()}", "--tls-ca", str(bogus))
+    assert result.returncode == 2, result.stderr
+    assert "is not a PEM certificate" in result.stderr and "Traceback" not in result.stderr, result.stderr
+
+
+@pytest.mark.parametrize("transport", ["http", "grpc"])
+def test_a_key_that_does_not_fit_the_certificate_is_refused_at_start(compact_weights, certificates, tmp_path,
+                                                                     transport):
+    wrong_key = tmp_path / "other.key"
+    self_signed(tmp_path, "other")  # writes other.crt and other.key: a valid key, not the certificate's
+    result = _serve_exit(["--weights", str(compact_weights), f"--{transport}-tls-cert", str(certificates["cert"]),
+                          f"--{transport}-tls-key", str(wrong_key)])
+    assert result.returncode == 2, result.stderr
+    assert f"cannot use --{transport}-tls-cert" in result.stderr and "Traceback" not in result.stderr, result.stderr
 
 
 def test_half_a_tls_configuration_is_refused_at_start(compact_weights, certificates, tmp_path):

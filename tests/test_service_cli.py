@@ -127,8 +127,10 @@ def test_flags_override_the_environment_and_bad_values_are_one_line_errors():
     assert taken.returncode == 2 and "/nonexistent/weights" in taken.stderr
 
 
-def test_batch_size_auto_follows_the_device_and_an_explicit_size_wins():
+def test_batch_size_auto_follows_the_device_and_an_explicit_size_wins(monkeypatch):
     from service.settings import ServiceSettings
+
+    monkeypatch.delenv("FISHDREAMER_MAX_BATCH_SIZE", raising=False)
 
     auto = ServiceSettings()
     assert auto.max_batch_size == 0

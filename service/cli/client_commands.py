@@ -85,6 +85,14 @@ class Access:
         tls_ca = getattr(args, "tls_ca", None)
         if tls_ca is not None and not tls_ca.is_file():
             raise CommandError(f"--tls-ca {tls_ca} is not a file; pass the server's PEM certificate")
+        if tls_ca is not None:
+            import ssl
+
+            try:
+                ssl.create_default_context(cafile=str(tls_ca))
+            except ssl.SSLError as exc:
+                raise CommandError(f"--tls-ca {tls_ca} is not a PEM certificate ({exc.reason}); pass the "
+                                   "server's certificate or its CA in PEM form") from None
         return cls(getattr(args, "api_key", None), tls_ca)
 
     def http_headers(self) -> dict[str, str]:

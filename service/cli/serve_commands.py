@@ -6,8 +6,10 @@ import argparse
 import asyncio
 import contextlib
 import logging
+import os
 import signal
 import socket
+import ssl
 from collections.abc import Iterator
 
 import uvicorn
@@ -49,7 +51,23 @@ def run_serve(args: argparse.Namespace) -> int:
     settings = settings_or_error(args)
     configure_logging(settings.log_level, settings.log_format)
     check_weights(settings)
+    check_tls(settings)
     return asyncio.run(serve(settings))
+
+
+def check_tls(settings: ServiceSettings) -> None:
+    """Load each certificate/key pair now, so a bad one is a one-line error before any port is bound."""
+    for transport, cert, key in (("http", settings.http_tls_cert, settings.http_tls_key),
+                                 ("grpc", settings.grpc_tls_cert, settings.grpc_tls_key)):
+        if cert is None or key is None:
+            continue
+        try:
+            ssl.create_default_context(ssl.Purpose.CLIENT_AUTH).load_cert_chain(cert, key)
+        except (ssl.SSLError, OSError) as exc:
+            raise CommandError(
+                f"cannot use --{transport}-tls-cert {cert} with --{transport}-tls-key {key}: {exc}; "
+                "pass a PEM certificate chain and its unencrypted PEM private key"
+            ) from None
 
 
 def bind_socket(host: str, port: int, what: str) -> socket.socket:
@@ -121,6 +139,9 @@ async def serve(settings: ServiceSettings) -> int:
                 exit_code = 1
                 break
             continue
+        if http_task in done:  # uvicorn never ends by itself unless it failed (it logs why)
+            log.error("the HTTP server stopped unexpectedly: %s", http_task.exception() or "see the log above")
+            exit_code = 1
         break  # a stop signal, or the HTTP server ended on its own
 
     log.info("shutting down: refusing new requests, finishing the ones in flight")
@@ -134,7 +155,13 @@ async def serve(settings: ServiceSettings) -> int:
         grpc_front.stop(settings.drain_timeout_s) if grpc_front is not None else asyncio.sleep(0),
         return_exceptions=True,
     )
-    await core.close()
+    model_grace_s = max(5.0, settings.drain_timeout_s)
+    if not await core.close(timeout_s=model_grace_s):
+        # A stuck device: its thread would block interpreter exit forever; exit so the orchestrator restarts us.
+        log.error("a batch is still stuck in the model %.0f s after the transports stopped; exiting without it",
+                  model_grace_s)
+        logging.shutdown()
+        os._exit(1)
     stop_task.cancel()
     log.info("stopped")
     return exit_code
