@@ -1,7 +1,7 @@
 """Write MODEL_CARD.md for a weights directory from its provenance and `fishdreamer evaluate` JSONs.
 
     .venv/bin/python scripts/make_model_card.py model/weights/default \
-        --eval E/default.json --compare E/noadv.json --notes E/card_notes.md \
+        --eval E/default.json --compare E/default_900.json E/noadv.json --notes E/card_notes.md \
         --baselines E/telea.json E/navier-stokes.json E/radial.json E/radial+polar-majority.json
     (E = model/weights/default/eval: the `fishdreamer evaluate --json` outputs of each row)
 
