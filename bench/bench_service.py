@@ -19,44 +19,18 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import io
-import os
-import signal
-import socket
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
-from PIL import Image
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from model.weights import EMBEDDED_DEFAULT, TENSORS_FILE  # noqa: E402
-
-
-def fisheye_images(count: int, width: int, height: int) -> list[bytes]:
-    """Distinct textured discs on black, PNG-encoded (seeded)."""
-    images = []
-    yy, xx = np.mgrid[0:height, 0:width]
-    inside = (xx + 0.5 - width / 2) ** 2 + (yy + 0.5 - height / 2) ** 2 <= (0.48 * min(width, height)) ** 2
-    for seed in range(count):
-        rng = np.random.default_rng(seed)
-        base = rng.integers(40, 215, size=3)
-        rgb = np.stack([base[c] + 40 * np.sin(xx / (5 + c + seed)) + 30 * np.cos(yy / (7 + c)) for c in range(3)], -1)
-        rgb = np.clip(rgb + rng.normal(0, 6, rgb.shape), 1, 255).astype(np.uint8) * inside[..., None]
-        buffer = io.BytesIO()
-        Image.fromarray(rgb.astype(np.uint8)).save(buffer, format="PNG", compress_level=1)
-        images.append(buffer.getvalue())
-    return images
-
-
-def percentile(values: list[float], q: float) -> float:
-    return float(np.percentile(np.asarray(values), q)) if values else float("nan")
+from bench.loadgen import fisheye_images, percentile, start_fishdreamer, weights_for_bench  # noqa: E402
 
 
 # --- in-process ----------------------------------------------------------------------------------
@@ -109,40 +83,6 @@ def bench_in_process(predictor, images: list[bytes], batch_sizes: list[int], req
 
 
 # --- served --------------------------------------------------------------------------------------
-def free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
-
-
-def start_server(weights: str | None, args: argparse.Namespace) -> tuple[subprocess.Popen, str, str]:
-    import httpx
-
-    http_port, grpc_port = free_port(), free_port()
-    env = {k: v for k, v in os.environ.items() if not k.startswith("FISHDREAMER_")}
-    env.update(FISHDREAMER_HTTP_PORT=str(http_port), FISHDREAMER_GRPC_PORT=str(grpc_port), FISHDREAMER_DEVICE="cpu",
-               FISHDREAMER_TORCH_THREADS=str(args.threads), FISHDREAMER_MAX_BATCH_SIZE=str(args.max_batch_size),
-               FISHDREAMER_MAX_BATCH_DELAY_MS=str(args.max_batch_delay_ms), FISHDREAMER_MAX_QUEUE="256",
-               FISHDREAMER_LOG_LEVEL="warning")
-    if weights:
-        env["FISHDREAMER_WEIGHTS"] = weights
-    process = subprocess.Popen([sys.executable, "-c", "import sys; from service.cli import main; sys.exit(main())",
-                                "serve"], cwd=REPO, env=env)
-    url = f"http://127.0.0.1:{http_port}"
-    deadline = time.monotonic() + 300
-    while time.monotonic() < deadline:
-        if process.poll() is not None:
-            raise SystemExit(f"server exited with {process.returncode}")
-        try:
-            if httpx.get(url + "/readyz", timeout=2).status_code == 200:
-                return process, url, f"127.0.0.1:{grpc_port}"
-        except httpx.HTTPError:
-            pass
-        time.sleep(0.2)
-    process.kill()
-    raise SystemExit("server not ready after 300 s")
-
-
 async def closed_loop(send, images: list[bytes], concurrency: int, requests: int) -> dict[str, float]:
     latencies: list[float] = []
     batch_sizes: list[int] = []
@@ -216,24 +156,15 @@ def main() -> int:
     width, height = (int(v) for v in args.image.lower().split("x"))
     images = fisheye_images(args.images, width, height)
     with tempfile.TemporaryDirectory() as tmp:
-        weights = args.weights
-        source = weights or "embedded default"
-        if weights is None and not (EMBEDDED_DEFAULT / TENSORS_FILE).exists():
-            import torch
-
-            from model.config import create_model, get_config
-            from model.weights import save_weights
-
-            torch.manual_seed(0)
-            config = get_config("fishdreamer-compact", img_size=args.size)
-            weights = str(save_weights(create_model(config), config, Path(tmp) / "w", {"source": "bench, seeded"}))
-            source = f"seeded untrained fishdreamer-compact @ {args.size}"
+        weights, source = weights_for_bench(args.weights, args.size, Path(tmp))
         batch_sizes = sorted({1, 2, 4, 8, args.max_batch_size})
         print(f"weights: {source}; images {width}x{height}; {args.threads} torch threads; "
               f"max batch {args.max_batch_size}, delay {args.max_batch_delay_ms} ms; {args.requests} requests each",
               flush=True)
         predictor = load_predictor(weights, args.threads)
-        process, url, address = start_server(weights, args)
+        served = start_fishdreamer(weights, torch_threads=args.threads, max_batch_size=args.max_batch_size,
+                                   max_batch_delay_ms=args.max_batch_delay_ms, max_queue=256)
+        url, address = served.url, served.grpc_address
         rounds: list[list[tuple[str, str, dict[str, float]]]] = []
         try:
             for round_index in range(args.rounds):  # rounds interleave both sides: shared-machine noise hits both
@@ -247,8 +178,7 @@ def main() -> int:
                 rounds.append(rows)
                 print(f"round {round_index + 1}/{args.rounds} done", flush=True)
         finally:
-            process.send_signal(signal.SIGTERM)
-            process.wait(timeout=120)
+            served.stop()
 
     # Median over rounds, row by row.
     rows = [(path, load, {key: statistics.median(r[i][2][key] for r in rounds) for key in rounds[0][i][2]})

@@ -1,4 +1,4 @@
-"""Shared pieces of the peer and soak benchmarks: weights, the served process, load, checks, memory.
+"""Shared pieces of the served benchmarks: inputs, weights, the served process, load, checks, memory.
 
 Not a benchmark itself. Everything runs on loopback; the load generator is one asyncio process
 (httpx) so both sides of a comparison meet exactly the same client.
@@ -26,10 +26,29 @@ from PIL import Image
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from bench.bench_service import fisheye_images, percentile  # noqa: E402  (one image generator for every bench)
 from model.weights import EMBEDDED_DEFAULT, TENSORS_FILE  # noqa: E402
 
-__all__ = ["fisheye_images", "percentile"]
+
+# --- inputs --------------------------------------------------------------------------------------
+def fisheye_images(count: int, width: int, height: int) -> list[bytes]:
+    """Distinct textured discs on black, PNG-encoded (seeded)."""
+    images = []
+    yy, xx = np.mgrid[0:height, 0:width]
+    inside = (xx + 0.5 - width / 2) ** 2 + (yy + 0.5 - height / 2) ** 2 <= (0.48 * min(width, height)) ** 2
+    for seed in range(count):
+        rng = np.random.default_rng(seed)
+        base = rng.integers(40, 215, size=3)
+        rgb = np.stack([base[c] + 40 * np.sin(xx / (5 + c + seed)) + 30 * np.cos(yy / (7 + c)) for c in range(3)], -1)
+        rgb = np.clip(rgb + rng.normal(0, 6, rgb.shape), 1, 255).astype(np.uint8) * inside[..., None]
+        buffer = io.BytesIO()
+        Image.fromarray(rgb.astype(np.uint8)).save(buffer, format="PNG", compress_level=1)
+        images.append(buffer.getvalue())
+    return images
+
+
+def percentile(values: list[float], q: float) -> float:
+    return float(np.percentile(np.asarray(values), q)) if values else float("nan")
+
 
 
 def weights_for_bench(weights: str | None, size: int, scratch: Path) -> tuple[str, str]:
