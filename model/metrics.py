@@ -19,6 +19,7 @@ Conventions (each follows the reference implementation the tests compare against
 
 from __future__ import annotations
 
+import contextlib
 import math
 from pathlib import Path
 
@@ -173,12 +174,51 @@ class ConfusionMatrix:
         }
 
 
+def image_scores(reference: np.ndarray, completed: np.ndarray, blind_mask: np.ndarray) -> dict[str, float | None]:
+    """PSNR and SSIM of one image pair over the frame and over the blind area (None where not computable)."""
+    blind = _region(blind_mask, reference.shape)
+    assert blind is not None
+    _check_pair(reference, completed)
+    error = (_as_float(reference) - _as_float(completed)) ** 2
+    similarity = ssim_map(reference, completed)  # computed once for both regions
+    scores: dict[str, float | None] = {"psnr": psnr_from_mse(float(error.mean())), "ssim": mean_ssim(similarity),
+                                       "psnr_blind": None, "ssim_blind": None}
+    if blind.any():
+        scores["psnr_blind"] = psnr_from_mse(float(error[blind].mean()))
+        with contextlib.suppress(MetricsError):  # the blind area lies entirely in the SSIM border
+            scores["ssim_blind"] = mean_ssim(similarity, blind)
+    return scores
+
+
+def fov_confusions(
+    label: np.ndarray, prediction: np.ndarray, blind_mask: np.ndarray
+) -> tuple[ConfusionMatrix, ConfusionMatrix]:
+    """Confusion matrices (in-FoV, beyond-FoV) of one label pair; the whole frame is their sum."""
+    in_fov, beyond_fov = ConfusionMatrix(), ConfusionMatrix()
+    blind = np.asarray(blind_mask, dtype=bool)
+    in_fov.update(label, prediction, ~blind)
+    beyond_fov.update(label, prediction, blind)
+    return in_fov, beyond_fov
+
+
+def combined(*parts: ConfusionMatrix) -> ConfusionMatrix:
+    """One matrix holding the counts of all ``parts`` (e.g. the whole frame from its two regions)."""
+    total = ConfusionMatrix(parts[0].num_classes)
+    for part in parts:
+        total.merge(part)
+    return total
+
+
 class CompletionMeter:
     """Accumulates every metric of the evaluation over a data set, one sample at a time."""
 
     def __init__(self) -> None:
-        self.whole, self.in_fov, self.beyond_fov = ConfusionMatrix(), ConfusionMatrix(), ConfusionMatrix()
+        self.in_fov, self.beyond_fov = ConfusionMatrix(), ConfusionMatrix()
         self.image_scores: dict[str, list[float]] = {"psnr": [], "ssim": [], "psnr_blind": [], "ssim_blind": []}
+
+    @property
+    def whole(self) -> ConfusionMatrix:
+        return combined(self.in_fov, self.beyond_fov)  # the two regions split the frame exactly
 
     def update(
         self,
@@ -188,22 +228,16 @@ class CompletionMeter:
         predicted_label: np.ndarray,
         blind_mask: np.ndarray,
     ) -> None:
-        blind = _region(blind_mask, reference_image.shape)
-        assert blind is not None
-        _check_pair(reference_image, completed_image)
-        scores = self.image_scores
-        error = (_as_float(reference_image) - _as_float(completed_image)) ** 2
-        similarity = ssim_map(reference_image, completed_image)  # computed once for both regions
-        scores["psnr"].append(psnr_from_mse(float(error.mean())))
-        scores["ssim"].append(mean_ssim(similarity))
-        if blind.any():
-            scores["psnr_blind"].append(psnr_from_mse(float(error[blind].mean())))
-            scores["ssim_blind"].append(mean_ssim(similarity, blind))
-        self.whole.update(label, predicted_label)
-        self.in_fov.update(label, predicted_label, ~blind)
-        self.beyond_fov.update(label, predicted_label, blind)
+        for name, value in image_scores(reference_image, completed_image, blind_mask).items():
+            if value is not None:
+                self.image_scores[name].append(value)
+        in_fov, beyond_fov = fov_confusions(label, predicted_label, blind_mask)
+        self.in_fov.merge(in_fov)
+        self.beyond_fov.merge(beyond_fov)
 
     def summary(self) -> dict[str, object]:
+        whole = self.whole
+
         def mean(values: list[float]) -> float | None:
             return float(np.mean(values)) if values else None
 
@@ -216,12 +250,12 @@ class CompletionMeter:
             "ssim": mean(self.image_scores["ssim"]),
             "psnr_blind": mean(self.image_scores["psnr_blind"]),
             "ssim_blind": mean(self.image_scores["ssim_blind"]),
-            "miou": percent(self.whole.miou()),
+            "miou": percent(whole.miou()),
             "miou_in_fov": percent(self.in_fov.miou()),
             "miou_beyond_fov": percent(self.beyond_fov.miou()),
-            "pixel_accuracy": percent(self.whole.pixel_accuracy()),
+            "pixel_accuracy": percent(whole.pixel_accuracy()),
             "per_class_iou": {
-                "whole": self.whole.per_class(),
+                "whole": whole.per_class(),
                 "in_fov": self.in_fov.per_class(),
                 "beyond_fov": self.beyond_fov.per_class(),
             },
