@@ -63,13 +63,23 @@ class _Pending:
     future: asyncio.Future[InferenceResult]
     enqueued_at: float  # loop.time()
     deadline: float | None  # loop.time() after which the result is useless
+    expired: bool = False  # the deadline timer answered the caller
+
+    def expire(self) -> None:
+        """At the deadline, queued or mid-batch: answer the caller now; a late result is discarded."""
+        if not self.future.done():
+            self.expired = True
+            self.future.set_exception(DeadlineExceededError(
+                "no inference result before the request deadline (queued behind others, or the model is "
+                "overloaded or stuck); retry later"
+            ))
 
     def drop_reason(self, now: float) -> str | None:
         """Why the frame must not reach the model (its caller is told), or None to run it."""
-        if self.future.done():  # cancelled by a caller that went away
-            return "cancelled"
+        if self.future.done():  # the deadline timer fired, or the caller went away
+            return "deadline" if self.expired else "cancelled"
         if self.deadline is not None and now >= self.deadline:
-            self.future.set_exception(DeadlineExceededError("the deadline passed while the frame was queued"))
+            self.expire()
             return "deadline"
         return None
 
@@ -143,7 +153,8 @@ class Batcher:
     async def submit(self, model_input: np.ndarray, deadline: float | None = None) -> InferenceResult:
         """Queue one frame ``[3, S, S]`` and wait for its result.
 
-        ``deadline`` is in ``loop.time()`` seconds. Cancelling the awaiting task drops the frame
+        ``deadline`` is in ``loop.time()`` seconds: the caller gets ``DeadlineExceededError`` then, even
+        while the frame's batch is still in the model. Cancelling the awaiting task drops the frame
         before inference. Raises ``QueueFullError`` at once when the queue is full.
         """
         if self._worker is None or self._arrived is None:
@@ -160,12 +171,15 @@ class Batcher:
             raise DeadlineExceededError("the deadline passed before the frame was queued")
         pending = _Pending(model_input, loop.create_future(), now, deadline)
         pending.future.add_done_callback(self._on_frame_done)
+        if deadline is not None:
+            timer = loop.call_at(deadline, pending.expire)
+            pending.future.add_done_callback(lambda _: timer.cancel())
         self._pending.append(pending)
         self._arrived.set()
         return await pending.future  # cancelling this await cancels the future: the worker skips it
 
     def _on_frame_done(self, future: asyncio.Future[InferenceResult]) -> None:
-        if future.cancelled() and self._arrived is not None:
+        if (future.cancelled() or future.exception() is not None) and self._arrived is not None:
             self._arrived.set()  # wake the batch former to prune it: the caller's queue slot comes free now
 
     def running_for_s(self) -> float:
@@ -219,7 +233,7 @@ class Batcher:
             self._arrived.clear()
             try:
                 await asyncio.wait_for(self._arrived.wait(), remaining)
-            except TimeoutError:
+            except asyncio.TimeoutError:  # TimeoutError itself only from 3.11; we support 3.10
                 break
             self._prune(loop.time())
         return self._take_batch()

@@ -140,30 +140,22 @@ def quality_stage(completion: Completion, decoded: DecodedRequest) -> dict[str, 
     From ``gt_image``: psnr, ssim (whole frame) and psnr_blind, ssim_blind (the blind area). From
     ``gt_label``: miou, miou_in_fov, miou_beyond_fov and pixel_accuracy. None where not computable.
     """
-    from model.metrics import ConfusionMatrix, MetricsError, mean_ssim, psnr_from_mse, ssim_map
+    from model.metrics import combined, fov_confusions, image_scores
 
-    blind = completion.blind_mask.astype(bool)
     quality: dict[str, float | None] = {}
     if decoded.gt_image is not None:
-        error = (decoded.gt_image.astype(np.float64) - completion.completed_image.astype(np.float64)) ** 2
-        similarity = ssim_map(decoded.gt_image, completion.completed_image)
-        quality["psnr"] = psnr_from_mse(float(error.mean()))
-        quality["ssim"] = mean_ssim(similarity)
-        quality["psnr_blind"] = psnr_from_mse(float(error[blind].mean())) if blind.any() else None
-        try:
-            quality["ssim_blind"] = mean_ssim(similarity, blind)
-        except MetricsError:  # the blind area lies entirely in the SSIM border
-            quality["ssim_blind"] = None
+        quality.update(image_scores(decoded.gt_image, completion.completed_image, completion.blind_mask))
     if decoded.gt_label is not None:
-        for name, region in (("miou", None), ("miou_in_fov", ~blind), ("miou_beyond_fov", blind)):
-            confusion = ConfusionMatrix()
-            confusion.update(decoded.gt_label, completion.label_map, region)
-            value = confusion.miou()
-            quality[name] = None if math.isnan(value) else 100.0 * value
-            if region is None:
-                accuracy = confusion.pixel_accuracy()
-                quality["pixel_accuracy"] = None if math.isnan(accuracy) else 100.0 * accuracy
+        in_fov, beyond_fov = fov_confusions(decoded.gt_label, completion.label_map, completion.blind_mask)
+        whole = combined(in_fov, beyond_fov)
+        for name, confusion in (("miou", whole), ("miou_in_fov", in_fov), ("miou_beyond_fov", beyond_fov)):
+            quality[name] = _percent(confusion.miou())
+        quality["pixel_accuracy"] = _percent(whole.pixel_accuracy())
     return quality
+
+
+def _percent(fraction: float) -> float | None:
+    return None if math.isnan(fraction) else 100.0 * fraction
 
 
 def encode_stage(completion: Completion, options: OutputOptions) -> EncodedOutputs:
@@ -254,7 +246,7 @@ class CompletionPipeline:
         decoded, prepared = await loop.run_in_executor(self._pool, self._decode_and_prepare, request, timings)
         if request.deadline is not None and loop.time() >= request.deadline:
             raise DeadlineExceededError("the deadline passed while the image was being decoded")
-        inference = await self._infer(prepared.model_input, request.deadline)
+        inference = await self.batcher.submit(prepared.model_input, request.deadline)
         timings["queue_wait"] = inference.queue_wait_s
         timings["inference"] = inference.inference_s
         completion, summary, outputs = await loop.run_in_executor(
@@ -262,22 +254,6 @@ class CompletionPipeline:
         )
         timings["total"] = time.perf_counter() - started
         return _result(self.predictor, request, completion, outputs, summary, timings, inference.batch_size)
-
-    async def _infer(self, model_input: np.ndarray, deadline: float | None) -> InferenceResult:
-        """The batcher's result, or ``DeadlineExceededError`` once the deadline passes, even mid-batch.
-
-        A batch that hangs (a stuck device) cannot be interrupted, but its callers are answered at
-        their deadline instead of waiting for it; the abandoned results are discarded.
-        """
-        if deadline is None:
-            return await self.batcher.submit(model_input)
-        loop = asyncio.get_running_loop()
-        try:
-            return await asyncio.wait_for(self.batcher.submit(model_input, deadline), deadline - loop.time())
-        except TimeoutError:
-            raise DeadlineExceededError(
-                "no inference result before the request deadline (the model is overloaded or stuck); retry later"
-            ) from None
 
     def _decode_and_prepare(
         self, request: CompletionRequest, timings: dict[str, float]

@@ -82,8 +82,10 @@ def test_a_lone_frame_runs_after_the_max_delay(runtime, frames):
 
 
 def test_cancelled_and_expired_frames_never_reach_the_model(runtime, frames):
+    drops: list[str] = []
+
     async def scenario():
-        batcher = Batcher(runtime, max_batch_size=1, max_delay_s=0.0, max_queue=16)
+        batcher = Batcher(runtime, max_batch_size=1, max_delay_s=0.0, max_queue=16, on_drop=drops.append)
         batcher.start()
         runtime.gate.clear()  # hold the worker on the first frame
         first = asyncio.create_task(batcher.submit(frames[0]))
@@ -93,6 +95,7 @@ def test_cancelled_and_expired_frames_never_reach_the_model(runtime, frames):
         late = asyncio.create_task(batcher.submit(frames[2], deadline=loop.time() + 0.05))
         kept = asyncio.create_task(batcher.submit(frames[3]))
         await asyncio.sleep(0.1)
+        assert late.done()  # answered at its deadline, while the worker is still busy
         left.cancel()
         runtime.gate.set()
         await first
@@ -102,6 +105,7 @@ def test_cancelled_and_expired_frames_never_reach_the_model(runtime, frames):
         await batcher.close()
 
     run(scenario())
+    assert sorted(drops) == ["cancelled", "deadline"]  # each frame counted under its own reason
     ran = [b[0] for b in runtime.batches]
     assert len(ran) == 2
     np.testing.assert_array_equal(ran[0], frames[0])
