@@ -6,6 +6,7 @@ ONNX Runtime, CPU and CUDA, is a constructor argument.
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import os
 from dataclasses import dataclass, field
@@ -50,7 +51,9 @@ def onnx_cache_path(info: WeightsInfo) -> Path:
     if _onnx_is_current(beside, info):
         return beside
     cache = Path(os.environ.get("FISHDREAMER_CACHE", Path.home() / ".cache" / "fishdreamer"))
-    return cache / f"{info.variant}-{info.sha256[:16]}.onnx"
+    # weights without a recorded hash are told apart by where they live
+    key = info.sha256[:16] or hashlib.sha256(str(info.path.resolve()).encode()).hexdigest()[:16]
+    return cache / f"{info.variant}-{key}.onnx"
 
 
 def _onnx_is_current(onnx_path: Path, info: WeightsInfo) -> bool:
