@@ -228,7 +228,7 @@ class ServingCore:
         if self.batcher is not None:
             try:
                 await asyncio.wait_for(self.batcher.close(), timeout_s)
-            except TimeoutError:
+            except asyncio.TimeoutError:  # TimeoutError itself only from 3.11; we support 3.10
                 return False
         if self.pipeline is not None:
             self.pipeline.close()
