@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import io
 import os
+import re
 import signal
 import socket
 import ssl
@@ -185,3 +186,25 @@ def self_signed(directory: Path, name: str) -> tuple[Path, Path]:
     key_path.write_bytes(key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
                                            serialization.NoEncryption()))
     return cert_path, key_path
+
+
+def metric(url: str, sample: str) -> float:
+    """One sample's value from /metrics (0.0 when the series is absent)."""
+    text = httpx.get(url + "/metrics", timeout=5).text
+    found = re.search(rf"^{re.escape(sample)} (\S+)$", text, re.MULTILINE)
+    return float(found.group(1)) if found else 0.0
+
+
+def wait_until(condition, timeout: float = 60.0) -> None:
+    deadline = time.monotonic() + timeout
+    while not condition():
+        assert time.monotonic() < deadline, "condition not reached in time"
+        time.sleep(0.01)
+
+
+def abandoned_request(server: ServerProcess, image: bytes) -> socket.socket:
+    """A POST /complete on a raw socket, so the test can hang up before the answer."""
+    sock = socket.create_connection(("127.0.0.1", server.http_port), timeout=10)
+    head = f"POST /complete HTTP/1.1\r\nHost: x\r\nContent-Type: image/png\r\nContent-Length: {len(image)}\r\n\r\n"
+    sock.sendall(head.encode() + image)
+    return sock

@@ -12,7 +12,6 @@ import base64
 import json
 import re
 import signal
-import socket
 import threading
 import time
 
@@ -24,22 +23,16 @@ from grpc_health.v1 import health_pb2, health_pb2_grpc
 from service.grpc_gen import fishdreamer_pb2 as pb
 from service.grpc_gen import fishdreamer_pb2_grpc as pb_grpc
 from service.grpc_server import CLIENT_OPTIONS
-from tests.service_support import ServerProcess, assert_observed_pixels_kept, fisheye_png, start_server
+from tests.service_support import (
+    abandoned_request,
+    assert_observed_pixels_kept,
+    fisheye_png,
+    metric,
+    start_server,
+    wait_until,
+)
 
 PNG = {"content-type": "image/png"}
-
-
-def _metric(url: str, sample: str) -> float:
-    text = httpx.get(url + "/metrics", timeout=5).text
-    found = re.search(rf"^{re.escape(sample)} (\S+)$", text, re.MULTILINE)
-    return float(found.group(1)) if found else 0.0
-
-
-def _wait_until(condition, timeout: float = 60.0) -> None:
-    deadline = time.monotonic() + timeout
-    while not condition():
-        assert time.monotonic() < deadline, "condition not reached in time"
-        time.sleep(0.02)
 
 
 async def _post_all(url: str, images: list[bytes], ids: list[str]) -> list[httpx.Response]:
@@ -152,7 +145,7 @@ def test_a_hung_inference_is_cut_off_by_the_request_timeout(compact_weights):
         assert isinstance(outcome, grpc.aio.AioRpcError) and outcome.code() is grpc.StatusCode.DEADLINE_EXCEEDED
         assert time.monotonic() - started < HANG_S, "the gRPC caller waited for the stuck batch"
 
-        _wait_until(lambda: time.monotonic() - started > HANG_S + 0.5, timeout=HANG_S + 5)
+        wait_until(lambda: time.monotonic() - started > HANG_S + 0.5, timeout=HANG_S + 5)
         after = httpx.post(server.url + "/complete", content=image, headers=PNG, timeout=60)
         assert after.status_code == 200, after.text  # once the device recovers, the next batch succeeds
         assert_observed_pixels_kept(after.json(), image)
@@ -177,7 +170,7 @@ def test_a_stalled_batch_takes_the_server_out_of_rotation_until_it_finishes(comp
         stuck = threading.Thread(target=httpx.post, args=(server.url + "/complete",),
                                  kwargs={"content": image, "headers": PNG, "timeout": 60})
         stuck.start()
-        _wait_until(lambda: httpx.get(server.url + "/readyz", timeout=5).status_code == 503, timeout=10)
+        wait_until(lambda: httpx.get(server.url + "/readyz", timeout=5).status_code == 503, timeout=10)
         readyz = httpx.get(server.url + "/readyz", timeout=5)
         assert readyz.json()["error"] == "not_ready" and "stalled" in readyz.json()["detail"], readyz.text
         assert _health(server.grpc_address) == health_pb2.HealthCheckResponse.NOT_SERVING
@@ -186,7 +179,7 @@ def test_a_stalled_batch_takes_the_server_out_of_rotation_until_it_finishes(comp
         assert refused.status_code == 503 and "stalled" in refused.json()["detail"], refused.text
         assert int(refused.headers["retry-after"]) >= 1
 
-        _wait_until(lambda: httpx.get(server.url + "/readyz", timeout=5).status_code == 200, timeout=60)
+        wait_until(lambda: httpx.get(server.url + "/readyz", timeout=5).status_code == 200, timeout=60)
         assert _health(server.grpc_address) == health_pb2.HealthCheckResponse.SERVING
         after = httpx.post(server.url + "/complete", content=image, headers=PNG, timeout=60)
         assert after.status_code == 200, after.text  # the device recovered: traffic is taken again
@@ -246,37 +239,29 @@ def test_a_full_server_refuses_before_decoding(compact_weights):
 
 
 # --- clients that go away -------------------------------------------------------------------------
-def _abandoned_request(server: ServerProcess, image: bytes) -> socket.socket:
-    """A POST /complete on a raw socket, so the test can hang up before the answer."""
-    sock = socket.create_connection(("127.0.0.1", server.http_port), timeout=10)
-    head = f"POST /complete HTTP/1.1\r\nHost: x\r\nContent-Type: image/png\r\nContent-Length: {len(image)}\r\n\r\n"
-    sock.sendall(head.encode() + image)
-    return sock
-
-
 def test_a_client_that_disconnects_frees_its_queue_slot(compact_weights):
     # A queue of two and a long batch delay: frames sit in the queue, so the slots are visible.
     server = start_server(compact_weights, max_batch_size=8, max_batch_delay_ms=4000, max_queue=2)
     try:
         image = fisheye_png((64, 56), seed=730)
         queue_depth = "fishdreamer_queue_depth"
-        first = _abandoned_request(server, image)
-        second = _abandoned_request(server, image)
-        _wait_until(lambda: _metric(server.url, queue_depth) == 2)
+        first = abandoned_request(server, image)
+        second = abandoned_request(server, image)
+        wait_until(lambda: metric(server.url, queue_depth) == 2)
         full = httpx.post(server.url + "/complete", content=image, headers=PNG, timeout=30)
         assert full.status_code == 429, full.text  # both slots taken
 
         first.close()  # the client goes away: its slot must come free at once
-        _wait_until(lambda: _metric(server.url, queue_depth) == 1, timeout=10)
-        assert _metric(server.url, 'fishdreamer_dropped_frames_total{reason="cancelled"}') == 1
+        wait_until(lambda: metric(server.url, queue_depth) == 1, timeout=10)
+        assert metric(server.url, 'fishdreamer_dropped_frames_total{reason="cancelled"}') == 1
 
         # The freed slot takes a gRPC call; cancelling that call frees the slot again.
         with grpc.insecure_channel(server.grpc_address, options=CLIENT_OPTIONS) as channel:
             call = pb_grpc.FishDreamerStub(channel).Complete.future(pb.CompleteRequest(image=image), timeout=60)
-            _wait_until(lambda: _metric(server.url, queue_depth) == 2, timeout=10)
+            wait_until(lambda: metric(server.url, queue_depth) == 2, timeout=10)
             call.cancel()
-            _wait_until(lambda: _metric(server.url, queue_depth) == 1, timeout=10)
-        assert _metric(server.url, 'fishdreamer_dropped_frames_total{reason="cancelled"}') == 2
+            wait_until(lambda: metric(server.url, queue_depth) == 1, timeout=10)
+        assert metric(server.url, 'fishdreamer_dropped_frames_total{reason="cancelled"}') == 2
 
         taken = httpx.post(server.url + "/complete", content=image, headers=PNG, timeout=60)
         assert taken.status_code == 200, taken.text  # queued in the freed slot, served with the second frame
@@ -340,7 +325,7 @@ def test_sigterm_under_load_loses_no_accepted_request(compact_weights):
     try:
         for thread in threads:
             thread.start()
-        _wait_until(lambda: len(outcomes) >= 12, timeout=120)  # under load: batches are forming
+        wait_until(lambda: len(outcomes) >= 12, timeout=120)  # under load: batches are forming
         signalled = time.monotonic()
         server.process.send_signal(signal.SIGTERM)
         for thread in threads:
@@ -414,7 +399,7 @@ def test_sigterm_ends_an_open_stream_after_its_taken_frames_are_answered(compact
     reader = threading.Thread(target=consume)
     try:
         reader.start()
-        _wait_until(lambda: len(results) >= 4, timeout=120)
+        wait_until(lambda: len(results) >= 4, timeout=120)
         server.process.send_signal(signal.SIGTERM)
         code = server.process.wait(timeout=drain_timeout_s / 2)  # well before the drain timeout
         reader.join(timeout=60)

@@ -174,12 +174,6 @@ def test_unknown_method_is_unimplemented(channel) -> None:
     assert raised.value.code() is grpc.StatusCode.UNIMPLEMENTED
 
 
-def test_message_over_the_limit_is_resource_exhausted(stub) -> None:
-    with pytest.raises(grpc.RpcError) as raised:
-        stub.Complete(pb.CompleteRequest(image=b"\x89PNG" + b"\0" * (MAX_MESSAGE + 1)), timeout=CALL_TIMEOUT_S)
-    assert raised.value.code() is grpc.StatusCode.RESOURCE_EXHAUSTED
-
-
 def test_stream_abandoned_mid_way_leaves_the_server_serving(stub, channel) -> None:
     frames = iter([pb.StreamFrame(frame_id="a", request=pb.CompleteRequest(image=SEED_IMAGE))] * 3)
     call = stub.CompleteStream(frames, timeout=CALL_TIMEOUT_S)

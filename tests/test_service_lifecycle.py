@@ -5,7 +5,6 @@ from __future__ import annotations
 import asyncio
 import re
 import signal
-import socket
 import threading
 import time
 
@@ -17,7 +16,16 @@ from grpc_health.v1 import health_pb2, health_pb2_grpc
 from service.grpc_gen import fishdreamer_pb2 as pb
 from service.grpc_gen import fishdreamer_pb2_grpc as pb_grpc
 from service.grpc_server import CLIENT_OPTIONS
-from tests.service_support import ServerProcess, assert_observed_pixels_kept, decode_png, fisheye_png, start_server
+from tests.service_support import (
+    ServerProcess,
+    abandoned_request,
+    assert_observed_pixels_kept,
+    decode_png,
+    fisheye_png,
+    metric,
+    start_server,
+    wait_until,
+)
 
 PNG = {"content-type": "image/png"}
 
@@ -124,34 +132,13 @@ def test_overload_is_rejected_at_once_and_nothing_else_breaks(started):
     assert re.search(r'status="RESOURCE_EXHAUSTED"\} [1-9]', exposition)
 
 
-def _metric(url: str, sample: str) -> float:
-    text = httpx.get(url + "/metrics", timeout=5).text
-    found = re.search(rf"^{re.escape(sample)} (\S+)$", text, re.MULTILINE)
-    return float(found.group(1)) if found else 0.0
-
-
-def _abandoned_request(server: ServerProcess, image: bytes) -> socket.socket:
-    """A POST /complete whose client will hang up before the answer (raw socket, so we can close it)."""
-    sock = socket.create_connection(("127.0.0.1", server.http_port), timeout=10)
-    head = f"POST /complete HTTP/1.1\r\nHost: x\r\nContent-Type: image/png\r\nContent-Length: {len(image)}\r\n\r\n"
-    sock.sendall(head.encode() + image)
-    return sock
-
-
-def _wait_until(condition, timeout: float = 60.0) -> None:
-    deadline = time.monotonic() + timeout
-    while not condition():
-        assert time.monotonic() < deadline, "condition not reached in time"
-        time.sleep(0.01)
-
-
 @pytest.mark.parametrize("stop_signal", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
 def test_stop_signal_with_requests_in_flight_loses_none(compact_weights, stop_signal):
     # A long batch delay holds every frame in the queue for a while: the signal surely finds them in flight.
     server = start_server(compact_weights, max_batch_size=16, max_batch_delay_ms=3000, drain_timeout_s=60)
     # First, a client that hangs up while its frame waits: the frame must leave the queue unbatched.
-    abandoned = _abandoned_request(server, fisheye_png((80, 80), seed=399))
-    _wait_until(lambda: _metric(server.url, "fishdreamer_queue_depth") >= 1)
+    abandoned = abandoned_request(server, fisheye_png((80, 80), seed=399))
+    wait_until(lambda: metric(server.url, "fishdreamer_queue_depth") >= 1)
     abandoned.close()
 
     http_images = [fisheye_png((80, 80), seed=400 + i) for i in range(10)]
@@ -182,15 +169,15 @@ def test_stop_signal_with_requests_in_flight_loses_none(compact_weights, stop_si
     total = len(http_images) + len(stream_images)
     depth, deadline = 0.0, time.monotonic() + 60
     while time.monotonic() < deadline:  # wait until every frame is inside the server (queued or answered)
-        depth = _metric(server.url, "fishdreamer_queue_depth")
+        depth = metric(server.url, "fishdreamer_queue_depth")
         with lock:
             answered = len(http_results) + len(stream_results)
         if depth + answered >= total or answered == total:
             break
         time.sleep(0.01)
     assert depth >= total // 2, "too little was in flight when the signal was sent; the test would prove nothing"
-    assert _metric(server.url, 'fishdreamer_dropped_frames_total{reason="cancelled"}') == 1
-    assert _metric(server.url, "fishdreamer_batch_size_count") == 0  # no batch ran yet: it never reached the model
+    assert metric(server.url, 'fishdreamer_dropped_frames_total{reason="cancelled"}') == 1
+    assert metric(server.url, "fishdreamer_batch_size_count") == 0  # no batch ran yet: it never reached the model
     server.process.send_signal(stop_signal)
     for thread in threads:
         thread.join(timeout=120)
