@@ -6,18 +6,14 @@
 
 ARG VARIANT=cpu
 ARG CPU_BASE_IMAGE=python:3.11-slim-bookworm
-ARG CUDA_BASE_IMAGE=nvidia/cuda:12.8.1-cudnn-runtime-ubuntu24.04
+# PyPI's torch wheel is the CUDA build and brings the CUDA libraries as nvidia-* wheels; the host's driver
+# (NVIDIA Container Toolkit, `--gpus all`) is all it needs, so both variants share the locked Python 3.11.
+ARG CUDA_BASE_IMAGE=python:3.11-slim-bookworm
 
 # ---- one Python base per variant; builder and runtime share it so the venv's interpreter path holds
 FROM ${CPU_BASE_IMAGE} AS base-cpu
 
 FROM ${CUDA_BASE_IMAGE} AS base-cuda
-# The CUDA image has no Python of its own; Ubuntu's python3 (3.12) satisfies requires-python >= 3.10.
-# Ubuntu's own python3 for the base's release; apt pins would break on every security update.
-# hadolint ignore=DL3008
-RUN apt-get update \
- && apt-get install -y --no-install-recommends python3 python3-venv \
- && rm -rf /var/lib/apt/lists/*
 
 # A stage alias picked by VARIANT, not a registry image, so there is no tag to pin.
 # hadolint ignore=DL3006
@@ -28,33 +24,27 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1 \
     PATH=/opt/venv/bin:$PATH
 
-# ---- builder: a venv with the variant's torch and onnxruntime, then the project (weights included)
+# ---- builder: a venv installed from the variant's lock (exact versions + hashes), then the project
 FROM base AS builder
 ARG VARIANT
-ARG TORCH_VERSION=2.13.0
+# torch==2.13.0+cpu is on PyTorch's CPU index, not on PyPI; the lock's hash pins the exact file.
 ARG TORCH_INDEX_CPU=https://download.pytorch.org/whl/cpu
-ARG TORCH_INDEX_CUDA=https://download.pytorch.org/whl/cu128
-ARG ONNXRUNTIME_GPU_VERSION=1.32.0
 SHELL ["/bin/sh", "-eux", "-c"]
 RUN python3 -m venv /opt/venv
-# torch first, from the variant's wheel index, so the project's loose `torch>=2.3` is already met.
+WORKDIR /src
+COPY requirements/build.lock requirements/cpu.lock requirements/cuda.lock ./requirements/
+# cpu.lock / cuda.lock: what `make lock` resolved; nothing is resolved here (--no-deps, hashes required).
 RUN case "${VARIANT}" in \
-      cpu) index="${TORCH_INDEX_CPU}" ;; \
-      cuda) index="${TORCH_INDEX_CUDA}" ;; \
+      cpu|cuda) ;; \
       *) echo "VARIANT must be cpu or cuda, got '${VARIANT}'" >&2; exit 2 ;; \
     esac; \
-    pip install --index-url "${index}" "torch==${TORCH_VERSION}"
-WORKDIR /src
-COPY pyproject.toml README.md constraints.txt ./
+    pip install --require-hashes --no-deps --only-binary :all: --extra-index-url "${TORCH_INDEX_CPU}" \
+      -r requirements/build.lock -r "requirements/${VARIANT}.lock"
+COPY pyproject.toml README.md ./
 COPY model ./model
 COPY service ./service
 COPY proto ./proto
-RUN pip install -c constraints.txt .
-# onnxruntime and onnxruntime-gpu install the same module: swap, never both.
-RUN if [ "${VARIANT}" = cuda ]; then \
-      pip uninstall -y onnxruntime; \
-      pip install "onnxruntime-gpu==${ONNXRUNTIME_GPU_VERSION}"; \
-    fi
+RUN pip install --no-deps --no-build-isolation . && pip check
 # Fail the build, not the first request, when the wheel lost its embedded weights or demo page.
 RUN python3 -c "import pathlib, model, service; \
 w = pathlib.Path(model.__file__).parent / 'weights' / 'default'; \

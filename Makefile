@@ -1,15 +1,19 @@
 # Two commands do all the set-up: `make run` (the service on the embedded weights) and `make test`.
+# Every Python package comes from requirements/*.lock (exact versions + hashes); `make lock` refreshes it.
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+PIP_LOCKED := $(BIN)/pip install --quiet --require-hashes --no-deps --only-binary :all:
 
-.PHONY: run test lint proto clean venv
+.PHONY: run test lint proto lock clean venv
 
-$(STAMP): pyproject.toml constraints.txt
+$(STAMP): pyproject.toml requirements/dev.lock requirements/build.lock
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet -c constraints.txt -e '.[dev]'
+	$(PIP_LOCKED) -r requirements/build.lock -r requirements/dev.lock
+	# The project itself: no dependency resolution, no build environment fetched from the index.
+	$(BIN)/pip install --quiet --no-deps --no-build-isolation -e .
+	$(BIN)/pip check
 	touch $(STAMP)
 
 venv: $(STAMP)
@@ -24,7 +28,13 @@ test: $(STAMP)
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
-	$(BIN)/ruff format --check . || true
+	$(BIN)/ruff format --check . || true  # TODO(this session): drop after the one-time ruff format
+
+proto: $(STAMP)
+	$(BIN)/python scripts/gen_proto
+
+lock:
+	bash scripts/lock
 
 clean:
-	rm -rf $(VENV) out .pytest_cache .ruff_cache
+	rm -rf $(VENV) .venv-lock out .pytest_cache .ruff_cache

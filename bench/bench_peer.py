@@ -16,7 +16,7 @@ level, levels interleaved between the servers over --rounds (medians shown) so s
 noise hits both. Every answer of the warm-up is checked (observed pixels preserved exactly);
 timed answers must be 200 with a completed image. Not a test: it prints a table.
 
-LitServe is installed on its own (``pip install -c constraints.txt --no-deps litserve pyzmq``):
+LitServe comes from the lock (the `bench` extra, part of `dev`):
 without its ``uvicorn[standard]`` extra, so both servers run the same uvicorn (h11, asyncio loop).
 """
 
@@ -52,7 +52,7 @@ MAX_PIXELS = 4096 * 4096
 try:
     import litserve as ls
 except ModuleNotFoundError:
-    raise SystemExit("LitServe is missing: .venv/bin/pip install -c constraints.txt --no-deps litserve pyzmq") from None
+    raise SystemExit("LitServe is missing: rebuild the venv from the lock (make clean venv)") from None
 
 
 # --- the LitServe side (runs in its own process: `bench_peer.py --litserve-server ...`) -----------

@@ -93,17 +93,16 @@ def test_dockerfile_is_multi_stage_with_a_cpu_default_and_a_cuda_variant() -> No
     assert [stage.name for stage in final_stage_chain(stages)] == ["base", "runtime"]
     runtime = stages[-1]
     assert any("--from=builder" in args for args in runtime.all("COPY")), "runtime must copy the builder's venv"
-    # The CPU image gets the pinned CPU torch wheel; the CUDA one swaps in the GPU builds.
+    # The CPU image finds the locked CPU torch wheel on PyTorch's CPU index; the CUDA one uses cuda.lock.
     assert "https://download.pytorch.org/whl/cpu" in text
-    assert "onnxruntime-gpu" in text
+    assert 'requirements/${VARIANT}.lock' in text
     assert stages[names.index("base-cuda")].parent.startswith("${CUDA_BASE_IMAGE")
 
 
-def test_torch_pin_matches_constraints() -> None:
-    torch_arg = re.search(r"^ARG TORCH_VERSION=(\S+)$", DOCKERFILE.read_text(), re.MULTILINE)
-    pinned = re.search(r"^torch==(\S+)$", (REPO / "constraints.txt").read_text(), re.MULTILINE)
-    assert torch_arg and pinned
-    assert torch_arg.group(1) == pinned.group(1)
+def test_the_image_locks_exist_for_both_variants() -> None:
+    for variant in ("cpu", "cuda"):
+        lock = (REPO / "requirements" / f"{variant}.lock").read_text()
+        assert re.search(r"^torch==2\.13\.0(\+cpu)?\s", lock, re.MULTILINE), f"{variant}.lock pins no torch 2.13.0"
 
 
 def test_image_runs_as_an_unprivileged_user() -> None:
