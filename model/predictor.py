@@ -1,7 +1,7 @@
 """One predictor interface over every runtime: prepare -> run_batch -> finish.
 
-Callers (CLI, service, evaluation) never touch a runtime directly, so switching between PyTorch and
-ONNX Runtime, CPU and CUDA, is a constructor argument.
+Callers (CLI, service, evaluation) never touch a runtime directly, so switching between PyTorch,
+ONNX Runtime and OpenVINO, CPU and CUDA, is a constructor argument (``runtime="auto"`` measures).
 """
 
 from __future__ import annotations
@@ -36,6 +36,7 @@ class ModelSpec:
     device: str
     precision: str
     runtime_detail: str
+    runtime_selection: str  # why this runtime: "as configured", or the start-up probe's measurements
     weights_path: str
     weights_sha256: str
     parameters: int
@@ -61,45 +62,75 @@ def _onnx_is_current(onnx_path: Path, info: WeightsInfo) -> bool:
     return onnx_path.exists() and stamp.exists() and stamp.read_text().strip() == info.sha256
 
 
-def build_runtime(weights_path: str | Path | None, runtime: str, device: str, precision: str,
-                  threads: int | None = None) -> tuple[Runtime, WeightsInfo]:
-    if runtime not in RUNTIMES:
-        raise FishDreamerError(f"unknown runtime {runtime!r}; use one of {', '.join(RUNTIMES)}")
-    if device not in DEVICES:
-        raise FishDreamerError(f"unknown device {device!r}; use one of {', '.join(DEVICES)}")
-    if precision not in PRECISIONS:
-        raise FishDreamerError(f"unknown precision {precision!r}; use one of {', '.join(PRECISIONS)}")
-    if threads:
-        import torch
-
-        torch.set_num_threads(threads)
-    model, info = load_weights(weights_path)
-    if runtime == "torch":
-        from model.runtime.torch_runtime import TorchRuntime
-
-        return TorchRuntime(model, device, precision), info
+def _onnx_file(model, info: WeightsInfo) -> Path:
+    """The ONNX export of these weights, written once per weights file (ONNX Runtime and OpenVINO read it)."""
     from model.export import export_onnx
-    from model.runtime.onnx_runtime import OnnxRuntime
 
     onnx_path = onnx_cache_path(info)
     if not _onnx_is_current(onnx_path, info):
         log.info("exporting %s to ONNX at %s (once per weights file)", info.variant, onnx_path)
         export_onnx(model, info.input_size, onnx_path)
         onnx_path.with_suffix(".sha256").write_text(info.sha256 + "\n")
-    return OnnxRuntime(onnx_path, device, precision, threads), info
+    return onnx_path
+
+
+def _make_runtime(model, info: WeightsInfo, runtime: str, device: str, precision: str,
+                  threads: int | None) -> Runtime:
+    if runtime == "torch":
+        from model.runtime.torch_runtime import TorchRuntime
+
+        return TorchRuntime(model, device, precision)
+    if runtime == "openvino":
+        from model.runtime.openvino_runtime import OpenVinoRuntime
+
+        return OpenVinoRuntime(_onnx_file(model, info), device, precision, threads)
+    from model.runtime.onnx_runtime import OnnxRuntime
+
+    return OnnxRuntime(_onnx_file(model, info), device, precision, threads)
+
+
+def build_runtime(weights_path: str | Path | None, runtime: str, device: str, precision: str,
+                  threads: int | None = None) -> tuple[Runtime, WeightsInfo, str]:
+    """The runtime, the weights' description and why this runtime (``runtime=auto``: the probe's result)."""
+    if runtime not in RUNTIMES:
+        raise FishDreamerError(f"unknown runtime {runtime!r}; use one of {', '.join(RUNTIMES)}")
+    if device not in DEVICES:
+        raise FishDreamerError(f"unknown device {device!r}; use one of {', '.join(DEVICES)}")
+    if precision not in PRECISIONS:
+        raise FishDreamerError(f"unknown precision {precision!r}; use one of {', '.join(PRECISIONS)}")
+    import torch
+
+    if threads:
+        torch.set_num_threads(threads)
+    model, info = load_weights(weights_path)
+    if runtime != "auto":
+        chosen = "fp32" if precision == "auto" else precision  # a fixed runtime: auto precision is fp32
+        return _make_runtime(model, info, runtime, device, chosen, threads), info, f"{runtime} {chosen} as configured"
+    from model.runtime.auto import candidates, probe
+
+    options, skipped = candidates(device, precision, cuda=torch.cuda.is_available())
+    chosen_runtime, reason = probe(
+        lambda option: _make_runtime(model, info, option.runtime, device, option.precision, threads),
+        options, info.input_size,
+    )
+    if skipped:
+        reason += "; not tried: " + "; ".join(skipped)
+    log.info("runtime auto: %s", reason)
+    return chosen_runtime, info, reason
 
 
 class Predictor:
     """Loads weights into a runtime and runs the shared pre- and post-processing around it."""
 
-    def __init__(self, runtime: Runtime, info: WeightsInfo) -> None:
+    def __init__(self, runtime: Runtime, info: WeightsInfo, selection: str = "") -> None:
         self.runtime = runtime
         self.info = info
         rt = runtime.info
         self.spec = ModelSpec(
             variant=info.variant, input_size=info.input_size, num_classes=info.config.num_classes,
             class_names=list(info.classes), palette=[list(c) for c in info.palette], runtime=rt.name,
-            device=rt.device, precision=rt.precision, runtime_detail=rt.detail, weights_path=str(info.path),
+            device=rt.device, precision=rt.precision, runtime_detail=rt.detail,
+            runtime_selection=selection or f"{rt.name} {rt.precision} as configured", weights_path=str(info.path),
             weights_sha256=info.sha256, parameters=info.parameters, provenance=dict(info.provenance),
         )
 
@@ -107,8 +138,8 @@ class Predictor:
     def load(cls, weights_path: str | Path | None = None, runtime: str = "torch", device: str = "auto",
              precision: str = "fp32", threads: int | None = None) -> Predictor:
         """``weights_path=None`` loads the embedded default weights."""
-        rt, info = build_runtime(weights_path, runtime, device, precision, threads)
-        return cls(rt, info)
+        rt, info, selection = build_runtime(weights_path, runtime, device, precision, threads)
+        return cls(rt, info, selection)
 
     def prepare(self, image: Image.Image, fov_circle: FovCircle | None = None) -> PreparedFrame:
         from model.preprocess import prepare_frame

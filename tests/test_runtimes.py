@@ -1,4 +1,4 @@
-"""Runtimes behind one predictor: torch (CPU fallback, precisions) and ONNX Runtime parity."""
+"""Runtimes behind one predictor: torch (CPU fallback, precisions), ONNX Runtime and OpenVINO parity, auto."""
 
 from __future__ import annotations
 
@@ -11,6 +11,8 @@ import torch
 
 from model.errors import FishDreamerError
 from model.predictor import Predictor
+from model.runtime import auto as auto_runtime
+from model.runtime import openvino_runtime
 from model.weights import EMBEDDED_DEFAULT
 
 
@@ -26,19 +28,61 @@ def batch(compact_weights: Path) -> np.ndarray:
     return rng.random((3, 3, size, size), dtype=np.float32)
 
 
-def test_onnx_runtime_matches_torch(compact_weights: Path, tmp_path: Path, batch: np.ndarray,
-                                    monkeypatch: pytest.MonkeyPatch) -> None:
+@pytest.mark.parametrize("runtime", ["onnxruntime", "openvino"])
+def test_exported_runtimes_match_torch(runtime: str, compact_weights: Path, tmp_path: Path, batch: np.ndarray,
+                                       monkeypatch: pytest.MonkeyPatch) -> None:
+    if runtime == "openvino" and not openvino_runtime.openvino_available():
+        pytest.skip("openvino is not installed (the openvino extra)")
     monkeypatch.setenv("FISHDREAMER_CACHE", str(tmp_path))
     weights = parity_weights(compact_weights)
     torch_pred = Predictor.load(weights, runtime="torch", device="cpu")
-    onnx_pred = Predictor.load(weights, runtime="onnxruntime", device="cpu")
-    assert onnx_pred.spec.runtime == "onnxruntime"
+    other = Predictor.load(weights, runtime=runtime, device="cpu")
+    assert (other.spec.runtime, other.spec.precision) == (runtime, "fp32")
     for b in (1, 3):  # the exported graph has a dynamic batch axis
         ref_image, ref_logits = torch_pred.run_batch(batch[:b])
-        image, logits = onnx_pred.run_batch(batch[:b])
+        image, logits = other.run_batch(batch[:b])
         assert image.shape == ref_image.shape and logits.shape == ref_logits.shape
         assert np.abs(image - ref_image).max() <= 1e-3
         assert (logits.argmax(1) == ref_logits.argmax(1)).mean() >= 0.995
+
+
+def test_openvino_refuses_bf16_without_hardware_bf16(compact_weights: Path, tmp_path: Path,
+                                                     monkeypatch: pytest.MonkeyPatch) -> None:
+    if not openvino_runtime.openvino_available():
+        pytest.skip("openvino is not installed (the openvino extra)")
+    monkeypatch.setenv("FISHDREAMER_CACHE", str(tmp_path))
+    monkeypatch.setattr(openvino_runtime, "has_hardware_bf16", lambda: False)
+    with pytest.raises(FishDreamerError, match="hardware bf16"):
+        Predictor.load(compact_weights, runtime="openvino", device="cpu", precision="bf16")
+
+
+@pytest.mark.parametrize("hardware_bf16", [False, True])
+def test_auto_candidates_try_bf16_only_with_hardware_bf16(hardware_bf16: bool, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(auto_runtime, "has_hardware_bf16", lambda: hardware_bf16)
+    options, skipped = auto_runtime.candidates("cpu", "auto", cuda=False)
+    precisions = {option.precision for option in options}
+    assert precisions == ({"fp32", "bf16"} if hardware_bf16 else {"fp32"})
+    assert {"torch", "onnxruntime"} <= {option.runtime for option in options}
+    assert hardware_bf16 or any("bf16" in reason for reason in skipped)
+    fixed, _ = auto_runtime.candidates("cpu", "fp32", cuda=False)
+    assert {option.precision for option in fixed} == {"fp32"}
+
+
+def test_auto_runtime_picks_a_measured_runtime_and_says_why(compact_weights: Path, tmp_path: Path,
+                                                            monkeypatch: pytest.MonkeyPatch,
+                                                            caplog: pytest.LogCaptureFixture) -> None:
+    monkeypatch.setenv("FISHDREAMER_CACHE", str(tmp_path))
+    with caplog.at_level(logging.INFO):
+        predictor = Predictor.load(compact_weights, runtime="auto", device="cpu")
+    spec = predictor.spec
+    assert spec.runtime in ("torch", "onnxruntime", "openvino") and spec.precision == "fp32"
+    assert spec.runtime_selection.startswith(f"{spec.runtime} fp32 was fastest")
+    for tried in ("torch fp32", "onnxruntime fp32"):
+        assert tried in spec.runtime_selection  # every candidate's measured ms is reported
+    assert "runtime auto:" in caplog.text
+    reference = Predictor.load(compact_weights, runtime="torch", device="cpu")
+    x = np.random.default_rng(1).random((1, 3, 128, 128), dtype=np.float32)
+    assert np.abs(predictor.run_batch(x)[0] - reference.run_batch(x)[0]).max() <= 1e-3
 
 
 def test_auto_device_falls_back_to_cpu(compact_weights: Path, caplog: pytest.LogCaptureFixture) -> None:

@@ -1,4 +1,4 @@
-"""Runtimes: one interface (``run(batch) -> (images, logits)``) over PyTorch and ONNX Runtime."""
+"""Runtimes: one interface (``run(batch) -> (images, logits)``) over PyTorch, ONNX Runtime and OpenVINO."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import numpy as np
 
 @dataclass(frozen=True)
 class RuntimeInfo:
-    name: str  # "torch" | "onnxruntime"
+    name: str  # "torch" | "onnxruntime" | "openvino"
     device: str  # "cpu" | "cuda"
     precision: str  # "fp32" | "bf16" | "fp16"
     detail: str = ""  # e.g. the execution providers or the CUDA device name
@@ -24,6 +24,6 @@ class Runtime(Protocol):
         ...
 
 
-RUNTIMES = ("torch", "onnxruntime")
+RUNTIMES = ("torch", "onnxruntime", "openvino", "auto")  # auto: measured at start-up
 DEVICES = ("auto", "cpu", "cuda")
-PRECISIONS = ("fp32", "bf16", "fp16")
+PRECISIONS = ("fp32", "bf16", "fp16", "auto")  # auto: fp32, or bf16/fp16 where native and faster
