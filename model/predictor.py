@@ -74,8 +74,7 @@ def _onnx_file(model, info: WeightsInfo) -> Path:
     return onnx_path
 
 
-def _make_runtime(model, info: WeightsInfo, runtime: str, device: str, precision: str,
-                  threads: int | None) -> Runtime:
+def _make_runtime(model, info: WeightsInfo, runtime: str, device: str, precision: str, threads: int | None) -> Runtime:
     if runtime == "torch":
         from model.runtime.torch_runtime import TorchRuntime
 
@@ -89,8 +88,9 @@ def _make_runtime(model, info: WeightsInfo, runtime: str, device: str, precision
     return OnnxRuntime(_onnx_file(model, info), device, precision, threads)
 
 
-def build_runtime(weights_path: str | Path | None, runtime: str, device: str, precision: str,
-                  threads: int | None = None) -> tuple[Runtime, WeightsInfo, str]:
+def build_runtime(
+    weights_path: str | Path | None, runtime: str, device: str, precision: str, threads: int | None = None
+) -> tuple[Runtime, WeightsInfo, str]:
     """The runtime, the weights' description and why this runtime (``runtime=auto``: the probe's result)."""
     if runtime not in RUNTIMES:
         raise FishDreamerError(f"unknown runtime {runtime!r}; use one of {', '.join(RUNTIMES)}")
@@ -111,7 +111,8 @@ def build_runtime(weights_path: str | Path | None, runtime: str, device: str, pr
     options, skipped = candidates(device, precision, cuda=torch.cuda.is_available())
     chosen_runtime, reason = probe(
         lambda option: _make_runtime(model, info, option.runtime, device, option.precision, threads),
-        options, info.input_size,
+        options,
+        info.input_size,
     )
     if skipped:
         reason += "; not tried: " + "; ".join(skipped)
@@ -127,16 +128,31 @@ class Predictor:
         self.info = info
         rt = runtime.info
         self.spec = ModelSpec(
-            variant=info.variant, input_size=info.input_size, num_classes=info.config.num_classes,
-            class_names=list(info.classes), palette=[list(c) for c in info.palette], runtime=rt.name,
-            device=rt.device, precision=rt.precision, runtime_detail=rt.detail,
-            runtime_selection=selection or f"{rt.name} {rt.precision} as configured", weights_path=str(info.path),
-            weights_sha256=info.sha256, parameters=info.parameters, provenance=dict(info.provenance),
+            variant=info.variant,
+            input_size=info.input_size,
+            num_classes=info.config.num_classes,
+            class_names=list(info.classes),
+            palette=[list(c) for c in info.palette],
+            runtime=rt.name,
+            device=rt.device,
+            precision=rt.precision,
+            runtime_detail=rt.detail,
+            runtime_selection=selection or f"{rt.name} {rt.precision} as configured",
+            weights_path=str(info.path),
+            weights_sha256=info.sha256,
+            parameters=info.parameters,
+            provenance=dict(info.provenance),
         )
 
     @classmethod
-    def load(cls, weights_path: str | Path | None = None, runtime: str = "torch", device: str = "auto",
-             precision: str = "fp32", threads: int | None = None) -> Predictor:
+    def load(
+        cls,
+        weights_path: str | Path | None = None,
+        runtime: str = "torch",
+        device: str = "auto",
+        precision: str = "fp32",
+        threads: int | None = None,
+    ) -> Predictor:
         """``weights_path=None`` loads the embedded default weights."""
         rt, info, selection = build_runtime(weights_path, runtime, device, precision, threads)
         return cls(rt, info, selection)

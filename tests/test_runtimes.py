@@ -29,8 +29,9 @@ def batch(compact_weights: Path) -> np.ndarray:
 
 
 @pytest.mark.parametrize("runtime", ["onnxruntime", "openvino"])
-def test_exported_runtimes_match_torch(runtime: str, compact_weights: Path, tmp_path: Path, batch: np.ndarray,
-                                       monkeypatch: pytest.MonkeyPatch) -> None:
+def test_exported_runtimes_match_torch(
+    runtime: str, compact_weights: Path, tmp_path: Path, batch: np.ndarray, monkeypatch: pytest.MonkeyPatch
+) -> None:
     if runtime == "openvino" and not openvino_runtime.openvino_available():
         pytest.skip("openvino is not installed (the openvino extra)")
     monkeypatch.setenv("FISHDREAMER_CACHE", str(tmp_path))
@@ -46,8 +47,9 @@ def test_exported_runtimes_match_torch(runtime: str, compact_weights: Path, tmp_
         assert (logits.argmax(1) == ref_logits.argmax(1)).mean() >= 0.995
 
 
-def test_openvino_refuses_bf16_without_hardware_bf16(compact_weights: Path, tmp_path: Path,
-                                                     monkeypatch: pytest.MonkeyPatch) -> None:
+def test_openvino_refuses_bf16_without_hardware_bf16(
+    compact_weights: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     if not openvino_runtime.openvino_available():
         pytest.skip("openvino is not installed (the openvino extra)")
     monkeypatch.setenv("FISHDREAMER_CACHE", str(tmp_path))
@@ -68,9 +70,9 @@ def test_auto_candidates_try_bf16_only_with_hardware_bf16(hardware_bf16: bool, m
     assert {option.precision for option in fixed} == {"fp32"}
 
 
-def test_auto_runtime_picks_a_measured_runtime_and_says_why(compact_weights: Path, tmp_path: Path,
-                                                            monkeypatch: pytest.MonkeyPatch,
-                                                            caplog: pytest.LogCaptureFixture) -> None:
+def test_auto_runtime_picks_a_measured_runtime_and_says_why(
+    compact_weights: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
     monkeypatch.setenv("FISHDREAMER_CACHE", str(tmp_path))
     with caplog.at_level(logging.INFO):
         predictor = Predictor.load(compact_weights, runtime="auto", device="cpu")

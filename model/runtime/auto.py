@@ -63,8 +63,9 @@ def candidates(device: str, precision: str, *, cuda: bool) -> tuple[list[Candida
     return found, skipped
 
 
-def probe(make: Callable[[Candidate], Runtime], options: list[Candidate], input_size: int,
-          batch_size: int = 1) -> tuple[Runtime, str]:
+def probe(
+    make: Callable[[Candidate], Runtime], options: list[Candidate], input_size: int, batch_size: int = 1
+) -> tuple[Runtime, str]:
     """Build every candidate, time them round-robin, keep the fastest; returns it and why it won."""
     batch = np.zeros((batch_size, 3, input_size, input_size), dtype=np.float32)
     built: dict[Candidate, Runtime] = {}
@@ -89,8 +90,10 @@ def probe(make: Callable[[Candidate], Runtime], options: list[Candidate], input_
     medians = {option: statistics.median(values) * 1000.0 / batch_size for option, values in times.items()}
     best = min(medians, key=medians.__getitem__)
     ranking = ", ".join(f"{option} {ms:.1f}" for option, ms in sorted(medians.items(), key=lambda kv: kv[1]))
-    reason = (f"{best} was fastest in a start-up probe ({ranking} ms/frame at {input_size} px, batch {batch_size},"
-              f" median of {PROBE_REPEATS})")
+    reason = (
+        f"{best} was fastest in a start-up probe ({ranking} ms/frame at {input_size} px, batch {batch_size},"
+        f" median of {PROBE_REPEATS})"
+    )
     if failed:
         reason += "; not usable: " + "; ".join(failed)
     return built[best], reason

@@ -29,8 +29,9 @@ def openvino_available() -> bool:
 
 
 class OpenVinoRuntime:
-    def __init__(self, onnx_path: str | Path, device: str = "auto", precision: str = "fp32",
-                 threads: int | None = None) -> None:
+    def __init__(
+        self, onnx_path: str | Path, device: str = "auto", precision: str = "fp32", threads: int | None = None
+    ) -> None:
         try:
             import openvino as ov
         except ImportError:
@@ -57,8 +58,9 @@ class OpenVinoRuntime:
         self._output_images, self._output_logits = self._compiled.outputs[:2]
         self._local = threading.local()  # an infer request is not thread-safe; one per calling thread
         used = self._compiled.get_property("INFERENCE_NUM_THREADS")
-        self.info = RuntimeInfo("openvino", "cpu", precision, f"OpenVINO {ov.get_version().split('-')[0]} CPU, "
-                                f"{used} threads")
+        self.info = RuntimeInfo(
+            "openvino", "cpu", precision, f"OpenVINO {ov.get_version().split('-')[0]} CPU, {used} threads"
+        )
 
     def _request(self):
         request = getattr(self._local, "request", None)
