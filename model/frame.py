@@ -40,17 +40,29 @@ class PreparedFrame:
     model_input: np.ndarray  # float32 [3, S, S], RGB in [0, 1], blind area zeroed
     blind_mask: np.ndarray  # uint8 [S, S], 1 = blind (to complete), 0 = observed
     geometry: FrameGeometry
-    input_rgb: np.ndarray  # uint8 [H, W, 3], the decoded input (after EXIF orientation)
+    input_rgb: np.ndarray | None  # uint8 [H, W, 3], the decoded input (after EXIF orientation); None when
+    # the caller wants no completed image, so the full-resolution pixels were never decoded
 
 
 @dataclass
 class Completion:
     """Post-processed result, mapped back to the input's geometry (H, W of ``input_rgb``)."""
 
-    completed_image: np.ndarray  # uint8 [H, W, 3]; observed pixels identical to the input
+    completed_image: np.ndarray | None  # uint8 [H, W, 3]; observed pixels identical to the input (None:
+    # no input pixels, see PreparedFrame.input_rgb)
     label_map: np.ndarray  # uint8 [H, W]; Cityscapes trainIds 0-18, 255 = void
-    label_color: np.ndarray  # uint8 [H, W, 3]; Cityscapes palette rendering of label_map
     confidence: np.ndarray  # float32 [H, W]; softmax max over classes, in [0, 1]
     blind_mask: np.ndarray  # uint8 [H, W]; 1 = outside the FoV circle
     fov_circle: FovCircle
     extras: dict[str, float] = field(default_factory=dict)
+    _label_color: np.ndarray | None = field(default=None, repr=False)
+
+    @property
+    def label_color(self) -> np.ndarray:
+        """uint8 [H, W, 3]; Cityscapes palette rendering of label_map (rendered on first use: a palette PNG
+        carries the same colours without it)."""
+        if self._label_color is None:
+            from model.labels import colorize
+
+            self._label_color = colorize(self.label_map)
+        return self._label_color

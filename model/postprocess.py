@@ -2,7 +2,7 @@
 
 Decisions:
 - ``completed = input`` wherever the input pixel's centre is inside the FoV circle (exactly, byte
-  for byte); the model's image elsewhere.
+  for byte: the observed pixels are copied, only the blind ring is resampled from the model's image).
 - Labels are the argmax of the logits bilinearly resampled to input pixels (as the release does),
   computed exactly but only where the four model pixels around an input pixel disagree: where they
   agree, that class wins every convex combination of their logits. Noisy logits (most quads
@@ -20,7 +20,7 @@ import numpy as np
 
 from model.fov import inside_circle_mask
 from model.frame import Completion, FrameGeometry, PreparedFrame
-from model.labels import CLASS_NAMES, MODEL_VOID_INDEX, NUM_CLASSES, VOID, colorize
+from model.labels import CLASS_NAMES, MODEL_VOID_INDEX, NUM_CLASSES, VOID
 
 _MAX_CANDIDATES = 3  # classes evaluated per mixed model quad before falling back to all of them
 _DENSE_FRACTION = 0.3  # above this share of mixed pixels, the sparse label resampling is slower
@@ -185,6 +185,25 @@ def _warp_to_region(array: np.ndarray, geometry: FrameGeometry, region: tuple[in
     )
 
 
+def _composite_blind_ring(
+    input_rgb: np.ndarray, image_model: np.ndarray, geometry: FrameGeometry, region: tuple[int, int, int, int],
+    blind_mask: np.ndarray,
+) -> np.ndarray:
+    """The input with its blind pixels inside the canvas replaced by the bilinearly resampled model image.
+
+    Observed pixels are copied, never resampled. The model image is warped over the canvas' whole
+    overlap and copied through the blind mask: with OpenCV's SIMD that measured 1.2 ms at 1280×960,
+    against 8.8 ms for resampling only the ring's pixels through numpy index arrays.
+    """
+    completed = input_rgb.copy()
+    x0, y0, x1, y1 = region
+    completed[y0:y1, x0:x1] = cv2.copyTo(  # ~10× faster than a masked numpy copy
+        _warp_to_region(image_model, geometry, region), blind_mask[y0:y1, x0:x1],
+        np.ascontiguousarray(completed[y0:y1, x0:x1]),
+    )
+    return completed
+
+
 def input_blind_mask(prepared: PreparedFrame) -> np.ndarray:
     """uint8 [H, W], 1 = outside the FoV circle (pixel-centre rule shared with pre-processing)."""
     geometry = prepared.geometry
@@ -213,7 +232,9 @@ def finish_frame(prepared: PreparedFrame, predicted_image: np.ndarray, logits: n
 
     model_index, max_logit = _argmax_and_max(logits)
     confidence_model = _softmax_max(logits, max_logit)
-    image_model = np.rint(np.clip(predicted_image, 0.0, 1.0).transpose(1, 2, 0) * 255.0).astype(np.uint8)
+    image_model = np.ascontiguousarray(
+        np.rint(np.clip(predicted_image, 0.0, 1.0).transpose(1, 2, 0) * 255.0).astype(np.uint8)
+    )
 
     left, top, right, _ = geometry.crop_box
     scale = size / (right - left)
@@ -224,22 +245,19 @@ def finish_frame(prepared: PreparedFrame, predicted_image: np.ndarray, logits: n
         index_region = _canvas_resampled_argmax(logits, geometry, region)
     elif index_region is None:
         index_region = _dense_resampled_argmax(logits, rows, cols)
-    index_region[index_region >= MODEL_VOID_INDEX] = MODEL_VOID_INDEX
 
     label_map = np.full((height, width), VOID, dtype=np.uint8)
-    label_map[y0:y1, x0:x1] = np.where(index_region == MODEL_VOID_INDEX, VOID, index_region)
+    label_map[y0:y1, x0:x1] = np.where(index_region >= MODEL_VOID_INDEX, VOID, index_region)
     confidence = np.zeros((height, width), dtype=np.float32)
     confidence[y0:y1, x0:x1] = np.clip(_warp_to_region(confidence_model, geometry, region), 0.0, 1.0)
 
     blind_mask = input_blind_mask(prepared)
-    completed = input_rgb.copy()
-    blind_region = blind_mask[y0:y1, x0:x1]
-    completed[y0:y1, x0:x1] = cv2.copyTo(  # ~10× faster than a masked numpy copy
-        _warp_to_region(image_model, geometry, region), blind_region, np.ascontiguousarray(completed[y0:y1, x0:x1])
-    )
+    completed = None
+    if input_rgb is not None:
+        completed = _composite_blind_ring(input_rgb, image_model, geometry, region, blind_mask)
 
-    blind_pixels = int(blind_mask.sum())
-    completed_pixels = int(np.count_nonzero(blind_region))
+    blind_pixels = int(np.count_nonzero(blind_mask))
+    completed_pixels = int(np.count_nonzero(blind_mask[y0:y1, x0:x1]))
     extras = {
         "blind_fraction": blind_pixels / blind_mask.size,
         "completed_fraction": completed_pixels / blind_mask.size,
@@ -251,7 +269,6 @@ def finish_frame(prepared: PreparedFrame, predicted_image: np.ndarray, logits: n
     return Completion(
         completed_image=completed,
         label_map=label_map,
-        label_color=colorize(label_map),
         confidence=confidence,
         blind_mask=blind_mask,
         fov_circle=geometry.fov_circle,
@@ -259,24 +276,32 @@ def finish_frame(prepared: PreparedFrame, predicted_image: np.ndarray, logits: n
     )
 
 
-def _canvas_coverage(completion: Completion) -> np.ndarray:
-    """bool [H, W]: input pixels inside the canvas (those with a model output)."""
-    height, width = completion.blind_mask.shape
+_IN_FOV, _BEYOND_FOV, _UNCOVERED = 0, 1, 2  # per-pixel region codes of ``summarize``
+
+
+def _region_codes(completion: Completion) -> np.ndarray:
+    """uint8 [H, W]: 0 in the FoV, 1 blind inside the canvas (completed), 2 blind outside it (uncovered)."""
+    codes = completion.blind_mask.astype(np.uint8, copy=True)  # 1 = blind
     extras = completion.extras
     if "canvas_side" not in extras:
-        return np.ones((height, width), dtype=bool)
+        return codes
+    height, width = codes.shape
     left, top = int(extras["canvas_left"]), int(extras["canvas_top"])
     side = int(extras["canvas_side"])
-    covered = np.zeros((height, width), dtype=bool)
-    covered[max(top, 0) : max(min(top + side, height), 0), max(left, 0) : max(min(left + side, width), 0)] = True
-    return covered
+    x0, y0 = min(max(left, 0), width), min(max(top, 0), height)
+    x1, y1 = max(min(left + side, width), x0), max(min(top + side, height), y0)
+    # outside the canvas nothing is observed (it holds the whole circle), so those pixels are all uncovered
+    codes[:y0] = _UNCOVERED
+    codes[y1:] = _UNCOVERED
+    codes[y0:y1, :x0] = _UNCOVERED
+    codes[y0:y1, x1:] = _UNCOVERED
+    return codes
 
 
-def _class_fractions(labels: np.ndarray) -> dict[str, float]:
-    counts = np.bincount(labels.ravel(), minlength=256)
-    total = max(int(labels.size), 1)
-    fractions = {name: float(counts[i]) / total for i, name in enumerate(CLASS_NAMES)}
-    fractions["void"] = float(counts[NUM_CLASSES:].sum()) / total
+def _class_fractions(histogram: np.ndarray) -> dict[str, float]:
+    total = max(float(histogram.sum()), 1.0)
+    fractions = {name: float(histogram[i]) / total for i, name in enumerate(CLASS_NAMES)}
+    fractions["void"] = float(histogram[NUM_CLASSES:].sum()) / total
     return fractions
 
 
@@ -284,25 +309,31 @@ def summarize(completion: Completion) -> dict[str, object]:
     """Per-frame metrics: blind fraction, class pixel fractions and mean confidence in / beyond the FoV.
 
     "Beyond the FoV" means the blind pixels the model completed (inside the canvas); blind pixels
-    outside the canvas are reported only as ``uncovered_fraction``.
+    outside the canvas are reported only as ``uncovered_fraction``. Each region is a mask read by
+    OpenCV's masked histogram and mean (no copies of the selected pixels).
     """
-    blind = completion.blind_mask.astype(bool)
-    beyond = blind & _canvas_coverage(completion)
-    in_fov = ~blind
-    total = blind.size
+    codes = _region_codes(completion)
     labels, confidence = completion.label_map, completion.confidence
+    total = codes.size
+    in_fov = cv2.compare(codes, _IN_FOV, cv2.CMP_EQ)
+    beyond = cv2.compare(codes, _BEYOND_FOV, cv2.CMP_EQ)
+    in_fov_pixels, beyond_pixels = cv2.countNonZero(in_fov), cv2.countNonZero(beyond)
+    uncovered_pixels = total - in_fov_pixels - beyond_pixels
 
-    def mean_or_none(values: np.ndarray) -> float | None:
-        return float(values.mean()) if values.size else None
+    def histogram(mask: np.ndarray) -> np.ndarray:
+        return cv2.calcHist([labels], [0], mask, [256], [0, 256]).ravel()
+
+    def mean_or_none(mask: np.ndarray, pixels: int) -> float | None:
+        return float(cv2.mean(confidence, mask)[0]) if pixels else None
 
     circle = completion.fov_circle
     return {
         "fov_circle": {"cx": float(circle.cx), "cy": float(circle.cy), "r": float(circle.r)},
-        "blind_fraction": float(blind.sum()) / total,
-        "completed_fraction": float(beyond.sum()) / total,
-        "uncovered_fraction": float((blind & ~beyond).sum()) / total,
-        "class_fractions_in_fov": _class_fractions(labels[in_fov]),
-        "class_fractions_beyond_fov": _class_fractions(labels[beyond]),
-        "mean_confidence_in_fov": mean_or_none(confidence[in_fov]),
-        "mean_confidence_beyond_fov": mean_or_none(confidence[beyond]),
+        "blind_fraction": (beyond_pixels + uncovered_pixels) / total,
+        "completed_fraction": beyond_pixels / total,
+        "uncovered_fraction": uncovered_pixels / total,
+        "class_fractions_in_fov": _class_fractions(histogram(in_fov)),
+        "class_fractions_beyond_fov": _class_fractions(histogram(beyond)),
+        "mean_confidence_in_fov": mean_or_none(in_fov, in_fov_pixels),
+        "mean_confidence_beyond_fov": mean_or_none(beyond, beyond_pixels),
     }
