@@ -9,6 +9,7 @@ from __future__ import annotations
 import hashlib
 import logging
 import os
+from collections.abc import Hashable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -16,7 +17,9 @@ import numpy as np
 from PIL import Image
 
 from model.errors import FishDreamerError
+from model.fov_cache import FovCircleCache
 from model.frame import Completion, FovCircle, PreparedFrame
+from model.frame_decode import DecodedFrame
 from model.runtime import DEVICES, PRECISIONS, RUNTIMES, Runtime
 from model.weights import WeightsInfo, load_weights
 
@@ -126,6 +129,7 @@ class Predictor:
     def __init__(self, runtime: Runtime, info: WeightsInfo, selection: str = "") -> None:
         self.runtime = runtime
         self.info = info
+        self.fov_cache = FovCircleCache()  # circles per camera / stream, for prepare(camera=...)
         rt = runtime.info
         self.spec = ModelSpec(
             variant=info.variant,
@@ -157,10 +161,34 @@ class Predictor:
         rt, info, selection = build_runtime(weights_path, runtime, device, precision, threads)
         return cls(rt, info, selection)
 
-    def prepare(self, image: Image.Image, fov_circle: FovCircle | None = None) -> PreparedFrame:
-        from model.preprocess import prepare_frame
+    def prepare(
+        self,
+        image: Image.Image | np.ndarray | DecodedFrame,
+        fov_circle: FovCircle | None = None,
+        camera: Hashable | None = None,
+    ) -> PreparedFrame:
+        """The model's canvas of one frame. With ``camera`` (a stream, a camera id) and no circle, the
+        circle is detected once per camera and frame size and reused from ``fov_cache`` after that."""
+        from model.fov import detect_fov_circle, validate_fov_circle
+        from model.imageio import rgb_array
+        from model.preprocess import prepare_decoded, scaled_circle
 
-        return prepare_frame(image, self.spec.input_size, fov_circle)
+        if not isinstance(image, DecodedFrame):
+            rgb = rgb_array(image) if isinstance(image, Image.Image) else np.ascontiguousarray(image, dtype=np.uint8)
+            if rgb.ndim != 3 or rgb.shape[2] != 3:
+                raise ValueError(f"prepare needs RGB uint8 [H, W, 3], got shape {rgb.shape}")
+            image = DecodedFrame(width=rgb.shape[1], height=rgb.shape[0], rgb=rgb)
+        find_circle = None
+        if camera is not None and fov_circle is None:
+
+            def find_circle(pixels: np.ndarray, factor: int, width: int, height: int) -> FovCircle:
+                def detect() -> FovCircle:
+                    circle = scaled_circle(detect_fov_circle(pixels), factor)
+                    return validate_fov_circle(circle, width, height)
+
+                return self.fov_cache.circle_for(camera, width, height, detect)[0]
+
+        return prepare_decoded(image, self.spec.input_size, fov_circle, find_circle=find_circle)
 
     def run_batch(self, batch: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         size = self.spec.input_size

@@ -16,6 +16,7 @@ directly is used as it is.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import cv2
 import numpy as np
@@ -23,6 +24,7 @@ from PIL import Image
 
 from model.fov import detect_fov_circle, inside_circle_mask, validate_fov_circle
 from model.frame import FovCircle, FrameGeometry, PreparedFrame
+from model.frame_decode import DecodedFrame
 from model.imageio import rgb_array
 
 MODEL_SIZE_MULTIPLE = 32  # the generator's input side must be a multiple of this
@@ -136,6 +138,45 @@ def prepare_array(
     blind_mask = model_blind_mask(geometry)
     model_input = _to_model_input(_reduced_canvas(rgb, box, step), model_size, blind_mask)
     return PreparedFrame(model_input=model_input, blind_mask=blind_mask, geometry=geometry, input_rgb=rgb)
+
+
+def scaled_circle(circle: FovCircle, factor: float) -> FovCircle:
+    return FovCircle(cx=circle.cx * factor, cy=circle.cy * factor, r=circle.r * factor)
+
+
+def prepare_decoded(
+    frame: DecodedFrame,
+    model_size: int,
+    fov_circle: FovCircle | None = None,
+    *,
+    find_circle: Callable[[np.ndarray, int, int, int], FovCircle] | None = None,
+) -> PreparedFrame:
+    """A ``DecodedFrame`` → ``PreparedFrame``; the canvas comes from its reduced copy when it has one.
+
+    ``find_circle(pixels, reduction, width, height)`` replaces plain detection when no circle is given
+    (the FoV cache); it gets the pixels detection would use, their scale-down factor and the full
+    frame's size, and returns the circle in full-resolution pixels.
+    """
+    _check_model_size(model_size)
+    source, factor = frame.model_source
+    if fov_circle is None:
+        if find_circle is not None:
+            fov_circle = find_circle(source, factor, frame.width, frame.height)
+        else:
+            fov_circle = scaled_circle(detect_fov_circle(source), factor)
+    validate_fov_circle(fov_circle, frame.width, frame.height)
+    if factor == 1:
+        prepared = prepare_array(source, model_size, fov_circle)
+        prepared.input_rgb = frame.rgb
+        return prepared
+    reduced_box, step = canvas_box(scaled_circle(fov_circle, 1.0 / factor), model_size)
+    box = tuple(v * factor for v in reduced_box)  # the same canvas in full-resolution pixels
+    geometry = FrameGeometry(
+        input_size=(frame.width, frame.height), fov_circle=fov_circle, crop_box=box, model_size=model_size
+    )
+    blind_mask = model_blind_mask(geometry)
+    model_input = _to_model_input(_reduced_canvas(source, reduced_box, step), model_size, blind_mask)
+    return PreparedFrame(model_input=model_input, blind_mask=blind_mask, geometry=geometry, input_rgb=frame.rgb)
 
 
 def prepare_frame(image: Image.Image, model_size: int, fov_circle: FovCircle | None = None) -> PreparedFrame:
