@@ -63,12 +63,12 @@ def measured_footprint(weights: str, image: bytes, answer_bytes: int) -> list[tu
     class _Shapes:  # what prepare/finish need from a predictor, without loading the model
         def __init__(self, size: int) -> None:
             from model.postprocess import finish_frame
-            from model.preprocess import prepare_frame
+            from model.preprocess import prepare_decoded
 
-            self.size, self._prepare, self._finish = size, prepare_frame, finish_frame
+            self.size, self._prepare, self._finish = size, prepare_decoded, finish_frame
 
-        def prepare(self, decoded_image, circle):
-            return self._prepare(decoded_image, self.size, circle)
+        def prepare(self, decoded_frame, circle, camera=None):
+            return self._prepare(decoded_frame, self.size, circle)
 
         def finish(self, prepared, out_image, logits):
             return self._finish(prepared, out_image, logits)
@@ -79,8 +79,8 @@ def measured_footprint(weights: str, image: bytes, answer_bytes: int) -> list[tu
     rng = np.random.default_rng(0)
     tracemalloc.start()
     body = bytes(bytearray(image))  # the request body as the server holds it
-    decoded = decode_stage(CompletionRequest(image=body), 4096 * 4096)
-    prepared = shapes.prepare(decoded.image, None)
+    decoded = decode_stage(CompletionRequest(image=body), 4096 * 4096, size)
+    prepared = shapes.prepare(decoded.frame, None)
     outputs = rng.random((3, size, size), dtype=np.float32), rng.standard_normal((classes, size, size), np.float32)
     completion = shapes.finish(prepared, *outputs)
     summarize_stage(shapes, completion, decoded)

@@ -16,23 +16,59 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from PIL import Image
 
-from model.errors import FovError, ImageError
+from model.encode import check_format, encode_grey_png, encode_image, encode_palette_png
+from model.errors import FishDreamerError, FovError, ImageError
 from model.frame import Completion, FovCircle, PreparedFrame
-from model.imageio import decode_image, decode_label_png, encode_png
+from model.frame_decode import DecodedFrame, decode_frame
+from model.imageio import decode_image, decode_label_png
 from service.batcher import Batcher, DeadlineExceededError, InferenceResult
 
 TIMING_KEYS = ("decode", "prepare", "queue_wait", "inference", "postprocess", "encode", "total")
+COMPLETED_FORMATS = ("png", "jpeg", "webp", "raw")  # raw: the uint8 RGB bytes, row-major [H, W, 3]
+# png: trainId label PNG + colour PNG (default) | palette: one palette PNG that is both | gray | color | none
+LABEL_FORMATS = ("png", "palette", "gray", "color", "none")
+
+
+class UnknownCameraError(FishDreamerError):
+    """A reset was asked for a camera whose FoV circle is not cached."""
+
+
+class OutputFormatError(FishDreamerError):
+    """An output format or quality the service cannot produce."""
 
 
 @dataclass(frozen=True)
 class OutputOptions:
-    """Which encoded outputs a caller wants (encoding PNGs is a large share of the CPU cost)."""
+    """Which encoded outputs a caller wants, and how (encoding is a large share of the CPU cost)."""
 
-    include_label: bool = True  # label_png and label_color_png
+    include_label: bool = True  # False = label_format "none" (the older switch)
     include_confidence: bool = False
     include_completed: bool = True
+    image_format: str = "png"  # the completed image: one of COMPLETED_FORMATS
+    image_quality: int | None = None  # jpeg / webp, 1-100; None = the encoder's default
+    label_format: str = "png"  # one of LABEL_FORMATS
+
+    def __post_init__(self) -> None:
+        if self.image_format not in COMPLETED_FORMATS:
+            raise OutputFormatError(
+                f"completed image format {self.image_format!r} is not supported; use one of "
+                f"{', '.join(COMPLETED_FORMATS)}"
+            )
+        if self.image_quality is not None and not (
+            self.image_format in ("jpeg", "webp") and 1 <= self.image_quality <= 100
+        ):
+            raise OutputFormatError(
+                f"image quality {self.image_quality} applies to jpeg and webp only, as 1..100"
+            )
+        if self.label_format not in LABEL_FORMATS:
+            raise OutputFormatError(
+                f"label format {self.label_format!r} is not supported; use one of {', '.join(LABEL_FORMATS)}"
+            )
+
+    @property
+    def labels(self) -> str:
+        return self.label_format if self.include_label else "none"
 
 
 @dataclass
@@ -44,23 +80,26 @@ class CompletionRequest:
     gt_image: bytes | None = None  # the complete (unmasked) image, same size as ``image``
     gt_label: bytes | None = None  # trainId label map PNG (255 = void), same size as ``image``
     outputs: OutputOptions = field(default_factory=OutputOptions)
+    camera_id: str | None = None  # frames of one camera (or stream) share one detected FoV circle
+    reset_camera: bool = False  # forget camera_id's circle first (the lens moved); unknown id = error
     request_id: str = field(default_factory=lambda: uuid.uuid4().hex)
     deadline: float | None = None  # ``loop.time()`` seconds
 
 
 @dataclass
 class DecodedRequest:
-    image: Image.Image
+    frame: DecodedFrame
     gt_image: np.ndarray | None
     gt_label: np.ndarray | None
 
 
 @dataclass
 class EncodedOutputs:
-    completed_image_png: bytes | None
+    completed_image_png: bytes | None  # in ``completed_image_format`` (the name is the wire field's)
     label_png: bytes | None
     label_color_png: bytes | None
     confidence_png: bytes | None
+    completed_image_format: str = "png"
 
 
 @dataclass
@@ -86,22 +125,41 @@ def checked_fov_circle(cx: float, cy: float, r: float) -> FovCircle:
 
 
 # --- the stages ----------------------------------------------------------------------------------
-def decode_stage(request: CompletionRequest, max_pixels: int) -> DecodedRequest:
-    """Bytes → RGB image (+ ground truth), refusing unusable input with ``ImageError``."""
-    image = decode_image(request.image, max_pixels)
+def reset_camera_stage(predictor: Any, request: CompletionRequest) -> None:
+    """Forget the camera's cached FoV circle when asked (before any decoding); unknown ids are refused."""
+    if not request.reset_camera:
+        return
+    if request.camera_id is None:
+        raise UnknownCameraError("reset_camera needs a camera_id: name the camera whose FoV circle to forget")
+    if not predictor.fov_cache.reset(request.camera_id):
+        raise UnknownCameraError(
+            f"camera_id {request.camera_id!r} has no cached FoV circle to reset; send the frame without reset "
+            "(its circle is detected and cached)"
+        )
+
+
+def decode_stage(request: CompletionRequest, max_pixels: int, model_size: int | None = None) -> DecodedRequest:
+    """Bytes → RGB frame (+ ground truth), refusing unusable input with ``ImageError``.
+
+    With ``model_size``, large JPEGs are also decoded at reduced scale for the model, and their full
+    resolution only when pixels go back to the caller (the completed image) or ground truth came along.
+    """
+    wants_pixels = request.outputs.include_completed or bool(request.gt_image)
+    frame = decode_frame(request.image, max_pixels, model_size=model_size, full_resolution=wants_pixels)
     gt_image = gt_label = None
     if request.gt_image:
         gt_image = np.asarray(decode_image(request.gt_image, max_pixels), dtype=np.uint8)
-        _check_same_size("gt_image", gt_image.shape[1], gt_image.shape[0], image)
+        _check_same_size("gt_image", gt_image.shape[1], gt_image.shape[0], frame)
     if request.gt_label:
         gt_label = decode_label_png(request.gt_label, max_pixels)
-        _check_same_size("gt_label", gt_label.shape[1], gt_label.shape[0], image)
-    return DecodedRequest(image, gt_image, gt_label)
+        _check_same_size("gt_label", gt_label.shape[1], gt_label.shape[0], frame)
+    return DecodedRequest(frame, gt_image, gt_label)
 
 
-def prepare_stage(predictor: Any, decoded: DecodedRequest, fov_circle: FovCircle | None) -> PreparedFrame:
-    """Image → model canvas (FoV circle found or validated, blind area zeroed)."""
-    return predictor.prepare(decoded.image, fov_circle)
+def prepare_stage(predictor: Any, decoded: DecodedRequest, fov_circle: FovCircle | None,
+                  camera_id: str | None = None) -> PreparedFrame:
+    """Frame → model canvas (FoV circle given, cached for the camera, or found; blind area zeroed)."""
+    return predictor.prepare(decoded.frame, fov_circle, camera=camera_id)
 
 
 def finish_stage(predictor: Any, prepared: PreparedFrame, inference: InferenceResult) -> Completion:
@@ -158,23 +216,40 @@ def _percent(fraction: float) -> float | None:
     return None if math.isnan(fraction) else 100.0 * fraction
 
 
+def _encode_completed(completion: Completion, options: OutputOptions) -> bytes | None:
+    if not options.include_completed or completion.completed_image is None:
+        return None
+    if options.image_format == "raw":
+        return completion.completed_image.tobytes()  # row-major uint8 [H, W, 3]: no codec at either end
+    return encode_image(completion.completed_image, check_format(options.image_format), options.image_quality)
+
+
 def encode_stage(completion: Completion, options: OutputOptions) -> EncodedOutputs:
-    """Completion arrays → the PNGs the caller asked for."""
+    """Completion arrays → the encoded outputs the caller asked for."""
     confidence_png = None
     if options.include_confidence:
-        confidence_png = encode_png(np.clip(np.rint(completion.confidence * 255.0), 0, 255).astype(np.uint8))
+        confidence_png = encode_grey_png(np.clip(np.rint(completion.confidence * 255.0), 0, 255).astype(np.uint8))
+    labels = options.labels
+    label_png = label_color_png = None
+    if labels in ("png", "gray"):
+        label_png = encode_grey_png(completion.label_map)
+    elif labels == "palette":
+        label_png = encode_palette_png(completion.label_map)
+    if labels in ("png", "color"):
+        label_color_png = encode_image(completion.label_color, "png")
     return EncodedOutputs(
-        completed_image_png=encode_png(completion.completed_image) if options.include_completed else None,
-        label_png=encode_png(completion.label_map) if options.include_label else None,
-        label_color_png=encode_png(completion.label_color) if options.include_label else None,
+        completed_image_png=_encode_completed(completion, options),
+        label_png=label_png,
+        label_color_png=label_color_png,
         confidence_png=confidence_png,
+        completed_image_format=options.image_format,
     )
 
 
-def _check_same_size(name: str, width: int, height: int, image: Image.Image) -> None:
-    if (width, height) != image.size:
+def _check_same_size(name: str, width: int, height: int, frame: DecodedFrame) -> None:
+    if (width, height) != (frame.width, frame.height):
         raise ImageError(
-            f"{name} is {width}×{height} px but the image is {image.width}×{image.height} px; "
+            f"{name} is {width}×{height} px but the image is {frame.width}×{frame.height} px; "
             "ground truth must match the image pixel for pixel"
         )
 
@@ -183,10 +258,11 @@ def complete_now(predictor: Any, request: CompletionRequest, max_pixels: int) ->
     """All stages in the calling thread, batch of one (the in-process CLI path; no server)."""
     timings: dict[str, float] = {}
     started = time.perf_counter()
-    decoded = decode_stage(request, max_pixels)
+    reset_camera_stage(predictor, request)
+    decoded = decode_stage(request, max_pixels, predictor.spec.input_size)
     timings["decode"] = time.perf_counter() - started
     t0 = time.perf_counter()
-    prepared = prepare_stage(predictor, decoded, request.fov_circle)
+    prepared = prepare_stage(predictor, decoded, request.fov_circle, request.camera_id)
     timings["prepare"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     images, logits = predictor.run_batch(prepared.model_input[None])
@@ -221,7 +297,7 @@ def _result(
         "precision": spec.precision,
         **summary,
     }
-    height, width = completion.completed_image.shape[:2]
+    height, width = completion.label_map.shape[:2]
     return CompletionResult(request.request_id, width, height, completion.fov_circle, outputs, metrics)
 
 
@@ -259,9 +335,10 @@ class CompletionPipeline:
         self, request: CompletionRequest, timings: dict[str, float]
     ) -> tuple[DecodedRequest, PreparedFrame]:
         t0 = time.perf_counter()
-        decoded = decode_stage(request, self.max_pixels)
+        reset_camera_stage(self.predictor, request)
+        decoded = decode_stage(request, self.max_pixels, self.predictor.spec.input_size)
         t1 = time.perf_counter()
-        prepared = prepare_stage(self.predictor, decoded, request.fov_circle)
+        prepared = prepare_stage(self.predictor, decoded, request.fov_circle, request.camera_id)
         timings["decode"] = t1 - t0
         timings["prepare"] = time.perf_counter() - t1
         return decoded, prepared

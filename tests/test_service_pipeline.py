@@ -28,7 +28,7 @@ def predictor(compact_weights):
 def test_decode_stage_checks_ground_truth_size():
     observed, complete = fisheye_frame((64, 48), seed=1)
     decoded = decode_stage(CompletionRequest(png_bytes(observed), gt_image=png_bytes(complete)), 1 << 20)
-    assert decoded.image.size == (64, 48) and decoded.gt_image.shape == (48, 64, 3)
+    assert (decoded.frame.width, decoded.frame.height) == (64, 48) and decoded.gt_image.shape == (48, 64, 3)
     with pytest.raises(ImageError, match="pixel for pixel"):
         decode_stage(CompletionRequest(png_bytes(observed), gt_image=png_bytes(complete[:40])), 1 << 20)
 
