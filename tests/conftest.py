@@ -27,3 +27,13 @@ def make_weights(out_dir: Path, variant: str = "fishdreamer-compact", img_size: 
 def compact_weights(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """Seeded, untrained compact weights at 128 px (a directory in the project's format)."""
     return make_weights(tmp_path_factory.mktemp("weights") / "compact-128")
+
+
+@pytest.fixture(scope="session")
+def shared_server(compact_weights: Path):
+    """One real ``fishdreamer serve`` for all tests that only send it requests (saves a start per suite)."""
+    from tests.service_support import SHARED_SERVER_SETTINGS, start_server
+
+    process = start_server(compact_weights, **SHARED_SERVER_SETTINGS)
+    yield process
+    assert process.terminate() == 0, process.log()

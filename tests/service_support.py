@@ -155,6 +155,20 @@ def start_server(weights: Path, **settings: object) -> ServerProcess:
     return server
 
 
+# The one server every read-only service test shares (tests/conftest.py `shared_server`): the HTTP and gRPC
+# service suites and both fuzz suites. Tests that need other settings, faults or a restart start their own.
+SHARED_MAX_BODY = 1024 * 1024
+SHARED_MAX_PIXELS = 1024 * 1024
+SHARED_MAX_BATCH_SIZE = 4
+SHARED_SERVER_SETTINGS = {
+    "max_batch_size": SHARED_MAX_BATCH_SIZE,
+    "max_batch_delay_ms": 60,  # long enough for concurrent test requests to share a batch
+    "max_body_bytes": SHARED_MAX_BODY,
+    "max_pixels": SHARED_MAX_PIXELS,
+    "request_timeout_s": 20,
+}
+
+
 def self_signed(directory: Path, name: str) -> tuple[Path, Path]:
     """A throwaway EC certificate for 127.0.0.1 / localhost and its key, as PEM files."""
     import datetime

@@ -17,9 +17,8 @@ from hypothesis import strategies as st
 from service.grpc_gen import fishdreamer_pb2 as pb
 from service.grpc_gen import fishdreamer_pb2_grpc as pb_grpc
 from service.grpc_server import CLIENT_OPTIONS, METHOD_COMPLETE, METHOD_MODEL_INFO, METHOD_STREAM
-from tests.service_support import decode_png, fisheye_png, start_server
+from tests.service_support import decode_png, fisheye_png
 
-MAX_MESSAGE = 256 * 1024
 CALL_TIMEOUT_S = 30.0  # far above any honest answer at these sizes; reaching it means a hang
 FUZZ = settings(max_examples=40, deadline=None, derandomize=True, suppress_health_check=list(HealthCheck),
                 database=None)
@@ -30,11 +29,8 @@ UNPARSABLE = "are not its request message"
 
 
 @pytest.fixture(scope="module")
-def server(compact_weights):
-    process = start_server(compact_weights, max_batch_size=4, max_batch_delay_ms=5, max_body_bytes=MAX_MESSAGE,
-                           max_pixels=256 * 256, request_timeout_s=20)
-    yield process
-    assert process.terminate() == 0, process.log()
+def server(shared_server):
+    return shared_server
 
 
 @pytest.fixture(scope="module")

@@ -19,20 +19,15 @@ from schemathesis.specs.openapi.checks import (
     status_code_conformance,
 )
 
-from tests.service_support import assert_observed_pixels_kept, fisheye_png, start_server
+from tests.service_support import assert_observed_pixels_kept, fisheye_png
 
-MAX_BODY = 256 * 1024
-MAX_PIXELS = 512 * 512
 EXAMPLES = 60  # per operation and generation mode (operations without inputs have just one)
 CHECKS = [status_code_conformance, content_type_conformance, response_schema_conformance]
 
 
 @pytest.fixture(scope="module")
-def server(compact_weights):
-    process = start_server(compact_weights, max_batch_size=4, max_batch_delay_ms=5, max_body_bytes=MAX_BODY,
-                           max_pixels=MAX_PIXELS, request_timeout_s=20)
-    yield process
-    assert process.terminate() == 0, process.log()
+def server(shared_server):
+    return shared_server
 
 
 @pytest.fixture(scope="module")

@@ -17,17 +17,21 @@ from model.frame import FovCircle
 from service.grpc_gen import fishdreamer_pb2 as pb
 from service.grpc_gen import fishdreamer_pb2_grpc as pb_grpc
 from service.grpc_server import CLIENT_OPTIONS
-from tests.service_support import decode_png, fisheye_frame, fisheye_png, png_bytes, start_server
+from tests.service_support import (
+    SHARED_MAX_BATCH_SIZE,
+    SHARED_MAX_BODY,
+    decode_png,
+    fisheye_frame,
+    fisheye_png,
+    png_bytes,
+)
 
-MAX_MESSAGE = 1024 * 1024
+MAX_MESSAGE = SHARED_MAX_BODY
 
 
 @pytest.fixture(scope="module")
-def server(compact_weights):
-    process = start_server(compact_weights, max_batch_size=4, max_batch_delay_ms=60, max_pixels=1024 * 1024,
-                           max_body_bytes=MAX_MESSAGE)
-    yield process
-    assert process.terminate() == 0, process.log()
+def server(shared_server):
+    return shared_server
 
 
 @pytest.fixture(scope="module")
@@ -93,7 +97,7 @@ def test_model_info(stub):
     info = stub.GetModelInfo(pb.GetModelInfoRequest(), timeout=10)
     assert info.variant == "fishdreamer-compact" and info.input_size == 128 and info.num_classes == 20
     assert info.classes[0].name == "road" and list(info.classes[0].color) == [128, 64, 128]
-    assert info.max_batch_size == 4 and "source" in info.provenance
+    assert info.max_batch_size == SHARED_MAX_BATCH_SIZE and "source" in info.provenance
 
 
 def test_health_and_reflection(channel):

@@ -16,25 +16,22 @@ import pytest
 from PIL import Image
 
 from tests.service_support import (
+    SHARED_MAX_BODY,
+    SHARED_MAX_PIXELS,
     assert_observed_pixels_kept,
     decode_png,
     fisheye_frame,
     fisheye_png,
     png_bytes,
-    start_server,
 )
 
-MAX_BODY = 1024 * 1024
-MAX_PIXELS = 1024 * 1024
+MAX_BODY = SHARED_MAX_BODY
+MAX_PIXELS = SHARED_MAX_PIXELS
 
 
 @pytest.fixture(scope="module")
-def server(compact_weights):
-    process = start_server(
-        compact_weights, max_batch_size=4, max_batch_delay_ms=100, max_body_bytes=MAX_BODY, max_pixels=MAX_PIXELS
-    )
-    yield process
-    assert process.terminate() == 0, process.log()
+def server(shared_server):
+    return shared_server
 
 
 @pytest.fixture(scope="module")
