@@ -40,13 +40,42 @@ def _polar_rings_cpu(num_masks: int, height: int, width: int) -> Tensor:
         masks.append(disc & ~inner)
         inner = inner | disc
     masks.append(~inner)
-    return torch.stack(masks).float()
+    # Outermost first, as the release concatenates them: its PCA and conv6/conv7 weights expect this layout.
+    return torch.stack(masks[::-1]).float()
 
 
-def polar_rings(num_masks: int, height: int, width: int, device: torch.device | None = None,
-                dtype: torch.dtype = torch.float32) -> Tensor:
-    """``[num_masks, H, W]`` binary masks centred on the map: an inner disc, rings, and the outside."""
+def polar_rings(
+    num_masks: int, height: int, width: int, device: torch.device | None = None, dtype: torch.dtype = torch.float32
+) -> Tensor:
+    """``[num_masks, H, W]`` binary masks centred on the map, outermost first: the outside (blind corners),
+    the rings from the outer one inwards, and the inner disc last (the release's channel order)."""
     return _polar_rings_cpu(num_masks, height, width).to(device=device, dtype=dtype)
+
+
+def mask_major_token_index(num_masks: int, channels: int, patch_size: int, mask_order: list[int]) -> Tensor:
+    """Index over a PCA token (``p1 p2 (m c)``) that reorders its masked copies: ``token[..., index]`` puts
+    mask ``mask_order[k]`` in slot k. Used to re-lay out stored weights, e.g. ``reorder_pca_masks``."""
+    if sorted(mask_order) != list(range(num_masks)):
+        raise ValueError(f"mask_order must be a permutation of 0..{num_masks - 1}, got {mask_order}")
+    per_pixel = torch.cat([torch.arange(channels) + m * channels for m in mask_order])
+    pixels = torch.arange(patch_size * patch_size)[:, None] * (num_masks * channels)
+    return (pixels + per_pixel[None, :]).reshape(-1)
+
+
+def reorder_pca_masks(
+    state: dict[str, Tensor], num_masks: int, channels: int, patch_size: int, mask_order: list[int]
+) -> dict[str, Tensor]:
+    """A copy of ``state`` whose PCA token embeddings (LayerNorm and Linear over the masked copies) read
+    the masks in ``mask_order``: the same model for inputs whose masks are permuted that way. The PCA
+    output (``linear``) and ``conv6``/``conv7`` see a learned layout, not the masks, and stay as they are."""
+    index = mask_major_token_index(num_masks, channels, patch_size, mask_order)
+    out = dict(state)
+    for name, tensor in state.items():
+        if ".to_patch_embedding.1." in name:  # LayerNorm(token_dim) weight and bias
+            out[name] = tensor[index].clone()
+        elif name.endswith(".to_patch_embedding.2.weight"):  # Linear(token_dim -> dim): its input columns
+            out[name] = tensor[:, index].clone()
+    return out
 
 
 class CrossAttention(nn.Module):
@@ -124,4 +153,3 @@ def native_pca_grid(img_size: int, patch_size: int) -> int:
     if side % patch_size:
         raise ValueError(f"img_size/4 = {side} is not divisible by the PCA patch size {patch_size}")
     return side // patch_size
-

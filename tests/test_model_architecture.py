@@ -55,7 +55,9 @@ def test_window_7_pads_feature_maps_like_the_release() -> None:
     # Release geometry (window 7, Swin-S head widths shrunk): 224/4 = 56 tiles, 256/4 = 64 needs padding.
     config = get_config("fishdreamer-s", img_size=256).replace(
         swin=get_config("fishdreamer-s").swin.__class__(embed_dim=24, depths=(2, 2, 2, 2), num_heads=(1, 2, 3, 6)),
-        head_channels=16, outpaint_channels=(32, 16, 16, 8))
+        head_channels=16,
+        outpaint_channels=(32, 16, 16, 8),
+    )
     torch.manual_seed(0)
     model = create_model(config).eval()
     for size in (224, 256):
@@ -95,28 +97,38 @@ def test_mask_count_scales_pca_channels() -> None:
         assert weight.shape == (384, masks * 384, 1, 1)
 
 
-def test_polar_rings_partition_the_map_at_the_release_radii() -> None:
+def test_polar_rings_partition_the_map_at_the_release_radii_outermost_first() -> None:
+    # OFFICIAL.md / the golden fixture: outside r=64, ring 48-64, ring 32-48, inner disc r<=32, in that order.
     rings = polar_rings(4, 128, 128)
     assert rings.shape == (4, 128, 128)
     assert torch.equal(rings.sum(0), torch.ones(128, 128))  # every cell in exactly one region
+    assert rings.sum((1, 2)).tolist() == [3533, 5638, 4004, 3209]  # the release's cv2-drawn pixel counts
     ys, xs = torch.meshgrid(torch.arange(128.0), torch.arange(128.0), indexing="ij")
     dist = ((ys - 64) ** 2 + (xs - 64) ** 2).sqrt()
-    assert rings[0][dist <= 31.5].all() and not rings[0][dist > 32.5].any()
-    assert rings[1][(dist > 32.5) & (dist < 47.5)].all()
-    assert rings[3][dist > 64.5].all() and not rings[3][dist < 63.5].any()  # the blind corners
+    assert rings[0][dist > 64.5].all() and not rings[0][dist < 63.5].any()  # the blind corners
+    assert rings[2][(dist > 32.5) & (dist < 47.5)].all()
+    assert rings[3][dist <= 31.5].all() and not rings[3][dist > 32.5].any()  # the inner disc, last
     for n in (2, 8):
-        assert torch.equal(polar_rings(n, 64, 64).sum(0), torch.ones(64, 64))
+        rings = polar_rings(n, 64, 64)
+        assert torch.equal(rings.sum(0), torch.ones(64, 64))
+        assert rings[0, 0, 0] == 1 and rings[-1, 32, 32] == 1  # corner in the first mask, centre in the last
+        dist64 = ((ys[:64, :64] - 32) ** 2 + (xs[:64, :64] - 32) ** 2).sqrt()
+        radius = [dist64[m.bool()].max() for m in rings]  # each region's outer edge lies inside the previous
+        assert radius == sorted(radius, reverse=True)
     assert polar_rings(1, 32, 32).sum() == 32 * 32
 
 
 def test_pca_tokens_use_the_release_layout() -> None:
     # b c (h p1) (w p2) -> b (h w) (p1 p2 c), with the masked copies concatenated mask-major along c.
-    pca = PolarCrossAttention(channels=3, config=get_config("fishdreamer-compact").pca.__class__(
-        num_masks=2, patch_size=2, dim=4, heads=1, dim_head=4), native_grid=2)
+    pca = PolarCrossAttention(
+        channels=3,
+        config=get_config("fishdreamer-compact").pca.__class__(num_masks=2, patch_size=2, dim=4, heads=1, dim_head=4),
+        native_grid=2,
+    )
     x = torch.arange(1 * 3 * 4 * 4, dtype=torch.float32).view(1, 3, 4, 4)
     rings = polar_rings(2, 4, 4)
     tokens = pca._tokens(x, rings)
-    masked = torch.cat([x * rings[0], x * rings[1]], dim=1)  # [1, 6, 4, 4]
+    masked = torch.cat([x * rings[0], x * rings[1]], dim=1)  # [1, 6, 4, 4]: outside first, then the disc
     expected = masked.view(1, 6, 2, 2, 2, 2).permute(0, 2, 4, 3, 5, 1).reshape(1, 4, 24)
     assert torch.equal(tokens, expected)
     assert tokens[0, 1, :6].tolist() == masked[0, :, 0, 2].tolist()  # token (0,1), pixel (0,0) of its patch
@@ -145,7 +157,7 @@ def test_release_ppm_pools_nothing_paper_ppm_pools() -> None:
     assert r.shape == p.shape == (1, 768 + 4 * 384, 4, 4)
     assert not torch.allclose(r, p)
     # Paper mode at scale 1 is constant over the map; the release's unpooled branch is not.
-    scale1 = p[:, 768:768 + 384]
+    scale1 = p[:, 768 : 768 + 384]
     assert torch.allclose(scale1, scale1[..., :1, :1].expand_as(scale1))
 
 
