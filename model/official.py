@@ -6,9 +6,12 @@ unpickler retries, turning allow-listed config classes into inert placeholders a
 everything else. Generator tensors are checked against the manifest (model/official_manifest.tsv).
 
 The release's PPM gap (OFFICIAL.md, Quirks): its four PPM convs are unregistered, so the checkpoint
-has no weights for them and every authors' process draws fresh random ones. We draw them once from a
-fixed seed (mmcv's Kaiming-normal fan-out init, BatchNorm at defaults) and store them with the
-imported weights, so an imported model is the same in every process.
+has no weights for them and every authors' process draws fresh random ones. A checkpoint that carries
+them anyway (a top-level ``release_ppm`` dict, as the golden fixture writes and a user may have saved
+from their own run, or ``generator.bi_decoder.psp_modules.*`` tensors in its state_dict) gives them;
+otherwise we draw them once from a fixed seed (mmcv's Kaiming-normal fan-out init, BatchNorm at
+defaults). Either way they are stored with the imported weights, so an imported model is the same in
+every process, and the provenance says which it was.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ from __future__ import annotations
 import csv
 import io
 import pickle
+import re
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,11 +35,23 @@ MANIFEST_PATH = Path(__file__).resolve().parent / "official_manifest.tsv"
 GENERATOR_PREFIX = "generator."
 RELEASE_VARIANT = "fishdreamer-s"
 PPM_PREFIX = "bi_decoder.psp_modules."
+RELEASE_PPM_ENTRY = "release_ppm"  # top-level checkpoint key holding the PPM tensors, when someone saved them
 DEFAULT_PPM_SEED = 0
+# The release's own module path, bi_decoder.psp_modules.list[i][0].X, in state_dict spelling.
+_RELEASE_PPM_NAME = re.compile(r"^bi_decoder\.psp_modules\.list\.(\d+)\.0\.")
 
 # Config classes a Lightning checkpoint may pickle in its hyper-parameters: stubbed, never built.
-_INERT_MODULE_PREFIXES = ("omegaconf", "pytorch_lightning", "lightning", "lightning_fabric", "argparse", "typing",
-                          "pathlib", "collections", "numpy")
+_INERT_MODULE_PREFIXES = (
+    "omegaconf",
+    "pytorch_lightning",
+    "lightning",
+    "lightning_fabric",
+    "argparse",
+    "typing",
+    "pathlib",
+    "collections",
+    "numpy",
+)
 
 
 @dataclass(frozen=True)
@@ -117,7 +133,7 @@ def extract_generator_state(checkpoint: object) -> dict[str, torch.Tensor]:
     state = checkpoint.get("state_dict") if isinstance(checkpoint, dict) else None
     if not isinstance(state, dict):
         raise CheckpointError("the checkpoint has no 'state_dict' dict; is it a PyTorch Lightning checkpoint?")
-    generator = {k[len(GENERATOR_PREFIX):]: v for k, v in state.items() if k.startswith(GENERATOR_PREFIX)}
+    generator = {k[len(GENERATOR_PREFIX) :]: v for k, v in state.items() if k.startswith(GENERATOR_PREFIX)}
     if not generator:
         raise CheckpointError("the checkpoint's state_dict has no 'generator.' tensors")
     not_tensors = [k for k, v in generator.items() if not isinstance(v, torch.Tensor)]
@@ -135,8 +151,11 @@ def verify_against_manifest(state: dict[str, torch.Tensor], manifest: list[Manif
         for k in sorted(set(expected) & set(state))
         if tuple(state[k].shape) != expected[k].shape or state[k].dtype != expected[k].dtype
     ]
-    problems = [f"{len(v)} {label}: {format_list(v)}" for label, v in
-                (("missing", missing), ("unexpected", unexpected), ("mis-shaped", misshaped)) if v]
+    problems = [
+        f"{len(v)} {label}: {format_list(v)}"
+        for label, v in (("missing", missing), ("unexpected", unexpected), ("mis-shaped", misshaped))
+        if v
+    ]
     if problems:
         raise CheckpointError("the generator does not match the release manifest — " + "; ".join(problems))
     # The index buffers are deterministic: a mismatch means a different window convention, not other weights.
@@ -170,16 +189,86 @@ def checkpoint_filter_fn(state: dict[str, torch.Tensor]) -> dict[str, torch.Tens
     return dict(state)
 
 
-def import_official(ckpt_path: str | Path, out_dir: str | Path, ppm_seed: int = DEFAULT_PPM_SEED) -> Path:
-    """Convert the authors' checkpoint into the project's weights format; returns the output directory."""
+def extract_release_ppm(checkpoint: dict, generator_state: dict[str, torch.Tensor]) -> tuple[dict, str] | None:
+    """The PPM tensors a checkpoint carries, named as ours (``bi_decoder.psp_modules.{i}.…``), and where
+    they were found; None when it has none. Removes them from ``generator_state`` (they are not in the
+    manifest). The release's own spelling ``psp_modules.list.{i}.0.`` is accepted too."""
+    found: dict[str, object] = {}
+    where = ""
+    entry = checkpoint.get(RELEASE_PPM_ENTRY)
+    if entry is not None:
+        if not isinstance(entry, dict):
+            raise CheckpointError(f"the checkpoint's '{RELEASE_PPM_ENTRY}' entry is not a dict of tensors")
+        found = {k.removeprefix(GENERATOR_PREFIX): v for k, v in entry.items()}
+        where = f"the checkpoint's top-level '{RELEASE_PPM_ENTRY}' entry"
+    in_state = [k for k in generator_state if k.startswith(PPM_PREFIX)]
+    if in_state:
+        if found:
+            raise CheckpointError(f"PPM tensors in both '{RELEASE_PPM_ENTRY}' and state_dict; keep one of them")
+        found = {k: generator_state.pop(k) for k in in_state}
+        where = "the checkpoint's state_dict (generator.bi_decoder.psp_modules.*)"
+    if not found:
+        return None
+    named = {_RELEASE_PPM_NAME.sub(lambda m: f"{PPM_PREFIX}{m.group(1)}.", k): v for k, v in found.items()}
+    not_tensors = [k for k, v in named.items() if not isinstance(v, torch.Tensor)]
+    if not_tensors:
+        raise CheckpointError(f"PPM entries in {where} that are not tensors: {format_list(not_tensors)}")
+    return named, where
+
+
+def _check_ppm(model_state: dict[str, torch.Tensor], ppm: dict[str, torch.Tensor], where: str) -> None:
+    expected = {k: v for k, v in model_state.items() if k.startswith(PPM_PREFIX)}
+    missing = sorted(set(expected) - set(ppm))
+    unexpected = sorted(set(ppm) - set(expected))
+    misshaped = [
+        f"{k}: {tuple(ppm[k].shape)} {ppm[k].dtype}, expected {tuple(v.shape)} {v.dtype}"
+        for k, v in expected.items()
+        if k in ppm and (ppm[k].shape != v.shape or ppm[k].dtype != v.dtype)
+    ]
+    problems = [
+        f"{len(v)} {label}: {format_list(v)}"
+        for label, v in (("missing", missing), ("unexpected", unexpected), ("mis-shaped", misshaped))
+        if v
+    ]
+    if problems:
+        raise CheckpointError(f"the PPM tensors in {where} do not fit fishdreamer-s — " + "; ".join(problems))
+
+
+@dataclass(frozen=True)
+class OfficialImport:
+    out_dir: Path
+    ppm_note: str  # one line: where the PPM tensors came from
+
+
+def import_official(ckpt_path: str | Path, out_dir: str | Path, ppm_seed: int = DEFAULT_PPM_SEED) -> OfficialImport:
+    """Convert the authors' checkpoint into the project's weights format."""
     from model.config import create_model
 
     ckpt_path = Path(ckpt_path)
-    generator_state = extract_generator_state(load_checkpoint_safely(ckpt_path))
+    checkpoint = load_checkpoint_safely(ckpt_path)
+    generator_state = extract_generator_state(checkpoint)
+    carried = extract_release_ppm(checkpoint, generator_state)
+    del checkpoint  # the generator tensors stay referenced; drop everything else before building the model
     verify_against_manifest(generator_state, read_manifest())
+    imported = len(generator_state)
     config = get_config(RELEASE_VARIANT)
     model = create_model(config)
-    ppm_names = seed_release_ppm(model, ppm_seed)
+    if carried is None:
+        ppm_names = seed_release_ppm(model, ppm_seed)
+        ppm_provenance = {
+            "source": "seeded",
+            "tensors": len(ppm_names),
+            "seed": ppm_seed,
+            "init": "not in the checkpoint; Kaiming-normal fan-out convs, BatchNorm defaults",
+        }
+        note = f"PPM: not in the checkpoint; {len(ppm_names)} tensors seeded (--ppm-seed {ppm_seed})"
+    else:
+        ppm, where = carried
+        _check_ppm(model.state_dict(), ppm, where)
+        generator_state.update(ppm)
+        ppm_names = sorted(ppm)
+        ppm_provenance = {"source": "checkpoint", "tensors": len(ppm), "from": where}
+        note = f"PPM: {len(ppm)} tensors taken from {where} (--ppm-seed not used)"
     result = model.load_state_dict(checkpoint_filter_fn(generator_state), strict=False)
     left_out = sorted(set(result.missing_keys) - set(ppm_names))
     if left_out or result.unexpected_keys:
@@ -188,11 +277,10 @@ def import_official(ckpt_path: str | Path, out_dir: str | Path, ppm_seed: int = 
         "source": "authors' release (import-official)",
         "checkpoint": ckpt_path.name,
         "checkpoint_sha256": file_sha256(ckpt_path),
-        "imported_tensors": len(generator_state),
-        "ppm": {"tensors": len(ppm_names), "seed": ppm_seed,
-                "init": "not in the release; Kaiming-normal fan-out convs, BatchNorm defaults"},
+        "imported_tensors": imported,
+        "ppm": ppm_provenance,
     }
-    return save_weights(model, config, out_dir, provenance)
+    return OfficialImport(save_weights(model, config, out_dir, provenance), note)
 
 
 def make_checkpoint_from_manifest(path: str | Path, seed: int = 0, extra_modules: bool = True) -> Path:

@@ -28,19 +28,38 @@ class ConvModule(nn.Module):
         return self.activate(self.bn(self.conv(x)))
 
 
+class PerImageBatchNorm(nn.BatchNorm2d):
+    """A BatchNorm2d (same tensors) that always normalises each image with its own per-channel statistics
+    over the map, then applies its affine weights; running statistics are kept but never used or updated.
+
+    This is what the release's PPM BatchNorm computes at its batch size 1 (its PPM sits in a plain list,
+    so ``eval()`` never reaches it and it normalises with batch statistics). At batch > 1 the release
+    mixes the statistics of every image in the batch, so a frame's output would depend on its batch
+    mates; we deliberately don't, so dynamic batching cannot change an answer.
+    """
+
+    def forward(self, x: Tensor) -> Tensor:
+        return F.instance_norm(x, weight=self.weight, bias=self.bias, use_input_stats=True, eps=self.eps)
+
+
 class PyramidPooling(nn.ModuleList):
     """PSPNet's pyramid pooling on the deepest stage, concatenated with its input.
 
-    ``paper``: average-pool to each scale (1, 2, 3, 6), 1x1 conv, upsample back (PSPNet).
-    ``release``: the authors' code pools nothing (the pooling is commented out) and its convs are not
-    registered, so the checkpoint has no weights for them; here they are real modules whose weights
-    come from a fixed seed at import time (see model/official.py), so a run is reproducible.
+    ``paper``: average-pool to each scale (1, 2, 3, 6), 1x1 conv + BatchNorm (running statistics) + ReLU,
+    upsample back (PSPNet). Running statistics because the pooled maps are tiny (1x1 at scale 1, where
+    an image's own statistics would erase the branch) and because the compact weights were trained so.
+    ``release``: the authors' code pools nothing (the pooling is commented out), its convs are not
+    registered (the checkpoint has no weights for them; model/official.py supplies them) and its
+    BatchNorms normalise with batch statistics: here per image, whatever the batch (PerImageBatchNorm).
     """
 
     def __init__(self, cin: int, channels: int, scales: tuple[int, ...], mode: PpmMode) -> None:
         super().__init__(ConvModule(cin, channels, 1) for _ in scales)
         self.mode = mode
         self.scales = scales
+        if mode == "release":
+            for stage in self:
+                stage.bn = PerImageBatchNorm(channels)
 
     def forward(self, x: Tensor) -> Tensor:
         outs = [x]

@@ -15,7 +15,9 @@ from safetensors.torch import load_file
 from model.errors import CheckpointError
 from model.official import (
     GENERATOR_PREFIX,
+    OfficialImport,
     extract_generator_state,
+    extract_release_ppm,
     import_official,
     load_checkpoint_safely,
     make_checkpoint_from_manifest,
@@ -31,8 +33,13 @@ def release_checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 @pytest.fixture(scope="module")
-def imported(release_checkpoint: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+def seeded_import(release_checkpoint: Path, tmp_path_factory: pytest.TempPathFactory) -> OfficialImport:
     return import_official(release_checkpoint, tmp_path_factory.mktemp("imported") / "fishdreamer-s")
+
+
+@pytest.fixture(scope="module")
+def imported(seeded_import: OfficialImport) -> Path:
+    return seeded_import.out_dir
 
 
 def test_import_keeps_generator_tensors_exactly(release_checkpoint: Path, imported: Path) -> None:
@@ -43,12 +50,75 @@ def test_import_keeps_generator_tensors_exactly(release_checkpoint: Path, import
     assert not any(k.startswith(("discriminator", "loss_")) for k in ours)
 
 
-def test_imported_weights_load_and_carry_provenance(imported: Path) -> None:
-    model, info = load_weights(imported)
+def test_imported_weights_load_and_carry_provenance(seeded_import: OfficialImport) -> None:
+    model, info = load_weights(seeded_import.out_dir)
     assert info.variant == "fishdreamer-s" and info.input_size == 512
     assert info.provenance["imported_tensors"] == 472
-    assert info.provenance["ppm"]["seed"] == 0
+    assert info.provenance["ppm"]["source"] == "seeded" and info.provenance["ppm"]["seed"] == 0
+    assert seeded_import.ppm_note == "PPM: not in the checkpoint; 24 tensors seeded (--ppm-seed 0)"
     assert model.bi_decoder.psp_modules[0].conv.weight.std() > 0  # seeded, not left at zero
+
+
+def _ppm_tensors(seed: int) -> dict[str, torch.Tensor]:
+    generator = torch.Generator().manual_seed(seed)
+    tensors = {}
+    for i in range(4):
+        p = f"bi_decoder.psp_modules.{i}."
+        tensors[p + "conv.weight"] = torch.randn(384, 768, 1, 1, generator=generator)
+        for name in ("bn.weight", "bn.bias", "bn.running_mean", "bn.running_var"):
+            tensors[p + name] = torch.randn(384, generator=generator)
+        tensors[p + "bn.num_batches_tracked"] = torch.tensor(7)
+    return tensors
+
+
+def test_cli_takes_the_ppm_a_checkpoint_carries_and_says_so(
+    release_checkpoint: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from service.cli import main
+
+    checkpoint = torch.load(release_checkpoint, weights_only=True)
+    checkpoint["release_ppm"] = _ppm_tensors(5)
+    path = tmp_path / "with_ppm.ckpt"
+    torch.save(checkpoint, path)
+    del checkpoint
+    assert main(["import-official", str(path), str(tmp_path / "out"), "--ppm-seed", "3"]) == 0
+    printed = capsys.readouterr().out
+    assert "PPM: 24 tensors taken from the checkpoint's top-level 'release_ppm' entry" in printed
+    model, info = load_weights(tmp_path / "out")
+    assert info.provenance["ppm"] == {
+        "source": "checkpoint",
+        "tensors": 24,
+        "from": "the checkpoint's top-level 'release_ppm' entry",
+    }
+    assert info.provenance["imported_tensors"] == 472
+    state = model.state_dict()
+    for name, tensor in _ppm_tensors(5).items():
+        assert torch.equal(state[name], tensor), name
+
+
+def test_ppm_in_the_state_dict_with_the_releases_own_names_is_found() -> None:
+    ppm = {
+        k.replace("psp_modules.", "psp_modules.list.").replace(".conv.", ".0.conv.").replace(".bn.", ".0.bn."): v
+        for k, v in _ppm_tensors(1).items()
+    }
+    generator = {"backbone.norm0.weight": torch.ones(96), **ppm}
+    found, where = extract_release_ppm({"state_dict": {}}, generator)
+    assert sorted(found) == sorted(_ppm_tensors(1)) and "state_dict" in where
+    assert list(generator) == ["backbone.norm0.weight"]  # taken out before the manifest check
+    assert extract_release_ppm({"state_dict": {}}, {"backbone.norm0.weight": torch.ones(96)}) is None
+
+
+def test_incomplete_carried_ppm_is_refused_with_the_missing_names(release_checkpoint: Path, tmp_path: Path) -> None:
+    checkpoint = torch.load(release_checkpoint, weights_only=True)
+    ppm = _ppm_tensors(2)
+    del ppm["bi_decoder.psp_modules.3.bn.bias"]
+    ppm["bi_decoder.psp_modules.0.conv.weight"] = torch.zeros(384, 768, 3, 3)
+    checkpoint["release_ppm"] = ppm
+    path = tmp_path / "bad_ppm.ckpt"
+    torch.save(checkpoint, path)
+    del checkpoint
+    with pytest.raises(CheckpointError, match=r"1 missing: bi_decoder\.psp_modules\.3\.bn\.bias; 1 mis-shaped"):
+        import_official(path, tmp_path / "out")
 
 
 def test_ppm_weights_are_seeded_and_reproducible() -> None:
@@ -130,8 +200,13 @@ def test_plain_pickle_file_is_refused(tmp_path: Path) -> None:
 def test_lightning_hyperparameters_objects_do_not_block_import(tmp_path: Path) -> None:
     # Lightning pickles hparams objects; they are kept inert instead of refusing the whole file.
     buffer = io.BytesIO()
-    torch.save({"state_dict": {GENERATOR_PREFIX + "x": torch.ones(2)},
-                "hyper_parameters": {"args": argparse.Namespace(lr=1e-3)}}, buffer)
+    torch.save(
+        {
+            "state_dict": {GENERATOR_PREFIX + "x": torch.ones(2)},
+            "hyper_parameters": {"args": argparse.Namespace(lr=1e-3)},
+        },
+        buffer,
+    )
     path = tmp_path / "hparams.ckpt"
     path.write_bytes(buffer.getvalue())
     checkpoint = load_checkpoint_safely(path)

@@ -16,7 +16,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("import-official", help="convert the authors' Lightning checkpoint (fishdreamer-s)")
     p.add_argument("checkpoint", type=Path, help="the released *.ckpt file")
     p.add_argument("out_dir", type=Path, help="output weights directory")
-    p.add_argument("--ppm-seed", type=int, default=0, help="seed for the PPM weights the release lacks (default 0)")
+    p.add_argument(
+        "--ppm-seed",
+        type=int,
+        default=0,
+        help="seed for the PPM weights the release lacks, when the checkpoint carries none (default 0)",
+    )
     p.set_defaults(handler=cmd_import_official)
 
     p = subparsers.add_parser("export-onnx", help="export weights to ONNX with a dynamic batch axis")
@@ -65,8 +70,9 @@ def cmd_info(args: argparse.Namespace) -> int:
 def cmd_import_official(args: argparse.Namespace) -> int:
     from model.official import import_official
 
-    out = import_official(args.checkpoint, args.out_dir, ppm_seed=args.ppm_seed)
-    print(f"wrote {out} (fishdreamer-s, 472 release tensors + seeded PPM)")
+    result = import_official(args.checkpoint, args.out_dir, ppm_seed=args.ppm_seed)
+    print(result.ppm_note)
+    print(f"wrote {result.out_dir} (fishdreamer-s, 472 release tensors + PPM)")
     return 0
 
 
