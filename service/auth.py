@@ -16,9 +16,12 @@ from typing import Any
 import grpc
 from starlette.types import ASGIApp, Receive, Scope, Send
 
+from service.errors import ErrorCode
+
 # Routes a probe, a browser or a schema tool needs without a key; everything else is protected.
-OPEN_HTTP_PATHS = frozenset({"/healthz", "/readyz", "/docs", "/docs/oauth2-redirect", "/redoc", "/openapi.json",
-                             "/", "/samples"})
+OPEN_HTTP_PATHS = frozenset(
+    {"/healthz", "/readyz", "/docs", "/docs/oauth2-redirect", "/redoc", "/openapi.json", "/", "/samples"}
+)
 OPEN_HTTP_PREFIXES = ("/static/",)
 HOW_TO_AUTHENTICATE = "send the key as 'X-API-Key: KEY' or 'Authorization: Bearer KEY'"
 HOW_TO_AUTHENTICATE_GRPC = "send the key as metadata 'authorization: Bearer KEY' or 'x-api-key: KEY'"
@@ -62,13 +65,20 @@ class HttpApiKeyMiddleware:
         if key_matches(presented, self.api_key):
             await self.app(scope, receive, send)
             return
-        body = json.dumps({"error": "unauthenticated", "detail": refusal(presented, HOW_TO_AUTHENTICATE)}).encode()
-        await send({
-            "type": "http.response.start",
-            "status": 401,
-            "headers": [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode()),
-                        (b"www-authenticate", b'Bearer realm="fishdreamer"')],
-        })
+        body = json.dumps(
+            {"error": ErrorCode.UNAUTHENTICATED.value, "detail": refusal(presented, HOW_TO_AUTHENTICATE)}
+        ).encode()
+        await send(
+            {
+                "type": "http.response.start",
+                "status": 401,
+                "headers": [
+                    (b"content-type", b"application/json"),
+                    (b"content-length", str(len(body)).encode()),
+                    (b"www-authenticate", b'Bearer realm="fishdreamer"'),
+                ],
+            }
+        )
         await send({"type": "http.response.body", "body": body})
 
 

@@ -1,7 +1,9 @@
 """The serving core every front end shares: model, batcher, pipeline, metrics and readiness.
 
-HTTP and gRPC are thin translators onto :meth:`ServingCore.complete`; errors are classified once
-here (:func:`classify`) into the code, HTTP status and gRPC status each transport answers with.
+Front ends are thin translators: each request goes through :meth:`ServingCore.handling` (ready
+check → admission → complete → classify → observe); errors are classified once here
+(:func:`classify`) into the transport-neutral :class:`~service.errors.ErrorCode` each front end
+maps onto its own status table.
 """
 
 from __future__ import annotations
@@ -9,12 +11,13 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import re
 import time
-from collections.abc import Iterator
+import uuid
+from collections.abc import Callable, Iterator
 from enum import Enum
 from typing import Any
 
-import grpc
 import numpy as np
 
 from model.errors import FishDreamerError, FovError, ImageError, ImageTooLargeError, WeightsError
@@ -26,6 +29,7 @@ from service.batcher import (
     InferenceError,
     QueueFullError,
 )
+from service.errors import ErrorCode, ServiceError
 from service.metrics import ServiceMetrics
 from service.pipeline import CompletionPipeline, CompletionRequest, CompletionResult
 from service.settings import AUTO_BATCH_SIZE_CPU, AUTO_BATCH_SIZE_CUDA, ServiceSettings
@@ -54,50 +58,54 @@ class NotReadyError(Exception):
         self.state = state
 
 
-class ServiceError(Exception):
-    """A failure as every transport reports it: a stable code, a message, and both status codes."""
-
-    def __init__(
-        self,
-        code: str,
-        detail: str,
-        http_status: int,
-        grpc_status: grpc.StatusCode,
-        retry_after_s: float | None = None,
-    ) -> None:
-        super().__init__(code, detail)
-        self.code = code
-        self.detail = detail
-        self.http_status = http_status
-        self.grpc_status = grpc_status
-        self.retry_after_s = retry_after_s
-
-    def __str__(self) -> str:
-        return f"{self.code}: {self.detail}"
-
-
 def classify(exc: BaseException) -> ServiceError:
     """Map any exception from the core onto the one error vocabulary of the service."""
     if isinstance(exc, ServiceError):
         return exc
     if isinstance(exc, FovError):
-        return ServiceError("invalid_fov_circle", str(exc), 422, grpc.StatusCode.INVALID_ARGUMENT)
-    if isinstance(exc, ImageTooLargeError):  # HTTP's "too large" status; for gRPC still the caller's argument
-        return ServiceError("image_too_large", str(exc), 413, grpc.StatusCode.INVALID_ARGUMENT)
+        return ServiceError(ErrorCode.INVALID_FOV_CIRCLE, str(exc))
+    if isinstance(exc, ImageTooLargeError):
+        return ServiceError(ErrorCode.IMAGE_TOO_LARGE, str(exc))
     if isinstance(exc, ImageError):
-        return ServiceError("invalid_image", str(exc), 400, grpc.StatusCode.INVALID_ARGUMENT)
+        return ServiceError(ErrorCode.INVALID_IMAGE, str(exc))
     if isinstance(exc, QueueFullError):
-        return ServiceError("queue_full", str(exc), 429, grpc.StatusCode.RESOURCE_EXHAUSTED, exc.retry_after_s)
+        return ServiceError(ErrorCode.QUEUE_FULL, str(exc), exc.retry_after_s)
     if isinstance(exc, DeadlineExceededError):
-        return ServiceError("deadline_exceeded", str(exc), 504, grpc.StatusCode.DEADLINE_EXCEEDED)
+        return ServiceError(ErrorCode.DEADLINE_EXCEEDED, str(exc))
     if isinstance(exc, NotReadyError | BatcherClosedError):
-        return ServiceError("not_ready", str(exc), 503, grpc.StatusCode.UNAVAILABLE, 1.0)
+        return ServiceError(ErrorCode.NOT_READY, str(exc), 1.0)
     if isinstance(exc, FishDreamerError):
-        return ServiceError("invalid_request", str(exc), 400, grpc.StatusCode.INVALID_ARGUMENT)
+        return ServiceError(ErrorCode.BAD_REQUEST, str(exc))
     if isinstance(exc, InferenceError):
-        return ServiceError("inference_failed", str(exc), 500, grpc.StatusCode.INTERNAL)
+        return ServiceError(ErrorCode.INFERENCE_FAILED, str(exc))
     log.error("unexpected error", exc_info=exc)
-    return ServiceError("internal", "internal error; see the server log", 500, grpc.StatusCode.INTERNAL)
+    return ServiceError(ErrorCode.INTERNAL, "internal error; see the server log")
+
+
+REQUEST_ID_PATTERN = re.compile(r"[A-Za-z0-9._:-]{1,128}")  # safe in logs, HTTP headers and gRPC metadata
+
+
+def sanitized_request_id(given: str | None) -> str:
+    """The caller's request id when it is a sane token (it reaches logs and headers), else a fresh id."""
+    return given if given and REQUEST_ID_PATTERN.fullmatch(given) else uuid.uuid4().hex
+
+
+StatusOf = Callable[[ErrorCode | None], "str | int"]  # a front end's status table (None = success)
+
+
+class RequestHandling:
+    """One request inside :meth:`ServingCore.handling`: its id, and the core's ``complete`` under it."""
+
+    def __init__(self, core: ServingCore, request_id: str) -> None:
+        self.core = core
+        self.request_id = request_id
+        self.batch_sizes: list[int] = []
+
+    async def complete(self, request: CompletionRequest) -> CompletionResult:
+        request.request_id = self.request_id
+        result = await self.core.complete(request)
+        self.batch_sizes.append(result.metrics.batch_size)
+        return result
 
 
 def load_predictor(settings: ServiceSettings) -> Any:
@@ -165,8 +173,13 @@ class ServingCore:
             settings = self.settings
             self.max_batch_size = settings.batch_size_for(self.predictor.spec.device)
             if settings.max_queue < self.max_batch_size:
-                log.warning("max queue %d < max batch %d: batches never fill; raise --max-queue to at least %d or "
-                            "lower --max-batch-size", settings.max_queue, self.max_batch_size, self.max_batch_size)
+                log.warning(
+                    "max queue %d < max batch %d: batches never fill; raise --max-queue to at least %d or "
+                    "lower --max-batch-size",
+                    settings.max_queue,
+                    self.max_batch_size,
+                    self.max_batch_size,
+                )
             injector = faults.from_environment(self.predictor.run_batch)  # None unless a fault test asks
             self.batcher = Batcher(
                 injector or self.predictor.run_batch,
@@ -193,8 +206,14 @@ class ServingCore:
         spec = self.predictor.spec
         log.info(
             "ready: %s %d px on %s/%s/%s, max batch %d, max delay %.1f ms, queue %d",
-            spec.variant, spec.input_size, spec.runtime, spec.device, spec.precision,
-            self.max_batch_size, settings.max_batch_delay_ms, settings.max_queue,
+            spec.variant,
+            spec.input_size,
+            spec.runtime,
+            spec.device,
+            spec.precision,
+            self.max_batch_size,
+            settings.max_batch_delay_ms,
+            settings.max_queue,
         )
 
     async def _watch_for_stalls(self) -> None:
@@ -204,8 +223,9 @@ class ServingCore:
             await asyncio.sleep(min(1.0, max(0.05, limit / 4)))
             running = self.batcher.running_for_s()
             if self.state is CoreState.READY and running > limit:
-                log.error("inference stalled: a batch has run for %.1f s (stall timeout %.1f s); not ready",
-                          running, limit)
+                log.error(
+                    "inference stalled: a batch has run for %.1f s (stall timeout %.1f s); not ready", running, limit
+                )
                 self._set_state(CoreState.STALLED)
             elif self.state is CoreState.STALLED and running <= limit:
                 log.warning("inference recovered: the stalled batch finished; ready again")
@@ -262,13 +282,72 @@ class ServingCore:
         # the transports stop taking new ones.
         if self.pipeline is None or self.state not in (CoreState.READY, CoreState.DRAINING):
             raise NotReadyError(self.state)
-        try:
-            result = await self.pipeline.run(request)
-        except InferenceError as exc:  # the server's fault: log it under the id the caller is given
-            log.error("request %s failed: %s", request.request_id, exc, extra={"request_id": request.request_id})
-            raise
-        self.metrics.queue_wait.observe(result.metrics["timings_ms"]["queue_wait"] / 1000.0)
+        result = await self.pipeline.run(request)
+        self.metrics.queue_wait.observe(result.metrics.timings_ms.queue_wait / 1000.0)
         return result
+
+    def check_ready(self) -> None:
+        if not self.ready:
+            raise NotReadyError(self.state)
+
+    @contextlib.contextmanager
+    def handling(
+        self,
+        *,
+        transport: str,
+        route: str,
+        request_id: str | None,
+        status_of: StatusOf,
+        check_ready: bool = True,
+    ) -> Iterator[RequestHandling]:
+        """Every front end's request lifecycle: ready check → admission → complete → classify → observe.
+
+        The body runs holding an admission slot; any exception leaves as a classified
+        :class:`ServiceError` (cancellation stays a cancellation), and the outcome is counted under
+        ``route`` with the front end's status (``status_of``) and logged with the request id.
+        """
+        started = time.perf_counter()
+        handling = RequestHandling(self, sanitized_request_id(request_id))
+        outcome: ErrorCode | None = None
+        try:
+            if check_ready:
+                self.check_ready()
+            with self.admission():
+                yield handling
+        except asyncio.CancelledError:
+            outcome = ErrorCode.CLIENT_DISCONNECTED
+            raise
+        except Exception as exc:
+            error = classify(exc)
+            error.request_id = handling.request_id
+            outcome = error.code
+            if error.server_fault:  # the server's fault: log it under the id the caller is given
+                log.error(
+                    "request %s failed: %s",
+                    handling.request_id,
+                    error.detail,
+                    extra={"request_id": handling.request_id},
+                )
+            if error is exc:
+                raise
+            raise error from None
+        finally:
+            elapsed = time.perf_counter() - started
+            status = status_of(outcome)
+            self.metrics.observe_request(route, status, elapsed)
+            log.info(
+                "%s %s %.1f ms",
+                route,
+                status,
+                elapsed * 1000,
+                extra={
+                    "transport": transport,
+                    "route": route,
+                    "status": status,
+                    "latency_ms": round(elapsed * 1000, 2),
+                    "request_id": handling.request_id,
+                },
+            )
 
     def deadline_after(self, seconds: float | None) -> float:
         """Loop-time deadline: the caller's budget capped by the configured request timeout."""

@@ -1,6 +1,7 @@
 """gRPC front end (grpc.aio): ``fishdreamer.v1.FishDreamer`` plus standard health and reflection.
 
-Thin translation onto :class:`ServingCore`; status codes come from :func:`service.core.classify`.
+Thin translation onto :class:`ServingCore`; each request runs in :meth:`ServingCore.handling` and
+its :class:`~service.errors.ErrorCode` becomes a status through :data:`GRPC_STATUS`.
 """
 
 from __future__ import annotations
@@ -8,9 +9,6 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
-import re
-import time
-import uuid
 from collections.abc import AsyncIterator
 from typing import Any
 
@@ -19,7 +17,9 @@ from grpc_health.v1 import health, health_pb2, health_pb2_grpc
 from grpc_reflection.v1alpha import reflection
 
 from service.auth import GrpcApiKeyInterceptor
-from service.core import CoreState, NotReadyError, ServiceError, ServingCore, classify
+from service.core import CoreState, NotReadyError, ServingCore, classify
+from service.errors import ErrorCode, ServiceError
+from service.frame_metrics import FrameMetrics
 from service.grpc_gen import fishdreamer_pb2 as pb
 from service.grpc_gen import fishdreamer_pb2_grpc as pb_grpc
 from service.pipeline import CompletionRequest, CompletionResult, OutputOptions, checked_fov_circle
@@ -32,17 +32,39 @@ METHOD_STREAM = f"/{SERVICE_NAME}/CompleteStream"
 METHOD_MODEL_INFO = f"/{SERVICE_NAME}/GetModelInfo"
 # Responses carry up to four PNGs of the input's size, so they may be larger than the request.
 MAX_SEND_MESSAGE_BYTES = 256 * 1024 * 1024
-METADATA_VALUE = re.compile(r"[\x20-\x7e]{1,256}")  # what a gRPC metadata value may carry
 CLIENT_OPTIONS = [("grpc.max_receive_message_length", MAX_SEND_MESSAGE_BYTES), ("grpc.max_send_message_length", -1)]
 
 
+GRPC_STATUS: dict[ErrorCode, grpc.StatusCode] = {
+    ErrorCode.INVALID_IMAGE: grpc.StatusCode.INVALID_ARGUMENT,
+    ErrorCode.IMAGE_TOO_LARGE: grpc.StatusCode.INVALID_ARGUMENT,  # the caller's argument, not a server limit
+    ErrorCode.INVALID_FOV_CIRCLE: grpc.StatusCode.INVALID_ARGUMENT,
+    ErrorCode.INVALID_REQUEST: grpc.StatusCode.INVALID_ARGUMENT,
+    ErrorCode.BAD_REQUEST: grpc.StatusCode.INVALID_ARGUMENT,
+    ErrorCode.EMPTY_BODY: grpc.StatusCode.INVALID_ARGUMENT,
+    ErrorCode.MISSING_IMAGE: grpc.StatusCode.INVALID_ARGUMENT,
+    ErrorCode.BODY_TOO_LARGE: grpc.StatusCode.RESOURCE_EXHAUSTED,  # as grpcio's own message limit answers
+    ErrorCode.UNSUPPORTED_MEDIA_TYPE: grpc.StatusCode.INVALID_ARGUMENT,
+    ErrorCode.NOT_FOUND: grpc.StatusCode.NOT_FOUND,
+    ErrorCode.UNAUTHENTICATED: grpc.StatusCode.UNAUTHENTICATED,
+    ErrorCode.QUEUE_FULL: grpc.StatusCode.RESOURCE_EXHAUSTED,
+    ErrorCode.NOT_READY: grpc.StatusCode.UNAVAILABLE,
+    ErrorCode.DEADLINE_EXCEEDED: grpc.StatusCode.DEADLINE_EXCEEDED,
+    ErrorCode.CLIENT_DISCONNECTED: grpc.StatusCode.CANCELLED,
+    ErrorCode.INFERENCE_FAILED: grpc.StatusCode.INTERNAL,
+    ErrorCode.INTERNAL: grpc.StatusCode.INTERNAL,
+}
+
+
+def grpc_status_of(code: ErrorCode | None) -> str:
+    """The metrics label of an outcome: the gRPC status name."""
+    return "OK" if code is None else GRPC_STATUS[code].name
+
+
 # --- translation ---------------------------------------------------------------------------------
-def to_completion_request(
-    message: pb.CompleteRequest, deadline: float, request_id: str | None = None
-) -> CompletionRequest:
+def to_completion_request(message: pb.CompleteRequest, deadline: float) -> CompletionRequest:
     if not message.image:
-        raise ServiceError("empty_body", "CompleteRequest.image is empty; send the encoded image bytes", 400,
-                           grpc.StatusCode.INVALID_ARGUMENT)
+        raise ServiceError(ErrorCode.EMPTY_BODY, "CompleteRequest.image is empty; send the encoded image bytes")
     fov_circle = None
     if message.HasField("fov_circle"):
         circle = message.fov_circle
@@ -53,16 +75,33 @@ def to_completion_request(
         gt_image=message.gt_image or None,
         gt_label=message.gt_label or None,
         outputs=OutputOptions(include_label=not message.omit_label, include_confidence=message.include_confidence),
-        request_id=request_id or message.request_id or uuid.uuid4().hex,
         deadline=deadline,
     )
 
 
+def to_completion_metrics(metrics: FrameMetrics) -> pb.CompletionMetrics:
+    quality = {
+        k: float(v) for k, v in (metrics.quality.model_dump() if metrics.quality else {}).items() if v is not None
+    }
+    return pb.CompletionMetrics(
+        timings_ms=pb.Timings(**metrics.timings_ms.model_dump()),
+        batch_size=metrics.batch_size,
+        runtime=metrics.runtime,
+        device=metrics.device,
+        precision=metrics.precision,
+        blind_fraction=metrics.blind_fraction,
+        completed_fraction=metrics.completed_fraction,
+        uncovered_fraction=metrics.uncovered_fraction,
+        class_fractions=pb.RegionValues(
+            in_fov=metrics.class_fractions.in_fov, beyond_fov=metrics.class_fractions.beyond_fov
+        ),
+        mean_confidence_in_fov=metrics.mean_confidence.in_fov,  # None leaves the optional field unset
+        mean_confidence_beyond_fov=metrics.mean_confidence.beyond_fov,
+        quality=quality,
+    )
+
+
 def to_complete_response(result: CompletionResult) -> pb.CompleteResponse:
-    metrics = result.metrics
-    confidence = metrics.get("mean_confidence") or {}
-    fractions = metrics.get("class_fractions") or {}
-    quality = {k: float(v) for k, v in (metrics.get("quality") or {}).items() if isinstance(v, int | float)}
     outputs = result.outputs
     return pb.CompleteResponse(
         request_id=result.request_id,
@@ -73,20 +112,7 @@ def to_complete_response(result: CompletionResult) -> pb.CompleteResponse:
         label_png=outputs.label_png or b"",
         label_color_png=outputs.label_color_png or b"",
         confidence_png=outputs.confidence_png or b"",
-        metrics=pb.CompletionMetrics(
-            timings_ms=pb.Timings(**metrics["timings_ms"]),
-            batch_size=metrics["batch_size"],
-            runtime=metrics["runtime"],
-            device=metrics["device"],
-            precision=metrics["precision"],
-            blind_fraction=float(metrics.get("blind_fraction", 0.0)),
-            class_fractions=pb.RegionValues(
-                in_fov=fractions.get("in_fov", {}), beyond_fov=fractions.get("beyond_fov", {})
-            ),
-            mean_confidence_in_fov=float(confidence.get("in_fov") or 0.0),
-            mean_confidence_beyond_fov=float(confidence.get("beyond_fov") or 0.0),
-            quality=quality,
-        ),
+        metrics=to_completion_metrics(result.metrics),
     )
 
 
@@ -108,13 +134,28 @@ def to_model_info(info: dict[str, Any]) -> pb.ModelInfo:
 
 
 def to_frame_error(error: ServiceError) -> pb.FrameError:
+    status = GRPC_STATUS[error.code]
     return pb.FrameError(
-        code=error.grpc_status.value[0],
-        code_name=error.grpc_status.name,
-        error=error.code,
+        code=status.value[0],
+        code_name=status.name,
+        error=error.code.value,
         detail=error.detail,
         retry_after_s=error.retry_after_s or 0.0,
     )
+
+
+async def abort_with(context: grpc.aio.ServicerContext, error: ServiceError, request_id: str | None = None) -> None:
+    """End the call with the error's status, its code in trailing metadata and, on a server fault, the id."""
+    metadata: list[tuple[str, str]] = [("fishdreamer-error", error.code.value)]
+    detail = error.detail
+    if error.retry_after_s:
+        metadata.append(("retry-after-s", f"{error.retry_after_s:.0f}"))
+    if request_id is not None:
+        metadata.append(("fishdreamer-request-id", request_id))
+        if error.server_fault:
+            detail = f"{detail} (request id {request_id})"  # the caller's handle on the server log entry
+    context.set_trailing_metadata(tuple(metadata))
+    await context.abort(GRPC_STATUS[error.code], detail)
 
 
 # --- the servicer --------------------------------------------------------------------------------
@@ -128,68 +169,48 @@ class FishDreamerServicer(pb_grpc.FishDreamerServicer):
     async def _abort(
         self, context: grpc.aio.ServicerContext, error: ServiceError, request_id: str | None = None
     ) -> None:
-        metadata: list[tuple[str, str]] = [("fishdreamer-error", error.code)]
-        detail = error.detail
-        if error.retry_after_s:
-            metadata.append(("retry-after-s", f"{error.retry_after_s:.0f}"))
-        if request_id is not None:
-            if METADATA_VALUE.fullmatch(request_id):  # a caller's id may hold anything; metadata is ASCII
-                metadata.append(("fishdreamer-request-id", request_id))
-            if error.grpc_status in (grpc.StatusCode.INTERNAL, grpc.StatusCode.UNKNOWN):
-                detail = f"{detail} (request id {request_id})"  # the caller's handle on the server log entry
-        context.set_trailing_metadata(tuple(metadata))
-        await context.abort(error.grpc_status, detail)
+        await abort_with(context, error, request_id)
 
     async def Complete(self, request: pb.CompleteRequest, context: grpc.aio.ServicerContext) -> pb.CompleteResponse:
-        started = time.perf_counter()
-        status = grpc.StatusCode.OK
-        request_id = request.request_id or uuid.uuid4().hex
         try:
-            if not self.core.ready:
-                raise NotReadyError(self.core.state)
-            with self.core.admission():  # the slot lasts until the answer message is built
-                result = await self.core.complete(to_completion_request(request, self._deadline(context), request_id))
+            with self.core.handling(
+                transport="grpc", route=METHOD_COMPLETE, request_id=request.request_id, status_of=grpc_status_of
+            ) as handled:
+                # the slot lasts until the answer message is built
+                result = await handled.complete(to_completion_request(request, self._deadline(context)))
                 return to_complete_response(result)
-        except asyncio.CancelledError:
-            status = grpc.StatusCode.CANCELLED
-            raise
-        except Exception as exc:
-            error = classify(exc)
-            status = error.grpc_status
-            await self._abort(context, error, request_id)
+        except ServiceError as error:
+            await self._abort(context, error, error.request_id)
             raise  # unreachable: abort raises
-        finally:
-            elapsed = time.perf_counter() - started
-            self.core.metrics.observe_request(METHOD_COMPLETE, status.name, elapsed)
-            log.info("%s %s %.1f ms", METHOD_COMPLETE, status.name, elapsed * 1000,
-                     extra={"transport": "grpc", "route": METHOD_COMPLETE, "status": status.name,
-                            "latency_ms": round(elapsed * 1000, 2), "request_id": request_id})
 
     async def CompleteStream(
         self, request_iterator: AsyncIterator[pb.StreamFrame], context: grpc.aio.ServicerContext
     ) -> AsyncIterator[pb.StreamResult]:
-        if not self.core.ready:
-            await self._abort(context, classify(NotReadyError(self.core.state)))
+        try:
+            self.core.check_ready()
+        except NotReadyError as exc:
+            await self._abort(context, classify(exc))
         results: asyncio.Queue[pb.StreamResult | BaseException | CoreState | None] = asyncio.Queue()
         in_flight = asyncio.Semaphore(self.core.settings.stream_max_in_flight)
         tasks: set[asyncio.Task[None]] = set()
         frames_taken = 0
 
         async def complete_frame(frame: pb.StreamFrame) -> None:
-            started = time.perf_counter()
             try:
-                with self.core.admission():
-                    request = to_completion_request(frame.request, self._deadline(context))
-                    result = await self.core.complete(request)
+                # Readiness was checked when the stream opened: frames it already took are served while draining.
+                with self.core.handling(
+                    transport="grpc",
+                    route=METHOD_STREAM,
+                    request_id=frame.request.request_id,
+                    status_of=grpc_status_of,
+                    check_ready=False,
+                ) as handled:
+                    result = await handled.complete(to_completion_request(frame.request, self._deadline(context)))
                     message = pb.StreamResult(frame_id=frame.frame_id, result=to_complete_response(result))
-                status = "OK"
-            except Exception as exc:
-                error = classify(exc)
+            except ServiceError as error:
                 message = pb.StreamResult(frame_id=frame.frame_id, error=to_frame_error(error))
-                status = error.grpc_status.name
             finally:
                 in_flight.release()
-            self.core.metrics.observe_request(METHOD_STREAM, status, time.perf_counter() - started)
             await results.put(message)
 
         async def read_frames() -> None:
@@ -223,10 +244,11 @@ class FishDreamerServicer(pb_grpc.FishDreamerServicer):
                 if item is CoreState.DRAINING:  # every frame taken was answered; the rest go elsewhere
                     log.info("%s ended by shutdown after %d frames", METHOD_STREAM, frames_taken)
                     refusal = classify(NotReadyError(CoreState.DRAINING))
-                    detail = (f"{refusal.detail}: {frames_taken} frames were answered on this stream; "
-                              "frames without a result were not taken")
-                    await self._abort(context, ServiceError(refusal.code, detail, refusal.http_status,
-                                                            refusal.grpc_status, refusal.retry_after_s))
+                    detail = (
+                        f"{refusal.detail}: {frames_taken} frames were answered on this stream; "
+                        "frames without a result were not taken"
+                    )
+                    await self._abort(context, ServiceError(refusal.code, detail, refusal.retry_after_s))
                 yield item
         finally:
             reader.cancel()
@@ -287,8 +309,12 @@ class MessageGuard(grpc.aio.ServerInterceptor):
 
     async def intercept_service(self, continuation: Any, handler_call_details: grpc.HandlerCallDetails) -> Any:
         handler = await continuation(handler_call_details)
-        if handler is None or handler.request_deserializer is None or (
-            handler.request_streaming != handler.response_streaming  # no such methods here
+        if (
+            handler is None
+            or handler.request_deserializer is None
+            or (
+                handler.request_streaming != handler.response_streaming  # no such methods here
+            )
         ):
             return handler
         parse, method = handler.request_deserializer, handler_call_details.method
@@ -379,8 +405,10 @@ class GrpcFrontEnd:
         task.add_done_callback(self._health_updates.discard)
 
     async def _set_health(self, state: CoreState) -> None:
-        serving = health_pb2.HealthCheckResponse.SERVING if state is CoreState.READY else (
-            health_pb2.HealthCheckResponse.NOT_SERVING
+        serving = (
+            health_pb2.HealthCheckResponse.SERVING
+            if state is CoreState.READY
+            else (health_pb2.HealthCheckResponse.NOT_SERVING)
         )
         for name in ("", SERVICE_NAME):
             await self.health.set(name, serving)

@@ -4,18 +4,17 @@ from __future__ import annotations
 
 import asyncio
 import base64
+import contextlib
 import logging
 import math
-import re
 import time
-import uuid
+from collections.abc import Iterator
 from typing import Any
 
-import grpc
-from fastapi import FastAPI, Query, Request
+from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, Response
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from starlette.datastructures import UploadFile
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
@@ -23,8 +22,9 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 from model.errors import FovError
 from model.frame import FovCircle
 from service.auth import HttpApiKeyMiddleware
-from service.batcher import QueueFullError
-from service.core import NotReadyError, ServiceError, ServingCore, classify
+from service.core import NotReadyError, RequestHandling, ServingCore, classify, sanitized_request_id
+from service.errors import ErrorCode, ServiceError
+from service.frame_metrics import FrameMetrics
 from service.pipeline import CompletionRequest, CompletionResult, OutputOptions, checked_fov_circle
 
 log = logging.getLogger(__name__)
@@ -48,53 +48,6 @@ class FovCircleOut(BaseModel):
     r: float
 
 
-class Timings(BaseModel):
-    decode: float
-    prepare: float
-    queue_wait: float
-    inference: float
-    postprocess: float
-    encode: float
-    total: float
-
-
-class RegionFractions(BaseModel):
-    in_fov: dict[str, float] = Field(description="Class name → fraction of the in-FoV pixels.")
-    beyond_fov: dict[str, float] = Field(description="Class name → fraction of the beyond-FoV pixels.")
-
-
-class RegionConfidence(BaseModel):
-    in_fov: float | None
-    beyond_fov: float | None
-
-
-class Quality(BaseModel):
-    """Quality against the ground truth sent with the request (PSNR in dB, mIoU in %); null = not computable."""
-
-    model_config = ConfigDict(extra="allow")
-    psnr: float | None = Field(None, description="Whole frame, from gt_image.")
-    ssim: float | None = None
-    psnr_blind: float | None = Field(None, description="Blind area (beyond the FoV) only.")
-    ssim_blind: float | None = None
-    miou: float | None = Field(None, description="Whole frame, from gt_label (19 classes, 255 ignored).")
-    miou_in_fov: float | None = None
-    miou_beyond_fov: float | None = None
-    pixel_accuracy: float | None = None
-
-
-class CompletionMetrics(BaseModel):
-    model_config = ConfigDict(extra="allow")
-    timings_ms: Timings
-    batch_size: int = Field(description="Frames in the inference batch this request ran in.")
-    runtime: str
-    device: str
-    precision: str
-    blind_fraction: float = Field(description="Fraction of the image outside the FoV circle.")
-    class_fractions: RegionFractions
-    mean_confidence: RegionConfidence
-    quality: Quality | None = None
-
-
 class CompletionResponse(BaseModel):
     request_id: str
     width: int
@@ -104,7 +57,80 @@ class CompletionResponse(BaseModel):
     label_png: str | None = Field(description="Base64 PNG, uint8 Cityscapes trainIds, 255 = void.")
     label_color_png: str | None = Field(description="Base64 PNG, Cityscapes palette rendering.")
     confidence_png: str | None = Field(None, description="Base64 PNG, uint8 confidence × 255 (when asked).")
-    metrics: CompletionMetrics
+    metrics: FrameMetrics
+
+
+class CompleteOptions(BaseModel):
+    """The options of POST /complete, as query parameters or multipart text fields (the query wins)."""
+
+    model_config = ConfigDict(extra="ignore")
+    cx: float | None = Field(
+        None,
+        description="FoV circle centre x (input px); give cx, cy and r together, or "
+        "none (the circle is then detected from the dark border).",
+    )
+    cy: float | None = Field(None, description="FoV circle centre y (input px).")
+    r: float | None = Field(None, description="FoV circle radius (input px).")
+    include_confidence: bool = Field(False, description="Add confidence_png.")
+    include_label: bool = Field(True, description="Add label_png and label_color_png.")
+
+    def fov_circle(self) -> FovCircle | None:
+        """All three of cx, cy, r, or none; impossible circles refused before the image is decoded."""
+        values = {"cx": self.cx, "cy": self.cy, "r": self.r}
+        missing = [name for name, value in values.items() if value is None]
+        if len(missing) == 3:
+            return None
+        if missing:
+            raise FovError(f"the FoV circle needs cx, cy and r together; missing {', '.join(missing)}")
+        return checked_fov_circle(self.cx, self.cy, self.r)  # type: ignore[arg-type]
+
+    def outputs(self) -> OutputOptions:
+        return OutputOptions(include_label=self.include_label, include_confidence=self.include_confidence)
+
+
+class CompleteUpload(CompleteOptions):
+    """The multipart/form-data body of POST /complete (only the OpenAPI schema is built from it)."""
+
+    image: bytes = Field(description="Fisheye image (PNG, JPEG, WebP, BMP, TIFF).")
+    gt_image: bytes | None = Field(None, description="Ground-truth complete image, same size: adds PSNR/SSIM.")
+    gt_label: bytes | None = Field(None, description="Ground-truth trainId label PNG, same size: adds mIoU.")
+
+
+FOV_FIELDS = frozenset({"cx", "cy", "r"})
+OPTION_FIELDS = tuple(CompleteOptions.model_fields)
+
+
+def parse_options(values: Any) -> CompleteOptions:
+    """Query parameters or form fields → options, each value parsed once; a blank value counts as absent."""
+    given = {name: values[name] for name in OPTION_FIELDS if name in values and values[name] != ""}
+    try:
+        return CompleteOptions.model_validate(given)
+    except ValidationError as exc:
+        problems = [(str(e["loc"][0]) if e["loc"] else "?", e) for e in exc.errors()]
+        detail = "; ".join(f"{name}={e.get('input')!r}: {e['msg']}" for name, e in problems)
+        code = ErrorCode.INVALID_FOV_CIRCLE if FOV_FIELDS & {n for n, _ in problems} else ErrorCode.INVALID_REQUEST
+        raise ServiceError(code, detail) from None
+
+
+def _openapi_query_parameters() -> list[dict[str, Any]]:
+    schema = CompleteOptions.model_json_schema()
+    return [
+        {"name": name, "in": "query", "required": False, "description": prop.pop("description", ""), "schema": prop}
+        for name, prop in schema["properties"].items()
+    ]
+
+
+COMPLETE_OPENAPI = {
+    "parameters": _openapi_query_parameters(),
+    "requestBody": {
+        "required": True,
+        "content": {
+            "multipart/form-data": {"schema": CompleteUpload.model_json_schema()},
+            "image/*": {"schema": {"type": "string", "format": "binary"}},
+            "application/octet-stream": {"schema": {"type": "string", "format": "binary"}},
+        },
+    },
+}
 
 
 class ClassInfo(BaseModel):
@@ -139,42 +165,13 @@ ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
     }.items()
 }
 
-COMPLETE_REQUEST_BODY = {
-    "requestBody": {
-        "required": True,
-        "content": {
-            "multipart/form-data": {
-                "schema": {
-                    "type": "object",
-                    "required": ["image"],
-                    "properties": {
-                        "image": {"type": "string", "format": "binary", "description": "Fisheye image."},
-                        "gt_image": {"type": "string", "format": "binary", "description": "Ground-truth image."},
-                        "gt_label": {"type": "string", "format": "binary", "description": "trainId label PNG."},
-                        "cx": {"type": "number"},
-                        "cy": {"type": "number"},
-                        "r": {"type": "number"},
-                        "include_confidence": {"type": "boolean"},
-                    },
-                }
-            },
-            "image/*": {"schema": {"type": "string", "format": "binary"}},
-            "application/octet-stream": {"schema": {"type": "string", "format": "binary"}},
-        },
-    }
-}
-
 
 # --- request parsing -----------------------------------------------------------------------------
-def _error(status: int, code: str, detail: str) -> ServiceError:
-    return ServiceError(code, detail, status, grpc.StatusCode.INVALID_ARGUMENT)
-
-
 async def read_limited_body(request: Request, limit: int) -> bytes:
     """The body, or 413 once it passes ``limit`` bytes (checked before anything is decoded)."""
     declared = request.headers.get("content-length")
     if declared is not None and declared.isdigit() and int(declared) > limit * DISCARD_FACTOR:
-        raise _error(413, "body_too_large", f"body is {int(declared)} bytes, the limit is {limit} bytes")
+        raise ServiceError(ErrorCode.BODY_TOO_LARGE, f"body is {int(declared)} bytes, the limit is {limit} bytes")
     chunks: list[bytes] = []
     size = 0
     async for chunk in request.stream():
@@ -184,74 +181,36 @@ async def read_limited_body(request: Request, limit: int) -> bytes:
         elif size > limit * DISCARD_FACTOR:
             break
     if size > limit:
-        raise _error(413, "body_too_large", f"body is over {limit} bytes (the limit); downscale or recompress")
+        raise ServiceError(ErrorCode.BODY_TOO_LARGE, f"body is over {limit} bytes (the limit); downscale or recompress")
     return b"".join(chunks)
-
-
-def _parse_float(name: str, value: Any) -> float | None:
-    if value is None or value == "":
-        return None
-    try:
-        return float(value)
-    except (TypeError, ValueError):
-        raise _error(422, "invalid_fov_circle", f"{name}={value!r} is not a number") from None
-
-
-def parse_fov_circle(cx: Any, cy: Any, r: Any) -> FovCircle | None:
-    """All three of cx, cy, r (input pixels), or none (the FoV circle is then detected)."""
-    values = {name: _parse_float(name, v) for name, v in (("cx", cx), ("cy", cy), ("r", r))}
-    missing = [name for name, v in values.items() if v is None]
-    if len(missing) == 3:
-        return None
-    if missing:
-        detail = f"the FoV circle needs cx, cy and r together; missing {', '.join(missing)}"
-        raise _error(422, "invalid_fov_circle", detail)
-    try:
-        return checked_fov_circle(values["cx"], values["cy"], values["r"])
-    except FovError as exc:
-        raise classify(exc) from None
-
-
-def _parse_bool(name: str, value: Any, default: bool) -> bool:
-    if value is None or value == "":
-        return default
-    if isinstance(value, bool):
-        return value
-    text = str(value).strip().lower()
-    if text in ("1", "true", "yes", "on"):
-        return True
-    if text in ("0", "false", "no", "off"):
-        return False
-    raise _error(422, "invalid_request", f"{name}={value!r} is not a boolean (use true or false)")
 
 
 async def _read_upload(form: Any, name: str, required: bool) -> bytes | None:
     part = form.get(name)
     if part is None:
         if required:
-            raise _error(400, "missing_image", f"multipart body has no {name!r} file field")
+            raise ServiceError(ErrorCode.MISSING_IMAGE, f"multipart body has no {name!r} file field")
         return None
     if not isinstance(part, UploadFile):
-        raise _error(400, "invalid_request", f"multipart field {name!r} must be a file, not a text value")
+        raise ServiceError(ErrorCode.BAD_REQUEST, f"multipart field {name!r} must be a file, not a text value")
     return await part.read()
 
 
-async def parse_complete_request(request: Request, core: ServingCore, query: dict[str, Any]) -> CompletionRequest:
+async def parse_complete_request(request: Request, core: ServingCore, request_id: str) -> CompletionRequest:
     """A multipart form or a raw image body → a transport-neutral :class:`CompletionRequest`."""
     content_type = request.headers.get("content-type", "").split(";")[0].strip().lower()
     is_multipart = content_type == "multipart/form-data"
     if content_type and not is_multipart and not content_type.startswith(RAW_IMAGE_TYPES):
-        raise _error(
-            415,
-            "unsupported_media_type",
+        raise ServiceError(
+            ErrorCode.UNSUPPORTED_MEDIA_TYPE,
             f"content type {content_type!r} is not accepted; send multipart/form-data with an 'image' file "
             "field, or the image bytes with Content-Type image/png (or image/jpeg, application/octet-stream)",
         )
-    parse_fov_circle(query["cx"], query["cy"], query["r"])  # cheap checks before reading the body
+    options = parse_options(request.query_params)
+    options.fov_circle()  # cheap checks before reading the body
     body = await read_limited_body(request, core.settings.max_body_bytes)
     if not body:
-        raise _error(400, "empty_body", "the request body is empty; send an image")
-    fields = dict(query)
+        raise ServiceError(ErrorCode.EMPTY_BODY, "the request body is empty; send an image")
     gt_image = gt_label = None
     if is_multipart:
 
@@ -263,38 +222,29 @@ async def parse_complete_request(request: Request, core: ServingCore, query: dic
             image = await _read_upload(form, "image", required=True)
             gt_image = await _read_upload(form, "gt_image", required=False)
             gt_label = await _read_upload(form, "gt_label", required=False)
-            for key in ("cx", "cy", "r", "include_confidence", "include_label"):
-                if key in form and fields.get(key) is None:
-                    fields[key] = form[key]
+            from_query = {name: getattr(options, name) for name in options.model_fields_set}
+            options = parse_options(form).model_copy(update=from_query)
         finally:
             await form.close()
         if not image:
-            raise _error(400, "empty_body", "the 'image' field is empty; attach the image file")
+            raise ServiceError(ErrorCode.EMPTY_BODY, "the 'image' field is empty; attach the image file")
     else:
         image = body
     return CompletionRequest(
         image=image,
-        fov_circle=parse_fov_circle(fields["cx"], fields["cy"], fields["r"]),
+        fov_circle=options.fov_circle(),
         gt_image=gt_image or None,
         gt_label=gt_label or None,
-        outputs=OutputOptions(
-            include_label=_parse_bool("include_label", fields.get("include_label"), True),
-            include_confidence=_parse_bool("include_confidence", fields.get("include_confidence"), False),
-        ),
-        request_id=request_id_of(request),
+        outputs=options.outputs(),
+        request_id=request_id,
     )
 
 
-REQUEST_ID_PATTERN = re.compile(r"[A-Za-z0-9._:-]{1,128}")
-
-
 def request_id_of(request: Request) -> str:
-    """The caller's X-Request-Id when it is a sane token (it reaches logs and headers), else a fresh id."""
+    """This request's id (the caller's X-Request-Id when sane), fixed on first use so errors carry it too."""
     known = getattr(request.state, "request_id", None)
     if known is None:
-        given = request.headers.get("x-request-id", "")
-        known = given if REQUEST_ID_PATTERN.fullmatch(given) else uuid.uuid4().hex
-        request.state.request_id = known
+        known = request.state.request_id = sanitized_request_id(request.headers.get("x-request-id"))
     return known
 
 
@@ -313,7 +263,7 @@ def completion_response(result: CompletionResult) -> CompletionResponse:
         label_png=_b64(result.outputs.label_png),
         label_color_png=_b64(result.outputs.label_color_png),
         confidence_png=_b64(result.outputs.confidence_png),
-        metrics=CompletionMetrics.model_validate(result.metrics),
+        metrics=result.metrics,
     )
 
 
@@ -332,13 +282,39 @@ async def run_until_disconnect(request: Request, work: Any) -> Any:
         watcher.cancel()
     if not task.done():
         task.cancel()
-        raise ServiceError("client_disconnected", "the client went away", 499, grpc.StatusCode.CANCELLED)
+        raise ServiceError(ErrorCode.CLIENT_DISCONNECTED, "the client went away")
     return task.result()
+
+
+# --- statuses ------------------------------------------------------------------------------------
+HTTP_STATUS: dict[ErrorCode, int] = {
+    ErrorCode.INVALID_IMAGE: 400,
+    ErrorCode.IMAGE_TOO_LARGE: 413,
+    ErrorCode.INVALID_FOV_CIRCLE: 422,
+    ErrorCode.INVALID_REQUEST: 422,
+    ErrorCode.BAD_REQUEST: 400,
+    ErrorCode.EMPTY_BODY: 400,
+    ErrorCode.MISSING_IMAGE: 400,
+    ErrorCode.BODY_TOO_LARGE: 413,
+    ErrorCode.UNSUPPORTED_MEDIA_TYPE: 415,
+    ErrorCode.NOT_FOUND: 404,
+    ErrorCode.UNAUTHENTICATED: 401,
+    ErrorCode.QUEUE_FULL: 429,
+    ErrorCode.NOT_READY: 503,
+    ErrorCode.DEADLINE_EXCEEDED: 504,
+    ErrorCode.CLIENT_DISCONNECTED: 499,
+    ErrorCode.INFERENCE_FAILED: 500,
+    ErrorCode.INTERNAL: 500,
+}
+
+
+def http_status_of(code: ErrorCode | None) -> int:
+    return 200 if code is None else HTTP_STATUS[code]
 
 
 # --- metrics middleware --------------------------------------------------------------------------
 class RequestMetricsMiddleware:
-    """Counts every response by route template and status, and times it."""
+    """Counts and times every response the core's request handling did not already count."""
 
     def __init__(self, app: ASGIApp, core: ServingCore) -> None:
         self.app = app
@@ -360,47 +336,66 @@ class RequestMetricsMiddleware:
         try:
             await self.app(scope, receive, send_and_record)
         finally:
-            route = scope.get("route")
-            path = getattr(route, "path", None) or "unmatched"
-            elapsed = time.perf_counter() - started
-            self.core.metrics.observe_request(f"{scope['method']} {path}", status, elapsed)
-            level = logging.INFO if path == "/complete" or status >= 500 else logging.DEBUG
-            fields = {"transport": "http", "route": path, "status": status, "latency_ms": round(elapsed * 1000, 2)}
-            if "request_id" in scope.get("state", {}):
-                fields["request_id"] = scope["state"]["request_id"]
-            log.log(level, "%s %s %d %.1f ms", scope["method"], scope["path"], status, elapsed * 1000, extra=fields)
+            state = scope.get("state", {})
+            if not state.get("observed"):  # inference routes are counted by ServingCore.handling
+                route = scope.get("route")
+                path = getattr(route, "path", None) or "unmatched"
+                elapsed = time.perf_counter() - started
+                self.core.metrics.observe_request(route_label(scope["method"], path), status, elapsed)
+                level = logging.INFO if status >= 500 else logging.DEBUG
+                fields = {"transport": "http", "route": path, "status": status, "latency_ms": round(elapsed * 1000, 2)}
+                if "request_id" in state:
+                    fields["request_id"] = state["request_id"]
+                log.log(level, "%s %s %d %.1f ms", scope["method"], scope["path"], status, elapsed * 1000, extra=fields)
+
+
+def route_label(method: str, path: str) -> str:
+    return f"{method} {path}"
+
+
+@contextlib.contextmanager
+def handling(request: Request, core: ServingCore, path: str, status_of: Any = http_status_of) -> Iterator[Any]:
+    """The core's request handling for an HTTP inference route (the metrics middleware then skips it)."""
+    request.state.observed = True
+    with core.handling(
+        transport="http",
+        route=route_label(request.method, path),
+        request_id=request_id_of(request),
+        status_of=status_of,
+    ) as handled:
+        yield handled
 
 
 # --- the app -------------------------------------------------------------------------------------
-async def _complete_admitted(request: Request, core: ServingCore, query: dict[str, Any]) -> Response:
+async def _complete_admitted(request: Request, core: ServingCore, handled: RequestHandling) -> Response:
     """Read, run and answer one /complete request that holds an admission slot."""
-    completion_request = await parse_complete_request(request, core, query)
+    completion_request = await parse_complete_request(request, core, handled.request_id)
     wants_png = "image/png" in request.headers.get("accept", "")
     if wants_png:
         completion_request.outputs = OutputOptions(include_label=False, include_confidence=False)
     completion_request.deadline = core.deadline_after(None)
-    try:
-        result = await run_until_disconnect(request, core.complete(completion_request))
-    except ServiceError:
-        raise
-    except Exception as exc:
-        raise classify(exc) from None
-    headers = {"X-Request-Id": result.request_id, "X-Batch-Size": str(result.metrics["batch_size"])}
+    result = await run_until_disconnect(request, handled.complete(completion_request))
+    headers = {"X-Request-Id": result.request_id, "X-Batch-Size": str(result.metrics.batch_size)}
     if wants_png:
         return Response(result.outputs.completed_image_png, media_type="image/png", headers=headers)
     return Response(completion_response(result).model_dump_json(), media_type="application/json", headers=headers)
 
 
-def _error_json(error: ServiceError, request_id: str | None = None) -> JSONResponse:
+def error_response(
+    error: ServiceError, request_id: str | None = None, status: int | None = None, body: dict[str, Any] | None = None
+) -> JSONResponse:
+    """The JSON error answer (``body`` replaces ours for front ends with another error shape)."""
+    status = status or HTTP_STATUS[error.code]
     headers = {}
-    body = {"error": error.code, "detail": error.detail}
-    if error.retry_after_s is not None and error.http_status in (429, 503):
+    if body is None:
+        body = {"error": error.code.value, "detail": error.detail}
+        if request_id is not None and status >= 500:  # the caller's handle on the server log entry
+            body["request_id"] = request_id
+    if error.retry_after_s is not None and status in (429, 503):
         headers["Retry-After"] = str(max(1, math.ceil(error.retry_after_s)))
     if request_id is not None:
         headers["X-Request-Id"] = request_id
-        if error.http_status >= 500:  # the caller's handle on the server log entry
-            body["request_id"] = request_id
-    return JSONResponse(body, status_code=error.http_status, headers=headers)
+    return JSONResponse(body, status_code=status, headers=headers)
 
 
 _HTTP_CODES = {400: "bad_request", 404: "not_found", 405: "method_not_allowed", 413: "body_too_large"}
@@ -419,7 +414,7 @@ def create_app(core: ServingCore) -> FastAPI:
 
     @app.exception_handler(ServiceError)
     async def _service_error(request: Request, exc: ServiceError) -> JSONResponse:
-        return _error_json(exc, getattr(request.state, "request_id", None))
+        return error_response(exc, getattr(request.state, "request_id", None))
 
     @app.exception_handler(StarletteHTTPException)
     async def _http_error(_: Request, exc: StarletteHTTPException) -> JSONResponse:
@@ -428,14 +423,12 @@ def create_app(core: ServingCore) -> FastAPI:
 
     @app.exception_handler(RequestValidationError)
     async def _validation_error(_: Request, exc: RequestValidationError) -> JSONResponse:
-        problems = "; ".join(
-            f"{'.'.join(str(p) for p in e.get('loc', ()))}: {e.get('msg')}" for e in exc.errors()
-        )
-        return JSONResponse({"error": "invalid_request", "detail": problems}, status_code=422)
+        problems = "; ".join(f"{'.'.join(str(p) for p in e.get('loc', ()))}: {e.get('msg')}" for e in exc.errors())
+        return JSONResponse({"error": ErrorCode.INVALID_REQUEST.value, "detail": problems}, status_code=422)
 
     @app.exception_handler(Exception)
     async def _unexpected(request: Request, exc: Exception) -> JSONResponse:
-        return _error_json(classify(exc), getattr(request.state, "request_id", None))
+        return error_response(classify(exc), getattr(request.state, "request_id", None))
 
     @app.post(
         "/complete",
@@ -444,27 +437,13 @@ def create_app(core: ServingCore) -> FastAPI:
             200: {"content": {"image/png": {}}, "description": "JSON, or the completed PNG with Accept: image/png."},
             **ERROR_RESPONSES,
         },
-        openapi_extra=COMPLETE_REQUEST_BODY,
+        openapi_extra=COMPLETE_OPENAPI,
         summary="Complete one fisheye frame beyond its field of view",
     )
-    async def complete(
-        request: Request,
-        cx: float | None = Query(None, description="FoV circle centre x (input px); with cy and r."),
-        cy: float | None = Query(None, description="FoV circle centre y (input px)."),
-        r: float | None = Query(None, description="FoV circle radius (input px)."),
-        include_confidence: bool | None = Query(None, description="Add confidence_png."),
-        include_label: bool | None = Query(None, description="Add label_png and label_color_png (default on)."),
-    ) -> Response:
-        request_id_of(request)  # fixed first, so every answer, errors included, carries it
-        if not core.ready:
-            raise classify(NotReadyError(core.state))
-        query = {"cx": cx, "cy": cy, "r": r, "include_confidence": include_confidence, "include_label": include_label}
-        try:
-            # A full server refuses before reading the body; the slot lasts until the answer is built.
-            with core.admission():
-                return await _complete_admitted(request, core, query)
-        except QueueFullError as exc:
-            raise classify(exc) from None
+    async def complete(request: Request) -> Response:
+        # A full server refuses before reading the body; the slot lasts until the answer is built.
+        with handling(request, core, "/complete") as handled:
+            return await _complete_admitted(request, core, handled)
 
     @app.get("/healthz", summary="Liveness: the process is up")
     async def healthz() -> dict[str, str]:
@@ -473,7 +452,7 @@ def create_app(core: ServingCore) -> FastAPI:
     @app.get("/readyz", summary="Readiness: warmed up and accepting", responses={503: {"model": ErrorResponse}})
     async def readyz() -> Response:
         if not core.ready:
-            return _error_json(classify(NotReadyError(core.state)))
+            return error_response(classify(NotReadyError(core.state)))
         return JSONResponse({"status": "ready"})
 
     @app.get("/v1/model", response_model=ModelInfoResponse, summary="Model metadata", responses={503: {}})
@@ -481,7 +460,7 @@ def create_app(core: ServingCore) -> FastAPI:
         try:
             return JSONResponse(core.model_info())
         except NotReadyError as exc:
-            return _error_json(classify(exc))
+            return error_response(classify(exc))
 
     @app.get("/metrics", summary="Prometheus metrics", response_class=Response)
     async def metrics() -> Response:

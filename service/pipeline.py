@@ -22,8 +22,7 @@ from model.errors import FovError, ImageError
 from model.frame import Completion, FovCircle, PreparedFrame
 from model.imageio import decode_image, decode_label_png, encode_png
 from service.batcher import Batcher, DeadlineExceededError, InferenceResult
-
-TIMING_KEYS = ("decode", "prepare", "queue_wait", "inference", "postprocess", "encode", "total")
+from service.frame_metrics import TIMING_KEYS, FrameMetrics
 
 
 @dataclass(frozen=True)
@@ -72,7 +71,7 @@ class CompletionResult:
     height: int
     fov_circle: FovCircle
     outputs: EncodedOutputs
-    metrics: dict[str, Any]
+    metrics: FrameMetrics
 
 
 def checked_fov_circle(cx: float, cy: float, r: float) -> FovCircle:
@@ -110,12 +109,11 @@ def finish_stage(predictor: Any, prepared: PreparedFrame, inference: InferenceRe
 
 
 def summarize_stage(predictor: Any, completion: Completion, decoded: DecodedRequest) -> dict[str, Any]:
-    """Per-frame statistics in the response's shape, plus quality when ground truth came along."""
+    """Per-frame statistics in :class:`FrameMetrics`' shape, plus quality when ground truth came along."""
     from model.postprocess import summarize
 
     summary = summarize(completion)
     stats = {
-        "fov_circle": summary["fov_circle"],
         "blind_fraction": summary["blind_fraction"],
         "completed_fraction": summary["completed_fraction"],
         "uncovered_fraction": summary["uncovered_fraction"],
@@ -213,14 +211,16 @@ def _result(
     batch_size: int,
 ) -> CompletionResult:
     spec = predictor.spec
-    metrics = {
-        "timings_ms": {key: round(timings.get(key, 0.0) * 1000.0, 3) for key in TIMING_KEYS},
-        "batch_size": batch_size,
-        "runtime": spec.runtime,
-        "device": spec.device,
-        "precision": spec.precision,
-        **summary,
-    }
+    metrics = FrameMetrics.model_validate(
+        {
+            "timings_ms": {key: round(timings.get(key, 0.0) * 1000.0, 3) for key in TIMING_KEYS},
+            "batch_size": batch_size,
+            "runtime": spec.runtime,
+            "device": spec.device,
+            "precision": spec.precision,
+            **summary,
+        }
+    )
     height, width = completion.completed_image.shape[:2]
     return CompletionResult(request.request_id, width, height, completion.fov_circle, outputs, metrics)
 

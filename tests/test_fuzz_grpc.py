@@ -8,12 +8,15 @@ the server hung, which fails the test. Bounded by ``max_examples``; ``derandomiz
 
 from __future__ import annotations
 
+import re
+
 import grpc
 import pytest
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from service.core import REQUEST_ID_PATTERN
 from service.grpc_gen import fishdreamer_pb2 as pb
 from service.grpc_gen import fishdreamer_pb2_grpc as pb_grpc
 from service.grpc_server import CLIENT_OPTIONS, METHOD_COMPLETE, METHOD_MODEL_INFO, METHOD_STREAM
@@ -135,8 +138,10 @@ def complete_requests(draw: st.DrawFn) -> pb.CompleteRequest:
 
 def _check_completion(request: pb.CompleteRequest, response: pb.CompleteResponse) -> None:
     assert (response.width, response.height) == (48, 40)
-    if request.request_id:
+    if REQUEST_ID_PATTERN.fullmatch(request.request_id):  # the one sanitiser both transports share
         assert response.request_id == request.request_id
+    else:
+        assert re.fullmatch(r"[0-9a-f]{32}", response.request_id)
     assert decode_png(response.completed_image_png).shape == (40, 48, 3)
     assert bool(response.label_png) is not request.omit_label
     assert bool(response.confidence_png) is request.include_confidence

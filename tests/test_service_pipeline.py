@@ -55,9 +55,9 @@ def test_batched_pipeline_matches_the_in_process_path(predictor):
             pipeline.close()
 
     result = asyncio.run(served())
-    assert result.metrics["batch_size"] == 1
+    assert result.metrics.batch_size == 1
     for name in ("completed_image_png", "label_png", "label_color_png", "confidence_png"):
         served_png, alone_png = getattr(result.outputs, name), getattr(alone.outputs, name)
         np.testing.assert_array_equal(decode_png(served_png), decode_png(alone_png))
-    assert result.metrics["class_fractions"] == alone.metrics["class_fractions"]
-    assert set(result.metrics["timings_ms"]) == set(alone.metrics["timings_ms"])
+    assert result.metrics.class_fractions == alone.metrics.class_fractions
+    assert result.metrics.mean_confidence == alone.metrics.mean_confidence

@@ -194,7 +194,7 @@ def _complete_in_process(
         "width": result.width,
         "height": result.height,
         "fov_circle": {"cx": result.fov_circle.cx, "cy": result.fov_circle.cy, "r": result.fov_circle.r},
-        "metrics": result.metrics,
+        "metrics": result.metrics.model_dump(mode="json"),
     }
     return {k: v for k, v in files.items() if v}, summary
 
