@@ -5,7 +5,7 @@ import warnings
 
 from service.grpc_gen import fishdreamer_pb2 as fishdreamer_dot_v1_dot_fishdreamer__pb2
 
-GRPC_GENERATED_VERSION = '1.86.0'
+GRPC_GENERATED_VERSION = '1.81.1'
 GRPC_VERSION = grpc.__version__
 _version_not_supported = False
 
