@@ -15,6 +15,7 @@ from collections.abc import Callable, Hashable
 from model.frame import FovCircle
 
 DEFAULT_MAX_CAMERAS = 4096  # circles are tiny; the bound only stops unbounded id churn growing memory
+_DETECTION_STRIPES = 64  # concurrent first frames of one camera wait for one detection (striped locks: bounded)
 
 
 class FovCircleCache:
@@ -24,6 +25,7 @@ class FovCircleCache:
         self.max_cameras = max_cameras
         self._entries: OrderedDict[Hashable, tuple[tuple[int, int], FovCircle]] = OrderedDict()
         self._lock = threading.Lock()
+        self._detecting = [threading.Lock() for _ in range(_DETECTION_STRIPES)]
         self.hits = 0
         self.misses = 0
 
@@ -66,13 +68,15 @@ class FovCircleCache:
     ) -> tuple[FovCircle, bool]:
         """(circle, whether it came from the cache) for a W×H frame of ``camera``; ``detect()`` on a miss.
 
+        Concurrent first frames of a camera run one detection; the others wait for it and reuse it.
         Nothing is stored when ``detect`` raises (an unusable frame does not poison the camera's entry).
         """
-        known = self.get(camera, width, height)
-        if known is not None:
-            self.hits += 1
-            return known, True
-        self.misses += 1
-        circle = detect()
-        self.put(camera, width, height, circle)
-        return circle, False
+        with self._detecting[hash(camera) % _DETECTION_STRIPES]:
+            known = self.get(camera, width, height)
+            if known is not None:
+                self.hits += 1
+                return known, True
+            self.misses += 1
+            circle = detect()
+            self.put(camera, width, height, circle)
+            return circle, False

@@ -370,6 +370,8 @@ class ServingCore:
             "runtime": spec.runtime,
             "device": spec.device,
             "precision": spec.precision,
+            "runtime_detail": spec.runtime_detail,
+            "runtime_selection": spec.runtime_selection,
             "provenance": {str(k): v for k, v in dict(spec.provenance or {}).items()},
             "batching": {
                 "max_batch_size": self.max_batch_size,

@@ -9,7 +9,8 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
-from collections.abc import AsyncIterator
+import uuid
+from collections.abc import AsyncIterator, Hashable
 from typing import Any
 
 import grpc
@@ -62,19 +63,43 @@ def grpc_status_of(code: ErrorCode | None) -> str:
 
 
 # --- translation ---------------------------------------------------------------------------------
-def to_completion_request(message: pb.CompleteRequest, deadline: float) -> CompletionRequest:
+MAX_CAMERA_ID = 128  # characters
+
+
+def to_output_options(message: pb.CompleteRequest) -> OutputOptions:
+    """The message's output fields; ``OutputFormatError`` (INVALID_ARGUMENT) names what is supported."""
+    return OutputOptions(
+        include_label=not message.omit_label,
+        include_confidence=message.include_confidence,
+        include_completed=not message.omit_completed,
+        image_format=(message.image_format or "png").lower(),
+        image_quality=message.image_quality or None,
+        label_format=(message.label_format or "png").lower(),
+    )
+
+
+def to_completion_request(
+    message: pb.CompleteRequest, deadline: float, stream_camera: Hashable | None = None
+) -> CompletionRequest:
+    """``stream_camera``: the FoV-cache key of the frame's stream, for frames that name no camera_id."""
     if not message.image:
         raise ServiceError(ErrorCode.EMPTY_BODY, "CompleteRequest.image is empty; send the encoded image bytes")
     fov_circle = None
     if message.HasField("fov_circle"):
         circle = message.fov_circle
         fov_circle = checked_fov_circle(circle.cx, circle.cy, circle.r)
+    if len(message.camera_id) > MAX_CAMERA_ID:
+        raise ServiceError(
+            ErrorCode.INVALID_REQUEST, f"camera_id is {len(message.camera_id)} characters; at most {MAX_CAMERA_ID}"
+        )
     return CompletionRequest(
         image=message.image,
         fov_circle=fov_circle,
         gt_image=message.gt_image or None,
         gt_label=message.gt_label or None,
-        outputs=OutputOptions(include_label=not message.omit_label, include_confidence=message.include_confidence),
+        outputs=to_output_options(message),
+        camera_id=message.camera_id or stream_camera,
+        reset_camera=message.reset_camera,
         deadline=deadline,
     )
 
@@ -108,7 +133,9 @@ def to_complete_response(result: CompletionResult) -> pb.CompleteResponse:
         width=result.width,
         height=result.height,
         fov_circle=pb.FovCircle(cx=result.fov_circle.cx, cy=result.fov_circle.cy, r=result.fov_circle.r),
-        completed_image_png=outputs.completed_image_png or b"",
+        completed_image_png=(outputs.completed_image_png or b"") if outputs.completed_image_format == "png" else b"",
+        completed_image=(outputs.completed_image_png or b"") if outputs.completed_image_format != "png" else b"",
+        completed_image_format=outputs.completed_image_format,
         label_png=outputs.label_png or b"",
         label_color_png=outputs.label_color_png or b"",
         confidence_png=outputs.confidence_png or b"",
@@ -130,6 +157,8 @@ def to_model_info(info: dict[str, Any]) -> pb.ModelInfo:
         max_batch_size=info["batching"]["max_batch_size"],
         max_batch_delay_ms=info["batching"]["max_batch_delay_ms"],
         max_queue=info["batching"]["max_queue"],
+        runtime_detail=info.get("runtime_detail", ""),
+        runtime_selection=info.get("runtime_selection", ""),
     )
 
 
@@ -194,6 +223,7 @@ class FishDreamerServicer(pb_grpc.FishDreamerServicer):
         in_flight = asyncio.Semaphore(self.core.settings.stream_max_in_flight)
         tasks: set[asyncio.Task[None]] = set()
         frames_taken = 0
+        stream_camera = ("stream", uuid.uuid4().hex)  # frames without a camera_id share one circle per stream
 
         async def complete_frame(frame: pb.StreamFrame) -> None:
             try:
@@ -205,7 +235,8 @@ class FishDreamerServicer(pb_grpc.FishDreamerServicer):
                     status_of=grpc_status_of,
                     check_ready=False,
                 ) as handled:
-                    result = await handled.complete(to_completion_request(frame.request, self._deadline(context)))
+                    request = to_completion_request(frame.request, self._deadline(context), stream_camera)
+                    result = await handled.complete(request)
                     message = pb.StreamResult(frame_id=frame.frame_id, result=to_complete_response(result))
             except ServiceError as error:
                 message = pb.StreamResult(frame_id=frame.frame_id, error=to_frame_error(error))
@@ -254,6 +285,8 @@ class FishDreamerServicer(pb_grpc.FishDreamerServicer):
             reader.cancel()
             for task in list(tasks):
                 task.cancel()
+            if self.core.predictor is not None:
+                self.core.predictor.fov_cache.reset(stream_camera)  # the stream's circle ends with it
 
     async def GetModelInfo(self, request: pb.GetModelInfoRequest, context: grpc.aio.ServicerContext) -> pb.ModelInfo:
         try:

@@ -19,13 +19,20 @@ from starlette.datastructures import UploadFile
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
+from model.encode import MEDIA_TYPES
 from model.errors import FovError
 from model.frame import FovCircle
 from service.auth import HttpApiKeyMiddleware
 from service.core import NotReadyError, RequestHandling, ServingCore, classify, sanitized_request_id
 from service.errors import ErrorCode, ServiceError
 from service.frame_metrics import FrameMetrics
-from service.pipeline import CompletionRequest, CompletionResult, OutputOptions, checked_fov_circle
+from service.pipeline import (
+    CompletionRequest,
+    CompletionResult,
+    OutputFormatError,
+    OutputOptions,
+    checked_fov_circle,
+)
 
 log = logging.getLogger(__name__)
 
@@ -53,9 +60,17 @@ class CompletionResponse(BaseModel):
     width: int
     height: int
     fov_circle: FovCircleOut
-    completed_image_png: str = Field(description="Base64 PNG, the input's size; observed pixels unchanged.")
-    label_png: str | None = Field(description="Base64 PNG, uint8 Cityscapes trainIds, 255 = void.")
-    label_color_png: str | None = Field(description="Base64 PNG, Cityscapes palette rendering.")
+    completed_image_png: str = Field(
+        description="Base64 PNG, the input's size; observed pixels unchanged. Empty when image_format is jpeg or "
+        "webp (then in completed_image) or include_completed=false."
+    )
+    completed_image_format: str = Field("png", description="Format of the completed image: png, jpeg or webp.")
+    completed_image: str | None = Field(None, description="Base64 JPEG or WebP, when image_format asked for one.")
+    label_png: str | None = Field(
+        description="Base64 PNG, uint8 Cityscapes trainIds, 255 = void (label_format=palette: an 8-bit palette "
+        "PNG whose indices are the trainIds and whose colours are the rendering)."
+    )
+    label_color_png: str | None = Field(description="Base64 PNG, Cityscapes palette rendering (RGB).")
     confidence_png: str | None = Field(None, description="Base64 PNG, uint8 confidence × 255 (when asked).")
     metrics: FrameMetrics
 
@@ -72,7 +87,22 @@ class CompleteOptions(BaseModel):
     cy: float | None = Field(None, description="FoV circle centre y (input px).")
     r: float | None = Field(None, description="FoV circle radius (input px).")
     include_confidence: bool = Field(False, description="Add confidence_png.")
-    include_label: bool = Field(True, description="Add label_png and label_color_png.")
+    include_label: bool = Field(True, description="Add label_png and label_color_png (false = label_format none).")
+    include_completed: bool = Field(True, description="Add the completed image (false: labels and metrics only).")
+    image_format: str = Field(
+        "png", description="Completed image format: png (lossless, default), jpeg or webp; Accept: image/jpeg, "
+        "image/webp or image/png answers with the image bytes alone in that format."
+    )
+    image_quality: int | None = Field(None, description="jpeg / webp quality 1-100 (default 90 / 80).")
+    label_format: str = Field(
+        "png",
+        description="png: trainId label_png + RGB label_color_png (default); palette: one 8-bit palette PNG in "
+        "label_png that is both (label_color_png omitted); gray: label_png only; color: label_color_png only; none.",
+    )
+    camera_id: str | None = Field(
+        None, max_length=128, description="Frames with one camera_id reuse one detected FoV circle (per frame size)."
+    )
+    reset_camera: bool = Field(False, description="Forget camera_id's cached circle first (400 when none is cached).")
 
     def fov_circle(self) -> FovCircle | None:
         """All three of cx, cy, r, or none; impossible circles refused before the image is decoded."""
@@ -84,8 +114,22 @@ class CompleteOptions(BaseModel):
             raise FovError(f"the FoV circle needs cx, cy and r together; missing {', '.join(missing)}")
         return checked_fov_circle(self.cx, self.cy, self.r)  # type: ignore[arg-type]
 
-    def outputs(self) -> OutputOptions:
-        return OutputOptions(include_label=self.include_label, include_confidence=self.include_confidence)
+    def outputs(self, accepted_format: str | None = None) -> OutputOptions:
+        """The output options; ``OutputFormatError`` (400) names what is supported when a format is not."""
+        explicit = "image_format" in self.model_fields_set
+        if self.image_format.lower() not in ACCEPTED_IMAGE_TYPES.values():
+            raise OutputFormatError(
+                f"image_format {self.image_format!r} is not supported over HTTP; use png, jpeg or webp "
+                "(raw uint8 pixels are a gRPC option)"
+            )
+        return OutputOptions(
+            include_label=self.include_label and accepted_format is None,
+            include_confidence=self.include_confidence and accepted_format is None,
+            include_completed=self.include_completed or accepted_format is not None,
+            image_format=self.image_format.lower() if explicit or accepted_format is None else accepted_format,
+            image_quality=self.image_quality,
+            label_format=self.label_format.lower(),
+        )
 
 
 class CompleteUpload(CompleteOptions):
@@ -148,6 +192,8 @@ class ModelInfoResponse(BaseModel):
     runtime: str
     device: str
     precision: str
+    runtime_detail: str = Field("", description="e.g. the thread count or the CUDA device name.")
+    runtime_selection: str = Field("", description="Why this runtime: as configured, or runtime=auto's probe.")
     provenance: dict[str, Any]
 
 
@@ -208,6 +254,7 @@ async def parse_complete_request(request: Request, core: ServingCore, request_id
         )
     options = parse_options(request.query_params)
     options.fov_circle()  # cheap checks before reading the body
+    options.outputs(accepted_image_format(request))
     body = await read_limited_body(request, core.settings.max_body_bytes)
     if not body:
         raise ServiceError(ErrorCode.EMPTY_BODY, "the request body is empty; send an image")
@@ -235,9 +282,35 @@ async def parse_complete_request(request: Request, core: ServingCore, request_id
         fov_circle=options.fov_circle(),
         gt_image=gt_image or None,
         gt_label=gt_label or None,
-        outputs=options.outputs(),
+        outputs=options.outputs(accepted_image_format(request)),
+        camera_id=options.camera_id or None,
+        reset_camera=options.reset_camera,
         request_id=request_id,
     )
+
+
+ACCEPTED_IMAGE_TYPES = {"image/png": "png", "image/jpeg": "jpeg", "image/webp": "webp"}
+
+
+def accepted_image_format(request: Request) -> str | None:
+    """The completed-image format an ``Accept`` header asks for alone (image bytes, no JSON), else None.
+
+    The first supported image type in the header wins; a header naming only image types we cannot
+    produce is refused (400) rather than answered with JSON the caller did not ask for.
+    """
+    accept = request.headers.get("accept", "")
+    types = [part.split(";")[0].strip().lower() for part in accept.split(",") if part.strip()]
+    for media_type in types:
+        if media_type in ACCEPTED_IMAGE_TYPES:
+            return ACCEPTED_IMAGE_TYPES[media_type]
+    image_types = [t for t in types if t.startswith("image/")]
+    if image_types and len(image_types) == len(types):
+        raise ServiceError(
+            ErrorCode.BAD_REQUEST,
+            f"Accept: {accept} names no image type this service produces; accept image/png, image/jpeg, "
+            "image/webp or application/json",
+        )
+    return None
 
 
 def request_id_of(request: Request) -> str:
@@ -254,12 +327,16 @@ def _b64(data: bytes | None) -> str | None:
 
 def completion_response(result: CompletionResult) -> CompletionResponse:
     c = result.fov_circle
+    outputs = result.outputs
+    as_png = outputs.completed_image_format == "png"
     return CompletionResponse(
         request_id=result.request_id,
         width=result.width,
         height=result.height,
         fov_circle=FovCircleOut(cx=c.cx, cy=c.cy, r=c.r),
-        completed_image_png=_b64(result.outputs.completed_image_png) or "",
+        completed_image_png=(_b64(outputs.completed_image_png) or "") if as_png else "",
+        completed_image_format=outputs.completed_image_format,
+        completed_image=None if as_png else _b64(outputs.completed_image_png),
         label_png=_b64(result.outputs.label_png),
         label_color_png=_b64(result.outputs.label_color_png),
         confidence_png=_b64(result.outputs.confidence_png),
@@ -370,14 +447,13 @@ def handling(request: Request, core: ServingCore, path: str, status_of: Any = ht
 async def _complete_admitted(request: Request, core: ServingCore, handled: RequestHandling) -> Response:
     """Read, run and answer one /complete request that holds an admission slot."""
     completion_request = await parse_complete_request(request, core, handled.request_id)
-    wants_png = "image/png" in request.headers.get("accept", "")
-    if wants_png:
-        completion_request.outputs = OutputOptions(include_label=False, include_confidence=False)
+    image_only = accepted_image_format(request) is not None
     completion_request.deadline = core.deadline_after(None)
     result = await run_until_disconnect(request, handled.complete(completion_request))
     headers = {"X-Request-Id": result.request_id, "X-Batch-Size": str(result.metrics.batch_size)}
-    if wants_png:
-        return Response(result.outputs.completed_image_png, media_type="image/png", headers=headers)
+    if image_only:
+        media_type = MEDIA_TYPES[result.outputs.completed_image_format]
+        return Response(result.outputs.completed_image_png, media_type=media_type, headers=headers)
     return Response(completion_response(result).model_dump_json(), media_type="application/json", headers=headers)
 
 

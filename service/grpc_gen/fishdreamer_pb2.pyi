@@ -17,7 +17,7 @@ class FovCircle(_message.Message):
     def __init__(self, cx: _Optional[float] = ..., cy: _Optional[float] = ..., r: _Optional[float] = ...) -> None: ...
 
 class CompleteRequest(_message.Message):
-    __slots__ = ("image", "fov_circle", "gt_image", "gt_label", "include_confidence", "omit_label", "request_id")
+    __slots__ = ("image", "fov_circle", "gt_image", "gt_label", "include_confidence", "omit_label", "request_id", "image_format", "image_quality", "label_format", "omit_completed", "camera_id", "reset_camera")
     IMAGE_FIELD_NUMBER: _ClassVar[int]
     FOV_CIRCLE_FIELD_NUMBER: _ClassVar[int]
     GT_IMAGE_FIELD_NUMBER: _ClassVar[int]
@@ -25,6 +25,12 @@ class CompleteRequest(_message.Message):
     INCLUDE_CONFIDENCE_FIELD_NUMBER: _ClassVar[int]
     OMIT_LABEL_FIELD_NUMBER: _ClassVar[int]
     REQUEST_ID_FIELD_NUMBER: _ClassVar[int]
+    IMAGE_FORMAT_FIELD_NUMBER: _ClassVar[int]
+    IMAGE_QUALITY_FIELD_NUMBER: _ClassVar[int]
+    LABEL_FORMAT_FIELD_NUMBER: _ClassVar[int]
+    OMIT_COMPLETED_FIELD_NUMBER: _ClassVar[int]
+    CAMERA_ID_FIELD_NUMBER: _ClassVar[int]
+    RESET_CAMERA_FIELD_NUMBER: _ClassVar[int]
     image: bytes
     fov_circle: FovCircle
     gt_image: bytes
@@ -32,7 +38,13 @@ class CompleteRequest(_message.Message):
     include_confidence: bool
     omit_label: bool
     request_id: str
-    def __init__(self, image: _Optional[bytes] = ..., fov_circle: _Optional[_Union[FovCircle, _Mapping]] = ..., gt_image: _Optional[bytes] = ..., gt_label: _Optional[bytes] = ..., include_confidence: _Optional[bool] = ..., omit_label: _Optional[bool] = ..., request_id: _Optional[str] = ...) -> None: ...
+    image_format: str
+    image_quality: int
+    label_format: str
+    omit_completed: bool
+    camera_id: str
+    reset_camera: bool
+    def __init__(self, image: _Optional[bytes] = ..., fov_circle: _Optional[_Union[FovCircle, _Mapping]] = ..., gt_image: _Optional[bytes] = ..., gt_label: _Optional[bytes] = ..., include_confidence: _Optional[bool] = ..., omit_label: _Optional[bool] = ..., request_id: _Optional[str] = ..., image_format: _Optional[str] = ..., image_quality: _Optional[int] = ..., label_format: _Optional[str] = ..., omit_completed: _Optional[bool] = ..., camera_id: _Optional[str] = ..., reset_camera: _Optional[bool] = ...) -> None: ...
 
 class Timings(_message.Message):
     __slots__ = ("decode", "prepare", "queue_wait", "inference", "postprocess", "encode", "total")
@@ -110,7 +122,7 @@ class CompletionMetrics(_message.Message):
     def __init__(self, timings_ms: _Optional[_Union[Timings, _Mapping]] = ..., batch_size: _Optional[int] = ..., runtime: _Optional[str] = ..., device: _Optional[str] = ..., precision: _Optional[str] = ..., blind_fraction: _Optional[float] = ..., class_fractions: _Optional[_Union[RegionValues, _Mapping]] = ..., mean_confidence_in_fov: _Optional[float] = ..., mean_confidence_beyond_fov: _Optional[float] = ..., quality: _Optional[_Mapping[str, float]] = ..., completed_fraction: _Optional[float] = ..., uncovered_fraction: _Optional[float] = ...) -> None: ...
 
 class CompleteResponse(_message.Message):
-    __slots__ = ("request_id", "width", "height", "fov_circle", "completed_image_png", "label_png", "label_color_png", "confidence_png", "metrics")
+    __slots__ = ("request_id", "width", "height", "fov_circle", "completed_image_png", "label_png", "label_color_png", "confidence_png", "metrics", "completed_image_format", "completed_image")
     REQUEST_ID_FIELD_NUMBER: _ClassVar[int]
     WIDTH_FIELD_NUMBER: _ClassVar[int]
     HEIGHT_FIELD_NUMBER: _ClassVar[int]
@@ -120,6 +132,8 @@ class CompleteResponse(_message.Message):
     LABEL_COLOR_PNG_FIELD_NUMBER: _ClassVar[int]
     CONFIDENCE_PNG_FIELD_NUMBER: _ClassVar[int]
     METRICS_FIELD_NUMBER: _ClassVar[int]
+    COMPLETED_IMAGE_FORMAT_FIELD_NUMBER: _ClassVar[int]
+    COMPLETED_IMAGE_FIELD_NUMBER: _ClassVar[int]
     request_id: str
     width: int
     height: int
@@ -129,7 +143,9 @@ class CompleteResponse(_message.Message):
     label_color_png: bytes
     confidence_png: bytes
     metrics: CompletionMetrics
-    def __init__(self, request_id: _Optional[str] = ..., width: _Optional[int] = ..., height: _Optional[int] = ..., fov_circle: _Optional[_Union[FovCircle, _Mapping]] = ..., completed_image_png: _Optional[bytes] = ..., label_png: _Optional[bytes] = ..., label_color_png: _Optional[bytes] = ..., confidence_png: _Optional[bytes] = ..., metrics: _Optional[_Union[CompletionMetrics, _Mapping]] = ...) -> None: ...
+    completed_image_format: str
+    completed_image: bytes
+    def __init__(self, request_id: _Optional[str] = ..., width: _Optional[int] = ..., height: _Optional[int] = ..., fov_circle: _Optional[_Union[FovCircle, _Mapping]] = ..., completed_image_png: _Optional[bytes] = ..., label_png: _Optional[bytes] = ..., label_color_png: _Optional[bytes] = ..., confidence_png: _Optional[bytes] = ..., metrics: _Optional[_Union[CompletionMetrics, _Mapping]] = ..., completed_image_format: _Optional[str] = ..., completed_image: _Optional[bytes] = ...) -> None: ...
 
 class StreamFrame(_message.Message):
     __slots__ = ("frame_id", "request")
@@ -178,7 +194,7 @@ class ClassInfo(_message.Message):
     def __init__(self, train_id: _Optional[int] = ..., name: _Optional[str] = ..., color: _Optional[_Iterable[int]] = ...) -> None: ...
 
 class ModelInfo(_message.Message):
-    __slots__ = ("variant", "input_size", "num_classes", "classes", "runtime", "device", "precision", "provenance", "max_batch_size", "max_batch_delay_ms", "max_queue")
+    __slots__ = ("variant", "input_size", "num_classes", "classes", "runtime", "device", "precision", "provenance", "max_batch_size", "max_batch_delay_ms", "max_queue", "runtime_detail", "runtime_selection")
     class ProvenanceEntry(_message.Message):
         __slots__ = ("key", "value")
         KEY_FIELD_NUMBER: _ClassVar[int]
@@ -197,6 +213,8 @@ class ModelInfo(_message.Message):
     MAX_BATCH_SIZE_FIELD_NUMBER: _ClassVar[int]
     MAX_BATCH_DELAY_MS_FIELD_NUMBER: _ClassVar[int]
     MAX_QUEUE_FIELD_NUMBER: _ClassVar[int]
+    RUNTIME_DETAIL_FIELD_NUMBER: _ClassVar[int]
+    RUNTIME_SELECTION_FIELD_NUMBER: _ClassVar[int]
     variant: str
     input_size: int
     num_classes: int
@@ -208,4 +226,6 @@ class ModelInfo(_message.Message):
     max_batch_size: int
     max_batch_delay_ms: float
     max_queue: int
-    def __init__(self, variant: _Optional[str] = ..., input_size: _Optional[int] = ..., num_classes: _Optional[int] = ..., classes: _Optional[_Iterable[_Union[ClassInfo, _Mapping]]] = ..., runtime: _Optional[str] = ..., device: _Optional[str] = ..., precision: _Optional[str] = ..., provenance: _Optional[_Mapping[str, str]] = ..., max_batch_size: _Optional[int] = ..., max_batch_delay_ms: _Optional[float] = ..., max_queue: _Optional[int] = ...) -> None: ...
+    runtime_detail: str
+    runtime_selection: str
+    def __init__(self, variant: _Optional[str] = ..., input_size: _Optional[int] = ..., num_classes: _Optional[int] = ..., classes: _Optional[_Iterable[_Union[ClassInfo, _Mapping]]] = ..., runtime: _Optional[str] = ..., device: _Optional[str] = ..., precision: _Optional[str] = ..., provenance: _Optional[_Mapping[str, str]] = ..., max_batch_size: _Optional[int] = ..., max_batch_delay_ms: _Optional[float] = ..., max_queue: _Optional[int] = ..., runtime_detail: _Optional[str] = ..., runtime_selection: _Optional[str] = ...) -> None: ...
