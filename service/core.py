@@ -117,7 +117,7 @@ def load_predictor(settings: ServiceSettings) -> Any:
         runtime=settings.runtime,
         device=settings.device,
         precision=settings.precision,
-        threads=settings.torch_threads or None,
+        threads=settings.inference_threads,
     )
 
 
@@ -196,7 +196,7 @@ class ServingCore:
             if injector is not None:
                 injector.arm()  # warm-up batches are never faulted
             self.pipeline = CompletionPipeline(
-                self.predictor, self.batcher, max_pixels=settings.max_pixels, threads=settings.pipeline_threads
+                self.predictor, self.batcher, max_pixels=settings.max_pixels, threads=settings.stage_threads
             )
         except Exception:
             self._set_state(CoreState.FAILED)
@@ -205,15 +205,18 @@ class ServingCore:
         self._watchdog = asyncio.get_running_loop().create_task(self._watch_for_stalls(), name="fishdreamer-watchdog")
         spec = self.predictor.spec
         log.info(
-            "ready: %s %d px on %s/%s/%s, max batch %d, max delay %.1f ms, queue %d",
+            "ready: %s %d px on %s/%s/%s (%s; %s), max batch %d, max delay %.1f ms, queue %d, %d stage threads",
             spec.variant,
             spec.input_size,
             spec.runtime,
             spec.device,
             spec.precision,
+            spec.runtime_selection,
+            spec.runtime_detail,
             self.max_batch_size,
             settings.max_batch_delay_ms,
             settings.max_queue,
+            settings.stage_threads,
         )
 
     async def _watch_for_stalls(self) -> None:

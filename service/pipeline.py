@@ -15,6 +15,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
+import cv2
 import numpy as np
 
 from model.encode import check_format, encode_grey_png, encode_image, encode_palette_png
@@ -311,6 +312,9 @@ class CompletionPipeline:
         self.batcher = batcher
         self.max_pixels = max_pixels
         self._pool = ThreadPoolExecutor(max_workers=threads, thread_name_prefix="fishdreamer-stage")
+        # The stage threads are the parallelism: OpenCV's own worker pool inside each stage would put
+        # threads × cores runnable threads on the cores the model needs.
+        cv2.setNumThreads(1)
 
     def close(self) -> None:
         self._pool.shutdown(wait=True)

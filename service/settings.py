@@ -11,9 +11,12 @@ from typing import Any, Literal, get_args, get_origin
 from pydantic import Field, FilePath, SecretStr, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+from model.runtime.cpu_features import available_cpus
+
 ENV_PREFIX = "FISHDREAMER_"
 AUTO_BATCH_SIZE_CPU = 2
 AUTO_BATCH_SIZE_CUDA = 8
+MAX_AUTO_STAGE_THREADS = 4  # beyond 4 stage threads the batch (2 on a CPU) is the limit, not the threads
 
 
 class ServiceSettings(BaseSettings):
@@ -25,11 +28,16 @@ class ServiceSettings(BaseSettings):
     weights: str | None = Field(
         None, description="Weights directory (model.safetensors + config.json); unset = embedded default."
     )
-    runtime: Literal["torch", "onnxruntime"] = Field("torch", description="Inference runtime.")
+    runtime: Literal["torch", "onnxruntime", "openvino", "auto"] = Field(
+        "torch", description="Inference runtime; auto = the fastest of those installed, measured at start-up."
+    )
     device: Literal["auto", "cpu", "cuda"] = Field("auto", description="Device; auto = cuda when available.")
-    precision: Literal["fp32", "bf16", "fp16"] = Field("fp32", description="Inference precision.")
+    precision: Literal["fp32", "bf16", "fp16", "auto"] = Field(
+        "fp32",
+        description="Inference precision; auto (with runtime auto) also tries bf16 where the CPU has hardware bf16.",
+    )
     torch_threads: int = Field(
-        0, ge=0, description="CPU threads for inference (torch / ONNX Runtime); 0 = library default."
+        0, ge=0, description="CPU threads for inference (torch / ONNX Runtime / OpenVINO); 0 = the cores available."
     )
 
     # Batching core
@@ -60,7 +68,8 @@ class ServiceSettings(BaseSettings):
     )
     warmup_batches: int = Field(1, ge=0, description="Full-size batches run at start before readiness.")
     pipeline_threads: int = Field(
-        4, ge=1, description="Threads for decode / prepare / finish / encode (off the event loop)."
+        0, ge=0, description="Threads for decode / prepare / finish / encode (off the event loop); 0 = the cores "
+        "available, at least 2 and at most 4.",
     )
     stream_max_in_flight: int = Field(
         32, ge=1, description="Frames one CompleteStream may have in flight on the server."
@@ -116,6 +125,16 @@ class ServiceSettings(BaseSettings):
     @property
     def max_batch_delay_s(self) -> float:
         return self.max_batch_delay_ms / 1000.0
+
+    @property
+    def inference_threads(self) -> int:
+        """``torch_threads``, or the cores this process may use (affinity mask, cgroup CPU quota)."""
+        return self.torch_threads or available_cpus()
+
+    @property
+    def stage_threads(self) -> int:
+        """``pipeline_threads``, or as many as the cores available (2-4): more only queue for the same cores."""
+        return self.pipeline_threads or min(MAX_AUTO_STAGE_THREADS, max(2, available_cpus()))
 
     def batch_size_for(self, device: str) -> int:
         """The batch size in effect on ``device`` (the resolved one: "cpu" or "cuda")."""
