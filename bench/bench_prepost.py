@@ -1,18 +1,19 @@
-"""Per-request cost of the shared pre- and post-processing (no model): decode, FoV detection,
-prepare_frame, finish_frame, summarize, PNG encoding, for a 1280×960 fisheye frame.
+"""Per-frame CPU cost of the work around the model (no model): decode, FoV, prepare, finish, encode.
 
-    .venv/bin/python bench/bench_prepost.py                   # sizes 256 and 512, 15 repeats
-    .venv/bin/python bench/bench_prepost.py --sizes 512 --repeats 30 --cv2-threads 2
+    .venv/bin/python bench/bench_prepost.py                              # 1280x960 camera frame, 256 px model
+    .venv/bin/python bench/bench_prepost.py --input-size 1920x1080 --sizes 256 512 --repeats 20
 
-"Street" logits imitate a segmentation network (large regions, blurred boundaries); "noise"
-logits (an untrained network) take the dense label path and bound the cost from above.
-Prints median and best wall time per stage in ms; timings depend on machine load.
+The frame is a SynthStreet-BF val scene through the release's fisheye distortion (black outside the
+circle), as JPEG q90 and PNG. Every stage is timed in CPU ms of the calling thread
+(``time.thread_time``, best and median of --repeats), so a shared machine's load inflates it less than
+wall time. Rows come in pairs where a cheaper path replaced a dearer one (reduced-scale JPEG decode vs
+full, cached circle vs detection, palette PNG vs render + RGB PNG), and a last table measures the
+completed image's PNG settings (zlib level × filter × strategy) against size.
 """
 
 from __future__ import annotations
 
 import argparse
-import io
 import statistics
 import sys
 import time
@@ -21,29 +22,18 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from PIL import Image
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from bench.loadgen import camera_frames
+from model.encode import encode_grey_png, encode_image, encode_palette_png
 from model.fov import detect_fov_circle
-from model.imageio import decode_image, encode_png
-from model.labels import MODEL_NUM_CLASSES
+from model.frame_decode import decode_frame
+from model.labels import MODEL_NUM_CLASSES, colorize
 from model.postprocess import finish_frame, summarize
-from model.preprocess import prepare_frame
+from model.preprocess import prepare_decoded, scaled_circle
 
-WIDTH, HEIGHT = 1280, 960
-
-
-def fisheye_frame(cx: float, cy: float, r: float, seed: int = 0) -> np.ndarray:
-    rng = np.random.default_rng(seed)
-    yy, xx = np.mgrid[0:HEIGHT, 0:WIDTH].astype(np.float32) + 0.5
-    scene = np.stack(
-        [130 + 60 * np.sin(xx / 17) + 40 * np.cos(yy / 23), 110 + 50 * np.cos(xx / 11 + yy / 31),
-         100 + 45 * np.sin(yy / 13)], axis=-1,
-    )
-    inside = (xx - cx) ** 2 + (yy - cy) ** 2 < r * r
-    frame = np.where(inside[..., None], scene, 0) + rng.normal(0, 2, scene.shape)
-    return np.clip(frame, 0, 255).astype(np.uint8)
+MAX_PIXELS = 4096 * 4096
 
 
 def street_logits(size: int, seed: int = 0) -> np.ndarray:
@@ -69,65 +59,97 @@ def noise_logits(size: int, seed: int = 1) -> np.ndarray:
     return np.random.default_rng(seed).normal(0, 2, (MODEL_NUM_CLASSES, size, size)).astype(np.float32)
 
 
-def measure(fn: Callable[[], object], repeats: int) -> tuple[float, float]:
-    fn()  # warm-up: first-call allocations and OpenCV dispatch
+def measure(fn: Callable[[], object], repeats: int) -> tuple[float, float, object]:
+    """(median CPU ms, best CPU ms, last result) of ``fn`` in this thread, after one warm-up call."""
+    result = fn()
     times = []
     for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append((time.perf_counter() - start) * 1e3)
-    return statistics.median(times), min(times)
+        start = time.thread_time()
+        result = fn()
+        times.append((time.thread_time() - start) * 1e3)
+    return statistics.median(times), min(times), result
+
+
+def png_settings_table(rgb: np.ndarray, repeats: int) -> list[tuple[str, float, int]]:
+    bgr = cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)
+    filters = {"adaptive": cv2.IMWRITE_PNG_FAST_FILTERS, "none": cv2.IMWRITE_PNG_FILTER_NONE,
+               "sub": cv2.IMWRITE_PNG_FILTER_SUB, "up": cv2.IMWRITE_PNG_FILTER_UP,
+               "paeth": cv2.IMWRITE_PNG_FILTER_PAETH}
+    strategies = {"rle": cv2.IMWRITE_PNG_STRATEGY_RLE, "default": cv2.IMWRITE_PNG_STRATEGY_DEFAULT}
+    rows = []
+    for level in (0, 1, 3, 6):
+        for filter_name, filter_flag in filters.items():
+            for strategy_name, strategy_flag in strategies.items():
+                if level == 0 and strategy_name != "rle":
+                    continue  # stored: the strategy does nothing
+                params = [cv2.IMWRITE_PNG_COMPRESSION, level, cv2.IMWRITE_PNG_STRATEGY, strategy_flag,
+                          cv2.IMWRITE_PNG_FILTER, filter_flag]
+                median, _, encoded = measure(lambda params=params: cv2.imencode(".png", bgr, params)[1], repeats)
+                rows.append((f"level {level}, {filter_name} filter, {strategy_name}", median, len(encoded)))
+    return rows
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--sizes", type=int, nargs="+", default=[256, 512])
+    parser.add_argument("--input-size", default="1280x960")
+    parser.add_argument("--sizes", type=int, nargs="+", default=[256])
     parser.add_argument("--repeats", type=int, default=15)
-    parser.add_argument("--cv2-threads", type=int, default=1, help="OpenCV worker threads (default 1)")
+    parser.add_argument("--no-png-table", action="store_true", help="skip the PNG settings table")
     args = parser.parse_args()
-    cv2.setNumThreads(args.cv2_threads)
+    cv2.setNumThreads(1)  # as in the service's stage threads
+    width, height = (int(v) for v in args.input_size.lower().split("x"))
+    jpeg, png = camera_frames(1, width, height, "jpeg")[0], camera_frames(1, width, height, "png")[0]
+    rows: list[tuple[str, float, float]] = []
 
-    frames = {
-        "centred r=470": fisheye_frame(640, 480, 470),
-        "clipped r=700": fisheye_frame(640, 480, 700, seed=2),
-    }
-    rows: list[tuple[str, str, float, float]] = []
+    def add(stage: str, fn: Callable[[], object]) -> object:
+        median, best, result = measure(fn, args.repeats)
+        rows.append((stage, median, best))
+        return result
 
-    def add(case: str, stage: str, fn: Callable[[], object]) -> None:
-        median, best = measure(fn, args.repeats)
-        rows.append((case, stage, median, best))
+    full = add("decode PNG", lambda: decode_frame(png, MAX_PIXELS))
+    add("decode JPEG q90, full resolution", lambda: decode_frame(jpeg, MAX_PIXELS))
+    rgb = full.rgb
+    circle = add("detect_fov_circle, full resolution", lambda: detect_fov_circle(rgb))
+    for size in args.sizes:
+        reduced = add(f"decode JPEG for S={size}: reduced copy + full", lambda s=size: decode_frame(
+            jpeg, MAX_PIXELS, model_size=s))
+        add(f"decode JPEG for S={size}: reduced copy only (no completed image)", lambda s=size: decode_frame(
+            jpeg, MAX_PIXELS, model_size=s, full_resolution=False))
+        if reduced.reduced is not None:
+            add(f"detect_fov_circle on the 1/{reduced.reduction} copy", lambda r=reduced: scaled_circle(
+                detect_fov_circle(r.reduced), r.reduction))
+        add(f"prepare S={size}, full-resolution canvas, given circle", lambda s=size: prepare_decoded(full, s, circle))
+        add(f"prepare S={size}, reduced canvas, given circle", lambda s=size, r=reduced: prepare_decoded(
+            r, s, circle))
+        prepared = prepare_decoded(full, size, circle)
+        predicted = np.random.default_rng(3).uniform(0, 1, (3, size, size)).astype(np.float32)
+        for kind, logits in (("street", street_logits(size)), ("noise", noise_logits(size))):
+            add(f"finish S={size} ({kind} logits)", lambda p=prepared, x=predicted, lg=logits: finish_frame(p, x, lg))
+        completion = finish_frame(prepared, predicted, street_logits(size))
+        add("summarize", lambda c=completion: summarize(c))
+    add("encode completed PNG (level 1, up, RLE)", lambda: encode_image(completion.completed_image, "png"))
+    add("encode completed JPEG q90", lambda: encode_image(completion.completed_image, "jpeg"))
+    add("encode completed WebP q80 (method 0)", lambda: encode_image(completion.completed_image, "webp"))
+    add("encode label PNG (grey)", lambda: encode_grey_png(completion.label_map))
+    add("render colour + encode RGB PNG", lambda: encode_image(colorize(completion.label_map), "png"))
+    add("encode palette PNG (label + colour in one)", lambda: encode_palette_png(completion.label_map))
 
-    for case, rgb in frames.items():
-        png = encode_png(rgb)
-        jpeg_buffer = io.BytesIO()
-        Image.fromarray(rgb).save(jpeg_buffer, format="JPEG", quality=90)
-        jpeg = jpeg_buffer.getvalue()
-        image = Image.fromarray(rgb)
-        circle = detect_fov_circle(rgb)
-        add(case, "decode_image PNG", lambda png=png: decode_image(png, max_pixels=16_777_216))
-        add(case, "decode_image JPEG q90", lambda jpeg=jpeg: decode_image(jpeg, max_pixels=16_777_216))
-        add(case, "detect_fov_circle", lambda rgb=rgb: detect_fov_circle(rgb))
-        for size in args.sizes:
-            add(case, f"prepare_frame S={size} (detect)", lambda image=image, size=size: prepare_frame(image, size))
-            add(case, f"prepare_frame S={size} (given circle)",
-                lambda image=image, size=size, circle=circle: prepare_frame(image, size, circle))
-            prepared = prepare_frame(image, size, circle)
-            predicted = np.random.default_rng(3).uniform(0, 1, (3, size, size)).astype(np.float32)
-            for kind, logits in (("street", street_logits(size)), ("noise", noise_logits(size))):
-                add(case, f"finish_frame S={size} ({kind} logits)",
-                    lambda prepared=prepared, predicted=predicted, logits=logits: finish_frame(
-                        prepared, predicted, logits))
-            completion = finish_frame(prepared, predicted, street_logits(size))
-            add(case, f"summarize S={size}", lambda completion=completion: summarize(completion))
-        add(case, "encode_png completed+label+colour",
-            lambda c=completion: [encode_png(a) for a in (c.completed_image, c.label_map, c.label_color)])
-
-    width = max(len(stage) for _, stage, _, _ in rows)
-    print(f"pre/post-processing, {WIDTH}×{HEIGHT} input, cv2 threads={args.cv2_threads}, "
-          f"repeats={args.repeats}")
-    print(f"{'case':15s} {'stage':{width}s} {'median ms':>10s} {'best ms':>8s}")
-    for case, stage, median, best in rows:
-        print(f"{case:15s} {stage:{width}s} {median:10.1f} {best:8.1f}")
+    width_col = max(len(stage) for stage, _, _ in rows)
+    sizes = f"JPEG {len(jpeg) // 1000} KB, PNG {len(png) // 1000} KB"
+    print(f"\nper-frame CPU ms, {width}x{height} camera frame ({sizes}), model sizes {args.sizes}, "
+          f"{args.repeats} repeats, OpenCV 1 thread")
+    print(f"| {'stage':<{width_col}} | {'median ms':>9} | {'best ms':>7} |")
+    print(f"|{'-' * (width_col + 2)}|{'-' * 11}|{'-' * 9}|")
+    for stage, median, best in rows:
+        print(f"| {stage:<{width_col}} | {median:>9.1f} | {best:>7.1f} |")
+    if not args.no_png_table:
+        table = png_settings_table(completion.completed_image, max(3, args.repeats // 3))
+        name_col = max(len(name) for name, _, _ in table)
+        print(f"\ncompleted image as PNG ({width}x{height}): CPU ms vs size")
+        print(f"| {'settings':<{name_col}} | {'CPU ms':>6} | {'KB':>6} |")
+        print(f"|{'-' * (name_col + 2)}|{'-' * 8}|{'-' * 8}|")
+        for name, median, size_bytes in table:
+            print(f"| {name:<{name_col}} | {median:>6.1f} | {size_bytes / 1000:>6.0f} |")
     return 0
 
 

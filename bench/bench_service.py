@@ -1,18 +1,23 @@
-"""Served vs in-process: HTTP and gRPC at concurrency 1, 4, 16 against the predictor called directly.
+"""Real camera frames through the service: per-stage CPU, around-model / inference, served frames/s.
 
-    .venv/bin/python bench/bench_service.py                                  # embedded default weights
-    .venv/bin/python bench/bench_service.py --size 512 --requests 32         # seeded compact weights at 512
-    .venv/bin/python bench/bench_service.py --weights DIR --concurrency 1 4 16 --max-batch-size 8   # not auto
+    .venv/bin/python bench/bench_service.py                                    # 1280x960, JPEG + PNG
+    .venv/bin/python bench/bench_service.py --input-size 1920x1080 --formats jpeg
+    .venv/bin/python bench/bench_service.py --baseline HEAD~5                  # the speed-up as a ratio
+    .venv/bin/python bench/bench_service.py --outputs jpeg                     # opt-in JPEG completed image
 
-Both sides do the same work per frame on the same generated fisheye images: decode the PNG,
-prepare, run the model, finish, encode the three PNGs of the JSON response. In-process runs that
-sequentially at batch sizes 1, 2, 4, 8 and --max-batch-size; the service is a real ``fishdreamer serve``
-process on loopback, driven by closed-loop clients (each sends its next request when its last one
-is answered). Printed: throughput, p50 and p99 latency, and served / best in-process throughput;
-"+ms@c1" is the served p50 at concurrency 1 minus the in-process batch-1 p50.
+Inputs are SynthStreet-BF val scenes through the release's fisheye distortion, observed inside a
+centred circle (diameter = the short side) and black outside it, sent as a camera would (JPEG q90)
+or as PNG. Three measurements, on the same frames:
 
-Without --weights and without embedded weights, seeded untrained compact weights are written to a
-temporary folder (timing does not depend on the weights' values). Not a test: it prints numbers.
+1. In-process, sequential, one frame at a time: CPU ms of each stage (``time.thread_time``: the
+   work itself, not the waiting on a shared machine), the model's wall ms, and their ratio.
+2. Served: a real ``fishdreamer serve`` on loopback, closed-loop clients at each concurrency
+   over HTTP and gRPC: frames/s, p50/p99, and the replies' own stage timings (median).
+3. ``--baseline REF``: the same served measurement against REF's code (``git archive`` into a
+   temporary folder, started as a second server with the same weights and the same venv), rounds
+   interleaved with the current code, so "frames/s now / REF" is measured in one run.
+
+"+ms@c1" is the served p50 at concurrency 1 minus the in-process p50. Not a test: it prints tables.
 """
 
 from __future__ import annotations
@@ -20,104 +25,122 @@ from __future__ import annotations
 import argparse
 import asyncio
 import statistics
+import subprocess
 import sys
+import tarfile
 import tempfile
 import time
 from pathlib import Path
-
-import numpy as np
+from typing import Any
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from bench.loadgen import fisheye_images, percentile, start_fishdreamer, weights_for_bench  # noqa: E402
+from bench.loadgen import camera_frames, percentile, start_fishdreamer, weights_for_bench  # noqa: E402
+
+AROUND = ("decode", "prepare", "postprocess", "encode")  # the stages that are not the model
+OUTPUT_CHOICES = {  # --outputs: what the caller asks for (default = the service's defaults)
+    "default": {},
+    "jpeg": {"image_format": "jpeg"},
+    "webp": {"image_format": "webp"},
+    "palette": {"label_format": "palette"},
+    "jpeg+palette": {"image_format": "jpeg", "label_format": "palette"},
+}
 
 
-# --- in-process ----------------------------------------------------------------------------------
-def load_predictor(weights: str | None, threads: int):
-    import torch
-
-    from model.predictor import Predictor
-
-    torch.set_num_threads(threads)
-    return Predictor.load(weights, runtime="torch", device="cpu")
-
-
-def bench_in_process(predictor, images: list[bytes], batch_sizes: list[int], requests: int,
-                     max_pixels: int) -> dict[int, dict[str, float]]:
-    from model.imageio import decode_image
+# --- in-process, per-stage CPU ---------------------------------------------------------------------
+def bench_in_process(predictor: Any, images: list[bytes], outputs: dict[str, str], repeats: int) -> dict[str, float]:
+    """Median per-stage CPU ms (decode, prepare, postprocess, encode), inference wall ms, frame wall ms."""
     from service.batcher import InferenceResult
     from service.pipeline import (
-        DecodedRequest,
+        CompletionRequest,
         OutputOptions,
+        decode_stage,
         encode_stage,
         finish_stage,
+        prepare_stage,
         summarize_stage,
     )
 
-    options = OutputOptions()
+    options = OutputOptions(**outputs)
+    size = predictor.spec.input_size
+    samples: dict[str, list[float]] = {key: [] for key in (*AROUND, "inference", "frame")}
 
-    def one_batch(batch_images: list[bytes]) -> None:
-        decoded = [DecodedRequest(decode_image(data, max_pixels), None, None) for data in batch_images]
-        prepared = [predictor.prepare(d.image) for d in decoded]
-        out_images, logits = predictor.run_batch(np.stack([p.model_input for p in prepared]))
-        for index, frame in enumerate(prepared):
-            completion = finish_stage(predictor, frame, InferenceResult(out_images[index], logits[index], 0, 0, 0))
-            summarize_stage(predictor, completion, decoded[index])
-            encode_stage(completion, options)
+    def one(data: bytes) -> dict[str, float]:
+        cpu: dict[str, float] = {}
+        wall0 = time.perf_counter()
+        t = time.thread_time()
+        request = CompletionRequest(image=data, outputs=options)
+        decoded = decode_stage(request, 4096 * 4096, size)
+        cpu["decode"], t = time.thread_time() - t, time.thread_time()
+        prepared = prepare_stage(predictor, decoded, None)
+        cpu["prepare"] = time.thread_time() - t
+        w = time.perf_counter()
+        images_out, logits = predictor.run_batch(prepared.model_input[None])
+        cpu["inference"] = time.perf_counter() - w  # wall: the runtime's own threads do this work
+        t = time.thread_time()
+        completion = finish_stage(predictor, prepared, InferenceResult(images_out[0], logits[0], 1, 0, 0))
+        summarize_stage(predictor, completion, decoded)
+        cpu["postprocess"], t = time.thread_time() - t, time.thread_time()
+        encode_stage(completion, options)
+        cpu["encode"] = time.thread_time() - t
+        cpu["frame"] = time.perf_counter() - wall0
+        return cpu
 
-    results = {}
-    for batch_size in batch_sizes:
-        one_batch(images[:batch_size])  # warm-up: the first call at a new shape is slower
-        latencies, done, started = [], 0, time.perf_counter()
-        while done < requests:
-            chunk = [images[(done + i) % len(images)] for i in range(batch_size)]
-            t0 = time.perf_counter()
-            one_batch(chunk)
-            latencies.append(time.perf_counter() - t0)  # every frame of the batch waits for all of it
-            done += batch_size
-        wall = time.perf_counter() - started
-        results[batch_size] = {"throughput": done / wall, "p50": percentile(latencies, 50) * 1000,
-                               "p99": percentile(latencies, 99) * 1000}
-    return results
+    one(images[0])  # warm-up
+    for _ in range(repeats):
+        for data in images:
+            for key, value in one(data).items():
+                samples[key].append(value * 1000.0)
+    return {key: statistics.median(values) for key, values in samples.items()}
 
 
-# --- served --------------------------------------------------------------------------------------
+# --- served ----------------------------------------------------------------------------------------
 async def closed_loop(send, images: list[bytes], concurrency: int, requests: int) -> dict[str, float]:
     latencies: list[float] = []
-    batch_sizes: list[int] = []
+    replies: list[dict[str, Any]] = []
     counter = iter(range(requests))
 
     async def worker() -> None:
         for index in counter:
             t0 = time.perf_counter()
-            batch_sizes.append(await send(images[index % len(images)]))
+            replies.append(await send(images[index % len(images)]))
             latencies.append(time.perf_counter() - t0)
 
-    for image in images[: max(2, concurrency)]:  # warm the connections
+    for image in images[: max(2, min(concurrency, len(images)))]:  # warm the connections
         await send(image)
     started = time.perf_counter()
     await asyncio.gather(*(worker() for _ in range(concurrency)))
     wall = time.perf_counter() - started
-    return {"throughput": requests / wall, "p50": percentile(latencies, 50) * 1000,
-            "p99": percentile(latencies, 99) * 1000, "mean_batch": statistics.fmean(batch_sizes)}
+    row = {
+        "throughput": requests / wall,
+        "p50": percentile(latencies, 50) * 1000,
+        "p99": percentile(latencies, 99) * 1000,
+        "mean_batch": statistics.fmean(r["batch_size"] for r in replies),
+    }
+    for key in (*AROUND, "inference"):
+        row[key] = statistics.median(r["timings_ms"][key] for r in replies)
+    return row
 
 
-async def bench_http(url: str, images: list[bytes], concurrency: int, requests: int) -> dict[str, float]:
+async def bench_http(url: str, images: list[bytes], content_type: str, outputs: dict[str, str], concurrency: int,
+                     requests: int) -> dict[str, float]:
     import httpx
 
     limits = httpx.Limits(max_connections=concurrency, max_keepalive_connections=concurrency)
-    async with httpx.AsyncClient(base_url=url, timeout=300, limits=limits) as client:
+    async with httpx.AsyncClient(base_url=url, timeout=600, limits=limits) as client:
 
-        async def send(image: bytes) -> int:
-            response = await client.post("/complete", content=image, headers={"content-type": "image/png"})
+        async def send(image: bytes) -> dict[str, Any]:
+            response = await client.post("/complete", content=image, params=outputs,
+                                         headers={"content-type": content_type})
             response.raise_for_status()
-            return response.json()["metrics"]["batch_size"]
+            return response.json()["metrics"]
 
         return await closed_loop(send, images, concurrency, requests)
 
 
-async def bench_grpc(address: str, images: list[bytes], concurrency: int, requests: int) -> dict[str, float]:
+async def bench_grpc(address: str, images: list[bytes], outputs: dict[str, str], concurrency: int,
+                     requests: int) -> dict[str, float]:
     import grpc
 
     from service.grpc_gen import fishdreamer_pb2 as pb
@@ -127,74 +150,140 @@ async def bench_grpc(address: str, images: list[bytes], concurrency: int, reques
     async with grpc.aio.insecure_channel(address, options=CLIENT_OPTIONS) as channel:
         stub = pb_grpc.FishDreamerStub(channel)
 
-        async def send(image: bytes) -> int:
-            return (await stub.Complete(pb.CompleteRequest(image=image), timeout=300)).metrics.batch_size
+        async def send(image: bytes) -> dict[str, Any]:
+            metrics = (await stub.Complete(pb.CompleteRequest(image=image, **outputs), timeout=600)).metrics
+            timings = {key: getattr(metrics.timings_ms, key) for key in (*AROUND, "inference")}
+            return {"batch_size": metrics.batch_size, "timings_ms": timings}
 
         return await closed_loop(send, images, concurrency, requests)
+
+
+def baseline_tree(ref: str, scratch: Path) -> Path:
+    """REF's files in a folder of their own (``git archive``: reads the repository, changes nothing)."""
+    archive = scratch / "baseline.tar"
+    subprocess.run(["git", "-C", str(REPO), "archive", "--format=tar", "-o", str(archive), ref], check=True)
+    tree = scratch / "baseline"
+    with tarfile.open(archive) as tar:
+        tar.extractall(tree, filter="data")
+    return tree
+
+
+def start_server(weights: str, tree: Path, settings: dict[str, object]):
+    return start_fishdreamer(weights, tree=tree, max_queue=256, request_timeout_s=600, **settings)
+
+
+# --- output ----------------------------------------------------------------------------------------
+def print_stage_table(rows: list[tuple[str, dict[str, float]]]) -> None:
+    print("\nIn-process, one frame at a time: CPU ms per stage (median), model wall ms, around-model / model")
+    print(f"| {'input':<14} | {'decode':>6} | {'prepare':>7} | {'post':>6} | {'encode':>6} | {'around':>6} | "
+          f"{'model':>6} | {'around/model':>12} | {'frame wall':>10} |")
+    print("|" + "|".join("-" * (w + 2) for w in (14, 6, 7, 6, 6, 6, 6, 12, 10)) + "|")
+    for name, r in rows:
+        around = sum(r[key] for key in AROUND)
+        print(f"| {name:<14} | {r['decode']:>6.1f} | {r['prepare']:>7.1f} | {r['postprocess']:>6.1f} | "
+              f"{r['encode']:>6.1f} | {around:>6.1f} | {r['inference']:>6.1f} | {around / r['inference']:>12.2f} | "
+              f"{r['frame']:>10.1f} |")
+
+
+def print_served_table(rows: list[tuple[str, str, str, str, dict[str, float]]], in_process: dict[str, float],
+                       baseline: bool) -> None:
+    print("\nServed (closed loop; replies' stage timings are wall ms, medians)")
+    header = ["code", "input", "transport", "load", "frames/s", "p50 ms", "p99 ms", "batch", "around ms", "model ms",
+              "around/model", "+ms@c1"]
+    if baseline:
+        header.append("now/baseline")
+    print("| " + " | ".join(header) + " |")
+    print("|" + "|".join("---" for _ in header) + "|")
+    reference = {(i, t, c): r for code, i, t, c, r in rows if code == "baseline"}
+    for code, name, transport, load, r in rows:
+        around = sum(r[key] for key in AROUND)
+        added = f"{r['p50'] - in_process[name]:+.1f}" if load == "c=1" and code == "now" and name in in_process else ""
+        cells = [code, name, transport, load, f"{r['throughput']:.2f}", f"{r['p50']:.0f}", f"{r['p99']:.0f}",
+                 f"{r['mean_batch']:.2f}", f"{around:.0f}", f"{r['inference']:.0f}",
+                 f"{around / r['inference']:.2f}" if r["inference"] else "", added]
+        if baseline:
+            base = reference.get((name, transport, load))
+            cells.append(f"{r['throughput'] / base['throughput']:.2f}" if code == "now" and base else "")
+        print("| " + " | ".join(cells) + " |")
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--weights", help="weights directory (default: embedded, else seeded compact)")
-    parser.add_argument("--size", type=int, default=512, help="model size of the seeded stand-in weights")
-    parser.add_argument("--image", default="640x480", help="input image WxH (default 640x480)")
-    parser.add_argument("--images", type=int, default=16, help="distinct images (default 16)")
-    parser.add_argument("--concurrency", nargs="+", type=int, default=[1, 4, 16])
+    parser.add_argument("--size", type=int, default=256, help="model size of the seeded stand-in weights")
+    parser.add_argument("--input-size", default="1280x960", help="camera frame WxH (default 1280x960)")
+    parser.add_argument("--formats", nargs="+", default=["jpeg", "png"], choices=["jpeg", "png"])
+    parser.add_argument("--images", type=int, default=6, help="distinct frames per format (default 6)")
+    parser.add_argument("--outputs", default="default", choices=list(OUTPUT_CHOICES))
+    parser.add_argument("--concurrency", nargs="+", type=int, default=[1, 16])
     parser.add_argument("--requests", type=int, default=32, help="requests per measurement (default 32)")
-    parser.add_argument("--max-batch-size", type=int, default=0,
-                        help="the service's max batch; 0 = its auto default on the CPU (default)")
-    parser.add_argument("--max-batch-delay-ms", type=float, default=5.0)
-    parser.add_argument("--threads", type=int, default=1, help="torch threads, both sides (default 1)")
-    parser.add_argument("--rounds", type=int, default=2, help="interleaved repetitions; medians are shown")
+    parser.add_argument("--repeats", type=int, default=2, help="in-process passes over the frames (default 2)")
+    parser.add_argument("--runtime", default="auto", help="the current code's --runtime (default auto)")
+    parser.add_argument("--threads", type=int, default=0, help="inference threads, both servers; 0 = auto/default")
+    parser.add_argument("--max-batch-size", type=int, default=0, help="0 = each server's auto default")
+    parser.add_argument("--rounds", type=int, default=1, help="interleaved repetitions; medians are shown")
     parser.add_argument("--transports", nargs="+", default=["http", "grpc"], choices=["http", "grpc"])
+    parser.add_argument("--baseline", metavar="REF", help="also serve REF's code (a git ref) in the same run")
+    parser.add_argument("--skip-in-process", action="store_true")
     args = parser.parse_args()
-    if not args.max_batch_size:  # what `fishdreamer serve` picks on the CPU this bench pins it to
-        from service.settings import ServiceSettings
 
-        args.max_batch_size = ServiceSettings().batch_size_for("cpu")
-
-    width, height = (int(v) for v in args.image.lower().split("x"))
-    images = fisheye_images(args.images, width, height)
+    width, height = (int(v) for v in args.input_size.lower().split("x"))
+    outputs = OUTPUT_CHOICES[args.outputs]
+    print(f"rendering {args.images} camera frames {width}x{height} per format ...", flush=True)
+    inputs = {fmt: camera_frames(args.images, width, height, fmt) for fmt in args.formats}
+    content_types = {"jpeg": "image/jpeg", "png": "image/png"}
     with tempfile.TemporaryDirectory() as tmp:
         weights, source = weights_for_bench(args.weights, args.size, Path(tmp))
-        batch_sizes = sorted({1, 2, 4, 8, args.max_batch_size})
-        print(f"weights: {source}; images {width}x{height}; {args.threads} torch threads; "
-              f"max batch {args.max_batch_size}, delay {args.max_batch_delay_ms} ms; {args.requests} requests each",
-              flush=True)
-        predictor = load_predictor(weights, args.threads)
-        served = start_fishdreamer(weights, torch_threads=args.threads, max_batch_size=args.max_batch_size,
-                                   max_batch_delay_ms=args.max_batch_delay_ms, max_queue=256)
-        url, address = served.url, served.grpc_address
-        rounds: list[list[tuple[str, str, dict[str, float]]]] = []
+        common = {"max_batch_size": args.max_batch_size, "torch_threads": args.threads}
+        servers = {"now": start_server(weights, REPO, {**common, "runtime": args.runtime})}
+        if args.baseline:
+            servers["baseline"] = start_server(weights, baseline_tree(args.baseline, Path(tmp)), common)
+        in_process: dict[str, dict[str, float]] = {}
         try:
-            for round_index in range(args.rounds):  # rounds interleave both sides: shared-machine noise hits both
-                in_process = bench_in_process(predictor, images, batch_sizes, args.requests, 4096 * 4096)
-                rows = [("in-process", f"batch {b}", r) for b, r in in_process.items()]
-                for transport in args.transports:
-                    for concurrency in args.concurrency:
-                        runner = bench_http(url, images, concurrency, args.requests) if transport == "http" else (
-                            bench_grpc(address, images, concurrency, args.requests))
-                        rows.append((transport, f"c={concurrency}", asyncio.run(runner)))
-                rounds.append(rows)
-                print(f"round {round_index + 1}/{args.rounds} done", flush=True)
-        finally:
-            served.stop()
+            if not args.skip_in_process:
+                from model.predictor import Predictor
 
-    # Median over rounds, row by row.
-    rows = [(path, load, {key: statistics.median(r[i][2][key] for r in rounds) for key in rounds[0][i][2]})
-            for i, (path, load, _) in enumerate(rounds[0])]
-    in_process = {int(load.split()[-1]): r for path, load, r in rows if path == "in-process"}
-    best = max(in_process.values(), key=lambda r: r["throughput"])
-    print()
-    print(f"| {'path':<10} | {'load':<8} | {'frames/s':>8} | {'p50 ms':>8} | {'p99 ms':>8} | {'mean batch':>10} | "
-          f"{'served/best':>11} | {'+ms@c1':>7} |")
-    print("|" + "|".join("-" * (w + 2) for w in (10, 8, 8, 8, 8, 10, 11, 7)) + "|")
-    for path, load, r in rows:
-        ratio = f"{r['throughput'] / best['throughput']:.2f}" if path != "in-process" else ""
-        added = f"{r['p50'] - in_process[1]['p50']:+.1f}" if load == "c=1" else ""
-        batch = f"{r.get('mean_batch', int(load.split()[-1]) if path == 'in-process' else 0):.2f}"
-        print(f"| {path:<10} | {load:<8} | {r['throughput']:>8.2f} | {r['p50']:>8.1f} | {r['p99']:>8.1f} | "
-              f"{batch:>10} | {ratio:>11} | {added:>7} |")
+                predictor = Predictor.load(weights, runtime=args.runtime, device="cpu", threads=args.threads or None)
+                print(f"in-process runtime: {predictor.spec.runtime} {predictor.spec.precision} "
+                      f"({predictor.spec.runtime_selection})", flush=True)
+                for fmt, images in inputs.items():
+                    in_process[f"{fmt} {width}x{height}"] = bench_in_process(predictor, images, outputs, args.repeats)
+                del predictor
+            rounds: list[list[tuple[str, str, str, str, dict[str, float]]]] = []
+            for round_index in range(args.rounds):
+                rows = []
+                for fmt, images in inputs.items():
+                    name = f"{fmt} {width}x{height}"
+                    for transport in args.transports:
+                        for concurrency in args.concurrency:
+                            order = list(servers.items())
+                            if round_index % 2:
+                                order.reverse()
+                            for code, served in order:
+                                runner = (
+                                    bench_http(served.url, images, content_types[fmt], outputs, concurrency,
+                                               args.requests)
+                                    if transport == "http"
+                                    else bench_grpc(served.grpc_address, images, outputs, concurrency, args.requests)
+                                )
+                                rows.append((code, name, transport, f"c={concurrency}", asyncio.run(runner)))
+                                r = rows[-1][4]
+                                print(f"  round {round_index + 1} {code:<8} {name} {transport} c={concurrency}: "
+                                      f"{r['throughput']:.2f} frames/s, p50 {r['p50']:.0f} ms", flush=True)
+                rounds.append(rows)
+        finally:
+            for served in servers.values():
+                served.stop()
+
+    rows = [(code, name, transport, load,
+             {key: statistics.median(r[i][4][key] for r in rounds) for key in rounds[0][i][4]})
+            for i, (code, name, transport, load, _) in enumerate(rounds[0])]
+    print(f"\nweights: {source}; frames {width}x{height}; outputs {args.outputs} {outputs or ''}; "
+          f"runtime now={args.runtime}{', baseline=' + args.baseline if args.baseline else ''}; "
+          f"{args.requests} requests per row, {args.rounds} round(s)")
+    if in_process:
+        print_stage_table(list(in_process.items()))
+    print_served_table(rows, {name: r["frame"] for name, r in in_process.items()}, bool(args.baseline))
     return 0
 
 

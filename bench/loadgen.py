@@ -46,6 +46,36 @@ def fisheye_images(count: int, width: int, height: int) -> list[bytes]:
     return images
 
 
+def camera_frame(seed: int, width: int, height: int) -> np.ndarray:
+    """A real-looking fisheye camera frame: a SynthStreet scene through the release's radial distortion,
+    observed inside the FoV circle (diameter = the short side, centred), black outside it."""
+    from model.data.distortion import FisheyeDistortion
+    from model.data.synthstreet import render
+
+    side = min(width, height)
+    scene, _ = render(seed, 2 * side, side)
+    distortion = FisheyeDistortion(size=side)
+    fisheye, _, blind = distortion.apply(scene)
+    frame = np.zeros((height, width, 3), dtype=np.uint8)
+    top, left = (height - side) // 2, (width - side) // 2
+    frame[top : top + side, left : left + side] = np.where(blind[..., None] > 0, 0, fisheye)
+    return frame
+
+
+def camera_frames(count: int, width: int, height: int, fmt: str = "jpeg", quality: int = 90) -> list[bytes]:
+    """``count`` distinct camera frames (seeded), encoded as a camera would send them (JPEG q90) or PNG."""
+    frames = []
+    for seed in range(count):
+        buffer = io.BytesIO()
+        image = Image.fromarray(camera_frame(1_000_000 + seed, width, height))  # SynthStreet-BF val seeds
+        if fmt == "png":
+            image.save(buffer, format="PNG", compress_level=1)
+        else:
+            image.save(buffer, format="JPEG", quality=quality)
+        frames.append(buffer.getvalue())
+    return frames
+
+
 def percentile(values: list[float], q: float) -> float:
     return float(np.percentile(np.asarray(values), q)) if values else float("nan")
 
@@ -122,8 +152,12 @@ class Served:
             pass
 
 
-def start_fishdreamer(weights: str, *, log_path: Path | None = None, **settings: object) -> Served:
-    """``fishdreamer serve`` with the given settings (FISHDREAMER_* environment variables)."""
+def start_fishdreamer(weights: str, *, log_path: Path | None = None, tree: Path = REPO, **settings: object) -> Served:
+    """``fishdreamer serve`` with the given settings (FISHDREAMER_* environment variables).
+
+    ``tree``: the source tree whose code the server runs (its working directory comes first on the
+    import path), e.g. an older commit's files for a baseline.
+    """
     http_port, grpc_port = free_port(), free_port()
     env = {k: v for k, v in os.environ.items() if not k.startswith("FISHDREAMER_")}
     env.update(FISHDREAMER_WEIGHTS=weights, FISHDREAMER_DEVICE="cpu", FISHDREAMER_HTTP_PORT=str(http_port),
@@ -131,7 +165,7 @@ def start_fishdreamer(weights: str, *, log_path: Path | None = None, **settings:
     env.update({f"FISHDREAMER_{k.upper()}": str(v) for k, v in settings.items()})
     output = log_path.open("wb") if log_path else subprocess.DEVNULL
     process = subprocess.Popen([sys.executable, "-c", "import sys; from service.cli import main; sys.exit(main())",
-                                "serve"], cwd=REPO, env=env, stdout=output, stderr=subprocess.STDOUT)
+                                "serve"], cwd=tree, env=env, stdout=output, stderr=subprocess.STDOUT)
     url = f"http://127.0.0.1:{http_port}"
     wait_http_ready(process, url + "/readyz")
     return Served(process, url, "/complete", f"127.0.0.1:{grpc_port}")

@@ -1,14 +1,15 @@
 """Encode a completion's arrays for the wire: the completed image as PNG / JPEG / WebP, label maps as PNG.
 
-Settings, measured by ``bench/bench_prepost.py`` on a 1280×960 fisheye street frame (CPU ms of one core):
-- Photos as PNG: zlib level 1, run-length strategy, the "up" filter: 27 ms / 1.05 MB against 32 ms /
-  1.04 MB with libpng's adaptive filters (the previous setting) and 47 ms / 0.90 MB at level 3 with the
-  default strategy. With the RLE strategy levels 1-3 give the same size, so level 1.
-- Label maps (single channel, large flat regions): level 1, RLE, "up" filter: 2.4 ms / 8 KB.
-- The colour rendering as an 8-bit palette PNG (palette = the Cityscapes colours, pixel values = the
-  trainIds): the same colours when decoded as RGB by any PNG reader, and the label map itself when
-  read as palette indices, at 2.7 ms / 15 KB against 24 ms (render + RGB PNG) before.
-- JPEG (OpenCV, libjpeg-turbo) quality 90: 3.3 ms / 160 KB; WebP (Pillow, method 0) quality 80: 23 ms / 68 KB.
+Settings, measured by ``bench/bench_prepost.py`` on a 1280×960 SynthStreet camera frame (CPU ms, one core,
+shared machine):
+- Photos as PNG: zlib level 1, run-length strategy, the "up" filter: 37 ms / 1.63 MB, against 42 ms /
+  1.62 MB with libpng's adaptive filters (the previous setting), 30 ms / 2.36 MB unfiltered and 60 ms /
+  1.48 MB at level 3 with the default strategy. With RLE, levels 1-6 give the same size, so level 1.
+- Label maps (single channel, large flat regions): level 1, RLE, "up" filter: 3.0 ms.
+- The colour rendering: rendered + RGB PNG (level 1, RLE, up) 13.8 ms, against ~24 ms before; as an
+  8-bit palette PNG (palette = the Cityscapes colours, pixel values = the trainIds) 2.9 ms, and that one
+  file is also the label map when read as palette indices (opt-in: ``label_format=palette``).
+- JPEG (OpenCV, libjpeg-turbo) quality 90: 4.7 ms; WebP (Pillow, method 0) quality 80: 34 ms.
 """
 
 from __future__ import annotations

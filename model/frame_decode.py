@@ -1,6 +1,6 @@
 """Decode an input frame for serving: the model's view at reduced scale, the full frame only when needed.
 
-A JPEG whose short side is at least twice the model input is also decoded at 1/2, 1/4 or 1/8 scale
+A JPEG whose short side is at least 1.5× the model input after scaling is also decoded at 1/2, 1/4 or 1/8 scale
 in the DCT domain (Pillow's ``draft``, 3-4× cheaper than a full decode); FoV detection and the model
 canvas use that copy. The full-resolution decode is still made when the caller wants the completed
 image (observed pixels are composited from it, exactly) or sends ground truth, and skipped when not.
@@ -23,7 +23,7 @@ from model.imageio import _check_size, _load_pixels, _open_lazily, decode_image,
 
 _EXIF_ORIENTATION = 0x0112
 _REDUCTIONS = (8, 4, 2)  # the scales libjpeg decodes to directly
-_OVERSAMPLING = 2  # the reduced frame's short side stays ≥ this × the model input (the canvas still shrinks)
+_OVERSAMPLING = 1.5  # the reduced frame's short side stays ≥ this × the model input (the canvas still shrinks)
 
 
 @dataclass

@@ -141,6 +141,7 @@ class CompleteUpload(CompleteOptions):
 
 
 FOV_FIELDS = frozenset({"cx", "cy", "r"})
+MAX_FORM_FIELDS = 32  # text fields of a multipart body: the options (14) with room, not unbounded
 OPTION_FIELDS = tuple(CompleteOptions.model_fields)
 
 
@@ -264,7 +265,10 @@ async def parse_complete_request(request: Request, core: ServingCore, request_id
         async def replay() -> Message:
             return {"type": "http.request", "body": body, "more_body": False}
 
-        form = await Request(request.scope, replay).form(max_files=4, max_fields=16)
+        try:
+            form = await Request(request.scope, replay).form(max_files=4, max_fields=MAX_FORM_FIELDS)
+        except StarletteHTTPException as exc:  # the form parser's own refusals (too many fields or files)
+            raise ServiceError(ErrorCode.BAD_REQUEST, f"multipart form refused: {exc.detail}") from None
         try:
             image = await _read_upload(form, "image", required=True)
             gt_image = await _read_upload(form, "gt_image", required=False)

@@ -60,7 +60,7 @@ class OutputOptions:
             self.image_format in ("jpeg", "webp") and 1 <= self.image_quality <= 100
         ):
             raise OutputFormatError(
-                f"image quality {self.image_quality} applies to jpeg and webp only, as 1..100"
+                f"image_quality={self.image_quality}: a quality is 1..100 and applies to jpeg and webp only"
             )
         if self.label_format not in LABEL_FORMATS:
             raise OutputFormatError(

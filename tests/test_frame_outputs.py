@@ -32,7 +32,7 @@ from model.preprocess import prepare_decoded
 from tests.fisheye_frames import encoded, fisheye_frame, random_rgb
 
 MAX_PIXELS = 4096 * 4096
-MODEL_SIZE = 64  # 640×480 frames then decode at 1/2 (short side ≥ 2 × 64 after halving)
+MODEL_SIZE = 64
 
 
 @pytest.fixture(scope="module")
@@ -42,28 +42,29 @@ def camera_jpeg() -> tuple[bytes, FovCircle]:
     return encoded(Image.fromarray(frame), "JPEG", quality=92), circle
 
 
-def outputs(seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+def outputs(size: int = MODEL_SIZE, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     rng = np.random.default_rng(seed)
-    image = rng.uniform(0, 1, (3, MODEL_SIZE, MODEL_SIZE)).astype(np.float32)
-    logits = rng.normal(0, 2, (MODEL_NUM_CLASSES, MODEL_SIZE, MODEL_SIZE)).astype(np.float32)
+    image = rng.uniform(0, 1, (3, size, size)).astype(np.float32)
+    logits = rng.normal(0, 2, (MODEL_NUM_CLASSES, size, size)).astype(np.float32)
     return image, logits
 
 
 # --- reduced-scale decoding ------------------------------------------------------------------------
-def test_reduction_keeps_the_short_side_at_twice_the_model_size() -> None:
-    assert jpeg_reduction(1280, 960, 256) == 1  # 960 / 2 = 480 < 512
-    assert jpeg_reduction(1280, 960, 128) == 2
+def test_reduction_keeps_the_short_side_at_one_and_a_half_model_sizes() -> None:
+    assert jpeg_reduction(1280, 960, 256) == 2  # 960 / 2 = 480 ≥ 384, 960 / 4 = 240 < 384
+    assert jpeg_reduction(1920, 1080, 256) == 2
+    assert jpeg_reduction(1280, 960, 128) == 4
     assert jpeg_reduction(3840, 2160, 256) == 4
-    assert jpeg_reduction(100, 100, 256) == 1
+    assert jpeg_reduction(500, 500, 256) == 1
 
 
 def test_large_jpeg_gets_a_reduced_copy_and_the_exact_full_decode(camera_jpeg) -> None:
     data, _ = camera_jpeg
-    assert decode_frame(data, MAX_PIXELS, model_size=256).reduced is None  # 480 / 2 < 2 × 256
-    frame = decode_frame(data, MAX_PIXELS, model_size=64)
+    assert decode_frame(data, MAX_PIXELS, model_size=256).reduced is None  # 480 / 2 < 1.5 × 256
+    frame = decode_frame(data, MAX_PIXELS, model_size=128)
     assert frame.reduction == 2 and frame.reduced.shape == (240, 320, 3)
     assert np.array_equal(frame.rgb, np.asarray(decode_image(data, MAX_PIXELS)))  # the full decode is untouched
-    only_model = decode_frame(data, MAX_PIXELS, model_size=64, full_resolution=False)
+    only_model = decode_frame(data, MAX_PIXELS, model_size=128, full_resolution=False)
     assert only_model.rgb is None and np.array_equal(only_model.reduced, frame.reduced)
 
 
@@ -84,16 +85,16 @@ def test_reduced_decode_still_checks_limits_and_corruption(camera_jpeg) -> None:
 def test_reduced_canvas_keeps_observed_pixels_exact_and_the_circle_close(camera_jpeg) -> None:
     data, circle = camera_jpeg
     full = decode_frame(data, MAX_PIXELS)
-    reduced = decode_frame(data, MAX_PIXELS, model_size=64)
+    reduced = decode_frame(data, MAX_PIXELS, model_size=128)
     assert reduced.reduction == 2
-    from_full = prepare_decoded(full, 64)
-    from_reduced = prepare_decoded(reduced, 64)
+    from_full = prepare_decoded(full, 128)
+    from_reduced = prepare_decoded(reduced, 128)
     detected_full, detected_reduced = from_full.geometry.fov_circle, from_reduced.geometry.fov_circle
     assert abs(detected_reduced.r - detected_full.r) < 2.0 and abs(detected_reduced.cx - detected_full.cx) < 2.0
     assert abs(detected_reduced.r - circle.r) < 3.0
     # the two canvases show the same scene: the model sees nearly the same input
     assert np.abs(from_reduced.model_input - from_full.model_input).mean() < 0.02
-    completion = finish_frame(from_reduced, *outputs())
+    completion = finish_frame(from_reduced, *outputs(128))
     inside = inside_circle_mask(detected_reduced, 640, 480)
     assert np.array_equal(completion.completed_image[inside], full.rgb[inside])
     assert completion.label_map.shape == (480, 640)
