@@ -1,19 +1,25 @@
-"""Model-only benchmark: ms/image and images/s per variant x runtime x precision x batch size.
+"""Model-only benchmark: every runtime configuration timed round-robin in one process, with parity.
 
-    .venv/bin/python bench/bench_model.py                          # compact, both runtimes, batch 1/2/4/8
-    .venv/bin/python bench/bench_model.py --variants fishdreamer-s --batch-sizes 1 --repeats 2
+    .venv/bin/python bench/bench_model.py                                  # embedded weights, 256 px, batch 1
+    .venv/bin/python bench/bench_model.py --size 512 --batch-sizes 1 2 --threads 2
+    .venv/bin/python bench/bench_model.py --variants fishdreamer-s --size 512 --repeats 3   # seeded weights
 
-Weights are seeded and untrained (timing does not depend on their values). GFLOPs are counted once per
-variant with torch.utils.flop_counter (multiply-adds x 2), at batch 1.
+Configurations: torch fp32 eager (the baseline), torch fp32 channels_last, ONNX Runtime fp32,
+OpenVINO fp32, and bf16 (torch autocast, OpenVINO) only where the CPU has hardware bf16
+(avx512_bf16 / amx_bf16). Each timed repeat runs every configuration once in turn, so load on a
+shared machine hits all of them alike. Parity against torch fp32 eager on the same random batch:
+image max |Δ| and argmax label agreement. GFLOPs from torch.utils.flop_counter (multiply-adds × 2).
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -25,7 +31,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from model.config import create_model, get_config
 from model.errors import FishDreamerError
 from model.predictor import Predictor
-from model.weights import save_weights
+from model.runtime.cpu_features import cpu_model, has_hardware_bf16
+from model.weights import EMBEDDED_DEFAULT, TENSORS_FILE, save_weights
+
+Run = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
 
 
 def gflops(variant: str, size: int) -> float:
@@ -35,66 +44,101 @@ def gflops(variant: str, size: int) -> float:
     return counter.get_total_flops() / 1e9
 
 
-def time_batch(predictor: Predictor, batch: np.ndarray, warmup: int, repeats: int) -> list[float]:
-    for _ in range(warmup):
-        predictor.run_batch(batch)
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        predictor.run_batch(batch)
-        times.append(time.perf_counter() - start)
-    return times
+def channels_last(predictor: Predictor) -> Run:
+    model = predictor.runtime.model.to(memory_format=torch.channels_last)
+
+    def run(batch: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        x = torch.from_numpy(batch).contiguous(memory_format=torch.channels_last)
+        with torch.inference_mode():
+            images, logits = model(x)
+        return images.float().numpy(), logits.float().numpy()
+
+    return run
+
+
+def configurations(weights: str, threads: int | None) -> dict[str, Run]:
+    found: dict[str, Run] = {}
+
+    def add(name: str, runtime: str, precision: str = "fp32") -> Predictor | None:
+        try:
+            predictor = Predictor.load(weights, runtime=runtime, device="cpu", precision=precision, threads=threads)
+        except FishDreamerError as exc:
+            print(f"skip {name}: {exc}", file=sys.stderr)
+            return None
+        found[name] = predictor.run_batch
+        return predictor
+
+    add("torch fp32 eager", "torch")
+    eager = Predictor.load(weights, runtime="torch", device="cpu", threads=threads)
+    found["torch fp32 channels_last"] = channels_last(eager)
+    add("onnxruntime fp32", "onnxruntime")
+    add("openvino fp32", "openvino")
+    if has_hardware_bf16():
+        add("torch bf16 autocast", "torch", "bf16")
+        add("openvino bf16", "openvino", "bf16")
+    else:
+        print("bf16 not measured: no avx512_bf16 / amx_bf16 in the CPU flags (it would be emulated)", file=sys.stderr)
+    return found
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--variants", nargs="+", default=["fishdreamer-compact"])
-    parser.add_argument("--size", type=int, default=512)
-    parser.add_argument("--runtimes", nargs="+", default=["torch", "onnxruntime"])
-    parser.add_argument("--precisions", nargs="+", default=["fp32", "bf16"])
-    parser.add_argument("--batch-sizes", nargs="+", type=int, default=[1, 2, 4, 8])
-    parser.add_argument("--warmup", type=int, default=2)
-    parser.add_argument("--repeats", type=int, default=5)
-    parser.add_argument("--threads", type=int, default=None, help="torch / ORT intra-op threads (default: all)")
+    parser.add_argument("--weights", help="weights directory (default: embedded for compact, else seeded)")
+    parser.add_argument("--size", type=int, default=256, help="model input size of seeded weights (default 256)")
+    parser.add_argument("--batch-sizes", nargs="+", type=int, default=[1])
+    parser.add_argument("--warmup", type=int, default=3)
+    parser.add_argument("--repeats", type=int, default=15)
+    parser.add_argument("--threads", type=int, default=None, help="intra-op threads of every runtime (default: all)")
     args = parser.parse_args()
+    if args.threads:
+        torch.set_num_threads(args.threads)
 
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
+        os.environ.setdefault("FISHDREAMER_CACHE", str(Path(tmp) / "cache"))
         for variant in args.variants:
-            config = get_config(variant, img_size=args.size)
-            torch.manual_seed(0)
-            weights = save_weights(create_model(config), config, Path(tmp) / variant, {"source": "bench (untrained)"})
-            flops = gflops(variant, args.size)
-            for runtime in args.runtimes:
-                for precision in args.precisions:
-                    try:
-                        predictor = Predictor.load(weights, runtime=runtime, device="auto", precision=precision,
-                                                   threads=args.threads)
-                    except FishDreamerError as exc:
-                        print(f"skip {variant} {runtime} {precision}: {exc}", file=sys.stderr)
-                        continue
-                    for b in args.batch_sizes:
-                        batch = np.random.default_rng(0).random((b, 3, args.size, args.size), dtype=np.float32)
-                        times = time_batch(predictor, batch, args.warmup, args.repeats)
-                        median = statistics.median(times)
-                        rows.append((variant, runtime, predictor.spec.device, precision, b, flops,
-                                     1000 * median / b, b / median, 1000 * min(times) / b))
+            if args.weights:
+                weights = args.weights
+            elif variant == "fishdreamer-compact" and (EMBEDDED_DEFAULT / TENSORS_FILE).exists():
+                weights = str(EMBEDDED_DEFAULT)
+            else:
+                config = get_config(variant, img_size=args.size)
+                torch.manual_seed(0)
+                weights = str(save_weights(create_model(config), config, Path(tmp) / variant, {"source": "bench"}))
+            size = Predictor.load(weights, device="cpu").spec.input_size
+            flops = gflops(variant, size)
+            runs = configurations(weights, args.threads)
+            for b in args.batch_sizes:
+                batch = np.random.default_rng(0).random((b, 3, size, size), dtype=np.float32)
+                reference = runs["torch fp32 eager"](batch)
+                parity = {}
+                for name, run in runs.items():
+                    for _ in range(args.warmup):
+                        images, logits = run(batch)
+                    parity[name] = (float(np.abs(images - reference[0]).max()),
+                                    float((logits.argmax(1) == reference[1].argmax(1)).mean()))
+                times: dict[str, list[float]] = {name: [] for name in runs}
+                for _ in range(args.repeats):  # round-robin
+                    for name, run in runs.items():
+                        started = time.perf_counter()
+                        run(batch)
+                        times[name].append((time.perf_counter() - started) * 1000.0 / b)
+                base = statistics.median(times["torch fp32 eager"])
+                for name in runs:
+                    median = statistics.median(times[name])
+                    rows.append((variant, size, name, b, median, min(times[name]), base / median, *parity[name], flops))
 
-    header = ("variant", "runtime", "device", "precision", "batch", "GFLOPs/img", "ms/img (median)",
-              "img/s", "ms/img (best)")
-    print(f"\nFishDreamer model benchmark, {args.size}x{args.size}, torch {torch.__version__}, "
-          f"{torch.get_num_threads()} threads, {args.repeats} repeats after {args.warmup} warm-up\n")
-    print(" | ".join(header))
-    print(" | ".join("---" for _ in header))
+    print(f"\nFishDreamer model benchmark, round-robin in one process; torch {torch.__version__}, "
+          f"{args.threads or torch.get_num_threads()} threads, {args.repeats} repeats after {args.warmup} warm-up; "
+          f"{cpu_model()}, hardware bf16: {'yes' if has_hardware_bf16() else 'no'}\n")
+    header = ("variant", "size", "configuration", "batch", "ms/img (median)", "ms/img (best)", "× torch eager",
+              "image max |Δ|", "label agreement", "GFLOPs/img")
+    print("| " + " | ".join(header) + " |")
+    print("|" + "|".join("---" for _ in header) + "|")
     for r in rows:
-        print(f"{r[0]} | {r[1]} | {r[2]} | {r[3]} | {r[4]} | {r[5]:.2f} | {r[6]:.1f} | {r[7]:.2f} | {r[8]:.1f}")
-    baseline = {(r[0], r[4]): r[6] for r in rows if r[1] == "torch" and r[3] == "fp32"}
-    if baseline:
-        print("\nspeed-up vs torch fp32 at the same batch size:")
-        for r in rows:
-            base = baseline.get((r[0], r[4]))
-            if base and (r[1], r[3]) != ("torch", "fp32"):
-                print(f"  {r[0]} {r[1]} {r[3]} batch {r[4]}: {base / r[6]:.2f}x")
+        print(f"| {r[0]} | {r[1]} | {r[2]} | {r[3]} | {r[4]:.1f} | {r[5]:.1f} | {r[6]:.2f} | {r[7]:.2e} | "
+              f"{100 * r[8]:.3f} % | {r[9]:.2f} |")
     return 0
 
 

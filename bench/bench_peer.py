@@ -2,6 +2,11 @@
 
     .venv/bin/python bench/bench_peer.py                                        # full run (minutes)
     .venv/bin/python bench/bench_peer.py --size 256 --image 320x240 --requests 24 --rounds 1   # short
+    .venv/bin/python bench/bench_peer.py --background-load 1       # another process holds one core
+
+``--background-load N`` starts N processes that each keep one core busy (a bounded busy loop, pinned
+to one core of this process' affinity mask, ended with the run), to measure both servers when cores
+are scarce.
 
 Both servers do the same work per frame with the same code — decode the PNG, find the FoV circle
 and prepare the canvas, run the batched model, composite, summarise, encode the three PNGs of the
@@ -170,6 +175,24 @@ async def measure(served: Served, images: list[bytes], concurrency: int, request
     return result.summary()
 
 
+BUSY_LOOP = """
+import os, sys, time
+os.sched_setaffinity(0, {int(sys.argv[2])})
+end = time.monotonic() + float(sys.argv[1])
+while time.monotonic() < end:
+    pass
+"""
+
+
+def start_background_load(count: int, seconds: float) -> list[subprocess.Popen]:
+    """``count`` busy loops, each pinned to one of the cores this process may use, for at most ``seconds``."""
+    import os
+
+    cores = sorted(os.sched_getaffinity(0))
+    return [subprocess.Popen([sys.executable, "-c", BUSY_LOOP, str(seconds), str(cores[i % len(cores)])])
+            for i in range(count)]
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--weights", help="weights directory (default: embedded, else seeded compact at --size)")
@@ -182,7 +205,10 @@ def main() -> int:
     parser.add_argument("--max-batch-size", type=int, default=0,
                         help="both servers; 0 = the service's auto default on this machine's device")
     parser.add_argument("--max-batch-delay-ms", type=float, default=5.0)
-    parser.add_argument("--threads", type=int, default=1, help="torch threads, both servers (default 1)")
+    parser.add_argument("--threads", type=int, default=1,
+                        help="torch threads, both servers (default 1); 0 = the service's default for this machine")
+    parser.add_argument("--background-load", type=int, default=0, metavar="N",
+                        help="processes keeping N cores busy during the measurement (default 0)")
     parser.add_argument("--rounds", type=int, default=2, help="interleaved repetitions; medians are shown")
     parser.add_argument("--litserve-server", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--port", type=int, help=argparse.SUPPRESS)
@@ -193,6 +219,10 @@ def main() -> int:
         from service.settings import ServiceSettings
 
         args.max_batch_size = ServiceSettings().batch_size_for("cuda" if torch.cuda.is_available() else "cpu")
+    if not args.threads:  # LitServe needs a number: the one `fishdreamer serve` picks on this machine
+        from service.settings import ServiceSettings
+
+        args.threads = ServiceSettings().inference_threads
     if args.litserve_server:
         return run_litserve(args)
 
@@ -209,6 +239,10 @@ def main() -> int:
                                              torch_threads=args.threads, request_timeout_s=600),
             "litserve": start_litserve(weights, args),
         }
+        load_seconds = 2 * args.max_seconds * len(args.concurrency) * args.rounds * len(servers) + 600
+        background = start_background_load(args.background_load, load_seconds)
+        if background:
+            print(f"background load: {len(background)} busy core(s) for the run", flush=True)
         try:
             checker = ImageChecker(images)
             for name, served in servers.items():  # warm-up, every answer checked pixel for pixel
@@ -228,6 +262,9 @@ def main() -> int:
                               flush=True)
                 rounds.append(row)
         finally:
+            for process in background:
+                process.kill()
+                process.wait()
             for served in servers.values():
                 served.stop()
 
