@@ -85,7 +85,8 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--variants", nargs="+", default=["fishdreamer-compact"])
     parser.add_argument("--weights", help="weights directory (default: embedded for compact, else seeded)")
-    parser.add_argument("--size", type=int, default=256, help="model input size of seeded weights (default 256)")
+    parser.add_argument("--size", type=int, default=256,
+                        help="model input size (default 256: the embedded weights; other sizes: seeded weights)")
     parser.add_argument("--batch-sizes", nargs="+", type=int, default=[1])
     parser.add_argument("--warmup", type=int, default=3)
     parser.add_argument("--repeats", type=int, default=15)
@@ -100,7 +101,7 @@ def main() -> int:
         for variant in args.variants:
             if args.weights:
                 weights = args.weights
-            elif variant == "fishdreamer-compact" and (EMBEDDED_DEFAULT / TENSORS_FILE).exists():
+            elif variant == "fishdreamer-compact" and args.size == 256 and (EMBEDDED_DEFAULT / TENSORS_FILE).exists():
                 weights = str(EMBEDDED_DEFAULT)
             else:
                 config = get_config(variant, img_size=args.size)

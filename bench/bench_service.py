@@ -12,7 +12,9 @@ or as PNG. Three measurements, on the same frames:
 1. In-process, sequential, one frame at a time: CPU ms of each stage (``time.thread_time``: the
    work itself, not the waiting on a shared machine), the model's wall ms, and their ratio.
 2. Served: a real ``fishdreamer serve`` on loopback, closed-loop clients at each concurrency
-   over HTTP and gRPC: frames/s, p50/p99, and the replies' own stage timings (median).
+   over HTTP and gRPC: frames/s, p50/p99, the replies' own stage timings (median), and the server
+   process' CPU ms per frame (all its threads, from /proc): on a shared machine frames/s follow the
+   share of the cores the server got, CPU per frame does not.
 3. ``--baseline REF``: the same served measurement against REF's code (``git archive`` into a
    temporary folder, started as a second server with the same weights and the same venv), rounds
    interleaved with the current code, so "frames/s now / REF" is measured in one run.
@@ -96,7 +98,16 @@ def bench_in_process(predictor: Any, images: list[bytes], outputs: dict[str, str
 
 
 # --- served ----------------------------------------------------------------------------------------
-async def closed_loop(send, images: list[bytes], concurrency: int, requests: int) -> dict[str, float]:
+def process_cpu_s(pid: int) -> float:
+    """CPU seconds (user + system, all threads) a process has used: frames per CPU second do not depend
+    on how much of a shared machine the process got."""
+    import os
+
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+async def closed_loop(send, images: list[bytes], concurrency: int, requests: int, pid: int) -> dict[str, float]:
     latencies: list[float] = []
     replies: list[dict[str, Any]] = []
     counter = iter(range(requests))
@@ -109,11 +120,13 @@ async def closed_loop(send, images: list[bytes], concurrency: int, requests: int
 
     for image in images[: max(2, min(concurrency, len(images)))]:  # warm the connections
         await send(image)
-    started = time.perf_counter()
+    replies.clear()
+    started, cpu_started = time.perf_counter(), process_cpu_s(pid)
     await asyncio.gather(*(worker() for _ in range(concurrency)))
     wall = time.perf_counter() - started
     row = {
         "throughput": requests / wall,
+        "cpu_ms": (process_cpu_s(pid) - cpu_started) * 1000.0 / requests,
         "p50": percentile(latencies, 50) * 1000,
         "p99": percentile(latencies, 99) * 1000,
         "mean_batch": statistics.fmean(r["batch_size"] for r in replies),
@@ -124,7 +137,7 @@ async def closed_loop(send, images: list[bytes], concurrency: int, requests: int
 
 
 async def bench_http(url: str, images: list[bytes], content_type: str, outputs: dict[str, str], concurrency: int,
-                     requests: int) -> dict[str, float]:
+                     requests: int, pid: int) -> dict[str, float]:
     import httpx
 
     limits = httpx.Limits(max_connections=concurrency, max_keepalive_connections=concurrency)
@@ -136,11 +149,11 @@ async def bench_http(url: str, images: list[bytes], content_type: str, outputs: 
             response.raise_for_status()
             return response.json()["metrics"]
 
-        return await closed_loop(send, images, concurrency, requests)
+        return await closed_loop(send, images, concurrency, requests, pid)
 
 
 async def bench_grpc(address: str, images: list[bytes], outputs: dict[str, str], concurrency: int,
-                     requests: int) -> dict[str, float]:
+                     requests: int, pid: int) -> dict[str, float]:
     import grpc
 
     from service.grpc_gen import fishdreamer_pb2 as pb
@@ -155,7 +168,7 @@ async def bench_grpc(address: str, images: list[bytes], outputs: dict[str, str],
             timings = {key: getattr(metrics.timings_ms, key) for key in (*AROUND, "inference")}
             return {"batch_size": metrics.batch_size, "timings_ms": timings}
 
-        return await closed_loop(send, images, concurrency, requests)
+        return await closed_loop(send, images, concurrency, requests, pid)
 
 
 def baseline_tree(ref: str, scratch: Path) -> Path:
@@ -189,9 +202,9 @@ def print_served_table(rows: list[tuple[str, str, str, str, dict[str, float]]], 
                        baseline: bool) -> None:
     print("\nServed (closed loop; replies' stage timings are wall ms, medians)")
     header = ["code", "input", "transport", "load", "frames/s", "p50 ms", "p99 ms", "batch", "around ms", "model ms",
-              "around/model", "+ms@c1"]
+              "around/model", "+ms@c1", "server CPU ms/frame"]
     if baseline:
-        header.append("now/baseline")
+        header += ["frames/s now/baseline", "CPU/frame baseline/now"]
     print("| " + " | ".join(header) + " |")
     print("|" + "|".join("---" for _ in header) + "|")
     reference = {(i, t, c): r for code, i, t, c, r in rows if code == "baseline"}
@@ -200,10 +213,12 @@ def print_served_table(rows: list[tuple[str, str, str, str, dict[str, float]]], 
         added = f"{r['p50'] - in_process[name]:+.1f}" if load == "c=1" and code == "now" and name in in_process else ""
         cells = [code, name, transport, load, f"{r['throughput']:.2f}", f"{r['p50']:.0f}", f"{r['p99']:.0f}",
                  f"{r['mean_batch']:.2f}", f"{around:.0f}", f"{r['inference']:.0f}",
-                 f"{around / r['inference']:.2f}" if r["inference"] else "", added]
+                 f"{around / r['inference']:.2f}" if r["inference"] else "", added, f"{r['cpu_ms']:.0f}"]
         if baseline:
             base = reference.get((name, transport, load))
-            cells.append(f"{r['throughput'] / base['throughput']:.2f}" if code == "now" and base else "")
+            now = code == "now" and base
+            cells.append(f"{r['throughput'] / base['throughput']:.2f}" if now else "")
+            cells.append(f"{base['cpu_ms'] / r['cpu_ms']:.2f}" if now and r["cpu_ms"] else "")
         print("| " + " | ".join(cells) + " |")
 
 
@@ -260,11 +275,13 @@ def main() -> int:
                             if round_index % 2:
                                 order.reverse()
                             for code, served in order:
+                                pid = served.process.pid
                                 runner = (
                                     bench_http(served.url, images, content_types[fmt], outputs, concurrency,
-                                               args.requests)
+                                               args.requests, pid)
                                     if transport == "http"
-                                    else bench_grpc(served.grpc_address, images, outputs, concurrency, args.requests)
+                                    else bench_grpc(served.grpc_address, images, outputs, concurrency, args.requests,
+                                                    pid)
                                 )
                                 rows.append((code, name, transport, f"c={concurrency}", asyncio.run(runner)))
                                 r = rows[-1][4]
