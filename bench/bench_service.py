@@ -66,7 +66,7 @@ def bench_in_process(predictor: Any, images: list[bytes], outputs: dict[str, str
 
     options = OutputOptions(**outputs)
     size = predictor.spec.input_size
-    samples: dict[str, list[float]] = {key: [] for key in (*AROUND, "inference", "frame")}
+    samples: dict[str, list[float]] = {key: [] for key in (*AROUND, "inference", "inference_cpu", "frame")}
 
     def one(data: bytes) -> dict[str, float]:
         cpu: dict[str, float] = {}
@@ -77,9 +77,10 @@ def bench_in_process(predictor: Any, images: list[bytes], outputs: dict[str, str
         cpu["decode"], t = time.thread_time() - t, time.thread_time()
         prepared = prepare_stage(predictor, decoded, None)
         cpu["prepare"] = time.thread_time() - t
-        w = time.perf_counter()
+        w, process_cpu = time.perf_counter(), time.process_time()
         images_out, logits = predictor.run_batch(prepared.model_input[None])
-        cpu["inference"] = time.perf_counter() - w  # wall: the runtime's own threads do this work
+        cpu["inference"] = time.perf_counter() - w  # wall
+        cpu["inference_cpu"] = time.process_time() - process_cpu  # every thread of this process: the runtime's
         t = time.thread_time()
         completion = finish_stage(predictor, prepared, InferenceResult(images_out[0], logits[0], 1, 0, 0))
         summarize_stage(predictor, completion, decoded)
@@ -187,15 +188,15 @@ def start_server(weights: str, tree: Path, settings: dict[str, object]):
 
 # --- output ----------------------------------------------------------------------------------------
 def print_stage_table(rows: list[tuple[str, dict[str, float]]]) -> None:
-    print("\nIn-process, one frame at a time: CPU ms per stage (median), model wall ms, around-model / model")
+    print("\nIn-process, one frame at a time: CPU ms per stage (median); the model in CPU ms and wall ms")
     print(f"| {'input':<14} | {'decode':>6} | {'prepare':>7} | {'post':>6} | {'encode':>6} | {'around':>6} | "
-          f"{'model':>6} | {'around/model':>12} | {'frame wall':>10} |")
-    print("|" + "|".join("-" * (w + 2) for w in (14, 6, 7, 6, 6, 6, 6, 12, 10)) + "|")
+          f"{'model CPU':>9} | {'around/model CPU':>16} | {'model wall':>10} | {'frame wall':>10} |")
+    print("|" + "|".join("-" * (w + 2) for w in (14, 6, 7, 6, 6, 6, 9, 16, 10, 10)) + "|")
     for name, r in rows:
         around = sum(r[key] for key in AROUND)
         print(f"| {name:<14} | {r['decode']:>6.1f} | {r['prepare']:>7.1f} | {r['postprocess']:>6.1f} | "
-              f"{r['encode']:>6.1f} | {around:>6.1f} | {r['inference']:>6.1f} | {around / r['inference']:>12.2f} | "
-              f"{r['frame']:>10.1f} |")
+              f"{r['encode']:>6.1f} | {around:>6.1f} | {r['inference_cpu']:>9.1f} | "
+              f"{around / r['inference_cpu']:>16.2f} | {r['inference']:>10.1f} | {r['frame']:>10.1f} |")
 
 
 def print_served_table(rows: list[tuple[str, str, str, str, dict[str, float]]], in_process: dict[str, float],
@@ -251,6 +252,10 @@ def main() -> int:
         weights, source = weights_for_bench(args.weights, args.size, Path(tmp))
         common = {"max_batch_size": args.max_batch_size, "torch_threads": args.threads}
         servers = {"now": start_server(weights, REPO, {**common, "runtime": args.runtime})}
+        import httpx
+
+        print(f"served runtime: {httpx.get(servers['now'].url + '/v1/model').json().get('runtime_selection')}",
+              flush=True)
         if args.baseline:
             servers["baseline"] = start_server(weights, baseline_tree(args.baseline, Path(tmp)), common)
         in_process: dict[str, dict[str, float]] = {}
