@@ -37,7 +37,10 @@ class ServiceSettings(BaseSettings):
         description="Inference precision; auto (with runtime auto) also tries bf16 where the CPU has hardware bf16.",
     )
     torch_threads: int = Field(
-        0, ge=0, description="CPU threads for inference (torch / ONNX Runtime / OpenVINO); 0 = the cores available."
+        0,
+        ge=0,
+        description="CPU threads for inference (torch / ONNX Runtime / OpenVINO); 0 = half the cores available "
+        "(at least 1): the other half runs decode/encode beside the model.",
     )
 
     # Batching core
@@ -128,8 +131,14 @@ class ServiceSettings(BaseSettings):
 
     @property
     def inference_threads(self) -> int:
-        """``torch_threads``, or the cores this process may use (affinity mask, cgroup CPU quota)."""
-        return self.torch_threads or available_cpus()
+        """``torch_threads``, or half the cores this process may use (affinity mask, cgroup CPU quota).
+
+        Measured on 2 shared cores (compact model, 256 px, batch 1): torch at 2 threads took 1.1-2.8 s
+        per frame against 0.22-0.27 s at 1 thread, OpenVINO 0.17-0.25 s against 0.14-0.19 s: a runtime's
+        parallel regions wait for their slowest thread, and with the stage threads (or another process)
+        on the same cores one of them is always descheduled.
+        """
+        return self.torch_threads or max(1, available_cpus() // 2)
 
     @property
     def stage_threads(self) -> int:

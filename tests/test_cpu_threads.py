@@ -22,7 +22,7 @@ def test_available_cpus_respects_the_affinity_mask_and_a_cgroup_quota(monkeypatc
     assert cpu_features.available_cpus() == 1
 
 
-@pytest.mark.parametrize(("cores", "inference", "stages"), [(1, 1, 2), (2, 2, 2), (3, 3, 3), (16, 16, 4)])
+@pytest.mark.parametrize(("cores", "inference", "stages"), [(1, 1, 2), (2, 1, 2), (3, 1, 3), (16, 8, 4)])
 def test_auto_threads_are_sized_from_the_cores_available(
     cores: int, inference: int, stages: int, monkeypatch: pytest.MonkeyPatch
 ) -> None:
