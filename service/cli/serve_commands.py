@@ -92,6 +92,16 @@ class _UvicornServer(uvicorn.Server):
         yield
 
 
+def model_grace_after_drain_s(settings: ServiceSettings) -> float:
+    """How long the model may finish its queue once the transports have drained (a stuck device exits 1 then)."""
+    return max(5.0, settings.drain_timeout_s)
+
+
+def longest_shutdown_s(settings: ServiceSettings) -> float:
+    """SIGTERM to exit at the latest: the transports drain, then the model's grace (a pod's grace must exceed it)."""
+    return settings.drain_timeout_s + model_grace_after_drain_s(settings)
+
+
 async def serve(settings: ServiceSettings) -> int:
     """Run until SIGTERM/SIGINT, then stop accepting, finish what is in flight, and return 0."""
     from service.core import ServingCore
@@ -155,7 +165,7 @@ async def serve(settings: ServiceSettings) -> int:
         grpc_front.stop(settings.drain_timeout_s) if grpc_front is not None else asyncio.sleep(0),
         return_exceptions=True,
     )
-    model_grace_s = max(5.0, settings.drain_timeout_s)
+    model_grace_s = model_grace_after_drain_s(settings)
     if not await core.close(timeout_s=model_grace_s):
         # A stuck device: its thread would block interpreter exit forever; exit so the orchestrator restarts us.
         log.error("a batch is still stuck in the model %.0f s after the transports stopped; exiting without it",

@@ -1,0 +1,6 @@
+# The service never talks to the Kubernetes API: no token is mounted.
+apiVersion: v1
+kind: ServiceAccount
+metadata:
+  name: fishdreamer
+automountServiceAccountToken: false

@@ -1,0 +1,44 @@
+# Scale on the queue, with CPU as a second signal. The queue metric comes from prometheus-adapter
+# (deploy/k8s/prometheus-adapter): fishdreamer_queue_depth, frames waiting for inference, 1-min average.
+# Target 4 per pod = two CPU batches (auto batch 2) waiting: at the measured sustainable 9.26 frames/s
+# a replica keeps its queue at or under one batch, so an average above 4 means arrivals outrun it;
+# 4 queued frames add about 4 / 9.26 = 0.43 s of waiting, and the HPA adds replicas in proportion.
+apiVersion: autoscaling/v2
+kind: HorizontalPodAutoscaler
+metadata:
+  name: fishdreamer
+spec:
+  scaleTargetRef:
+    apiVersion: apps/v1
+    kind: Deployment
+    name: fishdreamer
+  minReplicas: 2
+  maxReplicas: 20
+  metrics:
+    - type: Pods
+      pods:
+        metric:
+          name: fishdreamer_queue_depth
+        target:
+          type: AverageValue
+          averageValue: "4"
+    - type: Resource
+      resource:
+        name: cpu
+        target:
+          type: Utilization
+          averageUtilization: 80
+  behavior:
+    scaleUp:
+      stabilizationWindowSeconds: 0
+      policies:
+        - type: Percent
+          value: 100
+          periodSeconds: 30
+    scaleDown:
+      # a new replica needs its warm-up before it takes load: do not flap
+      stabilizationWindowSeconds: 300
+      policies:
+        - type: Pods
+          value: 1
+          periodSeconds: 60
