@@ -18,10 +18,10 @@ from typing import Any
 import numpy as np
 from PIL import Image
 
-from model.errors import FovError, ImageError
+from model.errors import FishDreamerError, FovError, ImageError
 from model.frame import Completion, FovCircle, PreparedFrame
 from model.imageio import decode_image, decode_label_png, encode_png
-from service.batcher import Batcher, DeadlineExceededError, InferenceResult
+from service.batcher import Batcher, DeadlineExceededError, InferenceError, InferenceResult
 
 TIMING_KEYS = ("decode", "prepare", "queue_wait", "inference", "postprocess", "encode", "total")
 
@@ -181,26 +181,57 @@ def _check_same_size(name: str, width: int, height: int, image: Image.Image) -> 
 
 def complete_now(predictor: Any, request: CompletionRequest, max_pixels: int) -> CompletionResult:
     """All stages in the calling thread, batch of one (the in-process CLI path; no server)."""
-    timings: dict[str, float] = {}
-    started = time.perf_counter()
-    decoded = decode_stage(request, max_pixels)
-    timings["decode"] = time.perf_counter() - started
-    t0 = time.perf_counter()
-    prepared = prepare_stage(predictor, decoded, request.fov_circle)
-    timings["prepare"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    images, logits = predictor.run_batch(prepared.model_input[None])
-    inference = InferenceResult(images[0], logits[0], 1, 0.0, time.perf_counter() - t0)
-    timings["inference"] = inference.inference_s
-    t0 = time.perf_counter()
-    completion = finish_stage(predictor, prepared, inference)
-    summary = summarize_stage(predictor, completion, decoded)
-    timings["postprocess"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    outputs = encode_stage(completion, request.outputs)
-    timings["encode"] = time.perf_counter() - t0
-    timings["total"] = time.perf_counter() - started
-    return _result(predictor, request, completion, outputs, summary, timings, batch_size=1)
+    result = complete_batch_now(predictor, [request], max_pixels)[0]
+    if isinstance(result, Exception):
+        raise result
+    return result
+
+
+def complete_batch_now(
+    predictor: Any, requests: list[CompletionRequest], max_pixels: int
+) -> list[CompletionResult | Exception]:
+    """All stages in the calling thread, the frames that decode in one model batch (batch engines, CLI).
+
+    A frame that fails (undecodable, bad FoV circle, or its batch's inference) gets its exception in
+    its place; the others still complete.
+    """
+    results: list[CompletionResult | Exception | None] = [None] * len(requests)
+    started = [time.perf_counter()] * len(requests)
+    timings: list[dict[str, float]] = [{} for _ in requests]
+    ready: list[tuple[int, DecodedRequest, PreparedFrame]] = []
+    for index, request in enumerate(requests):
+        started[index] = t0 = time.perf_counter()
+        try:
+            decoded = decode_stage(request, max_pixels)
+            t1 = time.perf_counter()
+            prepared = prepare_stage(predictor, decoded, request.fov_circle)
+        except FishDreamerError as exc:
+            results[index] = exc
+            continue
+        timings[index].update(decode=t1 - t0, prepare=time.perf_counter() - t1)
+        ready.append((index, decoded, prepared))
+    if ready:
+        t0 = time.perf_counter()
+        try:
+            images, logits = predictor.run_batch(np.stack([prepared.model_input for _, _, prepared in ready]))
+        except Exception as exc:  # the batch's failure is each of its frames' failure, never the caller's
+            for index, _, _ in ready:
+                results[index] = InferenceError(f"inference failed: {exc}")
+            ready = []
+        inference_s = time.perf_counter() - t0
+    for position, (index, decoded, prepared) in enumerate(ready):
+        inference = InferenceResult(images[position], logits[position], len(ready), 0.0, inference_s)
+        timings[index]["inference"] = inference_s
+        t0 = time.perf_counter()
+        completion = finish_stage(predictor, prepared, inference)
+        summary = summarize_stage(predictor, completion, decoded)
+        t1 = time.perf_counter()
+        outputs = encode_stage(completion, requests[index].outputs)
+        timings[index].update(postprocess=t1 - t0, encode=time.perf_counter() - t1)
+        timings[index]["total"] = time.perf_counter() - started[index]
+        results[index] = _result(predictor, requests[index], completion, outputs, summary, timings[index], len(ready))
+    assert all(result is not None for result in results)
+    return results  # type: ignore[return-value]
 
 
 def _result(

@@ -1,4 +1,4 @@
-"""``fishdreamer complete IMAGE`` (in-process, HTTP or gRPC) and ``fishdreamer batch DIR --grpc ADDR``."""
+"""``fishdreamer complete IMAGE`` (in-process, HTTP or gRPC) and ``fishdreamer batch DIR`` (gRPC or Ray engine)."""
 
 from __future__ import annotations
 
@@ -18,6 +18,7 @@ from typing import Any
 from service.cli import CommandError
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".webp", ".bmp", ".tif", ".tiff")
+SUFFIX_NAMES = tuple(suffix[1:] for suffix in IMAGE_SUFFIXES)  # pyarrow's FileInfo.extension has no dot
 OUTPUT_SUFFIXES = {
     "completed_image_png": "_completed.png",
     "label_png": "_label.png",
@@ -50,17 +51,36 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
     batch = subparsers.add_parser(
         "batch",
-        help="stream a folder of images through a server's CompleteStream",
-        description="Send every image of DIR over one gRPC CompleteStream with a bounded number of frames in "
-        "flight, retrying UNAVAILABLE / RESOURCE_EXHAUSTED with backoff. Writes per-frame outputs and "
-        "metrics.csv into --out.",
+        help="complete a folder of images: through a server's CompleteStream, or on a Ray cluster",
+        description="--engine grpc (the default when --grpc is given): send every image of DIR over one gRPC "
+        "CompleteStream with a bounded number of frames in flight, retrying UNAVAILABLE / RESOURCE_EXHAUSTED "
+        "with backoff. --engine ray: run the service's stages as a Ray Data job, the model loaded once per "
+        "actor; DIR may then also be a URI Ray Data reads (s3://bucket/frames/). Both write per-frame outputs "
+        "and metrics.csv into --out, skip frames whose outputs are already there (resume), and list bad "
+        "frames with their error instead of stopping.",
     )
-    batch.add_argument("directory", type=Path, metavar="DIR")
-    batch.add_argument("--grpc", metavar="ADDR", required=True, help="the server's gRPC address")
+    batch.add_argument("directory", metavar="DIR", help="folder of images (--engine ray: or a URI)")
+    batch.add_argument("--engine", choices=("grpc", "ray"), help="where frames are completed (default: grpc "
+                       "when --grpc is given, else ray)")
     batch.add_argument("--out", type=Path, help="output folder (default DIR/completed)")
-    batch.add_argument("--max-in-flight", type=int, default=8, help="frames sent but not answered (default 8)")
-    batch.add_argument("--retries", type=int, default=6, help="retries per frame before giving up (default 6)")
-    batch.add_argument("--backoff", type=float, default=0.25, help="first retry delay in seconds (doubles)")
+    batch.add_argument("--overwrite", action="store_true", help="complete every frame again, even those done")
+    grpc_engine = batch.add_argument_group("--engine grpc")
+    grpc_engine.add_argument("--grpc", metavar="ADDR", help="the server's gRPC address")
+    grpc_engine.add_argument("--max-in-flight", type=int, default=8, help="frames sent but not answered (default 8)")
+    grpc_engine.add_argument("--retries", type=int, default=6, help="retries per frame before giving up (default 6)")
+    grpc_engine.add_argument("--backoff", type=float, default=0.25, help="first retry delay in seconds (doubles)")
+    ray_engine = batch.add_argument_group("--engine ray")
+    ray_engine.add_argument("--ray-address", metavar="ADDR", help="an existing cluster: its head's HOST:6379, or "
+                            "auto on a cluster node (default: start a local Ray on this machine)")
+    ray_engine.add_argument("--replicas", type=int, default=1, help="actors, each with its own model (default 1)")
+    ray_engine.add_argument("--batch-size", type=int, default=2, help="frames per model batch (default 2; 8 on a GPU)")
+    ray_engine.add_argument("--cpus-per-replica", type=float, default=1.0, help="CPUs each actor reserves (default 1)")
+    ray_engine.add_argument("--gpus-per-replica", type=float, default=0.0, help="GPUs each actor reserves (default 0)")
+    ray_engine.add_argument("--weights", help="weights directory every worker can read (default: embedded)")
+    ray_engine.add_argument("--runtime", choices=("torch", "onnxruntime"))
+    ray_engine.add_argument("--device", choices=("auto", "cpu", "cuda"))
+    ray_engine.add_argument("--precision", choices=("fp32", "bf16", "fp16"))
+    ray_engine.add_argument("--torch-threads", type=int, help="inference threads per actor (default: library's)")
     _add_frame_options(batch)
     _add_access_options(batch)
     batch.set_defaults(handler=run_batch)
@@ -146,7 +166,9 @@ def write_outputs(image_path: Path, out_dir: Path, files: dict[str, bytes], metr
             target.write_bytes(files[key])
             written.append(target)
     target = out_dir / f"{image_path.stem}_metrics.json"
-    target.write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n")
+    partial = target.with_suffix(".json.partial")  # written last and renamed: its presence means "frame done"
+    partial.write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n")
+    partial.replace(target)
     written.append(target)
     return written
 
@@ -284,23 +306,167 @@ CSV_COLUMNS = (
 
 
 def run_batch(args: argparse.Namespace) -> int:
-    directory: Path = args.directory
+    engine = args.engine or ("grpc" if args.grpc else "ray")
+    if engine == "grpc" and not args.grpc:
+        raise CommandError("--engine grpc needs --grpc ADDR (a running server's gRPC address)")
+    if engine == "ray" and args.grpc:
+        raise CommandError("--grpc is for --engine grpc; --engine ray completes frames on Ray (--ray-address)")
+    remote = "://" in args.directory
+    if remote and engine != "ray":
+        raise CommandError(f"{args.directory} is a URI: only --engine ray reads URIs; use a local folder")
+    if remote and args.out is None:
+        raise CommandError(f"{args.directory} is a URI: give --out, the local folder the outputs go to")
+    images = _list_uris(args.directory) if remote else _list_folder(Path(args.directory))
+    if not images:
+        raise CommandError(f"{args.directory} holds no images ({', '.join(IMAGE_SUFFIXES)})")
+    out_dir: Path = args.out or Path(args.directory) / "completed"
+    todo, earlier = resume(images, out_dir, args.overwrite)
+    if engine == "grpc":
+        if args.max_in_flight < 1:
+            raise CommandError("--max-in-flight must be at least 1")
+        runner = BatchRunner(args.grpc, [Path(p) for p in todo], out_dir, args.max_in_flight, args.retries,
+                             args.backoff, _fov_from_args(args), args.include_confidence, Access.from_args(args))
+        jobs = asyncio.run(runner.run()) if todo else []
+        rows = [job.outcome or {"frame": job.path.name, "status": "not_sent"} for job in jobs]
+    else:
+        rows = _run_ray_batch(args, todo, out_dir, remote)
+    rows_by_frame = {**earlier, **{row["frame"]: row for row in rows}}
+    all_rows = [rows_by_frame.get(_name(p), {"frame": _name(p), "status": "not_sent"}) for p in images]
+    write_metrics_csv(out_dir, all_rows)
+    failed = [row for row in all_rows if row.get("status") not in ("ok", "resumed")]
+    resumed = f" ({len(earlier)} done in an earlier run)" if earlier else ""
+    print(f"{len(all_rows) - len(failed)}/{len(all_rows)} frames completed{resumed}; outputs and metrics.csv in "
+          f"{out_dir}")
+    for row in failed[:10]:
+        print(f"  failed {row['frame']}: {row.get('error')}")
+    return 1 if failed else 0
+
+
+def _name(path: str | Path) -> str:
+    return str(path).rstrip("/").rsplit("/", 1)[-1]
+
+
+def _list_folder(directory: Path) -> list[str]:
     if not directory.is_dir():
         raise CommandError(f"{directory} is not a directory")
-    images = sorted(p for p in directory.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
-    if not images:
-        raise CommandError(f"{directory} holds no images ({', '.join(IMAGE_SUFFIXES)})")
-    if args.max_in_flight < 1:
-        raise CommandError("--max-in-flight must be at least 1")
-    out_dir: Path = args.out or directory / "completed"
-    runner = BatchRunner(args.grpc, images, out_dir, args.max_in_flight, args.retries, args.backoff,
-                         _fov_from_args(args), args.include_confidence, Access.from_args(args))
-    jobs = asyncio.run(runner.run())
-    failed = [j for j in jobs if j.outcome.get("status") != "ok"]
-    print(f"{len(jobs) - len(failed)}/{len(jobs)} frames completed; outputs and metrics.csv in {out_dir}")
-    for job in failed[:10]:
-        print(f"  failed {job.path.name}: {job.outcome.get('error')}")
-    return 1 if failed else 0
+    return [str(p) for p in sorted(directory.iterdir()) if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES]
+
+
+def _list_uris(uri: str) -> list[str]:
+    """Every image under a URI prefix (pyarrow's filesystems: s3://, gs://, hdfs://, file://)."""
+    try:
+        from pyarrow import fs
+    except ImportError:
+        raise CommandError("a URI source needs pyarrow (installed with 'ray[data]')") from None
+    try:
+        filesystem, root = fs.FileSystem.from_uri(uri)
+        infos = filesystem.get_file_info(fs.FileSelector(root, recursive=False))
+    except (OSError, ValueError) as exc:
+        raise CommandError(f"cannot list {uri}: {exc}") from None
+    scheme = uri.split("://", 1)[0]
+    files = sorted(i.path for i in infos if i.type == fs.FileType.File and i.extension.lower() in SUFFIX_NAMES)
+    return [f"{scheme}://{path.lstrip('/') if scheme != 'file' else path}" for path in files]
+
+
+def frame_done(out_dir: Path, stem: str) -> bool:
+    """Outputs of a finished frame: the metrics JSON is written last (atomically), so it marks completion."""
+    return (out_dir / f"{stem}_completed.png").is_file() and (out_dir / f"{stem}_metrics.json").is_file()
+
+
+def resume(images: list[str], out_dir: Path, overwrite: bool) -> tuple[list[str], dict[str, dict[str, Any]]]:
+    """(frames still to complete, metrics.csv rows of those already done) — every frame, with --overwrite."""
+    if overwrite:
+        return images, {}
+    previous: dict[str, dict[str, Any]] = {}
+    if (out_dir / "metrics.csv").is_file():
+        with (out_dir / "metrics.csv").open(newline="") as handle:
+            previous = {row["frame"]: row for row in csv.DictReader(handle) if row.get("status") == "ok"}
+    todo, earlier = [], {}
+    for image in images:
+        name = _name(image)
+        if frame_done(out_dir, Path(name).stem):
+            earlier[name] = previous.get(name) or {"frame": name, "status": "resumed"}
+        else:
+            todo.append(image)
+    return todo, earlier
+
+
+def write_metrics_csv(out_dir: Path, rows: list[dict[str, Any]]) -> None:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    with (out_dir / "metrics.csv").open("w", newline="") as handle:
+        writer = csv.DictWriter(handle, fieldnames=CSV_COLUMNS, extrasaction="ignore")
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+def write_frame(name: str, out_dir: Path, response: Any, attempts: int, client_ms: float) -> dict[str, Any]:
+    """Write one completed frame's outputs and return its metrics.csv row (both engines)."""
+    files, summary = response_summary(response)
+    write_outputs(Path(name), out_dir, files, summary)
+    metrics = response.metrics
+    return {
+        "frame": name,
+        "status": "ok",
+        "error": "",
+        "attempts": attempts,
+        "width": response.width,
+        "height": response.height,
+        "batch_size": metrics.batch_size,
+        "client_ms": round(client_ms, 2),
+        "total_ms": metrics.timings_ms.total,
+        "queue_wait_ms": metrics.timings_ms.queue_wait,
+        "inference_ms": metrics.timings_ms.inference,
+        "blind_fraction": round(metrics.blind_fraction, 6),
+        "mean_confidence_in_fov": round(metrics.mean_confidence_in_fov, 6),
+        "mean_confidence_beyond_fov": round(metrics.mean_confidence_beyond_fov, 6),
+    }
+
+
+def frame_error_text(error: Any) -> str:
+    """A FrameError as the metrics.csv ``error`` column shows it (both engines)."""
+    return f"{error.code_name} {error.error}: {error.detail}"
+
+
+def _run_ray_batch(args: argparse.Namespace, todo: list[str], out_dir: Path, remote: bool) -> list[dict[str, Any]]:
+    from tqdm import tqdm
+
+    from service.grpc_gen import fishdreamer_pb2 as pb
+    from service.ray_batch import RayUnavailableError, complete_with_ray, connect
+    from service.settings import ServiceSettings
+
+    for flag, value, least in (("--replicas", args.replicas, 1), ("--batch-size", args.batch_size, 1)):
+        if value < least:
+            raise CommandError(f"{flag} must be at least {least}")
+    overrides = {k: getattr(args, k) for k in ("weights", "runtime", "device", "precision", "torch_threads")
+                 if getattr(args, k) is not None}
+    settings = ServiceSettings(**overrides)
+    if not todo:
+        return []
+    try:
+        connect(args.ray_address)
+    except RayUnavailableError as exc:
+        raise CommandError(str(exc)) from None
+    # On a cluster, read local files on this (the driver's) node; workers need not see the folder.
+    paths = todo if remote or args.ray_address is None else [f"local://{Path(p).resolve()}" for p in todo]
+    model = {k: getattr(settings, k) for k in ("weights", "runtime", "device", "precision", "torch_threads")}
+    rows = []
+    with tqdm(total=len(todo), unit="frame", desc="completing") as progress:
+        for outcome in complete_with_ray(
+            paths, model=model, max_pixels=settings.max_pixels, replicas=args.replicas,
+            batch_size=args.batch_size, cpus_per_replica=args.cpus_per_replica,
+            gpus_per_replica=args.gpus_per_replica, include_confidence=args.include_confidence,
+            fov_circle=_fov_from_args(args),
+        ):
+            name = _name(outcome.path)
+            if outcome.response:
+                response = pb.CompleteResponse.FromString(outcome.response)
+                row = write_frame(name, out_dir, response, attempts=1, client_ms=0.0)
+                rows.append({**row, "client_ms": ""})  # no client round trip: frames never cross a network
+            else:
+                error = frame_error_text(pb.FrameError.FromString(outcome.error))
+                rows.append({"frame": name, "status": "failed", "error": error, "attempts": 1})
+            progress.update(1)
+    return rows
 
 
 class BatchRunner:
@@ -362,7 +528,6 @@ class BatchRunner:
                         ) from None
                     await asyncio.sleep(self._delay(stream_failures))
         self.progress.close()
-        self._write_csv()
         return self.jobs
 
     async def _one_stream(self, stub: Any, in_flight: dict[str, FrameJob]) -> None:
@@ -402,7 +567,7 @@ class BatchRunner:
                 elif result.error.code_name in RETRYABLE:
                     self._retry_or_fail(job, result.error.code_name, result.error.detail, result.error.retry_after_s)
                 else:
-                    self._fail(job, f"{result.error.code_name} {result.error.error}: {result.error.detail}")
+                    self._fail(job, frame_error_text(result.error))
                 self.wake.set()
             await sender
         finally:
@@ -431,30 +596,5 @@ class BatchRunner:
 
     def _write_frame(self, job: FrameJob, response: Any) -> dict[str, Any]:
         """Write one frame's outputs (on a worker thread) and return its metrics.csv row."""
-        files, summary = response_summary(response)
-        write_outputs(job.path, self.out_dir, files, summary)
-        metrics = response.metrics
-        return {
-            "frame": job.path.name,
-            "status": "ok",
-            "error": "",
-            "attempts": job.attempts,
-            "width": response.width,
-            "height": response.height,
-            "batch_size": metrics.batch_size,
-            "client_ms": round((time.perf_counter() - job.sent_at) * 1000, 2),
-            "total_ms": metrics.timings_ms.total,
-            "queue_wait_ms": metrics.timings_ms.queue_wait,
-            "inference_ms": metrics.timings_ms.inference,
-            "blind_fraction": round(metrics.blind_fraction, 6),
-            "mean_confidence_in_fov": round(metrics.mean_confidence_in_fov, 6),
-            "mean_confidence_beyond_fov": round(metrics.mean_confidence_beyond_fov, 6),
-        }
-
-    def _write_csv(self) -> None:
-        self.out_dir.mkdir(parents=True, exist_ok=True)
-        with (self.out_dir / "metrics.csv").open("w", newline="") as handle:
-            writer = csv.DictWriter(handle, fieldnames=CSV_COLUMNS, extrasaction="ignore")
-            writer.writeheader()
-            for job in self.jobs:
-                writer.writerow(job.outcome or {"frame": job.path.name, "status": "not_sent"})
+        client_ms = (time.perf_counter() - job.sent_at) * 1000
+        return write_frame(job.path.name, self.out_dir, response, job.attempts, client_ms)
