@@ -9,6 +9,7 @@ or a ``FrameError``, so both engines share one writer. Ray is an optional depend
 from __future__ import annotations
 
 import logging
+import math
 import os
 import socket
 from collections.abc import Iterator
@@ -21,6 +22,7 @@ RAY_MISSING = "the ray engine needs Ray Data: pip install 'ray[data]'"
 # A local Ray started by this process serves only it: keep its servers on loopback (Ray binds the
 # node's address otherwise). Read by Ray at import, so it is set before the first import.
 LOOPBACK_ONLY = {"RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0"}
+MAX_BLOCKS = 20_000  # beyond this, scheduling blocks costs more than finer-grained results give
 
 
 class RayUnavailableError(Exception):
@@ -126,8 +128,13 @@ def complete_with_ray(
     context.enable_progress_bars = False  # the CLI shows its own, per frame written
     context.print_on_execution_start = False
     logging.getLogger("ray.data").setLevel(logging.WARNING)
-    # Reads only move bytes (decoding is a stage inside the actor): they take no CPU from the actors.
-    frames = ray.data.read_binary_files(paths, include_paths=True, num_cpus=0)
+    # Reads only move bytes (decoding is a stage inside the actor): no CPU reserved, so they never wait
+    # for the actors' cores; one reader per actor, since each concurrent task is a Python worker to start.
+    # A block per model batch: each batch's outputs come back (and are written, so a rerun resumes
+    # after them) as soon as it is done, not when a large block is.
+    blocks = min(MAX_BLOCKS, max(1, math.ceil(len(paths) / batch_size)))
+    frames = ray.data.read_binary_files(paths, include_paths=True, num_cpus=0, concurrency=replicas,
+                                        override_num_blocks=blocks)
     completed = frames.map_batches(
         FrameCompleter,
         fn_constructor_kwargs={"model": model, "max_pixels": max_pixels, "include_confidence": include_confidence,
