@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-RAY_MISSING = "the ray engine needs Ray Data: pip install 'ray[data]'"
+RAY_MISSING = "the ray engine needs Ray Data: pip install 'fishdreamer-serving[ray]' (or 'ray[data]')"
 # A local Ray started by this process serves only it: keep its servers on loopback (Ray binds the
 # node's address otherwise). Read by Ray at import, so it is set before the first import.
 LOOPBACK_ONLY = {"RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0"}
@@ -41,8 +41,13 @@ class FrameOutcome:
 class FrameCompleter:
     """A Ray Data actor: loads the model once, then completes one batch of encoded frames per call."""
 
-    def __init__(self, model: dict[str, Any], max_pixels: int, include_confidence: bool,
-                 fov_circle: tuple[float, float, float] | None) -> None:
+    def __init__(
+        self,
+        model: dict[str, Any],
+        max_pixels: int,
+        include_confidence: bool,
+        fov_circle: tuple[float, float, float] | None,
+    ) -> None:
         from service.core import load_predictor
         from service.pipeline import OutputOptions, checked_fov_circle
         from service.settings import ServiceSettings
@@ -57,8 +62,10 @@ class FrameCompleter:
         from service.grpc_server import to_complete_response, to_frame_error
         from service.pipeline import CompletionRequest, complete_batch_now
 
-        requests = [CompletionRequest(image=bytes(data), fov_circle=self.fov_circle, outputs=self.outputs)
-                    for data in batch["bytes"]]
+        requests = [
+            CompletionRequest(image=bytes(data), fov_circle=self.fov_circle, outputs=self.outputs)
+            for data in batch["bytes"]
+        ]
         try:
             results = complete_batch_now(self.predictor, requests, self.max_pixels)
         except Exception as exc:  # a bug in a stage fails this batch's frames, never the job
@@ -71,8 +78,11 @@ class FrameCompleter:
             else:
                 responses.append(to_complete_response(result).SerializeToString())
                 errors.append(b"")
-        return {"path": batch["path"], "response": np.array(responses, dtype=object),
-                "error": np.array(errors, dtype=object)}
+        return {
+            "path": batch["path"],
+            "response": np.array(responses, dtype=object),
+            "error": np.array(errors, dtype=object),
+        }
 
 
 def connect(address: str | None, num_cpus: int | None = None) -> None:
@@ -91,8 +101,13 @@ def connect(address: str | None, num_cpus: int | None = None) -> None:
     if address not in (None, "auto"):
         _check_reachable(address)
     try:
-        ray.init(address=address, num_cpus=num_cpus if address is None else None, include_dashboard=False,
-                 log_to_driver=False, configure_logging=False)
+        ray.init(
+            address=address,
+            num_cpus=num_cpus if address is None else None,
+            include_dashboard=False,
+            log_to_driver=False,
+            configure_logging=False,
+        )
     except (ConnectionError, RuntimeError, ValueError) as exc:
         raise RayUnavailableError(f"cannot connect to Ray at {address or 'a new local instance'}: {exc}") from None
 
@@ -101,8 +116,9 @@ def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
     target = address.split("://", 1)[-1]
     host, _, port = target.rpartition(":")
     if not host or not port.isdigit():
-        raise RayUnavailableError(f"--ray-address {address!r} is not HOST:PORT (the head's GCS port, e.g. 6379), "
-                                  "ray://HOST:PORT or auto")
+        raise RayUnavailableError(
+            f"--ray-address {address!r} is not HOST:PORT (the head's GCS port, e.g. 6379), ray://HOST:PORT or auto"
+        )
     try:
         socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s).close()
     except OSError as exc:
@@ -133,12 +149,17 @@ def complete_with_ray(
     # A block per model batch: each batch's outputs come back (and are written, so a rerun resumes
     # after them) as soon as it is done, not when a large block is.
     blocks = min(MAX_BLOCKS, max(1, math.ceil(len(paths) / batch_size)))
-    frames = ray.data.read_binary_files(paths, include_paths=True, num_cpus=0, concurrency=replicas,
-                                        override_num_blocks=blocks)
+    frames = ray.data.read_binary_files(
+        paths, include_paths=True, num_cpus=0, concurrency=replicas, override_num_blocks=blocks
+    )
     completed = frames.map_batches(
         FrameCompleter,
-        fn_constructor_kwargs={"model": model, "max_pixels": max_pixels, "include_confidence": include_confidence,
-                               "fov_circle": fov_circle},
+        fn_constructor_kwargs={
+            "model": model,
+            "max_pixels": max_pixels,
+            "include_confidence": include_confidence,
+            "fov_circle": fov_circle,
+        },
         batch_size=batch_size,
         batch_format="numpy",
         compute=ray.data.ActorPoolStrategy(size=replicas),

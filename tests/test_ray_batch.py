@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from service.cli import main
+from service.ray_batch import RAY_MISSING
 from tests.service_support import REPO, decode_png, fisheye_png, free_port, start_server
 
 ray = pytest.importorskip("ray", reason="Ray Data is an optional extra: pip install 'ray[data]'")
@@ -145,6 +146,15 @@ def test_the_grpc_engine_resumes_from_the_same_outputs(tmp_path, local_ray, fram
     assert f"{nobody} kept failing (UNAVAILABLE" in capsys.readouterr().err
 
 
+def test_a_listing_of_paths_and_uris(tmp_path, local_ray, frames, compact_weights):
+    listing = tmp_path / "frames.txt"
+    listing.write_text(f"# two frames\n{frames / 'f0.png'}\n\nfile://{frames / 'f1.png'}\n")
+    out = tmp_path / "out"
+    assert ray_batch(listing, out, compact_weights) == 0
+    assert {name: row["status"] for name, row in rows(out).items()} == {"f0.png": "ok", "f1.png": "ok"}
+    assert main(["batch", str(listing), "--grpc", "127.0.0.1:1"]) == 2  # a URI needs the ray engine, a list --out
+
+
 def cli(*args: str, prelude: str = "") -> subprocess.CompletedProcess:
     env = {k: v for k, v in os.environ.items() if not k.startswith("FISHDREAMER_")}
     code = f"import sys; {prelude}from service.cli import main; sys.exit(main())"
@@ -156,7 +166,8 @@ def cli(*args: str, prelude: str = "") -> subprocess.CompletedProcess:
 def test_no_ray_installed_is_a_one_line_error(frames, tmp_path):
     result = cli("batch", str(frames), "--engine", "ray", "--out", str(tmp_path), prelude="sys.modules['ray'] = None; ")
     assert result.returncode == 2
-    assert result.stderr.strip() == "fishdreamer batch: error: the ray engine needs Ray Data: pip install 'ray[data]'"
+    assert result.stderr.strip() == f"fishdreamer batch: error: {RAY_MISSING}"
+    assert "pip install 'fishdreamer-serving[ray]'" in RAY_MISSING
 
 
 @pytest.mark.parametrize(

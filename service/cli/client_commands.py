@@ -55,11 +55,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="--engine grpc (the default when --grpc is given): send every image of DIR over one gRPC "
         "CompleteStream with a bounded number of frames in flight, retrying UNAVAILABLE / RESOURCE_EXHAUSTED "
         "with backoff. --engine ray: run the service's stages as a Ray Data job, the model loaded once per "
-        "actor; DIR may then also be a URI Ray Data reads (s3://bucket/frames/). Both write per-frame outputs "
-        "and metrics.csv into --out, skip frames whose outputs are already there (resume), and list bad "
-        "frames with their error instead of stopping.",
+        "actor; DIR (or a .txt list of frames) may then also name URIs Ray Data reads (s3://bucket/frames/). "
+        "Both write per-frame outputs and metrics.csv into --out, skip frames whose outputs are already there "
+        "(resume), and list bad frames with their error instead of stopping.",
     )
-    batch.add_argument("directory", metavar="DIR", help="folder of images (--engine ray: or a URI)")
+    batch.add_argument("directory", metavar="DIR", help="folder of images, or a .txt list of image paths, one per "
+                       "line (--engine ray: also a URI prefix, or URIs in the list)")
     batch.add_argument("--engine", choices=("grpc", "ray"), help="where frames are completed (default: grpc "
                        "when --grpc is given, else ray)")
     batch.add_argument("--out", type=Path, help="output folder (default DIR/completed)")
@@ -216,7 +217,7 @@ def _complete_in_process(
         "width": result.width,
         "height": result.height,
         "fov_circle": {"cx": result.fov_circle.cx, "cy": result.fov_circle.cy, "r": result.fov_circle.r},
-        "metrics": result.metrics,
+        "metrics": result.metrics.model_dump(mode="json"),
     }
     return {k: v for k, v in files.items() if v}, summary
 
@@ -311,12 +312,19 @@ def run_batch(args: argparse.Namespace) -> int:
         raise CommandError("--engine grpc needs --grpc ADDR (a running server's gRPC address)")
     if engine == "ray" and args.grpc:
         raise CommandError("--grpc is for --engine grpc; --engine ray completes frames on Ray (--ray-address)")
-    remote = "://" in args.directory
+    listing = not args.directory.endswith("/") and Path(args.directory).suffix == ".txt"
+    if listing:
+        images = _read_listing(Path(args.directory))
+        remote = any("://" in image for image in images)
+    else:
+        remote = "://" in args.directory
+        images = _list_uris(args.directory) if remote else _list_folder(Path(args.directory))
     if remote and engine != "ray":
-        raise CommandError(f"{args.directory} is a URI: only --engine ray reads URIs; use a local folder")
-    if remote and args.out is None:
-        raise CommandError(f"{args.directory} is a URI: give --out, the local folder the outputs go to")
-    images = _list_uris(args.directory) if remote else _list_folder(Path(args.directory))
+        raise CommandError(f"{args.directory} names URIs: only --engine ray reads them; use local files")
+    if (remote or listing) and args.out is None:
+        raise CommandError(f"give --out for {args.directory}: the local folder the outputs go to")
+    if len({_name(image) for image in images}) != len(images):
+        raise CommandError(f"{args.directory} names two frames with the same file name; their outputs would clash")
     if not images:
         raise CommandError(f"{args.directory} holds no images ({', '.join(IMAGE_SUFFIXES)})")
     out_dir: Path = args.out or Path(args.directory) / "completed"
@@ -329,7 +337,7 @@ def run_batch(args: argparse.Namespace) -> int:
         jobs = asyncio.run(runner.run()) if todo else []
         rows = [job.outcome or {"frame": job.path.name, "status": "not_sent"} for job in jobs]
     else:
-        rows = _run_ray_batch(args, todo, out_dir, remote)
+        rows = _run_ray_batch(args, todo, out_dir)
     rows_by_frame = {**earlier, **{row["frame"]: row for row in rows}}
     all_rows = [rows_by_frame.get(_name(p), {"frame": _name(p), "status": "not_sent"}) for p in images]
     write_metrics_csv(out_dir, all_rows)
@@ -344,6 +352,14 @@ def run_batch(args: argparse.Namespace) -> int:
 
 def _name(path: str | Path) -> str:
     return str(path).rstrip("/").rsplit("/", 1)[-1]
+
+
+def _read_listing(listing: Path) -> list[str]:
+    """A text file of frames, one path or URI per line (blank lines and # comments skipped)."""
+    if not listing.is_file():
+        raise CommandError(f"{listing} is not a file; give a folder, a URI or a .txt list of frames")
+    lines = (line.strip() for line in listing.read_text().splitlines())
+    return [line for line in lines if line and not line.startswith("#")]
 
 
 def _list_folder(directory: Path) -> list[str]:
@@ -427,7 +443,7 @@ def frame_error_text(error: Any) -> str:
     return f"{error.code_name} {error.error}: {error.detail}"
 
 
-def _run_ray_batch(args: argparse.Namespace, todo: list[str], out_dir: Path, remote: bool) -> list[dict[str, Any]]:
+def _run_ray_batch(args: argparse.Namespace, todo: list[str], out_dir: Path) -> list[dict[str, Any]]:
     from tqdm import tqdm
 
     from service.grpc_gen import fishdreamer_pb2 as pb
@@ -447,7 +463,8 @@ def _run_ray_batch(args: argparse.Namespace, todo: list[str], out_dir: Path, rem
     except RayUnavailableError as exc:
         raise CommandError(str(exc)) from None
     # On a cluster, read local files on this (the driver's) node; workers need not see the folder.
-    paths = todo if remote or args.ray_address is None else [f"local://{Path(p).resolve()}" for p in todo]
+    local = "local://" if args.ray_address else ""
+    paths = [p if "://" in p else f"{local}{Path(p).resolve()}" for p in todo]
     model = {k: getattr(settings, k) for k in ("weights", "runtime", "device", "precision", "torch_threads")}
     rows = []
     with tqdm(total=len(todo), unit="frame", desc="completing") as progress:
