@@ -85,8 +85,12 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--variants", nargs="+", default=["fishdreamer-compact"])
     parser.add_argument("--weights", help="weights directory (default: embedded for compact, else seeded)")
-    parser.add_argument("--size", type=int, default=256,
-                        help="model input size (default 256: the embedded weights; other sizes: seeded weights)")
+    parser.add_argument(
+        "--size",
+        type=int,
+        default=256,
+        help="model input size (default 256: the embedded weights; other sizes: seeded weights)",
+    )
     parser.add_argument("--batch-sizes", nargs="+", type=int, default=[1])
     parser.add_argument("--warmup", type=int, default=3)
     parser.add_argument("--repeats", type=int, default=15)
@@ -117,8 +121,10 @@ def main() -> int:
                 for name, run in runs.items():
                     for _ in range(args.warmup):
                         images, logits = run(batch)
-                    parity[name] = (float(np.abs(images - reference[0]).max()),
-                                    float((logits.argmax(1) == reference[1].argmax(1)).mean()))
+                    parity[name] = (
+                        float(np.abs(images - reference[0]).max()),
+                        float((logits.argmax(1) == reference[1].argmax(1)).mean()),
+                    )
                 times: dict[str, list[float]] = {name: [] for name in runs}
                 for _ in range(args.repeats):  # round-robin
                     for name, run in runs.items():
@@ -130,16 +136,30 @@ def main() -> int:
                     median = statistics.median(times[name])
                     rows.append((variant, size, name, b, median, min(times[name]), base / median, *parity[name], flops))
 
-    print(f"\nFishDreamer model benchmark, round-robin in one process; torch {torch.__version__}, "
-          f"{args.threads or torch.get_num_threads()} threads, {args.repeats} repeats after {args.warmup} warm-up; "
-          f"{cpu_model()}, hardware bf16: {'yes' if has_hardware_bf16() else 'no'}\n")
-    header = ("variant", "size", "configuration", "batch", "ms/img (median)", "ms/img (best)", "× torch eager",
-              "image max |Δ|", "label agreement", "GFLOPs/img")
+    print(
+        f"\nFishDreamer model benchmark, round-robin in one process; torch {torch.__version__}, "
+        f"{args.threads or torch.get_num_threads()} threads, {args.repeats} repeats after {args.warmup} warm-up; "
+        f"{cpu_model()}, hardware bf16: {'yes' if has_hardware_bf16() else 'no'}\n"
+    )
+    header = (
+        "variant",
+        "size",
+        "configuration",
+        "batch",
+        "ms/img (median)",
+        "ms/img (best)",
+        "× torch eager",
+        "image max |Δ|",
+        "label agreement",
+        "GFLOPs/img",
+    )
     print("| " + " | ".join(header) + " |")
     print("|" + "|".join("---" for _ in header) + "|")
     for r in rows:
-        print(f"| {r[0]} | {r[1]} | {r[2]} | {r[3]} | {r[4]:.1f} | {r[5]:.1f} | {r[6]:.2f} | {r[7]:.2e} | "
-              f"{100 * r[8]:.3f} % | {r[9]:.2f} |")
+        print(
+            f"| {r[0]} | {r[1]} | {r[2]} | {r[3]} | {r[4]:.1f} | {r[5]:.1f} | {r[6]:.2f} | {r[7]:.2e} | "
+            f"{100 * r[8]:.3f} % | {r[9]:.2f} |"
+        )
     return 0
 
 

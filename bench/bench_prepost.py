@@ -72,9 +72,13 @@ def measure(fn: Callable[[], object], repeats: int) -> tuple[float, float, objec
 
 def png_settings_table(rgb: np.ndarray, repeats: int) -> list[tuple[str, float, int]]:
     bgr = cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)
-    filters = {"adaptive": cv2.IMWRITE_PNG_FAST_FILTERS, "none": cv2.IMWRITE_PNG_FILTER_NONE,
-               "sub": cv2.IMWRITE_PNG_FILTER_SUB, "up": cv2.IMWRITE_PNG_FILTER_UP,
-               "paeth": cv2.IMWRITE_PNG_FILTER_PAETH}
+    filters = {
+        "adaptive": cv2.IMWRITE_PNG_FAST_FILTERS,
+        "none": cv2.IMWRITE_PNG_FILTER_NONE,
+        "sub": cv2.IMWRITE_PNG_FILTER_SUB,
+        "up": cv2.IMWRITE_PNG_FILTER_UP,
+        "paeth": cv2.IMWRITE_PNG_FILTER_PAETH,
+    }
     strategies = {"rle": cv2.IMWRITE_PNG_STRATEGY_RLE, "default": cv2.IMWRITE_PNG_STRATEGY_DEFAULT}
     rows = []
     for level in (0, 1, 3, 6):
@@ -82,8 +86,14 @@ def png_settings_table(rgb: np.ndarray, repeats: int) -> list[tuple[str, float, 
             for strategy_name, strategy_flag in strategies.items():
                 if level == 0 and strategy_name != "rle":
                     continue  # stored: the strategy does nothing
-                params = [cv2.IMWRITE_PNG_COMPRESSION, level, cv2.IMWRITE_PNG_STRATEGY, strategy_flag,
-                          cv2.IMWRITE_PNG_FILTER, filter_flag]
+                params = [
+                    cv2.IMWRITE_PNG_COMPRESSION,
+                    level,
+                    cv2.IMWRITE_PNG_STRATEGY,
+                    strategy_flag,
+                    cv2.IMWRITE_PNG_FILTER,
+                    filter_flag,
+                ]
                 median, _, encoded = measure(lambda params=params: cv2.imencode(".png", bgr, params)[1], repeats)
                 rows.append((f"level {level}, {filter_name} filter, {strategy_name}", median, len(encoded)))
     return rows
@@ -111,16 +121,21 @@ def main() -> int:
     rgb = full.rgb
     circle = add("detect_fov_circle, full resolution", lambda: detect_fov_circle(rgb))
     for size in args.sizes:
-        reduced = add(f"decode JPEG for S={size}: reduced copy + full", lambda s=size: decode_frame(
-            jpeg, MAX_PIXELS, model_size=s))
-        add(f"decode JPEG for S={size}: reduced copy only (no completed image)", lambda s=size: decode_frame(
-            jpeg, MAX_PIXELS, model_size=s, full_resolution=False))
+        reduced = add(
+            f"decode JPEG for S={size}: reduced copy + full",
+            lambda s=size: decode_frame(jpeg, MAX_PIXELS, model_size=s),
+        )
+        add(
+            f"decode JPEG for S={size}: reduced copy only (no completed image)",
+            lambda s=size: decode_frame(jpeg, MAX_PIXELS, model_size=s, full_resolution=False),
+        )
         if reduced.reduced is not None:
-            add(f"detect_fov_circle on the 1/{reduced.reduction} copy", lambda r=reduced: scaled_circle(
-                detect_fov_circle(r.reduced), r.reduction))
+            add(
+                f"detect_fov_circle on the 1/{reduced.reduction} copy",
+                lambda r=reduced: scaled_circle(detect_fov_circle(r.reduced), r.reduction),
+            )
         add(f"prepare S={size}, full-resolution canvas, given circle", lambda s=size: prepare_decoded(full, s, circle))
-        add(f"prepare S={size}, reduced canvas, given circle", lambda s=size, r=reduced: prepare_decoded(
-            r, s, circle))
+        add(f"prepare S={size}, reduced canvas, given circle", lambda s=size, r=reduced: prepare_decoded(r, s, circle))
         prepared = prepare_decoded(full, size, circle)
         predicted = np.random.default_rng(3).uniform(0, 1, (3, size, size)).astype(np.float32)
         for kind, logits in (("street", street_logits(size)), ("noise", noise_logits(size))):
@@ -136,8 +151,10 @@ def main() -> int:
 
     width_col = max(len(stage) for stage, _, _ in rows)
     sizes = f"JPEG {len(jpeg) // 1000} KB, PNG {len(png) // 1000} KB"
-    print(f"\nper-frame CPU ms, {width}x{height} camera frame ({sizes}), model sizes {args.sizes}, "
-          f"{args.repeats} repeats, OpenCV 1 thread")
+    print(
+        f"\nper-frame CPU ms, {width}x{height} camera frame ({sizes}), model sizes {args.sizes}, "
+        f"{args.repeats} repeats, OpenCV 1 thread"
+    )
     print(f"| {'stage':<{width_col}} | {'median ms':>9} | {'best ms':>7} |")
     print(f"|{'-' * (width_col + 2)}|{'-' * 11}|{'-' * 9}|")
     for stage, median, best in rows:

@@ -137,24 +137,27 @@ async def closed_loop(send, images: list[bytes], concurrency: int, requests: int
     return row
 
 
-async def bench_http(url: str, images: list[bytes], content_type: str, outputs: dict[str, str], concurrency: int,
-                     requests: int, pid: int) -> dict[str, float]:
+async def bench_http(
+    url: str, images: list[bytes], content_type: str, outputs: dict[str, str], concurrency: int, requests: int, pid: int
+) -> dict[str, float]:
     import httpx
 
     limits = httpx.Limits(max_connections=concurrency, max_keepalive_connections=concurrency)
     async with httpx.AsyncClient(base_url=url, timeout=600, limits=limits) as client:
 
         async def send(image: bytes) -> dict[str, Any]:
-            response = await client.post("/complete", content=image, params=outputs,
-                                         headers={"content-type": content_type})
+            response = await client.post(
+                "/complete", content=image, params=outputs, headers={"content-type": content_type}
+            )
             response.raise_for_status()
             return response.json()["metrics"]
 
         return await closed_loop(send, images, concurrency, requests, pid)
 
 
-async def bench_grpc(address: str, images: list[bytes], outputs: dict[str, str], concurrency: int,
-                     requests: int, pid: int) -> dict[str, float]:
+async def bench_grpc(
+    address: str, images: list[bytes], outputs: dict[str, str], concurrency: int, requests: int, pid: int
+) -> dict[str, float]:
     import grpc
 
     from service.grpc_gen import fishdreamer_pb2 as pb
@@ -189,21 +192,39 @@ def start_server(weights: str, tree: Path, settings: dict[str, object]):
 # --- output ----------------------------------------------------------------------------------------
 def print_stage_table(rows: list[tuple[str, dict[str, float]]]) -> None:
     print("\nIn-process, one frame at a time: CPU ms per stage (median); the model in CPU ms and wall ms")
-    print(f"| {'input':<14} | {'decode':>6} | {'prepare':>7} | {'post':>6} | {'encode':>6} | {'around':>6} | "
-          f"{'model CPU':>9} | {'around/model CPU':>16} | {'model wall':>10} | {'frame wall':>10} |")
+    print(
+        f"| {'input':<14} | {'decode':>6} | {'prepare':>7} | {'post':>6} | {'encode':>6} | {'around':>6} | "
+        f"{'model CPU':>9} | {'around/model CPU':>16} | {'model wall':>10} | {'frame wall':>10} |"
+    )
     print("|" + "|".join("-" * (w + 2) for w in (14, 6, 7, 6, 6, 6, 9, 16, 10, 10)) + "|")
     for name, r in rows:
         around = sum(r[key] for key in AROUND)
-        print(f"| {name:<14} | {r['decode']:>6.1f} | {r['prepare']:>7.1f} | {r['postprocess']:>6.1f} | "
-              f"{r['encode']:>6.1f} | {around:>6.1f} | {r['inference_cpu']:>9.1f} | "
-              f"{around / r['inference_cpu']:>16.2f} | {r['inference']:>10.1f} | {r['frame']:>10.1f} |")
+        print(
+            f"| {name:<14} | {r['decode']:>6.1f} | {r['prepare']:>7.1f} | {r['postprocess']:>6.1f} | "
+            f"{r['encode']:>6.1f} | {around:>6.1f} | {r['inference_cpu']:>9.1f} | "
+            f"{around / r['inference_cpu']:>16.2f} | {r['inference']:>10.1f} | {r['frame']:>10.1f} |"
+        )
 
 
-def print_served_table(rows: list[tuple[str, str, str, str, dict[str, float]]], in_process: dict[str, float],
-                       baseline: bool) -> None:
+def print_served_table(
+    rows: list[tuple[str, str, str, str, dict[str, float]]], in_process: dict[str, float], baseline: bool
+) -> None:
     print("\nServed (closed loop; replies' stage timings are wall ms, medians)")
-    header = ["code", "input", "transport", "load", "frames/s", "p50 ms", "p99 ms", "batch", "around ms", "model ms",
-              "around/model", "+ms@c1", "server CPU ms/frame"]
+    header = [
+        "code",
+        "input",
+        "transport",
+        "load",
+        "frames/s",
+        "p50 ms",
+        "p99 ms",
+        "batch",
+        "around ms",
+        "model ms",
+        "around/model",
+        "+ms@c1",
+        "server CPU ms/frame",
+    ]
     if baseline:
         header += ["frames/s now/baseline", "CPU/frame baseline/now"]
     print("| " + " | ".join(header) + " |")
@@ -212,9 +233,21 @@ def print_served_table(rows: list[tuple[str, str, str, str, dict[str, float]]], 
     for code, name, transport, load, r in rows:
         around = sum(r[key] for key in AROUND)
         added = f"{r['p50'] - in_process[name]:+.1f}" if load == "c=1" and code == "now" and name in in_process else ""
-        cells = [code, name, transport, load, f"{r['throughput']:.2f}", f"{r['p50']:.0f}", f"{r['p99']:.0f}",
-                 f"{r['mean_batch']:.2f}", f"{around:.0f}", f"{r['inference']:.0f}",
-                 f"{around / r['inference']:.2f}" if r["inference"] else "", added, f"{r['cpu_ms']:.0f}"]
+        cells = [
+            code,
+            name,
+            transport,
+            load,
+            f"{r['throughput']:.2f}",
+            f"{r['p50']:.0f}",
+            f"{r['p99']:.0f}",
+            f"{r['mean_batch']:.2f}",
+            f"{around:.0f}",
+            f"{r['inference']:.0f}",
+            f"{around / r['inference']:.2f}" if r["inference"] else "",
+            added,
+            f"{r['cpu_ms']:.0f}",
+        ]
         if baseline:
             base = reference.get((name, transport, load))
             now = code == "now" and base
@@ -254,8 +287,9 @@ def main() -> int:
         servers = {"now": start_server(weights, REPO, {**common, "runtime": args.runtime})}
         import httpx
 
-        print(f"served runtime: {httpx.get(servers['now'].url + '/v1/model').json().get('runtime_selection')}",
-              flush=True)
+        print(
+            f"served runtime: {httpx.get(servers['now'].url + '/v1/model').json().get('runtime_selection')}", flush=True
+        )
         if args.baseline:
             servers["baseline"] = start_server(weights, baseline_tree(args.baseline, Path(tmp)), common)
         in_process: dict[str, dict[str, float]] = {}
@@ -264,8 +298,11 @@ def main() -> int:
                 from model.predictor import Predictor
 
                 predictor = Predictor.load(weights, runtime=args.runtime, device="cpu", threads=args.threads or None)
-                print(f"in-process runtime: {predictor.spec.runtime} {predictor.spec.precision} "
-                      f"({predictor.spec.runtime_selection})", flush=True)
+                print(
+                    f"in-process runtime: {predictor.spec.runtime} {predictor.spec.precision} "
+                    f"({predictor.spec.runtime_selection})",
+                    flush=True,
+                )
                 for fmt, images in inputs.items():
                     in_process[f"{fmt} {width}x{height}"] = bench_in_process(predictor, images, outputs, args.repeats)
                 del predictor
@@ -282,27 +319,35 @@ def main() -> int:
                             for code, served in order:
                                 pid = served.process.pid
                                 runner = (
-                                    bench_http(served.url, images, content_types[fmt], outputs, concurrency,
-                                               args.requests, pid)
+                                    bench_http(
+                                        served.url, images, content_types[fmt], outputs, concurrency, args.requests, pid
+                                    )
                                     if transport == "http"
-                                    else bench_grpc(served.grpc_address, images, outputs, concurrency, args.requests,
-                                                    pid)
+                                    else bench_grpc(
+                                        served.grpc_address, images, outputs, concurrency, args.requests, pid
+                                    )
                                 )
                                 rows.append((code, name, transport, f"c={concurrency}", asyncio.run(runner)))
                                 r = rows[-1][4]
-                                print(f"  round {round_index + 1} {code:<8} {name} {transport} c={concurrency}: "
-                                      f"{r['throughput']:.2f} frames/s, p50 {r['p50']:.0f} ms", flush=True)
+                                print(
+                                    f"  round {round_index + 1} {code:<8} {name} {transport} c={concurrency}: "
+                                    f"{r['throughput']:.2f} frames/s, p50 {r['p50']:.0f} ms",
+                                    flush=True,
+                                )
                 rounds.append(rows)
         finally:
             for served in servers.values():
                 served.stop()
 
-    rows = [(code, name, transport, load,
-             {key: statistics.median(r[i][4][key] for r in rounds) for key in rounds[0][i][4]})
-            for i, (code, name, transport, load, _) in enumerate(rounds[0])]
-    print(f"\nweights: {source}; frames {width}x{height}; outputs {args.outputs} {outputs or ''}; "
-          f"runtime now={args.runtime}{', baseline=' + args.baseline if args.baseline else ''}; "
-          f"{args.requests} requests per row, {args.rounds} round(s)")
+    rows = [
+        (code, name, transport, load, {key: statistics.median(r[i][4][key] for r in rounds) for key in rounds[0][i][4]})
+        for i, (code, name, transport, load, _) in enumerate(rounds[0])
+    ]
+    print(
+        f"\nweights: {source}; frames {width}x{height}; outputs {args.outputs} {outputs or ''}; "
+        f"runtime now={args.runtime}{', baseline=' + args.baseline if args.baseline else ''}; "
+        f"{args.requests} requests per row, {args.rounds} round(s)"
+    )
     if in_process:
         print_stage_table(list(in_process.items()))
     print_served_table(rows, {name: r["frame"] for name, r in in_process.items()}, bool(args.baseline))

@@ -176,17 +176,21 @@ def _warp_to_region(array: np.ndarray, geometry: FrameGeometry, region: tuple[in
     left, top, right, _ = geometry.crop_box
     scale = geometry.model_size / (right - left)
     x0, y0, x1, y1 = region
-    transform = np.array(
-        [[scale, 0.0, (x0 + 0.5 - left) * scale - 0.5], [0.0, scale, (y0 + 0.5 - top) * scale - 0.5]]
-    )
+    transform = np.array([[scale, 0.0, (x0 + 0.5 - left) * scale - 0.5], [0.0, scale, (y0 + 0.5 - top) * scale - 0.5]])
     return cv2.warpAffine(
-        array, transform, (x1 - x0, y1 - y0), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+        array,
+        transform,
+        (x1 - x0, y1 - y0),
+        flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
         borderMode=cv2.BORDER_REPLICATE,
     )
 
 
 def _composite_blind_ring(
-    input_rgb: np.ndarray, image_model: np.ndarray, geometry: FrameGeometry, region: tuple[int, int, int, int],
+    input_rgb: np.ndarray,
+    image_model: np.ndarray,
+    geometry: FrameGeometry,
+    region: tuple[int, int, int, int],
     blind_mask: np.ndarray,
 ) -> np.ndarray:
     """The input with its blind pixels inside the canvas replaced by the bilinearly resampled model image.
@@ -198,7 +202,8 @@ def _composite_blind_ring(
     completed = input_rgb.copy()
     x0, y0, x1, y1 = region
     completed[y0:y1, x0:x1] = cv2.copyTo(  # ~10× faster than a masked numpy copy
-        _warp_to_region(image_model, geometry, region), blind_mask[y0:y1, x0:x1],
+        _warp_to_region(image_model, geometry, region),
+        blind_mask[y0:y1, x0:x1],
         np.ascontiguousarray(completed[y0:y1, x0:x1]),
     )
     return completed

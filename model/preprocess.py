@@ -122,9 +122,7 @@ def _to_model_input(canvas: np.ndarray, model_size: int, blind_mask: np.ndarray)
     return np.ascontiguousarray(canvas_f.transpose(2, 0, 1))
 
 
-def prepare_array(
-    rgb: np.ndarray, model_size: int, fov_circle: FovCircle | None = None
-) -> PreparedFrame:
+def prepare_array(rgb: np.ndarray, model_size: int, fov_circle: FovCircle | None = None) -> PreparedFrame:
     """RGB uint8 [H, W, 3] → ``PreparedFrame``; the circle is detected when not given."""
     _check_model_size(model_size)
     rgb = np.ascontiguousarray(rgb, dtype=np.uint8)
@@ -184,9 +182,7 @@ def prepare_frame(image: Image.Image, model_size: int, fov_circle: FovCircle | N
     return prepare_array(rgb_array(image), model_size, fov_circle)
 
 
-def prepare_square_sample(
-    rgb: np.ndarray, model_size: int, blind_mask: np.ndarray | None = None
-) -> PreparedFrame:
+def prepare_square_sample(rgb: np.ndarray, model_size: int, blind_mask: np.ndarray | None = None) -> PreparedFrame:
     """A dataset sample already in the release's geometry (square, FoV = inscribed circle).
 
     ``blind_mask`` (uint8 [N, N], 1 = blind), when given, is used as the model-size mask verbatim

@@ -157,8 +157,9 @@ def decode_stage(request: CompletionRequest, max_pixels: int, model_size: int | 
     return DecodedRequest(frame, gt_image, gt_label)
 
 
-def prepare_stage(predictor: Any, decoded: DecodedRequest, fov_circle: FovCircle | None,
-                  camera_id: str | None = None) -> PreparedFrame:
+def prepare_stage(
+    predictor: Any, decoded: DecodedRequest, fov_circle: FovCircle | None, camera_id: str | None = None
+) -> PreparedFrame:
     """Frame → model canvas (FoV circle given, cached for the camera, or found; blind area zeroed)."""
     return predictor.prepare(decoded.frame, fov_circle, camera=camera_id)
 
