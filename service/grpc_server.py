@@ -9,8 +9,7 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
-import uuid
-from collections.abc import AsyncIterator, Hashable
+from collections.abc import AsyncIterator
 from typing import Any
 
 import grpc
@@ -78,10 +77,7 @@ def to_output_options(message: pb.CompleteRequest) -> OutputOptions:
     )
 
 
-def to_completion_request(
-    message: pb.CompleteRequest, deadline: float, stream_camera: Hashable | None = None
-) -> CompletionRequest:
-    """``stream_camera``: the FoV-cache key of the frame's stream, for frames that name no camera_id."""
+def to_completion_request(message: pb.CompleteRequest, deadline: float) -> CompletionRequest:
     if not message.image:
         raise ServiceError(ErrorCode.EMPTY_BODY, "CompleteRequest.image is empty; send the encoded image bytes")
     fov_circle = None
@@ -98,7 +94,7 @@ def to_completion_request(
         gt_image=message.gt_image or None,
         gt_label=message.gt_label or None,
         outputs=to_output_options(message),
-        camera_id=message.camera_id or stream_camera,
+        camera_id=message.camera_id or None,
         reset_camera=message.reset_camera,
         deadline=deadline,
     )
@@ -223,7 +219,6 @@ class FishDreamerServicer(pb_grpc.FishDreamerServicer):
         in_flight = asyncio.Semaphore(self.core.settings.stream_max_in_flight)
         tasks: set[asyncio.Task[None]] = set()
         frames_taken = 0
-        stream_camera = ("stream", uuid.uuid4().hex)  # frames without a camera_id share one circle per stream
 
         async def complete_frame(frame: pb.StreamFrame) -> None:
             try:
@@ -235,8 +230,7 @@ class FishDreamerServicer(pb_grpc.FishDreamerServicer):
                     status_of=grpc_status_of,
                     check_ready=False,
                 ) as handled:
-                    request = to_completion_request(frame.request, self._deadline(context), stream_camera)
-                    result = await handled.complete(request)
+                    result = await handled.complete(to_completion_request(frame.request, self._deadline(context)))
                     message = pb.StreamResult(frame_id=frame.frame_id, result=to_complete_response(result))
             except ServiceError as error:
                 message = pb.StreamResult(frame_id=frame.frame_id, error=to_frame_error(error))
@@ -285,8 +279,6 @@ class FishDreamerServicer(pb_grpc.FishDreamerServicer):
             reader.cancel()
             for task in list(tasks):
                 task.cancel()
-            if self.core.predictor is not None:
-                self.core.predictor.fov_cache.reset(stream_camera)  # the stream's circle ends with it
 
     async def GetModelInfo(self, request: pb.GetModelInfoRequest, context: grpc.aio.ServicerContext) -> pb.ModelInfo:
         try:

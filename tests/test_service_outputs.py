@@ -194,19 +194,25 @@ def test_grpc_unsupported_choices_are_invalid_argument(stub, fields: dict, messa
     assert message in caught.value.details()
 
 
-def test_stream_frames_share_one_circle_per_stream(stub):
+def test_stream_frames_of_one_camera_share_its_circle_and_others_keep_their_own(stub):
     frames = [fisheye_png((96, 80), seed=34, radius_frac=0.45), fisheye_png((96, 80), seed=35, radius_frac=0.3)]
     first_answered = threading.Event()
 
-    def requests():
+    def requests(camera_id: str):
         for index, image in enumerate(frames):
-            yield pb.StreamFrame(frame_id=str(index), request=pb.CompleteRequest(image=image))
+            yield pb.StreamFrame(frame_id=str(index), request=pb.CompleteRequest(image=image, camera_id=camera_id))
             assert first_answered.wait(60)  # the second frame goes once the first frame's circle is known
 
-    results = {}
-    for result in stub.CompleteStream(requests(), timeout=60):
-        results[result.frame_id] = result.result.fov_circle
-        first_answered.set()
-    assert (results["0"].cx, results["0"].cy, results["0"].r) == (results["1"].cx, results["1"].cy, results["1"].r)
-    alone = stub.Complete(pb.CompleteRequest(image=frames[1]), timeout=60).fov_circle
-    assert alone.r < results["1"].r - 5
+    def circles(camera_id: str) -> dict[str, tuple[float, float, float]]:
+        first_answered.clear()
+        found = {}
+        for result in stub.CompleteStream(requests(camera_id), timeout=60):
+            circle = result.result.fov_circle
+            found[result.frame_id] = (circle.cx, circle.cy, circle.r)
+            first_answered.set()
+        return found
+
+    shared = circles("stream-camera-34")
+    assert shared["0"] == shared["1"]  # the camera's circle, detected on its first frame
+    own = circles("")  # no camera_id (e.g. a folder of frames from many cameras): each frame is detected
+    assert own["1"][2] < own["0"][2] - 5
