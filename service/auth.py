@@ -1,9 +1,9 @@
 """Optional API-key authentication, off unless ``api_key`` is set, for both transports.
 
-HTTP: ``X-API-Key: KEY`` or ``Authorization: Bearer KEY`` on every route except the probes, the
-API docs and the demo page's static files. gRPC: metadata ``authorization: Bearer KEY`` or
-``x-api-key: KEY`` on every ``fishdreamer.v1.FishDreamer`` method; health and reflection stay open
-(load balancers and tooling probe them). Keys are compared in constant time.
+HTTP: ``X-API-Key: KEY`` or ``Authorization: Bearer KEY`` on every route except the probes (ours
+and v2's), the API docs and the demo page's static files. gRPC: metadata ``authorization: Bearer KEY``
+or ``x-api-key: KEY`` on every method of every service except health and reflection (load
+balancers and tooling probe them). Keys are compared in constant time.
 """
 
 from __future__ import annotations
@@ -20,7 +20,8 @@ from service.errors import ErrorCode
 
 # Routes a probe, a browser or a schema tool needs without a key; everything else is protected.
 OPEN_HTTP_PATHS = frozenset(
-    {"/healthz", "/readyz", "/docs", "/docs/oauth2-redirect", "/redoc", "/openapi.json", "/", "/samples"}
+    {"/healthz", "/readyz", "/v2/health/live", "/v2/health/ready", "/docs", "/docs/oauth2-redirect", "/redoc"}
+    | {"/openapi.json", "/", "/samples"}
 )
 OPEN_HTTP_PREFIXES = ("/static/",)
 HOW_TO_AUTHENTICATE = "send the key as 'X-API-Key: KEY' or 'Authorization: Bearer KEY'"
@@ -83,11 +84,11 @@ class HttpApiKeyMiddleware:
 
 
 class GrpcApiKeyInterceptor(grpc.aio.ServerInterceptor):
-    """UNAUTHENTICATED for the protected methods without the right metadata key."""
+    """UNAUTHENTICATED for every method outside ``open_prefixes`` without the right metadata key."""
 
-    def __init__(self, api_key: str, protected_prefixes: Iterable[str]) -> None:
+    def __init__(self, api_key: str, open_prefixes: Iterable[str]) -> None:
         self.api_key = api_key
-        self.protected_prefixes = tuple(protected_prefixes)
+        self.open_prefixes = tuple(open_prefixes)
 
     async def intercept_service(
         self,
@@ -95,7 +96,7 @@ class GrpcApiKeyInterceptor(grpc.aio.ServerInterceptor):
         handler_call_details: grpc.HandlerCallDetails,
     ) -> grpc.RpcMethodHandler:
         handler = await continuation(handler_call_details)
-        if handler is None or not handler_call_details.method.startswith(self.protected_prefixes):
+        if handler is None or handler_call_details.method.startswith(self.open_prefixes):
             return handler
         metadata = {key.lower(): value for key, value in (handler_call_details.invocation_metadata or ())}
         presented = presented_key(metadata.get("authorization"), metadata.get("x-api-key"))

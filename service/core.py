@@ -100,6 +100,14 @@ class RequestHandling:
         self.core = core
         self.request_id = request_id
         self.batch_sizes: list[int] = []
+        self.extra_slots = 0  # admission slots held beyond the request's own (one per further frame)
+
+    def admit_frames(self, frames: int) -> None:
+        """A request that turned out to carry ``frames`` frames holds one admission slot per frame."""
+        extra = frames - 1 - self.extra_slots
+        if extra > 0:
+            self.core.take_slots(extra)
+            self.extra_slots += extra
 
     async def complete(self, request: CompletionRequest) -> CompletionResult:
         request.request_id = self.request_id
@@ -268,13 +276,17 @@ class ServingCore:
         requests are ever being read, decoded, queued, run or encoded — peak memory is at most the
         idle footprint plus ``max_queue`` per-request footprints.
         """
-        if self._in_flight >= self.capacity:
-            raise QueueFullError(self._in_flight, self.batcher.retry_after_s() if self.batcher else 1.0)
-        self._in_flight += 1
+        self.take_slots(1)
         try:
             yield
         finally:
             self._in_flight -= 1
+
+    def take_slots(self, count: int) -> None:
+        """``count`` more admission slots, or ``QueueFullError`` (the caller gives them back)."""
+        if self._in_flight + count > self.capacity:
+            raise QueueFullError(self._in_flight, self.batcher.retry_after_s() if self.batcher else 1.0)
+        self._in_flight += count
 
     async def complete(self, request: CompletionRequest) -> CompletionResult:
         """Run one admitted request (the caller holds an :meth:`admission` slot)."""
@@ -313,7 +325,10 @@ class ServingCore:
             if check_ready:
                 self.check_ready()
             with self.admission():
-                yield handling
+                try:
+                    yield handling
+                finally:
+                    self._in_flight -= handling.extra_slots
         except asyncio.CancelledError:
             outcome = ErrorCode.CLIENT_DISCONNECTED
             raise

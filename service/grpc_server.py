@@ -13,8 +13,9 @@ from collections.abc import AsyncIterator
 from typing import Any
 
 import grpc
+from google.protobuf import descriptor_pool
 from grpc_health.v1 import health, health_pb2, health_pb2_grpc
-from grpc_reflection.v1alpha import reflection
+from grpc_reflection.v1alpha import reflection, reflection_pb2
 
 from service.auth import GrpcApiKeyInterceptor
 from service.core import CoreState, NotReadyError, ServingCore, classify
@@ -22,7 +23,11 @@ from service.errors import ErrorCode, ServiceError
 from service.frame_metrics import FrameMetrics
 from service.grpc_gen import fishdreamer_pb2 as pb
 from service.grpc_gen import fishdreamer_pb2_grpc as pb_grpc
+from service.grpc_gen import grpc_service_pb2, grpc_service_pb2_grpc, model_config_pb2
+from service.grpc_status import GRPC_STATUS, abort_with, grpc_status_of
 from service.pipeline import CompletionRequest, CompletionResult, OutputOptions, checked_fov_circle
+from service.v2_grpc import SERVICE_NAME as V2_SERVICE_NAME
+from service.v2_grpc import InferenceServicer
 
 log = logging.getLogger(__name__)
 
@@ -33,32 +38,6 @@ METHOD_MODEL_INFO = f"/{SERVICE_NAME}/GetModelInfo"
 # Responses carry up to four PNGs of the input's size, so they may be larger than the request.
 MAX_SEND_MESSAGE_BYTES = 256 * 1024 * 1024
 CLIENT_OPTIONS = [("grpc.max_receive_message_length", MAX_SEND_MESSAGE_BYTES), ("grpc.max_send_message_length", -1)]
-
-
-GRPC_STATUS: dict[ErrorCode, grpc.StatusCode] = {
-    ErrorCode.INVALID_IMAGE: grpc.StatusCode.INVALID_ARGUMENT,
-    ErrorCode.IMAGE_TOO_LARGE: grpc.StatusCode.INVALID_ARGUMENT,  # the caller's argument, not a server limit
-    ErrorCode.INVALID_FOV_CIRCLE: grpc.StatusCode.INVALID_ARGUMENT,
-    ErrorCode.INVALID_REQUEST: grpc.StatusCode.INVALID_ARGUMENT,
-    ErrorCode.BAD_REQUEST: grpc.StatusCode.INVALID_ARGUMENT,
-    ErrorCode.EMPTY_BODY: grpc.StatusCode.INVALID_ARGUMENT,
-    ErrorCode.MISSING_IMAGE: grpc.StatusCode.INVALID_ARGUMENT,
-    ErrorCode.BODY_TOO_LARGE: grpc.StatusCode.RESOURCE_EXHAUSTED,  # as grpcio's own message limit answers
-    ErrorCode.UNSUPPORTED_MEDIA_TYPE: grpc.StatusCode.INVALID_ARGUMENT,
-    ErrorCode.NOT_FOUND: grpc.StatusCode.NOT_FOUND,
-    ErrorCode.UNAUTHENTICATED: grpc.StatusCode.UNAUTHENTICATED,
-    ErrorCode.QUEUE_FULL: grpc.StatusCode.RESOURCE_EXHAUSTED,
-    ErrorCode.NOT_READY: grpc.StatusCode.UNAVAILABLE,
-    ErrorCode.DEADLINE_EXCEEDED: grpc.StatusCode.DEADLINE_EXCEEDED,
-    ErrorCode.CLIENT_DISCONNECTED: grpc.StatusCode.CANCELLED,
-    ErrorCode.INFERENCE_FAILED: grpc.StatusCode.INTERNAL,
-    ErrorCode.INTERNAL: grpc.StatusCode.INTERNAL,
-}
-
-
-def grpc_status_of(code: ErrorCode | None) -> str:
-    """The metrics label of an outcome: the gRPC status name."""
-    return "OK" if code is None else GRPC_STATUS[code].name
 
 
 # --- translation ---------------------------------------------------------------------------------
@@ -142,20 +121,6 @@ def to_frame_error(error: ServiceError) -> pb.FrameError:
         detail=error.detail,
         retry_after_s=error.retry_after_s or 0.0,
     )
-
-
-async def abort_with(context: grpc.aio.ServicerContext, error: ServiceError, request_id: str | None = None) -> None:
-    """End the call with the error's status, its code in trailing metadata and, on a server fault, the id."""
-    metadata: list[tuple[str, str]] = [("fishdreamer-error", error.code.value)]
-    detail = error.detail
-    if error.retry_after_s:
-        metadata.append(("retry-after-s", f"{error.retry_after_s:.0f}"))
-    if request_id is not None:
-        metadata.append(("fishdreamer-request-id", request_id))
-        if error.server_fault:
-            detail = f"{detail} (request id {request_id})"  # the caller's handle on the server log entry
-    context.set_trailing_metadata(tuple(metadata))
-    await context.abort(GRPC_STATUS[error.code], detail)
 
 
 # --- the servicer --------------------------------------------------------------------------------
@@ -355,15 +320,27 @@ class MessageGuard(grpc.aio.ServerInterceptor):
 
 
 # --- the server ----------------------------------------------------------------------------------
+def reflection_pool() -> descriptor_pool.DescriptorPool:
+    """One pool holding every served file: inference.* lives outside the default pool (see service.grpc_gen)."""
+    pool = descriptor_pool.DescriptorPool()
+    for module in (health_pb2, reflection_pb2, pb, model_config_pb2, grpc_service_pb2):
+        pool.AddSerializedFile(module.DESCRIPTOR.serialized_pb)
+    return pool
+
+
+# Probes and tooling need no key; every other service (fishdreamer.v1, inference, ...) does.
+OPEN_GRPC_PREFIXES = ("/grpc.health.v1.Health/", f"/{reflection.SERVICE_NAME}/")
+
+
 class GrpcFrontEnd:
-    """The grpc.aio server with the FishDreamer, health and reflection services."""
+    """The grpc.aio server with the FishDreamer, KServe v2 inference, health and reflection services."""
 
     def __init__(self, core: ServingCore) -> None:
         self.core = core
         settings = core.settings
         interceptors: list[grpc.aio.ServerInterceptor] = []
         if settings.api_key is not None:  # outermost: an unauthenticated caller learns nothing else
-            interceptors.append(GrpcApiKeyInterceptor(settings.api_key.get_secret_value(), [f"/{SERVICE_NAME}/"]))
+            interceptors.append(GrpcApiKeyInterceptor(settings.api_key.get_secret_value(), OPEN_GRPC_PREFIXES))
         interceptors.append(MessageGuard())
         self.server = grpc.aio.server(
             interceptors=interceptors,
@@ -374,11 +351,12 @@ class GrpcFrontEnd:
             ],
         )
         pb_grpc.add_FishDreamerServicer_to_server(FishDreamerServicer(core), self.server)
+        grpc_service_pb2_grpc.add_GRPCInferenceServiceServicer_to_server(InferenceServicer(core), self.server)
         self.health = health.aio.HealthServicer()
         health_pb2_grpc.add_HealthServicer_to_server(self.health, self.server)
+        health_name = health_pb2.DESCRIPTOR.services_by_name["Health"].full_name
         reflection.enable_server_reflection(
-            (SERVICE_NAME, health_pb2.DESCRIPTOR.services_by_name["Health"].full_name, reflection.SERVICE_NAME),
-            self.server,
+            (SERVICE_NAME, V2_SERVICE_NAME, health_name, reflection.SERVICE_NAME), self.server, reflection_pool()
         )
         self.address = f"{settings.grpc_host}:{settings.grpc_port}"
         self.tls = settings.grpc_tls_cert is not None and settings.grpc_tls_key is not None
@@ -410,7 +388,7 @@ class GrpcFrontEnd:
             if state is CoreState.READY
             else (health_pb2.HealthCheckResponse.NOT_SERVING)
         )
-        for name in ("", SERVICE_NAME):
+        for name in ("", SERVICE_NAME, V2_SERVICE_NAME):
             await self.health.set(name, serving)
 
     async def stop(self, grace_s: float) -> None:

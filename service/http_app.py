@@ -466,6 +466,9 @@ def create_app(core: ServingCore) -> FastAPI:
     async def metrics() -> Response:
         return Response(core.metrics.render(), media_type=core.metrics.content_type)
 
+    from service.v2_http import create_router  # here: v2_http builds on this module's helpers
+
+    app.include_router(create_router(core))
     _include_web_demo(app)
     return app
 

@@ -27,11 +27,16 @@ from service.frame_metrics import TIMING_KEYS, FrameMetrics
 
 @dataclass(frozen=True)
 class OutputOptions:
-    """Which encoded outputs a caller wants (encoding PNGs is a large share of the CPU cost)."""
+    """Which outputs a caller wants, and in which form (encoding PNGs is a large share of the CPU cost)."""
 
     include_label: bool = True  # label_png and label_color_png
     include_confidence: bool = False
     include_completed: bool = True
+    include_label_color: bool = True  # with include_label: lets a caller take the label map without its rendering
+    raw: frozenset[str] = frozenset()  # of OUTPUT_NAMES: returned as uint8 arrays instead of PNG
+
+
+OUTPUT_NAMES = ("completed_image", "label", "label_color", "confidence")
 
 
 @dataclass
@@ -60,6 +65,7 @@ class EncodedOutputs:
     label_png: bytes | None
     label_color_png: bytes | None
     confidence_png: bytes | None
+    arrays: dict[str, np.ndarray] = field(default_factory=dict)  # the outputs asked for raw, by OUTPUT_NAMES
 
 
 @dataclass
@@ -157,16 +163,40 @@ def _percent(fraction: float) -> float | None:
 
 
 def encode_stage(completion: Completion, options: OutputOptions) -> EncodedOutputs:
-    """Completion arrays → the PNGs the caller asked for."""
-    confidence_png = None
-    if options.include_confidence:
-        confidence_png = encode_png(np.clip(np.rint(completion.confidence * 255.0), 0, 255).astype(np.uint8))
+    """Completion arrays → the outputs the caller asked for: PNGs, or uint8 arrays for those in ``options.raw``."""
+    wanted = {
+        "completed_image": options.include_completed,
+        "label": options.include_label,
+        "label_color": options.include_label and options.include_label_color,
+        "confidence": options.include_confidence,
+    }
+    pngs: dict[str, bytes] = {}
+    arrays: dict[str, np.ndarray] = {}
+    for name, want in wanted.items():
+        if not want:
+            continue
+        array = _output_array(completion, name)
+        if name in options.raw:
+            arrays[name] = array
+        else:
+            pngs[name] = encode_png(array)
     return EncodedOutputs(
-        completed_image_png=encode_png(completion.completed_image) if options.include_completed else None,
-        label_png=encode_png(completion.label_map) if options.include_label else None,
-        label_color_png=encode_png(completion.label_color) if options.include_label else None,
-        confidence_png=confidence_png,
+        completed_image_png=pngs.get("completed_image"),
+        label_png=pngs.get("label"),
+        label_color_png=pngs.get("label_color"),
+        confidence_png=pngs.get("confidence"),
+        arrays=arrays,
     )
+
+
+def _output_array(completion: Completion, name: str) -> np.ndarray:
+    if name == "completed_image":
+        return completion.completed_image
+    if name == "label":
+        return completion.label_map
+    if name == "label_color":
+        return completion.label_color
+    return np.clip(np.rint(completion.confidence * 255.0), 0, 255).astype(np.uint8)
 
 
 def _check_same_size(name: str, width: int, height: int, image: Image.Image) -> None:

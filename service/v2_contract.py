@@ -1,0 +1,398 @@
+"""FishDreamer as an Open Inference Protocol (KServe v2) model, free of any transport.
+
+The REST (:mod:`service.v2_http`) and gRPC (:mod:`service.v2_grpc`) front ends turn their wire
+format into an :class:`InferRequest` and back; everything the protocol means for this model lives
+here: its metadata and Triton-style config, the checks a request passes before any work, the N
+frames a batch of N becomes in the shared batcher, and the output tensors.
+
+Contract: input ``IMAGE`` (BYTES, one encoded image per batch element, shape ``[N]`` or ``[N, 1]``),
+optional ``FOV_CIRCLE`` (FP32 ``[3]`` for every element, or ``[N, 3]``: cx, cy, r in input pixels);
+request parameters ``include_confidence`` / ``include_label`` (bool, as ``POST /complete``);
+outputs ``COMPLETED_IMAGE``, ``LABEL``, ``LABEL_COLOR``, ``CONFIDENCE``: BYTES ``[N]`` of PNGs, or
+with the output parameter ``format: "raw"`` UINT8 ``[N, H, W(, 3)]``; the response parameter
+``frames`` is JSON: per element its size, FoV circle and metrics (:class:`FrameMetrics`' shape).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import struct
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from model.errors import FovError
+from service.errors import ErrorCode, ServiceError
+from service.pipeline import CompletionRequest, CompletionResult, OutputOptions, checked_fov_circle
+
+MODEL_NAME = "fishdreamer"
+MODEL_VERSION = "1"
+SERVER_NAME = "fishdreamer"
+SERVER_VERSION = "1.0"
+EXTENSIONS = ("binary_tensor_data", "model_configuration")
+
+IMAGE = "IMAGE"
+FOV_CIRCLE = "FOV_CIRCLE"
+# v2 output name → the pipeline's output name, in the order outputs are returned by default.
+OUTPUTS = {
+    "COMPLETED_IMAGE": "completed_image",
+    "LABEL": "label",
+    "LABEL_COLOR": "label_color",
+    "CONFIDENCE": "confidence",
+}
+OUTPUT_DESCRIPTIONS = {
+    "COMPLETED_IMAGE": "RGB, the input's size; observed pixels unchanged",
+    "LABEL": "Cityscapes trainIds, 255 = void",
+    "LABEL_COLOR": "RGB rendering of LABEL in the Cityscapes palette",
+    "CONFIDENCE": "confidence x 255",
+}
+RAW_CHANNELS = {"COMPLETED_IMAGE": 3, "LABEL": 0, "LABEL_COLOR": 3, "CONFIDENCE": 0}
+FORMATS = ("png", "raw")
+NUMPY_DTYPES = {
+    "BOOL": np.bool_,
+    "UINT8": np.uint8,
+    "UINT16": np.uint16,
+    "UINT32": np.uint32,
+    "UINT64": np.uint64,
+    "INT8": np.int8,
+    "INT16": np.int16,
+    "INT32": np.int32,
+    "INT64": np.int64,
+    "FP16": np.float16,
+    "FP32": np.float32,
+    "FP64": np.float64,
+}
+DATATYPES = (*NUMPY_DTYPES, "BYTES", "BF16")
+
+
+@dataclass
+class Tensor:
+    """An input or output tensor: BYTES as a list of elements, every other datatype as an array of its shape."""
+
+    name: str
+    datatype: str
+    shape: list[int]
+    data: list[bytes] | np.ndarray
+    parameters: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class RequestedOutput:
+    name: str
+    parameters: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class InferRequest:
+    model_name: str
+    model_version: str = ""
+    id: str = ""
+    parameters: dict[str, Any] = field(default_factory=dict)
+    inputs: list[Tensor] = field(default_factory=list)
+    outputs: list[RequestedOutput] = field(default_factory=list)  # empty: the default outputs
+
+
+@dataclass
+class InferResponse:
+    model_name: str
+    model_version: str
+    id: str
+    parameters: dict[str, Any]
+    outputs: list[Tensor]
+
+
+def bad_request(detail: str) -> ServiceError:
+    return ServiceError(ErrorCode.BAD_REQUEST, detail)
+
+
+# --- the raw tensor format (HTTP binary data extension, gRPC raw_*_contents) --------------------
+def element_count(shape: Sequence[int]) -> int:
+    count = 1
+    for dim in shape:
+        if dim < 0:
+            raise bad_request(f"shape {list(shape)} has a negative dimension")
+        count *= dim
+    return count
+
+
+def tensor_from_raw(name: str, datatype: str, shape: list[int], raw: bytes) -> Tensor:
+    """One tensor from its raw bytes: little-endian, row major; a BYTES element is a uint32 length + bytes."""
+    count = element_count(shape)
+    if datatype == "BYTES":
+        elements: list[bytes] = []
+        offset = 0
+        view = memoryview(raw)
+        while offset < len(raw):
+            if offset + 4 > len(raw):
+                raise bad_request(f"input {name}: BYTES data ends inside an element's 4-byte length")
+            (length,) = struct.unpack_from("<I", raw, offset)
+            offset += 4
+            if offset + length > len(raw):
+                raise bad_request(
+                    f"input {name}: a BYTES element claims {length} bytes, only {len(raw) - offset} follow"
+                )
+            elements.append(bytes(view[offset : offset + length]))
+            offset += length
+        if len(elements) != count:
+            raise bad_request(f"input {name}: shape {shape} needs {count} elements, the data holds {len(elements)}")
+        return Tensor(name, datatype, shape, elements)
+    dtype = _numpy_dtype(name, datatype)
+    expected = count * np.dtype(dtype).itemsize
+    if len(raw) != expected:
+        raise bad_request(f"input {name}: shape {shape} of {datatype} needs {expected} bytes, got {len(raw)}")
+    return Tensor(name, datatype, shape, np.frombuffer(raw, dtype=np.dtype(dtype).newbyteorder("<")).reshape(shape))
+
+
+def tensor_from_list(name: str, datatype: str, shape: list[int], values: Sequence[Any]) -> Tensor:
+    """One tensor from a flat (or nested, for JSON) list of values; BYTES values must already be bytes."""
+    count = element_count(shape)
+    if datatype == "BYTES":
+        if len(values) != count or not all(isinstance(v, bytes) for v in values):
+            raise bad_request(f"input {name}: shape {shape} needs {count} BYTES elements, got {len(values)}")
+        return Tensor(name, datatype, shape, list(values))
+    dtype = _numpy_dtype(name, datatype)
+    try:
+        array = np.asarray(values, dtype=dtype).reshape(-1)
+    except (TypeError, ValueError):
+        raise bad_request(f"input {name}: the data are not all {datatype} numbers") from None
+    if array.size != count:
+        raise bad_request(f"input {name}: shape {shape} needs {count} elements, the data holds {array.size}")
+    return Tensor(name, datatype, shape, array.reshape(shape))
+
+
+def tensor_to_raw(tensor: Tensor) -> bytes:
+    if tensor.datatype == "BYTES":
+        return b"".join(struct.pack("<I", len(element)) + element for element in tensor.data)
+    return np.ascontiguousarray(tensor.data).astype(np.dtype(tensor.data.dtype).newbyteorder("<")).tobytes()
+
+
+def _numpy_dtype(name: str, datatype: str) -> Any:
+    if datatype not in NUMPY_DTYPES:
+        raise bad_request(f"input {name}: datatype {datatype!r} is not one of {', '.join(DATATYPES)}")
+    return NUMPY_DTYPES[datatype]
+
+
+# --- metadata and config -------------------------------------------------------------------------
+def check_model(name: str, version: str = "") -> None:
+    """NOT_FOUND unless the request names this model (and, if any, its one version)."""
+    if name != MODEL_NAME:
+        raise ServiceError(ErrorCode.NOT_FOUND, f"unknown model {name!r}; this server serves {MODEL_NAME!r}")
+    if version not in ("", MODEL_VERSION):
+        detail = f"unknown version {version!r} of model {MODEL_NAME!r}; its only version is {MODEL_VERSION!r}"
+        raise ServiceError(ErrorCode.NOT_FOUND, detail)
+
+
+def server_metadata() -> dict[str, Any]:
+    return {"name": SERVER_NAME, "version": SERVER_VERSION, "extensions": list(EXTENSIONS)}
+
+
+def model_metadata(model_info: dict[str, Any]) -> dict[str, Any]:
+    return {
+        "name": MODEL_NAME,
+        "versions": [MODEL_VERSION],
+        "platform": f"fishdreamer_{model_info['runtime']}",
+        "inputs": [
+            {"name": IMAGE, "datatype": "BYTES", "shape": [-1]},
+            {"name": FOV_CIRCLE, "datatype": "FP32", "shape": [-1, 3]},
+        ],
+        "outputs": [{"name": name, "datatype": "BYTES", "shape": [-1]} for name in OUTPUTS],
+    }
+
+
+def model_config(model_info: dict[str, Any]) -> dict[str, Any]:
+    """Triton's model configuration of the served model (its JSON form; gRPC parses it into ModelConfig)."""
+    batching = model_info["batching"]
+    scalar_per_element = {"dims": [1], "reshape": {"shape": []}}  # Triton's idiom: one value per batch element
+    return {
+        "name": MODEL_NAME,
+        "platform": f"fishdreamer_{model_info['runtime']}",
+        "backend": "fishdreamer",
+        "max_batch_size": batching["max_batch_size"],
+        "input": [
+            {"name": IMAGE, "data_type": "TYPE_STRING", "format": "FORMAT_NONE", **scalar_per_element},
+            {"name": FOV_CIRCLE, "data_type": "TYPE_FP32", "format": "FORMAT_NONE", "dims": [3], "optional": True},
+        ],
+        "output": [{"name": name, "data_type": "TYPE_STRING", **scalar_per_element} for name in OUTPUTS],
+        "dynamic_batching": {
+            "preferred_batch_size": [batching["max_batch_size"]],
+            "max_queue_delay_microseconds": round(batching["max_batch_delay_ms"] * 1000),
+        },
+        "instance_group": [
+            {
+                "name": MODEL_NAME,
+                "kind": "KIND_GPU" if model_info["device"].startswith("cuda") else "KIND_CPU",
+                "count": 1,
+            }
+        ],
+        "parameters": {
+            key: {"string_value": str(value)}
+            for key, value in (
+                ("variant", model_info["variant"]),
+                ("input_size", model_info["input_size"]),
+                ("device", model_info["device"]),
+                ("precision", model_info["precision"]),
+                ("max_queue", batching["max_queue"]),
+                ("output_formats", "png (BYTES, default), raw (UINT8): output parameter 'format'"),
+                ("classes", json.dumps([c["name"] for c in model_info["classes"]])),
+            )
+        },
+    }
+
+
+# --- a request's plan: checks first, then N frames --------------------------------------------
+@dataclass
+class InferPlan:
+    frames: list[CompletionRequest]
+    outputs: list[tuple[str, bool]]  # (v2 output name, raw) in response order
+    timeout_s: float | None
+
+
+def _bool_parameter(parameters: dict[str, Any], name: str, default: bool) -> bool:
+    value = parameters.get(name, default)
+    if not isinstance(value, bool):
+        raise ServiceError(ErrorCode.INVALID_REQUEST, f"request parameter {name} must be a bool, got {value!r}")
+    return value
+
+
+def plan_request(request: InferRequest, max_batch_size: int) -> InferPlan:
+    """Every check a request passes before any decoding or inference; the frames it becomes."""
+    check_model(request.model_name, request.model_version)
+    by_name: dict[str, Tensor] = {}
+    for tensor in request.inputs:
+        if tensor.name not in (IMAGE, FOV_CIRCLE):
+            raise bad_request(f"unknown input {tensor.name!r}; the inputs are {IMAGE} and {FOV_CIRCLE}")
+        if tensor.name in by_name:
+            raise bad_request(f"input {tensor.name} is given twice")
+        by_name[tensor.name] = tensor
+    if IMAGE not in by_name:
+        raise bad_request(f"missing input {IMAGE} (BYTES, one encoded image per batch element)")
+    images = _image_elements(by_name[IMAGE], max_batch_size)
+    circles = _fov_circles(by_name.get(FOV_CIRCLE), len(images))
+    include_confidence = _bool_parameter(request.parameters, "include_confidence", False)
+    include_label = _bool_parameter(request.parameters, "include_label", True)
+    outputs = _requested_outputs(request.outputs, include_confidence, include_label)
+    names = {OUTPUTS[name] for name, _ in outputs}
+    options = OutputOptions(
+        include_completed="completed_image" in names,
+        include_label="label" in names or "label_color" in names,
+        include_label_color="label_color" in names,
+        include_confidence="confidence" in names,
+        raw=frozenset(OUTPUTS[name] for name, raw in outputs if raw),
+    )
+    timeout = request.parameters.get("timeout")  # Triton's: microseconds
+    timeout_s = float(timeout) / 1e6 if isinstance(timeout, int | float) and timeout > 0 else None
+    frames = [
+        CompletionRequest(image=image, fov_circle=circle, outputs=options)
+        for image, circle in zip(images, circles, strict=True)
+    ]
+    return InferPlan(frames, outputs, timeout_s)
+
+
+def _image_elements(tensor: Tensor, max_batch_size: int) -> list[bytes]:
+    if tensor.datatype != "BYTES":
+        raise bad_request(f"input {IMAGE} must be BYTES (one encoded image per batch element), not {tensor.datatype}")
+    if len(tensor.shape) not in (1, 2) or (len(tensor.shape) == 2 and tensor.shape[1] != 1):
+        raise bad_request(f"input {IMAGE} has shape {tensor.shape}; send [N] or [N, 1] (one image per element)")
+    count = tensor.shape[0]
+    if count < 1:
+        raise bad_request(f"input {IMAGE} holds no image; send at least one")
+    if count > max_batch_size:
+        raise bad_request(
+            f"a batch of {count} images is more than this model's max_batch_size {max_batch_size}; split the request"
+        )
+    for index, element in enumerate(tensor.data):
+        if not element:
+            raise ServiceError(ErrorCode.EMPTY_BODY, f"input {IMAGE} element {index} is empty; send the image bytes")
+    return list(tensor.data)
+
+
+def _fov_circles(tensor: Tensor | None, count: int) -> list[Any]:
+    if tensor is None:
+        return [None] * count
+    if tensor.datatype != "FP32":
+        raise bad_request(f"input {FOV_CIRCLE} must be FP32 (cx, cy, r in pixels), not {tensor.datatype}")
+    if list(tensor.shape) == [3]:
+        rows = [tensor.data] * count
+    elif len(tensor.shape) == 2 and tensor.shape[1] == 3 and tensor.shape[0] in (1, count):
+        rows = list(tensor.data) * (count if tensor.shape[0] == 1 else 1)
+    else:
+        raise bad_request(f"input {FOV_CIRCLE} has shape {tensor.shape}; send [3] (every image) or [{count}, 3]")
+    try:
+        return [checked_fov_circle(float(row[0]), float(row[1]), float(row[2])) for row in rows]
+    except FovError as exc:
+        raise ServiceError(ErrorCode.INVALID_FOV_CIRCLE, str(exc)) from None
+
+
+def _requested_outputs(
+    requested: list[RequestedOutput], include_confidence: bool, include_label: bool
+) -> list[tuple[str, bool]]:
+    if not requested:
+        defaults = [
+            name
+            for name in OUTPUTS
+            if (include_label or name not in ("LABEL", "LABEL_COLOR")) and (include_confidence or name != "CONFIDENCE")
+        ]
+        return [(name, False) for name in defaults]
+    outputs = []
+    for output in requested:
+        if output.name not in OUTPUTS:
+            raise bad_request(f"unknown output {output.name!r}; the outputs are {', '.join(OUTPUTS)}")
+        form = output.parameters.get("format", "png")
+        if form not in FORMATS:
+            raise bad_request(f"output {output.name}: parameter format={form!r}; use 'png' or 'raw' (UINT8)")
+        if any(name == output.name for name, _ in outputs):
+            raise bad_request(f"output {output.name} is asked for twice")
+        outputs.append((output.name, form == "raw"))
+    return outputs
+
+
+# --- running it, and the answer ------------------------------------------------------------------
+async def run_frames(complete: Any, frames: list[CompletionRequest]) -> list[CompletionResult]:
+    """Every frame through ``complete`` at once (they share the batcher); the first failure cancels the rest."""
+    tasks = [asyncio.ensure_future(complete(frame)) for frame in frames]
+    try:
+        _, pending = await asyncio.wait(tasks, return_when=asyncio.FIRST_EXCEPTION)
+    except BaseException:
+        for task in tasks:
+            task.cancel()
+        raise
+    failed = next((task for task in tasks if task.done() and not task.cancelled() and task.exception()), None)
+    if failed is not None:
+        for task in pending:
+            task.cancel()
+        await asyncio.gather(*pending, return_exceptions=True)
+        raise failed.exception()  # type: ignore[misc]
+    return [task.result() for task in tasks]
+
+
+def build_response(request: InferRequest, plan: InferPlan, results: list[CompletionResult]) -> InferResponse:
+    outputs = [_output_tensor(name, raw, results) for name, raw in plan.outputs]
+    frames = [
+        {
+            "width": result.width,
+            "height": result.height,
+            "fov_circle": {"cx": result.fov_circle.cx, "cy": result.fov_circle.cy, "r": result.fov_circle.r},
+            "metrics": result.metrics.model_dump(mode="json"),
+        }
+        for result in results
+    ]
+    parameters = {"frames": json.dumps(frames, separators=(",", ":")), "request_id": results[0].request_id}
+    return InferResponse(MODEL_NAME, MODEL_VERSION, request.id, parameters, outputs)
+
+
+def _output_tensor(name: str, raw: bool, results: list[CompletionResult]) -> Tensor:
+    key = OUTPUTS[name]
+    if not raw:
+        return Tensor(name, "BYTES", [len(results)], [getattr(r.outputs, f"{key}_png") for r in results])
+    arrays = [r.outputs.arrays[key] for r in results]
+    if len({a.shape for a in arrays}) != 1:
+        sizes = ", ".join(f"{a.shape[1]}x{a.shape[0]}" for a in arrays)
+        raise bad_request(
+            f"output {name} as raw UINT8 needs every image of the batch the same size (got {sizes}); "
+            "ask for PNG or send one size per request"
+        )
+    stacked = np.stack(arrays)
+    return Tensor(name, "UINT8", list(stacked.shape), stacked)

@@ -1,0 +1,256 @@
+"""KServe v2 / Triton REST routes on the HTTP port: thin translation onto :mod:`service.v2_contract`.
+
+JSON tensors and the binary tensor data extension (``Inference-Header-Content-Length``,
+``binary_data_size``, ``binary_data`` / ``binary_data_output``). A JSON BYTES element is text, so
+``IMAGE`` in JSON is the base64 text of the encoded image, and PNG outputs in JSON come back as
+base64 text too. Errors are ``{"error": "..."}``.
+"""
+
+from __future__ import annotations
+
+import base64
+import binascii
+import json
+from typing import Any
+
+import numpy as np
+from fastapi import APIRouter, Request
+from fastapi.responses import JSONResponse, Response
+from pydantic import BaseModel, Field, ValidationError
+
+from service import v2_contract as v2
+from service.core import NotReadyError, ServingCore, classify
+from service.errors import ErrorCode, ServiceError
+from service.http_app import HTTP_STATUS, error_response, handling, read_limited_body, run_until_disconnect
+
+HEADER_LENGTH = "inference-header-content-length"
+
+# The protocol answers a caller's mistake with 400 (our /complete distinguishes 413 / 422).
+V2_HTTP_STATUS: dict[ErrorCode, int] = {
+    **HTTP_STATUS,
+    ErrorCode.INVALID_FOV_CIRCLE: 400,
+    ErrorCode.INVALID_REQUEST: 400,
+    ErrorCode.IMAGE_TOO_LARGE: 400,
+}
+
+
+def v2_status_of(code: ErrorCode | None) -> int:
+    return 200 if code is None else V2_HTTP_STATUS[code]
+
+
+def v2_error(error: ServiceError, request_id: str | None = None) -> JSONResponse:
+    return error_response(error, request_id, V2_HTTP_STATUS[error.code], {"error": error.detail})
+
+
+# --- the JSON request (validated by pydantic; its data checked by the contract) ------------------
+class InputJson(BaseModel):
+    name: str
+    datatype: str
+    shape: list[int]
+    parameters: dict[str, Any] = Field(default_factory=dict)
+    data: Any = None
+
+
+class OutputJson(BaseModel):
+    name: str
+    parameters: dict[str, Any] = Field(default_factory=dict)
+
+
+class InferRequestJson(BaseModel):
+    id: str = ""
+    parameters: dict[str, Any] = Field(default_factory=dict)
+    inputs: list[InputJson]
+    outputs: list[OutputJson] = Field(default_factory=list)
+
+
+def _flatten(values: Any) -> list[Any]:
+    if not isinstance(values, list):
+        return [values]
+    flat: list[Any] = []
+    for value in values:
+        flat.extend(_flatten(value))
+    return flat
+
+
+def _json_bytes_element(name: str, index: int, value: Any) -> bytes:
+    if not isinstance(value, str):
+        raise v2.bad_request(f"input {name} element {index}: a JSON BYTES element must be a string")
+    try:
+        return base64.b64decode(value, validate=True)
+    except (binascii.Error, ValueError):
+        raise v2.bad_request(
+            f"input {name} element {index} is not base64 text: in JSON, send each image as base64 of its "
+            "encoded bytes, or send it as binary data (parameter binary_data_size)"
+        ) from None
+
+
+def parse_infer_body(body: bytes, header_length: str | None, model_name: str, model_version: str) -> v2.InferRequest:
+    """The JSON header (and binary tensor data after it) → an :class:`~service.v2_contract.InferRequest`."""
+    json_size = len(body)
+    if header_length is not None:
+        if not header_length.isdigit() or int(header_length) > len(body):
+            raise v2.bad_request(
+                f"Inference-Header-Content-Length {header_length!r} is not a byte count within the "
+                f"{len(body)}-byte body"
+            )
+        json_size = int(header_length)
+    try:
+        document = InferRequestJson.model_validate_json(body[:json_size])
+    except ValidationError as exc:
+        problems = "; ".join(f"{'.'.join(str(p) for p in e['loc']) or 'body'}: {e['msg']}" for e in exc.errors())
+        raise v2.bad_request(f"the inference request JSON is not valid: {problems}") from None
+    binary = memoryview(body)[json_size:]
+    offset = 0
+    inputs = []
+    for tensor in document.inputs:
+        size = tensor.parameters.get("binary_data_size")
+        if size is not None:
+            if not isinstance(size, int) or isinstance(size, bool) or size < 0 or offset + size > len(binary):
+                raise v2.bad_request(
+                    f"input {tensor.name}: binary_data_size {size!r} runs past the body's "
+                    f"{len(binary) - offset} remaining binary bytes"
+                )
+            inputs.append(
+                v2.tensor_from_raw(tensor.name, tensor.datatype, tensor.shape, bytes(binary[offset : offset + size]))
+            )
+            offset += size
+        elif tensor.data is None:
+            raise v2.bad_request(f"input {tensor.name} has neither data nor parameter binary_data_size")
+        elif tensor.datatype == "BYTES":
+            values = [_json_bytes_element(tensor.name, i, v) for i, v in enumerate(_flatten(tensor.data))]
+            inputs.append(v2.tensor_from_list(tensor.name, tensor.datatype, tensor.shape, values))
+        else:
+            inputs.append(v2.tensor_from_list(tensor.name, tensor.datatype, tensor.shape, _flatten(tensor.data)))
+    if offset != len(binary):
+        raise v2.bad_request(
+            f"{len(binary) - offset} bytes of binary data after the JSON belong to no input; "
+            "each binary input needs parameter binary_data_size"
+        )
+    return v2.InferRequest(
+        model_name=model_name,
+        model_version=model_version,
+        id=document.id,
+        parameters=document.parameters,
+        inputs=inputs,
+        outputs=[v2.RequestedOutput(o.name, o.parameters) for o in document.outputs],
+    )
+
+
+def infer_response(response: v2.InferResponse, request: v2.InferRequest) -> Response:
+    """JSON, with the outputs asked for as binary data after it (Inference-Header-Content-Length)."""
+    binary_default = request.parameters.get("binary_data_output") is True
+    asked = {o.name: o.parameters.get("binary_data", binary_default) is True for o in request.outputs}
+    outputs_json = []
+    chunks = []
+    for tensor in response.outputs:
+        entry: dict[str, Any] = {"name": tensor.name, "datatype": tensor.datatype, "shape": tensor.shape}
+        if asked.get(tensor.name, binary_default):
+            raw = v2.tensor_to_raw(tensor)
+            entry["parameters"] = {"binary_data_size": len(raw)}
+            chunks.append(raw)
+        elif tensor.datatype == "BYTES":
+            entry["data"] = [base64.b64encode(element).decode("ascii") for element in tensor.data]
+        else:
+            entry["data"] = np.asarray(tensor.data).reshape(-1).tolist()
+        outputs_json.append(entry)
+    header = json.dumps(
+        {
+            "model_name": response.model_name,
+            "model_version": response.model_version,
+            "id": response.id,
+            "parameters": response.parameters,
+            "outputs": outputs_json,
+        },
+        separators=(",", ":"),
+    ).encode()
+    headers = {"X-Request-Id": str(response.parameters.get("request_id", ""))}
+    if not chunks:
+        return Response(header, media_type="application/json", headers=headers)
+    headers["Inference-Header-Content-Length"] = str(len(header))
+    return Response(b"".join([header, *chunks]), media_type="application/octet-stream", headers=headers)
+
+
+# --- the routes ----------------------------------------------------------------------------------
+def create_router(core: ServingCore) -> APIRouter:
+    router = APIRouter(prefix="/v2", tags=["KServe v2 (Open Inference Protocol)"])
+
+    def model_info() -> dict[str, Any]:
+        try:
+            return core.model_info()
+        except NotReadyError as exc:
+            raise classify(exc) from None
+
+    def answer(build: Any) -> Response:
+        try:
+            return JSONResponse(build())
+        except ServiceError as error:
+            return v2_error(error)
+
+    @router.get("", summary="Server metadata: name, version, protocol extensions")
+    async def server_metadata() -> Response:
+        return JSONResponse(v2.server_metadata())
+
+    @router.get("/health/live", summary="Liveness (200 while the process serves)")
+    async def live() -> Response:
+        return JSONResponse({"live": True})
+
+    @router.get("/health/ready", summary="Readiness (200 once warmed up; 400 otherwise, as the protocol says)")
+    async def ready() -> Response:
+        if core.ready:
+            return JSONResponse({"ready": True})
+        return JSONResponse({"error": str(NotReadyError(core.state))}, status_code=400)
+
+    def model_ready(name: str, version: str = "") -> Response:
+        def build() -> dict[str, Any]:
+            v2.check_model(name, version)
+            if not core.ready:
+                raise ServiceError(ErrorCode.INVALID_REQUEST, str(NotReadyError(core.state)))
+            return {"name": name, "ready": True}
+
+        return answer(build)
+
+    def metadata(name: str, version: str = "") -> Response:
+        def build() -> dict[str, Any]:
+            v2.check_model(name, version)
+            return v2.model_metadata(model_info())
+
+        return answer(build)
+
+    def config(name: str, version: str = "") -> Response:
+        def build() -> dict[str, Any]:
+            v2.check_model(name, version)
+            return v2.model_config(model_info())
+
+        return answer(build)
+
+    async def infer(request: Request, name: str, version: str, path: str) -> Response:
+        try:
+            with handling(request, core, path, status_of=v2_status_of) as handled:
+                v2.check_model(name, version)  # before the body is read
+                body = await read_limited_body(request, core.settings.max_body_bytes)
+                infer_request = parse_infer_body(body, request.headers.get(HEADER_LENGTH), name, version)
+                plan = v2.plan_request(infer_request, core.max_batch_size)
+                handled.admit_frames(len(plan.frames))  # N elements hold N of the max_queue slots
+                deadline = core.deadline_after(plan.timeout_s)
+                for frame in plan.frames:
+                    frame.deadline = deadline
+                results = await run_until_disconnect(request, v2.run_frames(handled.complete, plan.frames))
+                return infer_response(v2.build_response(infer_request, plan, results), infer_request)
+        except ServiceError as error:
+            return v2_error(error, error.request_id)
+
+    for prefix, versioned in (("/models/{name}", False), ("/models/{name}/versions/{version}", True)):
+        suffix = " (one version)" if versioned else ""
+        router.add_api_route(prefix, metadata, methods=["GET"], summary=f"Model metadata: tensors{suffix}")
+        router.add_api_route(f"{prefix}/ready", model_ready, methods=["GET"], summary=f"Model readiness{suffix}")
+        router.add_api_route(f"{prefix}/config", config, methods=["GET"], summary=f"Triton model config{suffix}")
+
+    @router.post("/models/{name}/infer", summary="Inference: JSON or binary tensors")
+    async def infer_latest(request: Request, name: str) -> Response:
+        return await infer(request, name, "", "/v2/models/{name}/infer")
+
+    @router.post("/models/{name}/versions/{version}/infer", summary="Inference on one version")
+    async def infer_version(request: Request, name: str, version: str) -> Response:
+        return await infer(request, name, version, "/v2/models/{name}/versions/{version}/infer")
+
+    return router
