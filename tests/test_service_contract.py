@@ -20,16 +20,15 @@ from service.grpc_gen import fishdreamer_pb2 as pb
 from service.grpc_gen import fishdreamer_pb2_grpc as pb_grpc
 from service.grpc_server import CLIENT_OPTIONS, GRPC_STATUS
 from service.http_app import HTTP_STATUS
-from tests.service_support import REPO, fisheye_png, start_server
+from service.v2_http import V2_HTTP_STATUS
+from tests.service_support import REPO, fisheye_png
 
 PNG = {"content-type": "image/png"}
 
 
 @pytest.fixture(scope="module")
-def server(compact_weights):
-    process = start_server(compact_weights, max_batch_size=2, max_batch_delay_ms=5)
-    yield process
-    assert process.terminate() == 0, process.log()
+def server(shared_server):
+    return shared_server
 
 
 @pytest.fixture(scope="module")
@@ -45,7 +44,7 @@ def stub(server):
 
 
 # --- error vocabulary ----------------------------------------------------------------------------
-@pytest.mark.parametrize("table", [HTTP_STATUS, GRPC_STATUS], ids=["http", "grpc"])
+@pytest.mark.parametrize("table", [HTTP_STATUS, GRPC_STATUS, V2_HTTP_STATUS], ids=["http", "grpc", "v2-rest"])
 def test_every_error_code_has_a_status_in_each_front_end(table):
     assert set(table) == set(ErrorCode)
 
@@ -62,7 +61,14 @@ def test_caller_faults_and_server_faults_never_share_a_status():
 
 @pytest.mark.parametrize(
     "module",
-    ["service/core.py", "service/errors.py", "service/pipeline.py", "service/frame_metrics.py", "service/batcher.py"],
+    [
+        "service/core.py",
+        "service/errors.py",
+        "service/pipeline.py",
+        "service/frame_metrics.py",
+        "service/batcher.py",
+        "service/v2_contract.py",
+    ],
 )
 def test_the_core_imports_no_transport(module):
     tree = ast.parse((REPO / module).read_text())
