@@ -156,8 +156,8 @@ def tensor_from_list(name: str, datatype: str, shape: list[int], values: Sequenc
     dtype = _numpy_dtype(name, datatype)
     try:
         array = np.asarray(values, dtype=dtype).reshape(-1)
-    except (TypeError, ValueError):
-        raise bad_request(f"input {name}: the data are not all {datatype} numbers") from None
+    except (TypeError, ValueError, OverflowError):
+        raise bad_request(f"input {name}: the data are not all {datatype} numbers in its range") from None
     if array.size != count:
         raise bad_request(f"input {name}: shape {shape} needs {count} elements, the data holds {array.size}")
     return Tensor(name, datatype, shape, array.reshape(shape))

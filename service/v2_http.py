@@ -63,6 +63,49 @@ class InferRequestJson(BaseModel):
     outputs: list[OutputJson] = Field(default_factory=list)
 
 
+class ErrorJson(BaseModel):
+    error: str = Field(description="What went wrong and what to do about it.")
+
+
+V2_ERRORS: dict[int | str, dict[str, Any]] = {
+    status: {"model": ErrorJson, "description": description}
+    for status, description in {
+        400: "Bad request: a tensor, parameter or image that breaks the model contract (the message says which).",
+        401: "Missing or wrong API key (only when the server is configured with one).",
+        404: "Unknown model or version (the model is 'fishdreamer', version '1').",
+        413: "Body larger than the byte limit.",
+        429: "Queue full (a batch of N elements needs N free slots); retry after Retry-After seconds.",
+        503: "Not ready (warming up, inference stalled, or shutting down).",
+        504: "The request's deadline passed before inference.",
+    }.items()
+}
+INFER_OPENAPI = {
+    "requestBody": {
+        "required": True,
+        "description": "The inference request JSON; with Inference-Header-Content-Length, binary tensor data follows.",
+        "content": {
+            "application/json": {
+                "schema": {
+                    "type": "object",
+                    "required": ["inputs"],
+                    "properties": {
+                        "id": {"type": "string"},
+                        "parameters": {"type": "object"},
+                        "inputs": {"type": "array", "items": InputJson.model_json_schema()},
+                        "outputs": {"type": "array", "items": OutputJson.model_json_schema()},
+                    },
+                }
+            },
+            "application/octet-stream": {"schema": {"type": "string", "format": "binary"}},
+        },
+    }
+}
+
+
+def _documented(*statuses: int) -> dict[int | str, dict[str, Any]]:
+    return {status: V2_ERRORS[status] for status in statuses}
+
+
 def _flatten(values: Any) -> list[Any]:
     if not isinstance(values, list):
         return [values]
@@ -186,7 +229,7 @@ def create_router(core: ServingCore) -> APIRouter:
         except ServiceError as error:
             return v2_error(error)
 
-    @router.get("", summary="Server metadata: name, version, protocol extensions")
+    @router.get("", summary="Server metadata: name, version, protocol extensions", responses=_documented(401))
     async def server_metadata() -> Response:
         return JSONResponse(v2.server_metadata())
 
@@ -194,7 +237,11 @@ def create_router(core: ServingCore) -> APIRouter:
     async def live() -> Response:
         return JSONResponse({"live": True})
 
-    @router.get("/health/ready", summary="Readiness (200 once warmed up; 400 otherwise, as the protocol says)")
+    @router.get(
+        "/health/ready",
+        summary="Readiness (200 once warmed up; 400 otherwise, as the protocol says)",
+        responses=_documented(400),
+    )
     async def ready() -> Response:
         if core.ready:
             return JSONResponse({"ready": True})
@@ -241,15 +288,41 @@ def create_router(core: ServingCore) -> APIRouter:
 
     for prefix, versioned in (("/models/{name}", False), ("/models/{name}/versions/{version}", True)):
         suffix = " (one version)" if versioned else ""
-        router.add_api_route(prefix, metadata, methods=["GET"], summary=f"Model metadata: tensors{suffix}")
-        router.add_api_route(f"{prefix}/ready", model_ready, methods=["GET"], summary=f"Model readiness{suffix}")
-        router.add_api_route(f"{prefix}/config", config, methods=["GET"], summary=f"Triton model config{suffix}")
+        errors = _documented(401, 404, 503)
+        router.add_api_route(
+            prefix, metadata, methods=["GET"], summary=f"Model metadata: tensors{suffix}", responses=errors
+        )
+        router.add_api_route(
+            f"{prefix}/ready",
+            model_ready,
+            methods=["GET"],
+            summary=f"Model readiness{suffix}",
+            responses=_documented(400, 401, 404),
+        )
+        router.add_api_route(
+            f"{prefix}/config", config, methods=["GET"], summary=f"Triton model config{suffix}", responses=errors
+        )
 
-    @router.post("/models/{name}/infer", summary="Inference: JSON or binary tensors")
+    infer_responses: dict[int | str, dict[str, Any]] = {
+        200: {"content": {"application/octet-stream": {}}, "description": "JSON, or JSON + binary tensor data."},
+        **V2_ERRORS,
+    }
+
+    @router.post(
+        "/models/{name}/infer",
+        summary="Inference: JSON or binary tensors",
+        responses=infer_responses,
+        openapi_extra=INFER_OPENAPI,
+    )
     async def infer_latest(request: Request, name: str) -> Response:
         return await infer(request, name, "", "/v2/models/{name}/infer")
 
-    @router.post("/models/{name}/versions/{version}/infer", summary="Inference on one version")
+    @router.post(
+        "/models/{name}/versions/{version}/infer",
+        summary="Inference on one version",
+        responses=infer_responses,
+        openapi_extra=INFER_OPENAPI,
+    )
     async def infer_version(request: Request, name: str, version: str) -> Response:
         return await infer(request, name, version, "/v2/models/{name}/versions/{version}/infer")
 

@@ -38,8 +38,9 @@ def api_schema(server):
 def _published_operations() -> list[tuple[str, str, GenerationMode]]:
     """(path, method, mode) of every operation the app documents, read from the app itself at collection.
 
-    Negative generation (invalid values, wrong types) needs inputs to break: only operations with
-    parameters or a body get it.
+    Negative generation (invalid values, wrong types) needs inputs to break: only operations with a
+    body or a parameter that is more than any string get it (a free-form path segment like the v2
+    model name has no invalid value).
     """
     from service.core import ServingCore
     from service.http_app import create_app
@@ -50,9 +51,13 @@ def _published_operations() -> list[tuple[str, str, GenerationMode]]:
     for path, methods in document["paths"].items():
         for method, spec in methods.items():
             operations.append((path, method.upper(), GenerationMode.POSITIVE))
-            if spec.get("parameters") or spec.get("requestBody"):
+            if spec.get("requestBody") or any(_breakable(p.get("schema", {})) for p in spec.get("parameters", [])):
                 operations.append((path, method.upper(), GenerationMode.NEGATIVE))
     return operations
+
+
+def _breakable(schema: dict) -> bool:
+    return schema.get("type") != "string" or bool(set(schema) - {"type", "title", "description"})
 
 
 OPERATIONS = _published_operations()
