@@ -451,3 +451,22 @@ def test_v2_requests_are_counted_and_the_server_still_serves(http, server):
     assert 'route="POST /v2/models/{name}/infer",status="400"' in exposition
     assert 'route="/inference.GRPCInferenceService/ModelInfer",status="OK"' in exposition
     assert complete(http, GOOD)["width"] == 64
+
+
+def test_grpc_typed_contents_work_like_raw_contents(server, http):
+    """Clients that fill InferTensorContents (bytes_contents, fp32_contents) instead of raw_input_contents."""
+    from service.grpc_gen import grpc_service_pb2 as pb
+    from service.grpc_gen import grpc_service_pb2_grpc as pb_grpc
+
+    image = fisheye_png((64, 64), seed=1495)
+    request = pb.ModelInferRequest(model_name=MODEL, model_version="1", id="typed-1")
+    request.inputs.add(name="IMAGE", datatype="BYTES", shape=[1]).contents.bytes_contents.append(image)
+    request.inputs.add(name="FOV_CIRCLE", datatype="FP32", shape=[1, 3]).contents.fp32_contents.extend([32, 32, 27])
+    request.outputs.add(name="COMPLETED_IMAGE")
+    with grpc.insecure_channel(server.grpc_address) as channel:
+        reply = pb_grpc.GRPCInferenceServiceStub(channel).ModelInfer(request, timeout=60)
+    assert reply.id == "typed-1" and [o.name for o in reply.outputs] == ["COMPLETED_IMAGE"]
+    (length,) = np.frombuffer(reply.raw_output_contents[0][:4], "<u4")
+    served = decode_png(reply.raw_output_contents[0][4 : 4 + length])
+    expected = complete(http, image, cx=32, cy=32, r=27)
+    np.testing.assert_array_equal(served, decode_png(base64.b64decode(expected["completed_image_png"])))
