@@ -23,8 +23,9 @@ from service.grpc_server import CLIENT_OPTIONS, METHOD_COMPLETE, METHOD_MODEL_IN
 from tests.service_support import decode_png, fisheye_png
 
 CALL_TIMEOUT_S = 30.0  # far above any honest answer at these sizes; reaching it means a hang
-FUZZ = settings(max_examples=40, deadline=None, derandomize=True, suppress_health_check=list(HealthCheck),
-                database=None)
+FUZZ = settings(
+    max_examples=40, deadline=None, derandomize=True, suppress_health_check=list(HealthCheck), database=None
+)
 # The statuses a well-behaved server may give to input it cannot use (never UNKNOWN or INTERNAL:
 # those mean a bug). Bytes that do not parse as the method's message are INVALID_ARGUMENT too.
 REFUSALS = {grpc.StatusCode.INVALID_ARGUMENT, grpc.StatusCode.RESOURCE_EXHAUSTED}
@@ -110,8 +111,9 @@ def hostile_image(draw: st.DrawFn) -> bytes:
 
 
 plausible_circles = st.builds(pb.FovCircle, cx=st.floats(0, 48), cy=st.floats(0, 40), r=st.floats(0, 80))
-fov_circles = st.one_of(st.none(), st.builds(pb.FovCircle, cx=st.floats(), cy=st.floats(), r=st.floats()),
-                        plausible_circles)
+fov_circles = st.one_of(
+    st.none(), st.builds(pb.FovCircle, cx=st.floats(), cy=st.floats(), r=st.floats()), plausible_circles
+)
 
 
 @st.composite

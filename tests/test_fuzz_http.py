@@ -96,8 +96,9 @@ def test_operation_answers_within_its_schema(api_schema, server, path: str, meth
     fuzz()
 
 
-@settings(max_examples=EXAMPLES // 2, deadline=None, derandomize=True, suppress_health_check=list(HealthCheck),
-          database=None)
+@settings(
+    max_examples=EXAMPLES // 2, deadline=None, derandomize=True, suppress_health_check=list(HealthCheck), database=None
+)
 @given(data=st.data())
 def test_real_images_with_fuzzed_parameters_answer_within_the_schema(api_schema, server, data) -> None:
     # Generated bodies are never decodable images; this reaches the 200 responses (JSON and image/png)
