@@ -28,6 +28,17 @@ def _reversed(config: object, state: dict[str, torch.Tensor]) -> dict[str, torch
     )
 
 
+def _canonical_metadata_order(data: bytes) -> bytes:
+    """safetensors writes ``__metadata__`` from a hash map, so its key order changes from run to run; put the
+    keys in sorted order (as the trained file has them) and re-pad the header as safetensors does."""
+    size = int.from_bytes(data[:8], "little")
+    header = json.loads(data[8 : 8 + size])
+    header["__metadata__"] = dict(sorted(header["__metadata__"].items()))
+    text = json.dumps(header, separators=(",", ":")).encode()
+    text += b" " * (-len(text) % 8)
+    return len(text).to_bytes(8, "little") + text + data[8 + size :]
+
+
 def test_embedded_default_was_re_laid_out_exactly_from_its_trained_file() -> None:
     # Undoing the permutation must give back the trained file byte for byte (its sha256 is recorded).
     meta = json.loads((EMBEDDED_DEFAULT / CONFIG_FILE).read_text())
@@ -35,7 +46,7 @@ def test_embedded_default_was_re_laid_out_exactly_from_its_trained_file() -> Non
     assert record["order"].startswith("outermost first")
     model, info = load_weights(EMBEDDED_DEFAULT)
     trained = _reversed(info.config, model.state_dict())  # state_dict order: the file layout follows it
-    data = save(trained, metadata={"format": FORMAT_NAME, "variant": info.config.name})
+    data = _canonical_metadata_order(save(trained, metadata={"format": FORMAT_NAME, "variant": info.config.name}))
     assert hashlib.sha256(data).hexdigest() == record["migrated_from_sha256"]
     assert hashlib.sha256((EMBEDDED_DEFAULT / TENSORS_FILE).read_bytes()).hexdigest() == meta["sha256"]
 
