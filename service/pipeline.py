@@ -41,11 +41,13 @@ class OutputFormatError(FishDreamerError):
 
 @dataclass(frozen=True)
 class OutputOptions:
-    """Which encoded outputs a caller wants, and how (encoding is a large share of the CPU cost)."""
+    """Which outputs a caller wants, and in which form (encoding is a large share of the CPU cost)."""
 
     include_label: bool = True  # False = label_format "none" (the older switch)
     include_confidence: bool = False
     include_completed: bool = True
+    include_label_color: bool = True  # with include_label: lets a caller take the label map without its rendering
+    raw: frozenset[str] = frozenset()  # of OUTPUT_NAMES: returned as uint8 arrays instead of encoded
     image_format: str = "png"  # the completed image: one of COMPLETED_FORMATS
     image_quality: int | None = None  # jpeg / webp, 1-100; None = the encoder's default
     label_format: str = "png"  # one of LABEL_FORMATS
@@ -70,6 +72,9 @@ class OutputOptions:
     @property
     def labels(self) -> str:
         return self.label_format if self.include_label else "none"
+
+
+OUTPUT_NAMES = ("completed_image", "label", "label_color", "confidence")
 
 
 @dataclass
@@ -101,6 +106,7 @@ class EncodedOutputs:
     label_color_png: bytes | None
     confidence_png: bytes | None
     completed_image_format: str = "png"
+    arrays: dict[str, np.ndarray] = field(default_factory=dict)  # the outputs asked for raw, by OUTPUT_NAMES
 
 
 @dataclass
@@ -226,25 +232,48 @@ def _encode_completed(completion: Completion, options: OutputOptions) -> bytes |
 
 
 def encode_stage(completion: Completion, options: OutputOptions) -> EncodedOutputs:
-    """Completion arrays → the encoded outputs the caller asked for."""
-    confidence_png = None
-    if options.include_confidence:
-        confidence_png = encode_grey_png(np.clip(np.rint(completion.confidence * 255.0), 0, 255).astype(np.uint8))
+    """Completion arrays → the outputs the caller asked for: encoded, or uint8 arrays for those in ``options.raw``."""
     labels = options.labels
-    label_png = label_color_png = None
-    if labels in ("png", "gray"):
-        label_png = encode_grey_png(completion.label_map)
-    elif labels == "palette":
-        label_png = encode_palette_png(completion.label_map)
-    if labels in ("png", "color"):
-        label_color_png = encode_image(completion.label_color, "png")
+    wanted = {
+        "completed_image": options.include_completed and completion.completed_image is not None,
+        "label": labels in ("png", "gray", "palette"),
+        "label_color": labels in ("png", "color") and options.include_label_color,
+        "confidence": options.include_confidence,
+    }
+    encoded: dict[str, bytes] = {}
+    arrays: dict[str, np.ndarray] = {}
+    for name, want in wanted.items():
+        if not want:
+            continue
+        if name in options.raw:
+            arrays[name] = _output_array(completion, name)
+        elif name == "completed_image":
+            encoded[name] = _encode_completed(completion, options)
+        elif name == "label":
+            encoder = encode_palette_png if labels == "palette" else encode_grey_png
+            encoded[name] = encoder(completion.label_map)
+        elif name == "label_color":
+            encoded[name] = encode_image(completion.label_color, "png")
+        else:
+            encoded[name] = encode_grey_png(_output_array(completion, name))
     return EncodedOutputs(
-        completed_image_png=_encode_completed(completion, options),
-        label_png=label_png,
-        label_color_png=label_color_png,
-        confidence_png=confidence_png,
+        completed_image_png=encoded.get("completed_image"),
+        label_png=encoded.get("label"),
+        label_color_png=encoded.get("label_color"),
+        confidence_png=encoded.get("confidence"),
         completed_image_format=options.image_format,
+        arrays=arrays,
     )
+
+
+def _output_array(completion: Completion, name: str) -> np.ndarray:
+    if name == "completed_image":
+        return completion.completed_image
+    if name == "label":
+        return completion.label_map
+    if name == "label_color":
+        return completion.label_color
+    return np.clip(np.rint(completion.confidence * 255.0), 0, 255).astype(np.uint8)
 
 
 def _check_same_size(name: str, width: int, height: int, frame: DecodedFrame) -> None:
