@@ -1,7 +1,8 @@
 """Evaluate a model (through ``model.predictor.Predictor``) or a classical baseline on a derived set.
 
 Each sample is fed as the paper's task poses it: the complete fisheye image with its blind area
-zeroed, and the FoV circle taken from the sample's mask. The completion is compared with the
+zeroed, and the FoV circle the data set's manifest records (estimated from the sample's mask only
+for sets whose manifest has none). The completion is compared with the
 complete image and label map: PSNR, SSIM, FID (only with user-supplied Inception weights) and mIoU
 as in the paper's Table 2, plus the same restricted to the blind area (beyond-FoV) and the in-FoV
 mIoU. See ``model.metrics`` for the exact definitions.
@@ -38,6 +39,25 @@ def circle_from_mask(blind: np.ndarray) -> FovCircle:
     return FovCircle(cx=float(xs.mean()) + 0.5, cy=float(ys.mean()) + 0.5, r=math.sqrt(count / math.pi))
 
 
+class RecordedCircle:
+    """The FoV circle a derived set's manifest records (``fov_circle``, for its ``distortion.size``)."""
+
+    def __init__(self, data: Path) -> None:
+        try:
+            manifest = json.loads((Path(data) / MANIFEST_NAME).read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise DatasetError(f"{Path(data) / MANIFEST_NAME} is unreadable: {exc}") from None
+        record, size = manifest.get("fov_circle"), manifest.get("distortion", {}).get("size")
+        self.circle = FovCircle(float(record["cx"]), float(record["cy"]), float(record["r"])) if record else None
+        self.shape = (int(size), int(size)) if size else None
+        self.source = "manifest" if self.circle else "estimated from each sample's mask"
+
+    def for_sample(self, blind: np.ndarray) -> FovCircle:
+        if self.circle is not None and (self.shape is None or blind.shape == self.shape):
+            return self.circle
+        return circle_from_mask(blind)  # no recorded circle (or a sample of another size): estimate
+
+
 def _is_inscribed(circle: FovCircle, side: int) -> bool:
     half = side / 2.0
     return abs(circle.cx - half) < 1.0 and abs(circle.cy - half) < 1.0 and abs(circle.r - half) < 1.5
@@ -67,11 +87,12 @@ def fit_segmenter(data: Path, spec: BaselineSpec, progress: bool = True) -> Pola
     """Fit the majority table of ``spec`` on the data set's training split."""
     samples = list_samples(Path(data), FIT_SPLIT)
     rings, sectors = spec.cells
+    recorded = RecordedCircle(Path(data))
 
     def labelled() -> Iterator[tuple[np.ndarray, FovCircle]]:
         for sample in tqdm(samples, desc=f"fit {spec.segmenter}", unit="sample", disable=not progress):
             _, label, blind = load_sample(sample)
-            yield label, circle_from_mask(blind)
+            yield label, recorded.for_sample(blind)
 
     return PolarMajority.fit(labelled(), rings, sectors)
 
@@ -147,18 +168,19 @@ def evaluate_baseline(
     samples = _samples(data, split, limit)
     table, table_source = load_or_fit_segmenter(Path(data), spec, table_path, progress)
     fid = _fid(fid_weights, device)
+    recorded = RecordedCircle(Path(data))
     meter = CompletionMeter()
     started = time.perf_counter()
     for sample in tqdm(samples, desc=f"evaluate {spec.name}", unit="sample", disable=not progress):
         image, label, blind = load_sample(sample)
-        circle = circle_from_mask(blind)
+        circle = recorded.for_sample(blind)
         observed = np.where(blind[..., None], 0, image).astype(np.uint8)  # the baseline never sees the blind area
         completed = complete_image(spec.image, observed, blind, circle)
         predicted = table.predict(label.shape[0], label.shape[1], circle)
         meter.update(image, completed, label, predicted, blind)
         if fid is not None:
             fid.update(image[None], completed[None])
-    details = {"image": spec.image, "segmenter": spec.segmenter, "table": table_source}
+    details = {"image": spec.image, "segmenter": spec.segmenter, "table": table_source, "fov_circle": recorded.source}
     return _result("baseline", spec.name, Path(data), split, meter, fid, started, details)
 
 
@@ -187,6 +209,7 @@ def evaluate_predictor(
     if predictor is None:
         predictor = Predictor.load(weights, runtime=runtime, device=device, precision=precision)
     fid = _fid(fid_weights, device)
+    recorded = RecordedCircle(Path(data))
     meter = CompletionMeter()
     started = time.perf_counter()
     size = predictor.spec.input_size
@@ -196,7 +219,7 @@ def evaluate_predictor(
         frames = []
         for image, _, blind in batch:
             observed = np.where(blind[..., None], 0, image).astype(np.uint8)
-            circle = circle_from_mask(blind)
+            circle = recorded.for_sample(blind)
             if image.shape[0] == image.shape[1] and _is_inscribed(circle, image.shape[0]):
                 frames.append(prepare_square_sample(observed, size, blind.astype(np.uint8)))
             else:
@@ -212,6 +235,7 @@ def evaluate_predictor(
     details = {
         "variant": spec.variant, "input_size": spec.input_size, "runtime": spec.runtime, "device": spec.device,
         "precision": spec.precision, "weights": spec.weights_path, "weights_sha256": spec.weights_sha256,
+        "fov_circle": recorded.source,
     }  # fmt: skip
     return _result("model", spec.variant, Path(data), split, meter, fid, started, details)
 

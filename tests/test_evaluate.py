@@ -97,3 +97,29 @@ def test_cli_evaluate_errors_are_one_line(data, tmp_path, capsys):
 def test_format_table_marks_missing_values():
     table = format_table([{"name": "x", "count": 3, "psnr": 20.0, "fid": None}])
     assert "| x | 20.00 | n/a | n/a |" in table
+
+
+def test_evaluate_uses_the_fov_circle_the_manifest_records(data, compact_weights, tmp_path):
+    import shutil
+
+    from model.frame import FovCircle
+    from model.predictor import Predictor
+
+    copy = tmp_path / "set"
+    shutil.copytree(data, copy)
+    manifest = json.loads((copy / "manifest.json").read_text())
+    manifest["fov_circle"] = {"cx": 60.0, "cy": 62.0, "r": 50.0}  # not what the masks show
+    (copy / "manifest.json").write_text(json.dumps(manifest))
+    predictor = Predictor.load(compact_weights, device="cpu")
+    circles = []
+    prepare = predictor.prepare
+    predictor.prepare = lambda image, circle=None: circles.append(circle) or prepare(image, circle)
+    result = evaluate_predictor(copy, predictor=predictor, progress=False)
+    assert circles == [FovCircle(60.0, 62.0, 50.0)] * 2 and result["details"]["fov_circle"] == "manifest"
+    assert evaluate_baseline(copy, "radial", progress=False)["details"]["fov_circle"] == "manifest"
+
+    del manifest["fov_circle"]  # a set without one: estimated from each mask (inscribed here: no prepare call)
+    (copy / "manifest.json").write_text(json.dumps(manifest))
+    circles.clear()
+    result = evaluate_predictor(copy, predictor=predictor, progress=False)
+    assert circles == [] and result["details"]["fov_circle"] == "estimated from each sample's mask"
