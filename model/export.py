@@ -14,13 +14,26 @@ log = logging.getLogger(__name__)
 INPUT_NAME = "image"
 OUTPUT_NAMES = ("predicted_image", "seg_logits")
 OPSET = 17
+# Weights above this go to one ``<name>.onnx.data`` file beside the graph: a protobuf cannot exceed 2 GB,
+# and ONNX Runtime maps external data instead of copying it out of the parsed message.
+EXTERNAL_DATA_BYTES = 256 << 20
+
+
+def external_data_path(onnx_path: str | Path) -> Path:
+    onnx_path = Path(onnx_path)
+    return onnx_path.with_name(onnx_path.name + ".data")
 
 
 def export_onnx(model: nn.Module, img_size: int, out_path: str | Path, opset: int = OPSET) -> Path:
-    """Write ``out_path``; the input is ``image`` float32 [batch, 3, S, S], S fixed at ``img_size``."""
+    """Write ``out_path``; the input is ``image`` float32 [batch, 3, S, S], S fixed at ``img_size``.
+
+    Large models (``fishdreamer-s``: 1.1 GB) keep their weights in ``external_data_path(out_path)``."""
     out_path = Path(out_path)
     out_path.parent.mkdir(parents=True, exist_ok=True)
+    data_path = external_data_path(out_path)
+    data_path.unlink(missing_ok=True)  # onnx appends to an existing data file
     model = model.cpu().eval()
+    weight_bytes = sum(t.numel() * t.element_size() for t in model.state_dict().values())
     dummy = torch.zeros(2, 3, img_size, img_size)
     with warnings.catch_warnings(), torch.no_grad():
         warnings.simplefilter("ignore")  # tracer warnings about python-side shape arithmetic (constant here)
@@ -28,6 +41,16 @@ def export_onnx(model: nn.Module, img_size: int, out_path: str | Path, opset: in
             model, (dummy,), str(out_path), dynamo=False, opset_version=opset,
             input_names=[INPUT_NAME], output_names=list(OUTPUT_NAMES),
             dynamic_axes={INPUT_NAME: {0: "batch"}, **{name: {0: "batch"} for name in OUTPUT_NAMES}},
-        )
+        )  # fmt: skip
+    if weight_bytes > EXTERNAL_DATA_BYTES:
+        _move_weights_to_external_data(out_path, data_path)
     log.info("exported ONNX model to %s", out_path)
     return out_path
+
+
+def _move_weights_to_external_data(onnx_path: Path, data_path: Path) -> None:
+    import onnx
+
+    graph = onnx.load(str(onnx_path))
+    onnx.save_model(graph, str(onnx_path), save_as_external_data=True, all_tensors_to_one_file=True,
+                    location=data_path.name, size_threshold=1024)  # fmt: skip

@@ -76,3 +76,24 @@ def test_batch_shape_is_checked(compact_weights: Path) -> None:
     predictor = Predictor.load(compact_weights, device="cpu")
     with pytest.raises(FishDreamerError, match=r"\[B, 3, 128, 128\]"):
         predictor.run_batch(np.zeros((1, 3, 64, 64), dtype=np.float32))
+
+
+def test_large_weights_export_to_external_data_that_onnx_runtime_loads(
+    compact_weights: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # fishdreamer-s (1.1 GB) crosses the threshold; the compact test weights stand in with it lowered.
+    import model.export
+    from model.runtime.onnx_runtime import OnnxRuntime
+    from service.cli import main
+
+    monkeypatch.setattr(model.export, "EXTERNAL_DATA_BYTES", 0)
+    out = tmp_path / "model.onnx"
+    assert main(["export-onnx", str(compact_weights), "--out", str(out)]) == 0
+    assert "weights in model.onnx.data beside it" in capsys.readouterr().out
+    data = tmp_path / "model.onnx.data"
+    assert data.stat().st_size > 4 * out.stat().st_size  # the weights live in the data file, not the graph
+    x = np.random.default_rng(1).random((2, 3, 128, 128), dtype=np.float32)
+    ref_image, ref_logits = Predictor.load(compact_weights, device="cpu").run_batch(x)
+    image, logits = OnnxRuntime(out, device="cpu").run(x)
+    assert np.abs(image - ref_image).max() <= 1e-3
+    assert (logits.argmax(1) == ref_logits.argmax(1)).mean() >= 0.995
