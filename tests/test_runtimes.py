@@ -26,8 +26,9 @@ def batch(compact_weights: Path) -> np.ndarray:
     return rng.random((3, 3, size, size), dtype=np.float32)
 
 
-def test_onnx_runtime_matches_torch(compact_weights: Path, tmp_path: Path, batch: np.ndarray,
-                                    monkeypatch: pytest.MonkeyPatch) -> None:
+def test_onnx_runtime_matches_torch(
+    compact_weights: Path, tmp_path: Path, batch: np.ndarray, monkeypatch: pytest.MonkeyPatch
+) -> None:
     monkeypatch.setenv("FISHDREAMER_CACHE", str(tmp_path))
     weights = parity_weights(compact_weights)
     torch_pred = Predictor.load(weights, runtime="torch", device="cpu")
