@@ -53,26 +53,42 @@ def run_measured(args: list[str]) -> tuple[float, float, str]:
     return time.perf_counter() - started, peak, out
 
 
-def fixture_checkpoint(path: Path) -> tuple[Path, object]:
-    """Write the golden fixture's weights as a .ckpt; returns (path, the fixture's release_weights module)."""
+def _golden_dir() -> Path:
     golden = Path(os.environ.get("FISHDREAMER_SHARED", REPO.parent / "shared")) / "reference" / "golden"
-    if not golden.is_dir():
-        golden = REPO.parent.parent / "shared" / "reference" / "golden"
-    spec = importlib.util.spec_from_file_location("golden_release_weights", golden / "release_weights.py")
-    if spec is None or not (golden / "release_weights.py").is_file():
-        raise SystemExit(f"no golden fixture at {golden}; pass --checkpoint or set FISHDREAMER_SHARED")
+    return golden if golden.is_dir() else REPO.parent.parent / "shared" / "reference" / "golden"
+
+
+def _release_weights_module() -> object | None:
+    """The golden fixture's release_weights.py (weights and inputs), or None where shared/ is absent."""
+    path = _golden_dir() / "release_weights.py"
+    if not path.is_file():
+        return None
+    spec = importlib.util.spec_from_file_location("golden_release_weights", path)
     rw = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(rw)
+    return rw
+
+
+def fixture_checkpoint(path: Path) -> tuple[Path, object]:
+    """Write the golden fixture's weights as a .ckpt; returns (path, the fixture's release_weights module)."""
+    rw = _release_weights_module()
+    if rw is None:
+        raise SystemExit(f"no golden fixture at {_golden_dir()}; pass --checkpoint or set FISHDREAMER_SHARED")
+    golden = _golden_dir()
     tensors = rw.generate(rw.read_manifest(golden.parent / "official_generator_state.tsv"), rw.DEFAULT_SEED)
     rw.save(tensors, path, "ckpt")
     return path, rw
 
 
-def serve_and_complete(weights: Path, precision: str, runtime: str, repeats: int, scratch: Path) -> dict:
+def serve_and_complete(
+    weights: Path, precision: str, runtime: str, repeats: int, scratch: Path, timeout_s: float
+) -> dict:
     frames = {size: fisheye_images(1, *size)[0] for size in FRAMES}
     started = time.perf_counter()
+    # A 30 s deadline (the default) is too short for a 281 M-parameter model on a busy 2-core CPU.
+    log_path = scratch / f"serve-{runtime}-{precision}.log"
     served = start_fishdreamer(str(weights), precision=precision, runtime=runtime, cache=scratch / "cache",
-                               log_path=scratch / f"serve-{runtime}-{precision}.log")  # fmt: skip
+                               request_timeout_s=timeout_s, log_path=log_path)  # fmt: skip
     load_s = time.perf_counter() - started
     row = {"runtime": runtime, "precision": precision, "load_s": load_s}
     try:
@@ -129,33 +145,40 @@ def main() -> int:
     parser.add_argument("--precisions", nargs="+", default=["fp32", "bf16"])
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--skip-onnx", action="store_true")
+    parser.add_argument("--request-timeout-s", type=float, default=300.0, help="the server's request deadline")
+    parser.add_argument("--weights", type=Path, default=None, help="already imported weights: skip the import")
     args = parser.parse_args()
 
     with tempfile.TemporaryDirectory(prefix="bench-release-") as tmp:
         scratch = Path(tmp)
         rw = None
-        if args.checkpoint is None:
+        import_s = import_rss = float("nan")
+        if args.weights is None and args.checkpoint is None:
             began = time.perf_counter()
             args.checkpoint, rw = fixture_checkpoint(scratch / "fishdreamer_small.ckpt")
             print(f"fixture checkpoint written in {time.perf_counter() - began:.1f} s", flush=True)
-        weights = scratch / "fishdreamer-s"
-        import_s, import_rss, out = run_measured(["import-official", str(args.checkpoint), str(weights)])
-        print(out.strip(), flush=True)
-        if rw is not None:
-            args.checkpoint.unlink()
-        print(f"\nimport-official: {import_s:.1f} s, peak RSS {import_rss:.0f} MiB", flush=True)
+        if args.weights is None:
+            weights = scratch / "fishdreamer-s"
+            import_s, import_rss, out = run_measured(["import-official", str(args.checkpoint), str(weights)])
+            print(out.strip(), flush=True)
+            if rw is not None:
+                args.checkpoint.unlink()
+            print(f"\nimport-official: {import_s:.1f} s, peak RSS {import_rss:.0f} MiB", flush=True)
+        else:
+            weights = args.weights
+            rw = _release_weights_module()
 
         rows = []
         for precision in args.precisions:
-            rows.append(serve_and_complete(weights, precision, "torch", args.repeats, scratch))
+            rows.append(serve_and_complete(weights, precision, "torch", args.repeats, scratch, args.request_timeout_s))
             print(json.dumps(rows[-1]), flush=True)
 
         onnx = None
         if not args.skip_onnx:
-            onnx_path = weights / "model.onnx"
+            onnx_path = weights / "model.onnx"  # beside the weights, stamped: the served onnxruntime reuses it
             export_s, export_rss, out = run_measured(["export-onnx", str(weights), "--out", str(onnx_path)])
             print(out.strip(), flush=True)
-            sizes = {p.name: p.stat().st_size / 2**20 for p in weights.glob("model.onnx*")}
+            sizes = {p.name: round(p.stat().st_size / 2**20, 1) for p in weights.glob("model.onnx*")}
             print(f"export-onnx: {export_s:.1f} s, peak RSS {export_rss:.0f} MiB, files {sizes}", flush=True)
             if rw is not None:
                 inputs = [t.numpy() for t in rw.make_inputs(7)[0]]
@@ -163,7 +186,9 @@ def main() -> int:
                 inputs = [np.random.default_rng(i).random((1, 3, 512, 512), dtype=np.float32) for i in range(2)]
             onnx = onnx_parity(weights, onnx_path, inputs, args.repeats)
             print(json.dumps(onnx), flush=True)
-            rows.append(serve_and_complete(weights, "fp32", "onnxruntime", args.repeats, scratch))
+            rows.append(
+                serve_and_complete(weights, "fp32", "onnxruntime", args.repeats, scratch, args.request_timeout_s)
+            )
             print(json.dumps(rows[-1]), flush=True)
 
     import torch
@@ -179,11 +204,12 @@ def main() -> int:
         cells = [f"{r[f'{w}x{h}'][0]:.0f} ({r[f'{w}x{h}'][1]:.0f})" for w, h in FRAMES]
         print(f"| {r['runtime']} | {r['precision']} | {r['load_s']:.1f} | {r['peak_rss_mib']:.0f} | "
               f"{cells[0]} | {cells[1]} | {ratio} |")  # fmt: skip
-    print(f"\nimport-official: {import_s:.1f} s, peak RSS {import_rss:.0f} MiB")
+    if args.weights is None:
+        print(f"\nimport-official: {import_s:.1f} s, peak RSS {import_rss:.0f} MiB")
     if onnx:
         print(f"ONNX: export {export_s:.1f} s, peak RSS {export_rss:.0f} MiB; session load {onnx['load_s']:.1f} s; "
               f"vs torch fp32: image max |Δ| {onnx['image']:.2e}, logits max |Δ| {onnx['logits']:.2e}, "
-              f"argmax agreement {100 * onnx['agree']:.3f} %; model-only ms/image ORT {onnx['ort_ms']:.0f} vs "
+              f"argmax agreement {100 * onnx['agree']:.4f} %; model-only ms/image ORT {onnx['ort_ms']:.0f} vs "
               f"torch {onnx['torch_ms']:.0f} ({onnx['torch_ms'] / onnx['ort_ms']:.2f}x)")  # fmt: skip
     return 0
 
