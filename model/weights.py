@@ -55,9 +55,24 @@ def file_sha256(path: Path) -> str:
     return digest.hexdigest()
 
 
+def state_sha256(state: dict[str, torch.Tensor]) -> str:
+    """sha256 of a state dict's names, dtypes, shapes and values in name order: unlike a file's sha256 it
+    does not depend on how safetensors laid the file out (which varies between saves of the same dict)."""
+    digest = hashlib.sha256()
+    for name in sorted(state):
+        tensor = state[name].detach().cpu().contiguous()
+        digest.update(f"{name}|{tensor.dtype}|{tuple(tensor.shape)}|".encode())
+        digest.update(tensor.reshape(-1).view(torch.uint8).numpy().tobytes())
+    return digest.hexdigest()
+
+
 def hardware_summary() -> dict:
-    info = {"platform": platform.platform(), "processor": platform.processor() or platform.machine(),
-            "torch": torch.__version__, "cpu_threads": torch.get_num_threads()}
+    info = {
+        "platform": platform.platform(),
+        "processor": platform.processor() or platform.machine(),
+        "torch": torch.__version__,
+        "cpu_threads": torch.get_num_threads(),
+    }
     if torch.cuda.is_available():
         info["cuda_device"] = torch.cuda.get_device_name(0)
     return info
@@ -126,8 +141,16 @@ def read_weights_info(path: str | Path, verify_hash: bool = False) -> WeightsInf
     sha = meta.get("sha256", "")
     if verify_hash and sha and file_sha256(root / TENSORS_FILE) != sha:
         raise WeightsError(f"{root / TENSORS_FILE} does not match the sha256 in {CONFIG_FILE}: the file is corrupt")
-    return WeightsInfo(root, config, int(meta.get("parameters", 0)), int(meta.get("tensors", 0)), sha,
-                       meta.get("provenance", {}), meta.get("classes", []), meta.get("palette", []))
+    return WeightsInfo(
+        root,
+        config,
+        int(meta.get("parameters", 0)),
+        int(meta.get("tensors", 0)),
+        sha,
+        meta.get("provenance", {}),
+        meta.get("classes", []),
+        meta.get("palette", []),
+    )
 
 
 def load_state(root: Path) -> dict[str, torch.Tensor]:
@@ -162,11 +185,16 @@ def check_state_matches(expected: dict[str, torch.Tensor], given: dict[str, torc
         for k in sorted(set(expected) & set(given))
         if given[k].shape != expected[k].shape or given[k].dtype != expected[k].dtype
     ]
-    problems = [(label, items) for label, items in (("missing", missing), ("unexpected", unexpected),
-                                                      ("mis-shaped", misshaped)) if items]
+    problems = [
+        (label, items)
+        for label, items in (("missing", missing), ("unexpected", unexpected), ("mis-shaped", misshaped))
+        if items
+    ]
     if problems:
-        raise WeightsError(f"{source} does not fit the model: " + "; ".join(
-            f"{len(items)} {label} ({format_list(items)})" for label, items in problems))
+        raise WeightsError(
+            f"{source} does not fit the model: "
+            + "; ".join(f"{len(items)} {label} ({format_list(items)})" for label, items in problems)
+        )
 
 
 def format_list(items: list[str], limit: int = 8) -> str:

@@ -17,7 +17,15 @@ from pathlib import Path
 from safetensors.torch import save_file
 
 from model.pca import reorder_pca_masks
-from model.weights import CONFIG_FILE, FORMAT_NAME, TENSORS_FILE, file_sha256, load_weights, read_weights_info
+from model.weights import (
+    CONFIG_FILE,
+    FORMAT_NAME,
+    TENSORS_FILE,
+    file_sha256,
+    load_weights,
+    read_weights_info,
+    state_sha256,
+)
 
 RING_ORDER = "outermost first (outside, outer ring, ..., inner disc), as the release"
 
@@ -34,7 +42,7 @@ def main() -> int:
     pca = info.config.pca
     old_order = list(range(pca.num_masks))[::-1]  # new slot k holds the mask that sat in old slot M-1-k
     model, _ = load_weights(info.path)
-    # In the model's state_dict order, as save_weights writes it: the file layout follows insertion order.
+    previous_state = state_sha256(model.state_dict())  # the file's own sha256 depends on safetensors' layout
     state = reorder_pca_masks(model.state_dict(), pca.num_masks, info.config.head_channels, pca.patch_size, old_order)
     tensors = info.path / TENSORS_FILE
     previous_sha = file_sha256(tensors)
@@ -45,6 +53,7 @@ def main() -> int:
     meta["provenance"]["polar_ring_order"] = {
         "order": RING_ORDER,
         "migrated_from_sha256": previous_sha,
+        "migrated_from_state_sha256": previous_state,
         "how": "trained with the inner disc first; PCA to_patch_embedding LayerNorm/Linear permuted "
         "(scripts/migrate_ring_order.py), outputs unchanged (tests/test_ring_order.py)",
     }

@@ -7,12 +7,11 @@ import json
 
 import pytest
 import torch
-from safetensors.torch import save
 
 import model.pca as pca_module
 from model.config import create_model, get_config
 from model.pca import reorder_pca_masks
-from model.weights import CONFIG_FILE, EMBEDDED_DEFAULT, FORMAT_NAME, TENSORS_FILE, load_weights
+from model.weights import CONFIG_FILE, EMBEDDED_DEFAULT, TENSORS_FILE, load_weights, state_sha256
 
 
 def _inner_disc_first(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -28,15 +27,14 @@ def _reversed(config: object, state: dict[str, torch.Tensor]) -> dict[str, torch
     )
 
 
-def test_embedded_default_was_re_laid_out_exactly_from_its_trained_file() -> None:
-    # Undoing the permutation must give back the trained file byte for byte (its sha256 is recorded).
+def test_embedded_default_was_re_laid_out_exactly_from_its_trained_weights() -> None:
+    # Undoing the permutation must give back the trained tensors exactly (their digest is recorded).
     meta = json.loads((EMBEDDED_DEFAULT / CONFIG_FILE).read_text())
     record = meta["provenance"]["polar_ring_order"]
     assert record["order"].startswith("outermost first")
     model, info = load_weights(EMBEDDED_DEFAULT)
-    trained = _reversed(info.config, model.state_dict())  # state_dict order: the file layout follows it
-    data = save(trained, metadata={"format": FORMAT_NAME, "variant": info.config.name})
-    assert hashlib.sha256(data).hexdigest() == record["migrated_from_sha256"]
+    assert state_sha256(_reversed(info.config, model.state_dict())) == record["migrated_from_state_sha256"]
+    assert state_sha256(model.state_dict()) != record["migrated_from_state_sha256"]
     assert hashlib.sha256((EMBEDDED_DEFAULT / TENSORS_FILE).read_bytes()).hexdigest() == meta["sha256"]
 
 
