@@ -57,7 +57,8 @@ def file_sha256(path: Path) -> str:
 
 def state_sha256(state: dict[str, torch.Tensor]) -> str:
     """sha256 of a state dict's names, dtypes, shapes and values in name order: unlike a file's sha256 it
-    does not depend on how safetensors laid the file out (which varies between saves of the same dict)."""
+    does not depend on the file's layout (insertion order; safetensors writes ``__metadata__`` from a hash
+    map, so even saves of the same dict differ)."""
     digest = hashlib.sha256()
     for name in sorted(state):
         tensor = state[name].detach().cpu().contiguous()

@@ -42,7 +42,7 @@ def main() -> int:
     pca = info.config.pca
     old_order = list(range(pca.num_masks))[::-1]  # new slot k holds the mask that sat in old slot M-1-k
     model, _ = load_weights(info.path)
-    previous_state = state_sha256(model.state_dict())  # the file's own sha256 depends on safetensors' layout
+    previous_state = state_sha256(model.state_dict())  # a file sha256 also depends on its layout
     state = reorder_pca_masks(model.state_dict(), pca.num_masks, info.config.head_channels, pca.patch_size, old_order)
     tensors = info.path / TENSORS_FILE
     previous_sha = file_sha256(tensors)

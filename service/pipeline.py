@@ -18,20 +18,25 @@ from typing import Any
 import numpy as np
 from PIL import Image
 
-from model.errors import FovError, ImageError
+from model.errors import FishDreamerError, FovError, ImageError
 from model.frame import Completion, FovCircle, PreparedFrame
 from model.imageio import decode_image, decode_label_png, encode_png
-from service.batcher import Batcher, DeadlineExceededError, InferenceResult
+from service.batcher import Batcher, DeadlineExceededError, InferenceError, InferenceResult
 from service.frame_metrics import TIMING_KEYS, FrameMetrics
 
 
 @dataclass(frozen=True)
 class OutputOptions:
-    """Which encoded outputs a caller wants (encoding PNGs is a large share of the CPU cost)."""
+    """Which outputs a caller wants, and in which form (encoding PNGs is a large share of the CPU cost)."""
 
     include_label: bool = True  # label_png and label_color_png
     include_confidence: bool = False
     include_completed: bool = True
+    include_label_color: bool = True  # with include_label: lets a caller take the label map without its rendering
+    raw: frozenset[str] = frozenset()  # of OUTPUT_NAMES: returned as uint8 arrays instead of PNG
+
+
+OUTPUT_NAMES = ("completed_image", "label", "label_color", "confidence")
 
 
 @dataclass
@@ -60,6 +65,7 @@ class EncodedOutputs:
     label_png: bytes | None
     label_color_png: bytes | None
     confidence_png: bytes | None
+    arrays: dict[str, np.ndarray] = field(default_factory=dict)  # the outputs asked for raw, by OUTPUT_NAMES
 
 
 @dataclass
@@ -157,16 +163,40 @@ def _percent(fraction: float) -> float | None:
 
 
 def encode_stage(completion: Completion, options: OutputOptions) -> EncodedOutputs:
-    """Completion arrays → the PNGs the caller asked for."""
-    confidence_png = None
-    if options.include_confidence:
-        confidence_png = encode_png(np.clip(np.rint(completion.confidence * 255.0), 0, 255).astype(np.uint8))
+    """Completion arrays → the outputs the caller asked for: PNGs, or uint8 arrays for those in ``options.raw``."""
+    wanted = {
+        "completed_image": options.include_completed,
+        "label": options.include_label,
+        "label_color": options.include_label and options.include_label_color,
+        "confidence": options.include_confidence,
+    }
+    pngs: dict[str, bytes] = {}
+    arrays: dict[str, np.ndarray] = {}
+    for name, want in wanted.items():
+        if not want:
+            continue
+        array = _output_array(completion, name)
+        if name in options.raw:
+            arrays[name] = array
+        else:
+            pngs[name] = encode_png(array)
     return EncodedOutputs(
-        completed_image_png=encode_png(completion.completed_image) if options.include_completed else None,
-        label_png=encode_png(completion.label_map) if options.include_label else None,
-        label_color_png=encode_png(completion.label_color) if options.include_label else None,
-        confidence_png=confidence_png,
+        completed_image_png=pngs.get("completed_image"),
+        label_png=pngs.get("label"),
+        label_color_png=pngs.get("label_color"),
+        confidence_png=pngs.get("confidence"),
+        arrays=arrays,
     )
+
+
+def _output_array(completion: Completion, name: str) -> np.ndarray:
+    if name == "completed_image":
+        return completion.completed_image
+    if name == "label":
+        return completion.label_map
+    if name == "label_color":
+        return completion.label_color
+    return np.clip(np.rint(completion.confidence * 255.0), 0, 255).astype(np.uint8)
 
 
 def _check_same_size(name: str, width: int, height: int, image: Image.Image) -> None:
@@ -179,26 +209,57 @@ def _check_same_size(name: str, width: int, height: int, image: Image.Image) -> 
 
 def complete_now(predictor: Any, request: CompletionRequest, max_pixels: int) -> CompletionResult:
     """All stages in the calling thread, batch of one (the in-process CLI path; no server)."""
-    timings: dict[str, float] = {}
-    started = time.perf_counter()
-    decoded = decode_stage(request, max_pixels)
-    timings["decode"] = time.perf_counter() - started
-    t0 = time.perf_counter()
-    prepared = prepare_stage(predictor, decoded, request.fov_circle)
-    timings["prepare"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    images, logits = predictor.run_batch(prepared.model_input[None])
-    inference = InferenceResult(images[0], logits[0], 1, 0.0, time.perf_counter() - t0)
-    timings["inference"] = inference.inference_s
-    t0 = time.perf_counter()
-    completion = finish_stage(predictor, prepared, inference)
-    summary = summarize_stage(predictor, completion, decoded)
-    timings["postprocess"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    outputs = encode_stage(completion, request.outputs)
-    timings["encode"] = time.perf_counter() - t0
-    timings["total"] = time.perf_counter() - started
-    return _result(predictor, request, completion, outputs, summary, timings, batch_size=1)
+    result = complete_batch_now(predictor, [request], max_pixels)[0]
+    if isinstance(result, Exception):
+        raise result
+    return result
+
+
+def complete_batch_now(
+    predictor: Any, requests: list[CompletionRequest], max_pixels: int
+) -> list[CompletionResult | Exception]:
+    """All stages in the calling thread, the frames that decode in one model batch (batch engines, CLI).
+
+    A frame that fails (undecodable, bad FoV circle, or its batch's inference) gets its exception in
+    its place; the others still complete.
+    """
+    results: list[CompletionResult | Exception | None] = [None] * len(requests)
+    started = [time.perf_counter()] * len(requests)
+    timings: list[dict[str, float]] = [{} for _ in requests]
+    ready: list[tuple[int, DecodedRequest, PreparedFrame]] = []
+    for index, request in enumerate(requests):
+        started[index] = t0 = time.perf_counter()
+        try:
+            decoded = decode_stage(request, max_pixels)
+            t1 = time.perf_counter()
+            prepared = prepare_stage(predictor, decoded, request.fov_circle)
+        except FishDreamerError as exc:
+            results[index] = exc
+            continue
+        timings[index].update(decode=t1 - t0, prepare=time.perf_counter() - t1)
+        ready.append((index, decoded, prepared))
+    if ready:
+        t0 = time.perf_counter()
+        try:
+            images, logits = predictor.run_batch(np.stack([prepared.model_input for _, _, prepared in ready]))
+        except Exception as exc:  # the batch's failure is each of its frames' failure, never the caller's
+            for index, _, _ in ready:
+                results[index] = InferenceError(f"inference failed: {exc}")
+            ready = []
+        inference_s = time.perf_counter() - t0
+    for position, (index, decoded, prepared) in enumerate(ready):
+        inference = InferenceResult(images[position], logits[position], len(ready), 0.0, inference_s)
+        timings[index]["inference"] = inference_s
+        t0 = time.perf_counter()
+        completion = finish_stage(predictor, prepared, inference)
+        summary = summarize_stage(predictor, completion, decoded)
+        t1 = time.perf_counter()
+        outputs = encode_stage(completion, requests[index].outputs)
+        timings[index].update(postprocess=t1 - t0, encode=time.perf_counter() - t1)
+        timings[index]["total"] = time.perf_counter() - started[index]
+        results[index] = _result(predictor, requests[index], completion, outputs, summary, timings[index], len(ready))
+    assert all(result is not None for result in results)
+    return results  # type: ignore[return-value]
 
 
 def _result(
