@@ -12,7 +12,7 @@ from safetensors.torch import save
 import model.pca as pca_module
 from model.config import create_model, get_config
 from model.pca import reorder_pca_masks
-from model.weights import CONFIG_FILE, EMBEDDED_DEFAULT, FORMAT_NAME, TENSORS_FILE, load_weights
+from model.weights import CONFIG_FILE, EMBEDDED_DEFAULT, FORMAT_NAME, TENSORS_FILE, load_weights, state_sha256
 
 
 def _inner_disc_first(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -40,12 +40,15 @@ def _canonical_metadata_order(data: bytes) -> bytes:
 
 
 def test_embedded_default_was_re_laid_out_exactly_from_its_trained_file() -> None:
-    # Undoing the permutation must give back the trained file byte for byte (its sha256 is recorded).
+    # Undoing the permutation must give back the trained tensors exactly (their layout-free digest is
+    # recorded) and the trained file byte for byte (its sha256 is recorded).
     meta = json.loads((EMBEDDED_DEFAULT / CONFIG_FILE).read_text())
     record = meta["provenance"]["polar_ring_order"]
     assert record["order"].startswith("outermost first")
     model, info = load_weights(EMBEDDED_DEFAULT)
     trained = _reversed(info.config, model.state_dict())  # state_dict order: the file layout follows it
+    assert state_sha256(trained) == record["migrated_from_state_sha256"]
+    assert state_sha256(model.state_dict()) != record["migrated_from_state_sha256"]
     data = _canonical_metadata_order(save(trained, metadata={"format": FORMAT_NAME, "variant": info.config.name}))
     assert hashlib.sha256(data).hexdigest() == record["migrated_from_sha256"]
     assert hashlib.sha256((EMBEDDED_DEFAULT / TENSORS_FILE).read_bytes()).hexdigest() == meta["sha256"]
