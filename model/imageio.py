@@ -11,6 +11,10 @@ Decisions (documented here because every caller inherits them):
 - 16-bit and 32-bit integer greyscale is scaled linearly from the full 16-bit range
   (``round(v * 255 / 65535)``), keeping photometry rather than stretching contrast; values outside
   0..65535 (``I``) and float images (``F``) not in [0, 1] are min-max stretched.
+- Colour spaces other than RGB are converted with Pillow's own rules: CMYK (print/scan pipelines,
+  some cameras; Adobe's inverted CMYK JPEGs are read as such) by the naive ink complement (an
+  embedded ICC profile is not applied), CIELAB through LittleCMS (D50 LAB → sRGB), YCbCr and HSV
+  by their standard formulas.
 - Multi-frame files (GIF, APNG, TIFF) use their first frame. EXIF orientation is applied.
 """
 
@@ -28,7 +32,8 @@ from model.errors import ImageError, ImageTooLargeError
 MIN_SIDE = 16  # below this a fisheye frame carries no usable content
 DEFAULT_PNG_COMPRESS_LEVEL = 1  # zlib level 0-9; with the RLE strategy higher levels gain little
 
-_SUPPORTED_MODES = "RGB, RGBA, RGBX, L, LA, 1, P, PA, I;16 (all byte orders), I, F"
+_SUPPORTED_MODES = "RGB, RGBA, RGBX, L, LA, 1, P, PA, CMYK, LAB, YCbCr, HSV, I;16 (all byte orders), I, F"
+_COLOUR_SPACES = ("CMYK", "LAB", "YCbCr", "HSV")  # opaque, three or four channels: Pillow converts them
 _ERRORS_WHILE_DECODING = (OSError, SyntaxError, ValueError, EOFError, IndexError, TypeError, MemoryError)
 
 
@@ -38,9 +43,7 @@ def _megapixels(pixels: int) -> str:
 
 def _check_size(width: int, height: int, max_pixels: int, max_side: int | None, min_side: int) -> None:
     if width < min_side or height < min_side:
-        raise ImageError(
-            f"image is {width}×{height} px, too small: each side must be at least {min_side} px"
-        )
+        raise ImageError(f"image is {width}×{height} px, too small: each side must be at least {min_side} px")
     too_wide = max_side is not None and max(width, height) > max_side
     if too_wide or width * height > max_pixels:
         limit = f"{max_side}×{max_side} ({_megapixels(max_pixels)})" if max_side else _megapixels(max_pixels)
@@ -80,7 +83,7 @@ def rgb_array(image: Image.Image) -> np.ndarray:
     mode = image.mode
     if mode == "RGB":
         return np.array(image, dtype=np.uint8)
-    if mode in ("RGBX", "1", "L"):
+    if mode in ("RGBX", "1", "L", *_COLOUR_SPACES):
         return np.array(image.convert("RGB"), dtype=np.uint8)
     if mode == "RGBA":
         return _composite_over_black(np.asarray(image))
@@ -97,9 +100,7 @@ def rgb_array(image: Image.Image) -> np.ndarray:
     if mode == "F":
         grey = _scale_to_uint8(np.asarray(image), integer_16bit=False)
         return np.repeat(grey[..., None], 3, axis=2)
-    raise ImageError(
-        f"image mode {mode!r} is not supported (supported: {_SUPPORTED_MODES}); convert it to RGB"
-    )
+    raise ImageError(f"image mode {mode!r} is not supported (supported: {_SUPPORTED_MODES}); convert it to RGB")
 
 
 def to_rgb(image: Image.Image) -> Image.Image:
@@ -151,9 +152,7 @@ def _apply_exif_orientation(image: Image.Image) -> Image.Image:
         return image  # a malformed EXIF block is not worth refusing the photo for
 
 
-def decode_image(
-    data: bytes, max_pixels: int, max_side: int | None = None, *, min_side: int = MIN_SIDE
-) -> Image.Image:
+def decode_image(data: bytes, max_pixels: int, max_side: int | None = None, *, min_side: int = MIN_SIDE) -> Image.Image:
     """Decode untrusted bytes into an RGB PIL image, refusing anything unusable with ``ImageError``.
 
     The width/height limits (``max_pixels`` in total, ``max_side`` per side, ``min_side``) are
@@ -201,9 +200,7 @@ def decode_label_png(data: bytes, max_pixels: int | None = None) -> np.ndarray:
     if image.mode.startswith("I;16") or image.mode == "I":
         values = np.asarray(image)
         if values.size and (values.min() < 0 or values.max() > 255):
-            raise ImageError(
-                f"label map has values {int(values.min())}..{int(values.max())}; labels must be 0..255"
-            )
+            raise ImageError(f"label map has values {int(values.min())}..{int(values.max())}; labels must be 0..255")
         return values.astype(np.uint8)
     raise ImageError(
         f"label map must be a single-channel PNG (mode L or P), got mode {image.mode!r}; "

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import io
 import threading
 
 import grpc
@@ -10,7 +9,6 @@ import numpy as np
 import pytest
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 from grpc_reflection.v1alpha import reflection_pb2, reflection_pb2_grpc
-from PIL import Image
 
 from model.fov import inside_circle_mask
 from model.frame import FovCircle
@@ -131,19 +129,12 @@ def test_stream_many_frames_in_flight_tagged_by_frame_id(stub):
     assert max(r.result.metrics.batch_size for r in by_id.values()) > 1
 
 
-def _cmyk_jpeg() -> bytes:
-    buffer = io.BytesIO()
-    Image.new("CMYK", (64, 64)).save(buffer, format="JPEG")
-    return buffer.getvalue()
-
-
 BAD_REQUESTS = {
     "empty image": (pb.CompleteRequest(), "empty"),
     "not an image": (pb.CompleteRequest(image=b"GIF89a-but-not-really"), "image"),
     "truncated png": (pb.CompleteRequest(image=fisheye_png((96, 96), seed=13)[:200]), "truncated"),
     "1x1 px": (pb.CompleteRequest(image=png_bytes(np.zeros((1, 1, 3), np.uint8))), "too small"),
     "too many pixels": (pb.CompleteRequest(image=png_bytes(np.zeros((1100, 1000), np.uint8))), "limit"),
-    "unsupported mode": (pb.CompleteRequest(image=_cmyk_jpeg()), "CMYK"),
     "zero radius": (pb.CompleteRequest(image=fisheye_png(seed=14), fov_circle=pb.FovCircle(cx=5, cy=5, r=0)),
                     "positive"),
     "nan centre": (pb.CompleteRequest(image=fisheye_png(seed=14), fov_circle=pb.FovCircle(cx=float("nan"), r=5)),

@@ -104,10 +104,52 @@ def test_float_image_in_unit_range_scales_by_255():
     assert np.array_equal(out[..., 0], np.rint(values * 255).astype(np.uint8))
 
 
-def test_unsupported_mode_is_named():
-    cmyk = Image.fromarray(random_rgb(16, 16)).convert("CMYK")
-    with pytest.raises(ImageError, match=r"'CMYK'.*convert it to RGB"):
-        decode(encoded(cmyk, "TIFF"))
+def smooth_rgb(width: int = 64, height: int = 48) -> np.ndarray:
+    """A gradient photo stand-in: lossy and 8-bit colour-space round trips stay within a few levels."""
+    yy, xx = np.mgrid[0:height, 0:width]
+    return np.dstack([xx * 255 // width, yy * 255 // height, 200 - xx * 120 // width]).astype(np.uint8)
+
+
+def test_cmyk_jpeg_is_converted_to_rgb():
+    rgb = smooth_rgb()
+    cmyk_jpeg = encoded(Image.fromarray(rgb).convert("CMYK"), "JPEG", quality=95)
+    assert Image.open(io.BytesIO(cmyk_jpeg)).mode == "CMYK"  # a real four-channel (Adobe) JPEG
+    out = decode(cmyk_jpeg)
+    assert out.shape == rgb.shape
+    assert np.abs(out.astype(int) - rgb).mean() < 3
+
+
+def test_cmyk_ink_is_complemented_exactly():
+    cmyk = np.zeros((16, 16, 4), dtype=np.uint8)
+    cmyk[:8, :, 0] = 255  # full cyan → no red
+    cmyk[8:, :, 3] = 255  # full black
+    out = decode(encoded(Image.fromarray(cmyk, mode="CMYK"), "TIFF"))
+    assert (out[:8] == [0, 255, 255]).all() and (out[8:] == 0).all()
+
+
+def test_lab_tiff_is_converted_to_rgb():
+    from PIL import ImageCms
+
+    rgb = smooth_rgb()
+    to_lab = ImageCms.buildTransform(ImageCms.createProfile("sRGB"), ImageCms.createProfile("LAB"), "RGB", "LAB")
+    lab_tiff = encoded(ImageCms.applyTransform(Image.fromarray(rgb), to_lab), "TIFF")
+    assert Image.open(io.BytesIO(lab_tiff)).mode == "LAB"
+    out = decode(lab_tiff)
+    assert np.abs(out.astype(int) - rgb).mean() < 3
+    assert np.corrcoef(out.reshape(-1), rgb.reshape(-1))[0, 1] > 0.99
+
+
+@pytest.mark.parametrize("mode", ["YCbCr", "HSV"])
+def test_ycbcr_and_hsv_images_are_converted_to_rgb(mode):
+    rgb = smooth_rgb()
+    converted = Image.fromarray(rgb).convert(mode)
+    data = encoded(converted, "TIFF") if mode == "YCbCr" else None
+    if data is not None:
+        assert Image.open(io.BytesIO(data)).mode == "YCbCr"
+        out = decode(data)
+    else:  # no file format stores HSV: the in-memory image goes through the same conversion
+        out = rgb_array(converted)
+    assert np.abs(out.astype(int) - rgb).max() <= 8
 
 
 # --- EXIF orientation ------------------------------------------------------------------------------

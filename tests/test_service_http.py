@@ -175,7 +175,6 @@ BAD_REQUESTS = {
     "1x1 px": (dict(content=png_bytes(np.zeros((1, 1, 3), np.uint8)), headers=PNG), {400, 422}, "too small"),
     "huge dimensions": (dict(content=_png_header_only(30000, 30000), headers=PNG), {413}, "limit"),
     "decompression bomb": (dict(content=_bomb_png(), headers=PNG), {413}, "limit"),
-    "unsupported mode": (dict(content=_cmyk_jpeg(), headers={"content-type": "image/jpeg"}), {400, 415}, "CMYK"),
     "wrong content type": (dict(content=b"{}", headers={"content-type": "application/json"}), {415}, "multipart"),
     "body over the limit": (dict(content=b"\0" * (MAX_BODY + 10), headers=PNG), {413}, "limit"),
     "multipart without image": (dict(files={"picture": ("a.png", b"x", "image/png")}), {400}, "'image'"),
@@ -197,6 +196,12 @@ def test_bad_input_gets_a_4xx_with_a_message(client, case):
     body = response.json()
     assert set(body) == {"error", "detail"}
     assert message.lower() in body["detail"].lower(), body
+
+
+def test_a_cmyk_jpeg_is_served_as_rgb(client):
+    response = client.post("/complete", content=_cmyk_jpeg(), headers={"content-type": "image/jpeg"})
+    assert response.status_code == 200, response.text
+    assert (response.json()["width"], response.json()["height"]) == (64, 64)
 
 
 def test_service_still_healthy_after_bad_inputs(client):
