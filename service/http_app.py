@@ -25,6 +25,7 @@ from model.frame import FovCircle
 from service.auth import HttpApiKeyMiddleware
 from service.batcher import QueueFullError
 from service.core import NotReadyError, ServiceError, ServingCore, classify
+from service.http_head import HeadAsGetMiddleware, allowed_methods
 from service.pipeline import CompletionRequest, CompletionResult, OutputOptions, checked_fov_circle
 
 log = logging.getLogger(__name__)
@@ -413,6 +414,7 @@ def create_app(core: ServingCore) -> FastAPI:
         version="1.0",
     )
     app.state.core = core
+    app.add_middleware(HeadAsGetMiddleware)  # innermost: auth and metrics see the request as sent
     if core.settings.api_key is not None:  # added first, so the metrics middleware around it counts the 401s
         app.add_middleware(HttpApiKeyMiddleware, api_key=core.settings.api_key.get_secret_value())
     app.add_middleware(RequestMetricsMiddleware, core=core)
@@ -424,7 +426,10 @@ def create_app(core: ServingCore) -> FastAPI:
     @app.exception_handler(StarletteHTTPException)
     async def _http_error(_: Request, exc: StarletteHTTPException) -> JSONResponse:
         code = _HTTP_CODES.get(exc.status_code, f"http_{exc.status_code}")
-        return JSONResponse({"error": code, "detail": str(exc.detail)}, status_code=exc.status_code)
+        headers = dict(exc.headers or {})  # e.g. a 405's Allow
+        if "Allow" in headers:
+            headers["Allow"] = allowed_methods(headers["Allow"])
+        return JSONResponse({"error": code, "detail": str(exc.detail)}, status_code=exc.status_code, headers=headers)
 
     @app.exception_handler(RequestValidationError)
     async def _validation_error(_: Request, exc: RequestValidationError) -> JSONResponse:

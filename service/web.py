@@ -44,7 +44,7 @@ def demo_page() -> FileResponse:
 def static_asset(asset_path: str) -> FileResponse:
     asset = _resolve_asset(asset_path)
     if asset is None:
-        raise HTTPException(status_code=404, detail=f"no static file {asset_path!r}")
+        raise HTTPException(status_code=404, detail=f"no static file {asset_path[:200]!r}")
     return FileResponse(asset, headers=_NO_CACHE)
 
 
@@ -85,8 +85,12 @@ def _first_existing(folder: Path, stem: str, suffixes: tuple[str, ...]) -> Path 
 
 
 def _resolve_asset(asset_path: str) -> Path | None:
-    """The file under STATIC_DIR that ``asset_path`` names, or None (missing, a folder, or outside)."""
-    candidate = (STATIC_DIR / asset_path).resolve()
-    if not candidate.is_relative_to(STATIC_DIR) or not candidate.is_file():
+    """The file under STATIC_DIR that ``asset_path`` names, or None (missing, a folder, outside, or no
+    valid file name at all: a NUL byte, an over-long name)."""
+    try:
+        candidate = (STATIC_DIR / asset_path).resolve()
+        if not candidate.is_relative_to(STATIC_DIR) or not candidate.is_file():
+            return None
+    except (ValueError, OSError):  # the OS cannot even look the name up: it names no file of ours
         return None
     return candidate
