@@ -11,10 +11,11 @@ from __future__ import annotations
 import hmac
 import json
 from collections.abc import Awaitable, Callable, Iterable
-from typing import Any
 
 import grpc
 from starlette.types import ASGIApp, Receive, Scope, Send
+
+from service.grpc_limits import refusing_before_receiving
 
 # Routes a probe, a browser or a schema tool needs without a key; everything else is protected.
 OPEN_HTTP_PATHS = frozenset({"/healthz", "/readyz", "/docs", "/docs/oauth2-redirect", "/redoc", "/openapi.json",
@@ -95,17 +96,5 @@ class GrpcApiKeyInterceptor(grpc.aio.ServerInterceptor):
 
 
 def _refusing(handler: grpc.RpcMethodHandler, detail: str) -> grpc.RpcMethodHandler:
-    """The same method shape, answering UNAUTHENTICATED without running the servicer."""
-
-    async def abort(_: Any, context: grpc.aio.ServicerContext) -> None:
-        await context.abort(grpc.StatusCode.UNAUTHENTICATED, detail)
-
-    async def abort_stream(_: Any, context: grpc.aio.ServicerContext) -> Any:
-        await context.abort(grpc.StatusCode.UNAUTHENTICATED, detail)
-        yield  # unreachable: makes this an async generator, as streaming responses require
-
-    if handler.response_streaming:
-        field = "stream_stream" if handler.request_streaming else "unary_stream"
-        return handler._replace(**{field: abort_stream})
-    field = "stream_unary" if handler.request_streaming else "unary_unary"
-    return handler._replace(**{field: abort})
+    """The same method, answering UNAUTHENTICATED before the request message is received."""
+    return refusing_before_receiving(handler, grpc.StatusCode.UNAUTHENTICATED, detail)

@@ -22,6 +22,7 @@ from service.auth import GrpcApiKeyInterceptor
 from service.core import CoreState, NotReadyError, ServiceError, ServingCore, classify
 from service.grpc_gen import fishdreamer_pb2 as pb
 from service.grpc_gen import fishdreamer_pb2_grpc as pb_grpc
+from service.grpc_limits import CallLimiter
 from service.pipeline import CompletionRequest, CompletionResult, OutputOptions, checked_fov_circle
 
 log = logging.getLogger(__name__)
@@ -118,9 +119,16 @@ def to_frame_error(error: ServiceError) -> pb.FrameError:
 
 
 # --- the servicer --------------------------------------------------------------------------------
+def stream_window(settings: Any) -> int:
+    """Frames one CompleteStream may have in flight: never more than the server holds at once (max queue),
+    or a lone stream would be refused its own frames (queue_full) by admission."""
+    return min(settings.stream_max_in_flight, settings.max_queue)
+
+
 class FishDreamerServicer(pb_grpc.FishDreamerServicer):
     def __init__(self, core: ServingCore) -> None:
         self.core = core
+        self.stream_window = stream_window(core.settings)
 
     def _deadline(self, context: grpc.aio.ServicerContext) -> float:
         return self.core.deadline_after(context.time_remaining())
@@ -171,7 +179,7 @@ class FishDreamerServicer(pb_grpc.FishDreamerServicer):
         if not self.core.ready:
             await self._abort(context, classify(NotReadyError(self.core.state)))
         results: asyncio.Queue[pb.StreamResult | BaseException | CoreState | None] = asyncio.Queue()
-        in_flight = asyncio.Semaphore(self.core.settings.stream_max_in_flight)
+        in_flight = asyncio.Semaphore(self.stream_window)
         tasks: set[asyncio.Task[None]] = set()
         frames_taken = 0
 
@@ -335,9 +343,15 @@ class GrpcFrontEnd:
     def __init__(self, core: ServingCore) -> None:
         self.core = core
         settings = core.settings
-        interceptors: list[grpc.aio.ServerInterceptor] = []
-        if settings.api_key is not None:  # outermost: an unauthenticated caller learns nothing else
-            interceptors.append(GrpcApiKeyInterceptor(settings.api_key.get_secret_value(), [f"/{SERVICE_NAME}/"]))
+        if stream_window(settings) < settings.stream_max_in_flight:
+            log.warning("stream max in flight %d > max queue %d: each CompleteStream keeps at most %d frames in "
+                        "flight; raise --max-queue or lower --stream-max-in-flight to silence this",
+                        settings.stream_max_in_flight, settings.max_queue, stream_window(settings))
+        protected = (f"/{SERVICE_NAME}/",)
+        # Outermost: bytes in flight are capped before anything else, then the key; neither reads the message.
+        interceptors: list[grpc.aio.ServerInterceptor] = [CallLimiter(settings.grpc_max_concurrent_calls, protected)]
+        if settings.api_key is not None:  # an unauthenticated caller learns nothing else
+            interceptors.append(GrpcApiKeyInterceptor(settings.api_key.get_secret_value(), protected))
         interceptors.append(MessageGuard())
         self.server = grpc.aio.server(
             interceptors=interceptors,

@@ -83,6 +83,29 @@ class ServiceSettings(BaseSettings):
         30.0, ge=0, description="On SIGTERM/SIGINT, how long in-flight requests may take to finish."
     )
 
+    # Connection guards (slow, idle and flooding clients)
+    http_limit_concurrency: int = Field(
+        512,
+        ge=1,
+        description="HTTP connections held at once; beyond, a new connection is answered 503 and closed at accept.",
+    )
+    http_header_timeout_s: float = Field(
+        10.0,
+        gt=0,
+        description="An HTTP request head (request line + headers) must arrive within this long of the connection "
+        "opening, or of its first byte on a kept-alive connection; else 408 and close (idle sockets: close).",
+    )
+    http_keep_alive_timeout_s: float = Field(
+        30.0, gt=0, description="An idle kept-alive HTTP connection is closed after this long."
+    )
+    grpc_max_concurrent_calls: int = Field(
+        64,
+        ge=1,
+        description="FishDreamer gRPC calls (Complete, CompleteStream, GetModelInfo) open at once; beyond, "
+        "RESOURCE_EXHAUSTED before the request message is received (health and reflection are not counted), "
+        "so calls in flight hold at most this × max_body_bytes.",
+    )
+
     # Security (all off by default)
     api_key: SecretStr | None = Field(
         None,

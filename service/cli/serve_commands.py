@@ -97,6 +97,7 @@ async def serve(settings: ServiceSettings) -> int:
     from service.core import ServingCore
     from service.grpc_server import GrpcFrontEnd
     from service.http_app import create_app
+    from service.http_protocol import guarded_h11_protocol
 
     loop = asyncio.get_running_loop()
     stop = asyncio.Event()
@@ -113,7 +114,10 @@ async def serve(settings: ServiceSettings) -> int:
             access_log=False,
             lifespan="off",
             timeout_graceful_shutdown=max(1, int(settings.drain_timeout_s)),
-            timeout_keep_alive=30,
+            timeout_keep_alive=settings.http_keep_alive_timeout_s,  # type: ignore[arg-type]  # uvicorn takes a float
+            # uvicorn's own check 503s a request once connections reach its limit; ours closes the (N+1)th at accept
+            limit_concurrency=settings.http_limit_concurrency + 1,
+            http=guarded_h11_protocol(settings.http_header_timeout_s, settings.http_limit_concurrency),
             ssl_certfile=str(settings.http_tls_cert) if settings.http_tls_cert else None,
             ssl_keyfile=str(settings.http_tls_key) if settings.http_tls_key else None,
         )

@@ -1,0 +1,115 @@
+"""What a gRPC call may cost before anything is known about its caller: checked before its message is read.
+
+grpc.aio reads a unary call's whole request message before it calls the handler, so a refusal
+(no API key, too many calls) given *in* a unary handler comes after up to ``max_body_bytes`` have
+been received and copied. Handlers built here are request-streaming shaped instead: grpc calls
+them at once, and they decide before reading the message, which then never leaves the client's
+HTTP/2 flow-control window.
+
+:class:`CallLimiter` caps the FishDreamer calls open at once (health and reflection are never
+counted, so probes are answered while the cap is reached), bounding the bytes in flight to
+``max_calls × max_body_bytes`` before authentication and admission.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import AsyncIterator, Awaitable, Callable
+from typing import Any
+
+import grpc
+
+log = logging.getLogger(__name__)
+
+_NO_MESSAGE = object()
+
+
+def refusing_before_receiving(
+    handler: grpc.RpcMethodHandler,
+    code: grpc.StatusCode,
+    detail: str,
+    metadata: tuple[tuple[str, str], ...] = (),
+) -> grpc.RpcMethodHandler:
+    """The same method, answering ``code`` without reading the request message."""
+
+    async def refuse(_: Any, context: grpc.aio.ServicerContext) -> None:
+        if metadata:
+            context.set_trailing_metadata(metadata)
+        await context.abort(code, detail)
+
+    async def refuse_stream(_: Any, context: grpc.aio.ServicerContext) -> AsyncIterator[Any]:
+        await refuse(_, context)
+        yield  # unreachable: makes this an async generator, as streaming responses require
+
+    if handler.response_streaming:
+        return grpc.stream_stream_rpc_method_handler(
+            refuse_stream, handler.request_deserializer, handler.response_serializer
+        )
+    return grpc.stream_unary_rpc_method_handler(refuse, handler.request_deserializer, handler.response_serializer)
+
+
+def guarded_before_receiving(
+    handler: grpc.RpcMethodHandler,
+    enter: Callable[[grpc.aio.ServicerContext], Awaitable[None]],
+    leave: Callable[[], None],
+) -> grpc.RpcMethodHandler:
+    """The same method, running ``enter(context)`` before the request message is read.
+
+    ``enter`` refuses a call by aborting it (``context.abort`` raises); once it returned, ``leave()``
+    runs when the call ends, however it ends. Unary requests are read here, then handed on.
+    """
+    serializers = (handler.request_deserializer, handler.response_serializer)
+    if handler.request_streaming and handler.response_streaming:
+        inner_stream = handler.stream_stream
+
+        async def stream(requests: AsyncIterator[Any], context: grpc.aio.ServicerContext) -> AsyncIterator[Any]:
+            await enter(context)
+            try:
+                async for response in inner_stream(requests, context):
+                    yield response
+            finally:
+                leave()
+
+        return grpc.stream_stream_rpc_method_handler(stream, *serializers)
+    if not handler.request_streaming and not handler.response_streaming:
+        inner_unary = handler.unary_unary
+
+        async def unary(requests: AsyncIterator[Any], context: grpc.aio.ServicerContext) -> Any:
+            await enter(context)
+            try:
+                request = await anext(aiter(requests), _NO_MESSAGE)  # a unary call carries exactly one
+                if request is _NO_MESSAGE:
+                    await context.abort(grpc.StatusCode.INVALID_ARGUMENT, "the call carried no request message")
+                return await inner_unary(request, context)
+            finally:
+                leave()
+
+        return grpc.stream_unary_rpc_method_handler(unary, *serializers)
+    return handler  # no such methods in this service
+
+
+class CallLimiter(grpc.aio.ServerInterceptor):
+    """RESOURCE_EXHAUSTED for a protected call while ``max_calls`` are already open (before reading it)."""
+
+    def __init__(self, max_calls: int, protected_prefixes: tuple[str, ...]) -> None:
+        self.max_calls = max_calls
+        self.protected_prefixes = protected_prefixes
+        self.open_calls = 0
+
+    async def intercept_service(self, continuation: Any, handler_call_details: grpc.HandlerCallDetails) -> Any:
+        handler = await continuation(handler_call_details)
+        if handler is None or not handler_call_details.method.startswith(self.protected_prefixes):
+            return handler
+        return guarded_before_receiving(handler, self._enter, self._leave)
+
+    async def _enter(self, context: grpc.aio.ServicerContext) -> None:
+        if self.open_calls >= self.max_calls:
+            context.set_trailing_metadata((("fishdreamer-error", "too_many_calls"), ("retry-after-s", "1")))
+            await context.abort(
+                grpc.StatusCode.RESOURCE_EXHAUSTED,
+                f"the server has {self.open_calls} calls open, its limit; retry in 1 s",
+            )
+        self.open_calls += 1
+
+    def _leave(self) -> None:
+        self.open_calls -= 1

@@ -1,0 +1,282 @@
+"""Hostile clients against a real ``fishdreamer serve`` on loopback: each attack gets its documented
+answer, and a good request is still served while it runs.
+
+Bounded: at most a few hundred sockets and a few seconds per attack (timeouts are set small).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import re
+import select
+import socket
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import grpc
+import httpx
+import pytest
+from grpc_health.v1 import health_pb2, health_pb2_grpc
+
+from service.grpc_gen import fishdreamer_pb2 as pb
+from service.grpc_gen import fishdreamer_pb2_grpc as pb_grpc
+from service.grpc_server import CLIENT_OPTIONS
+from tests.service_support import assert_observed_pixels_kept, fisheye_png, start_server
+
+PNG = {"content-type": "image/png"}
+API_KEY = "attack-suite-key-0123456789"
+KEY = {"x-api-key": API_KEY}
+HEADER_TIMEOUT_S = 1.5
+MAX_CONNECTIONS = 120
+GOOD_IMAGE = fisheye_png((64, 56), seed=1700)
+
+
+def rss_mib(pid: int, field: str = "VmRSS") -> float:
+    found = re.search(rf"^{field}:\s+(\d+) kB", Path(f"/proc/{pid}/status").read_text(), re.MULTILINE)
+    assert found, field
+    return int(found.group(1)) / 1024
+
+
+def reset_peak_rss(pid: int) -> None:
+    """The peak-RSS mark (VmHWM) restarts from the current RSS (Linux clear_refs 5, own child process)."""
+    Path(f"/proc/{pid}/clear_refs").write_text("5")
+
+
+def open_fds(pid: int) -> int:
+    return len(list(Path(f"/proc/{pid}/fd").iterdir()))
+
+
+def good_request(server, headers: dict[str, str] | None = None) -> None:
+    response = httpx.post(server.url + "/complete", content=GOOD_IMAGE, headers={**PNG, **(headers or {})},
+                          timeout=60)
+    assert response.status_code == 200, response.text
+    assert_observed_pixels_kept(response.json(), GOOD_IMAGE)
+
+
+async def good_request_async(server, headers: dict[str, str] | None = None) -> int:
+    async with httpx.AsyncClient(timeout=60) as client:
+        response = await client.post(server.url + "/complete", content=GOOD_IMAGE, headers={**PNG, **(headers or {})})
+    return response.status_code
+
+
+def closed_by_server(sock: socket.socket, timeout: float) -> bytes | None:
+    """What the server sent before closing ``sock`` within ``timeout`` s, or None if it is still open."""
+    received = b""
+    deadline = time.monotonic() + timeout
+    while (left := deadline - time.monotonic()) > 0:
+        readable, _, _ = select.select([sock], [], [], left)
+        if not readable:
+            continue
+        try:
+            chunk = sock.recv(65536)
+        except ConnectionResetError:
+            return received
+        if not chunk:
+            return received
+        received += chunk
+    return None
+
+
+@pytest.fixture(scope="module")
+def http_server(compact_weights):
+    server = start_server(compact_weights, max_batch_size=2, max_batch_delay_ms=5, max_queue=8,
+                          http_header_timeout_s=HEADER_TIMEOUT_S, http_limit_concurrency=MAX_CONNECTIONS)
+    yield server
+    assert server.terminate() == 0, server.log()
+
+
+# --- D4: idle connections, slow headers ------------------------------------------------------------
+def test_an_idle_flood_is_capped_at_accept_and_closed_after_the_header_timeout(http_server):
+    server = http_server
+    fds_before = open_fds(server.process.pid)
+    idle = [socket.create_connection(("127.0.0.1", server.http_port)) for _ in range(MAX_CONNECTIONS - 20)]
+    try:
+        good_request(server)  # served while the server holds 100 idle connections
+        extra = [socket.create_connection(("127.0.0.1", server.http_port)) for _ in range(60)]
+        idle += extra
+        refused = [closed_by_server(sock, 2.0) for sock in extra]
+        refused_503 = [answer for answer in refused if answer is not None and answer.startswith(b"HTTP/1.1 503")]
+        # 100 idle + 60 new against a cap of 120 (one more may be the good request's kept-alive socket)
+        assert 38 <= len(refused_503) <= 41, [a[:20] if a else a for a in refused]
+        assert b"maximum number of connections" in refused_503[0]
+
+        # None of the idle ones sent a byte: past the header timeout each is closed, silently.
+        outcomes = [closed_by_server(sock, HEADER_TIMEOUT_S + 3.0) for sock in idle]
+        assert all(outcome is not None for outcome in outcomes), "idle connections left open"
+        assert {outcome for outcome, sock in zip(outcomes, idle, strict=True) if sock not in extra} == {b""}
+        assert open_fds(server.process.pid) <= fds_before + 5
+        good_request(server)
+    finally:
+        for sock in idle:
+            sock.close()
+
+
+def test_a_slow_header_sender_gets_408_while_others_are_served(http_server):
+    server = http_server
+    with socket.create_connection(("127.0.0.1", server.http_port)) as slow:
+        head = b"POST /complete HTTP/1.1\r\nHost: x\r\nContent-Type: image/png\r\nX-Padding: " + b"a" * 200
+        good = ThreadPoolExecutor(1).submit(good_request, server)  # served meanwhile: the slow sender holds no slot
+        started = time.monotonic()
+        answer = None
+        for byte in head:  # one byte every 50 ms: the head would take 11 s
+            try:
+                slow.sendall(bytes([byte]))
+            except (BrokenPipeError, ConnectionResetError):
+                break
+            answer = closed_by_server(slow, 0.05)
+            if answer is not None:
+                break
+        if answer is None:
+            answer = closed_by_server(slow, HEADER_TIMEOUT_S + 3.0)
+        waited = time.monotonic() - started
+        good.result(timeout=60)
+    assert answer is not None and answer.startswith(b"HTTP/1.1 408"), answer
+    assert waited < HEADER_TIMEOUT_S + 3.0
+
+    # The same guard on a kept-alive connection's second request.
+    with socket.create_connection(("127.0.0.1", server.http_port)) as kept:
+        kept.sendall(b"GET /healthz HTTP/1.1\r\nHost: x\r\n\r\n")
+        first = b""
+        while not first.endswith(b"}"):  # the whole first answer (head and JSON body)
+            first += kept.recv(4096)
+        assert first.startswith(b"HTTP/1.1 200")
+        kept.sendall(b"GET /healthz HTTP/1.1\r\nHost: x\r\n")  # ... and the head never ends
+        assert (closed_by_server(kept, HEADER_TIMEOUT_S + 3.0) or b"").startswith(b"HTTP/1.1 408")
+    good_request(server)
+
+
+# --- D5: undecodable static paths --------------------------------------------------------------
+@pytest.mark.parametrize("path", ["/static/app.js%00.png", "/static/%00", "/static/" + "a" * 5000,
+                                  "/static/%FF%FE.js", "/static/..%2F..%2Fetc%2Fpasswd"])
+def test_a_static_path_naming_no_file_is_404_not_500(http_server, path):
+    response = httpx.get(http_server.url + path, timeout=10)
+    assert response.status_code == 404, response.text[:300]
+    assert response.json()["error"] == "not_found"
+    assert "Traceback" not in http_server.log()
+    assert httpx.get(http_server.url + "/static/app.js", timeout=10).status_code == 200
+    good_request(http_server)
+
+
+# --- D8: HEAD and Allow ----------------------------------------------------------------------------
+@pytest.mark.parametrize("path", ["/healthz", "/readyz", "/v1/model", "/", "/samples", "/static/app.js",
+                                  "/metrics", "/openapi.json"])
+def test_head_answers_every_get_route_without_a_body(http_server, path):
+    get = httpx.get(http_server.url + path, timeout=10)
+    head = httpx.head(http_server.url + path, timeout=10)
+    assert get.status_code == head.status_code == 200
+    assert head.content == b""
+    assert head.headers["content-type"] == get.headers["content-type"]
+    if path != "/metrics":  # the exposition changes between the two calls
+        assert head.headers["content-length"] == get.headers["content-length"]
+
+
+def test_method_not_allowed_names_the_allowed_methods(http_server):
+    on_complete = httpx.get(http_server.url + "/complete", timeout=10)
+    assert on_complete.status_code == 405 and on_complete.headers["allow"] == "POST"
+    assert on_complete.json()["error"] == "method_not_allowed"
+    on_probe = httpx.post(http_server.url + "/healthz", timeout=10)
+    assert on_probe.status_code == 405 and on_probe.headers["allow"] == "GET, HEAD"
+    assert httpx.head(http_server.url + "/complete", timeout=10).status_code == 405
+    good_request(http_server)
+
+
+# --- D2: many concurrent big gRPC messages ---------------------------------------------------------
+FLOOD_CALLS = 24
+FLOOD_MESSAGE_BYTES = 12 * 1024 * 1024
+MAX_CALLS = 6
+
+
+@pytest.fixture(scope="module")
+def keyed_server(compact_weights):
+    server = start_server(compact_weights, max_batch_size=2, max_batch_delay_ms=5, api_key=API_KEY,
+                          grpc_max_concurrent_calls=MAX_CALLS)
+    yield server
+    assert server.terminate() == 0, server.log()
+
+
+async def _flood(address: str, metadata: tuple[tuple[str, str], ...]) -> list[grpc.StatusCode]:
+    """FLOOD_CALLS concurrent Complete calls, each FLOOD_MESSAGE_BYTES, on separate channels."""
+    request = pb.CompleteRequest(image=b"\x89PNG" + b"\0" * FLOOD_MESSAGE_BYTES)
+
+    async def one() -> grpc.StatusCode:
+        async with grpc.aio.insecure_channel(address, options=CLIENT_OPTIONS) as channel:
+            try:
+                await pb_grpc.FishDreamerStub(channel).Complete(request, metadata=metadata, timeout=60)
+            except grpc.aio.AioRpcError as error:
+                return error.code()
+            return grpc.StatusCode.OK
+
+    return list(await asyncio.gather(*(one() for _ in range(FLOOD_CALLS))))
+
+
+async def _health(address: str) -> int:
+    async with grpc.aio.insecure_channel(address) as channel:
+        reply = await health_pb2_grpc.HealthStub(channel).Check(health_pb2.HealthCheckRequest(service=""), timeout=10)
+    return reply.status
+
+
+async def _attack_with_probes(server, flood) -> tuple[list[grpc.StatusCode], int, int]:
+    """The flood, and meanwhile a keyed HTTP request and a gRPC health check."""
+    outcomes, http_status, health = await asyncio.gather(
+        flood, good_request_async(server, KEY), _health(server.grpc_address)
+    )
+    return outcomes, http_status, health
+
+
+def test_grpc_calls_without_a_key_are_refused_before_their_message_is_received(keyed_server):
+    server = keyed_server
+    pid = server.process.pid
+    before = rss_mib(pid)
+    reset_peak_rss(pid)
+    outcomes, http_status, health = asyncio.run(_attack_with_probes(server, _flood(server.grpc_address, ())))
+    growth = rss_mib(pid, "VmHWM") - before
+    assert set(outcomes) <= {grpc.StatusCode.UNAUTHENTICATED, grpc.StatusCode.RESOURCE_EXHAUSTED}, outcomes
+    assert grpc.StatusCode.UNAUTHENTICATED in outcomes
+    # Received, the flood would be FLOOD_CALLS × 12 MiB = 288 MiB in the server at once.
+    assert growth < 64, f"server RSS grew {growth:.0f} MiB under {FLOOD_CALLS} unauthenticated 12 MiB calls"
+    assert http_status == 200 and health == health_pb2.HealthCheckResponse.SERVING
+
+
+def test_grpc_calls_beyond_the_cap_are_refused_before_their_message_and_health_stays_up(keyed_server):
+    server = keyed_server
+    pid = server.process.pid
+    metadata = tuple(KEY.items())
+
+    async def attack() -> tuple[list[grpc.StatusCode], int, int, str]:
+        async with grpc.aio.insecure_channel(server.grpc_address, options=CLIENT_OPTIONS) as channel:
+            stub = pb_grpc.FishDreamerStub(channel)
+            holders = [stub.CompleteStream(metadata=metadata, timeout=120) for _ in range(MAX_CALLS)]
+            for index, holder in enumerate(holders):  # each answered once: the call is open on the server
+                await holder.write(pb.StreamFrame(frame_id=f"h{index}", request=pb.CompleteRequest(image=GOOD_IMAGE)))
+                assert (await holder.read()).WhichOneof("outcome") == "result"
+            before = rss_mib(pid)
+            reset_peak_rss(pid)
+            outcomes, http_status, health = await _attack_with_probes(server, _flood(server.grpc_address, metadata))
+            growth = rss_mib(pid, "VmHWM") - before
+            for holder in holders:
+                await holder.done_writing()
+                assert await holder.read() is grpc.aio.EOF
+            reply = await stub.Complete(pb.CompleteRequest(image=GOOD_IMAGE), metadata=metadata, timeout=60)
+            return outcomes, http_status, health, f"{growth:.1f}", reply
+
+    outcomes, http_status, health, growth, reply = asyncio.run(attack())
+    assert outcomes == [grpc.StatusCode.RESOURCE_EXHAUSTED] * FLOOD_CALLS, outcomes
+    assert float(growth) < 64, f"server RSS grew {growth} MiB under {FLOOD_CALLS} 12 MiB calls beyond the cap"
+    assert http_status == 200 and health == health_pb2.HealthCheckResponse.SERVING
+    assert reply.width == 64  # once the open calls end, calls are served again
+
+
+# --- D7: a stream's window never exceeds the queue --------------------------------------------------
+def test_a_lone_stream_wider_than_the_queue_is_never_refused_queue_full(compact_weights):
+    server = start_server(compact_weights, max_batch_size=2, max_batch_delay_ms=5, max_queue=3,
+                          stream_max_in_flight=32)
+    try:
+        assert "each CompleteStream keeps at most 3 frames in flight" in server.log()
+        frames = [pb.StreamFrame(frame_id=str(i), request=pb.CompleteRequest(image=GOOD_IMAGE)) for i in range(24)]
+        with grpc.insecure_channel(server.grpc_address, options=CLIENT_OPTIONS) as channel:
+            results = list(pb_grpc.FishDreamerStub(channel).CompleteStream(iter(frames), timeout=120))
+        errors = [r.error.error for r in results if r.WhichOneof("outcome") == "error"]
+        assert len(results) == 24 and errors == [], errors
+    finally:
+        assert server.terminate() == 0, server.log()
