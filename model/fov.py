@@ -29,7 +29,7 @@ import cv2
 import numpy as np
 
 from model.errors import FovError
-from model.frame import FovCircle
+from model.frame import FovCircle, FovSource
 
 _WORK_SIDE = 640  # coarse detection resolution; the radial refinement restores full precision
 _MIN_DARK_FRACTION = 0.01  # less dark border than this: treat the frame as already cropped to its FoV
@@ -227,17 +227,24 @@ def _refine_on_rays(luma: np.ndarray, coarse: FovCircle, band: float) -> FovCirc
     return FovCircle(cx=cx, cy=cy, r=r)
 
 
-def detect_fov_circle(rgb: np.ndarray) -> FovCircle:
-    """Find the fisheye FoV circle of an RGB uint8 [H, W, 3] frame (see the module docstring)."""
+def detect_fov(rgb: np.ndarray) -> tuple[FovCircle, FovSource]:
+    """The fisheye FoV circle of an RGB uint8 [H, W, 3] frame and how it was found: ``"detected"``
+    from a dark border, or ``"fallback"``, the inscribed circle, when none was found (a plain photo, an
+    all-black or all-white frame; see the module docstring)."""
     if rgb.ndim != 3 or rgb.shape[2] != 3:
         raise FovError(f"FoV detection needs an RGB image [H, W, 3], got shape {rgb.shape}")
     height, width = rgb.shape[:2]
     luma = luminance(rgb)
     coarse = _coarse_circle(luma)
     if coarse is None:
-        return inscribed_circle(width, height)
+        return inscribed_circle(width, height), "fallback"
     downscale = max(width, height) / min(max(width, height), _WORK_SIDE)
-    return _refine_on_rays(luma, coarse, band=max(4.0, 3.0 * downscale))
+    return _refine_on_rays(luma, coarse, band=max(4.0, 3.0 * downscale)), "detected"
+
+
+def detect_fov_circle(rgb: np.ndarray) -> FovCircle:
+    """Find the fisheye FoV circle of an RGB uint8 [H, W, 3] frame (see :func:`detect_fov`)."""
+    return detect_fov(rgb)[0]
 
 
 def _row_chords(circle: FovCircle, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:

@@ -6,8 +6,11 @@ Shared by every caller (CLI, HTTP, gRPC, evaluation), so the geometry of a frame
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
+
+FovSource = Literal["given", "detected", "fallback"]  # how a frame's FoV circle was obtained
 
 
 @dataclass(frozen=True)
@@ -31,6 +34,7 @@ class FrameGeometry:
     fov_circle: FovCircle
     crop_box: tuple[int, int, int, int]  # (left, top, right, bottom) in input pixels; may exceed the image
     model_size: int
+    fov_source: FovSource = "given"  # given by the caller, detected from the dark border, or the fallback
 
 
 @dataclass
@@ -53,4 +57,5 @@ class Completion:
     confidence: np.ndarray  # float32 [H, W]; softmax max over classes, in [0, 1]
     blind_mask: np.ndarray  # uint8 [H, W]; 1 = outside the FoV circle
     fov_circle: FovCircle
+    fov_source: FovSource = "given"  # "fallback": no dark border found, the inscribed circle was assumed
     extras: dict[str, float] = field(default_factory=dict)

@@ -255,6 +255,7 @@ def finish_frame(prepared: PreparedFrame, predicted_image: np.ndarray, logits: n
         confidence=confidence,
         blind_mask=blind_mask,
         fov_circle=geometry.fov_circle,
+        fov_source=geometry.fov_source,
         extras=extras,
     )
 
@@ -298,6 +299,7 @@ def summarize(completion: Completion) -> dict[str, object]:
     circle = completion.fov_circle
     return {
         "fov_circle": {"cx": float(circle.cx), "cy": float(circle.cy), "r": float(circle.r)},
+        "fov_source": completion.fov_source,
         "blind_fraction": float(blind.sum()) / total,
         "completed_fraction": float(beyond.sum()) / total,
         "uncovered_fraction": float((blind & ~beyond).sum()) / total,

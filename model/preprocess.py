@@ -21,7 +21,7 @@ import cv2
 import numpy as np
 from PIL import Image
 
-from model.fov import detect_fov_circle, inside_circle_mask, validate_fov_circle
+from model.fov import detect_fov, inside_circle_mask, validate_fov_circle
 from model.frame import FovCircle, FrameGeometry, PreparedFrame
 from model.imageio import rgb_array
 
@@ -129,10 +129,11 @@ def prepare_array(
     if rgb.ndim != 3 or rgb.shape[2] != 3:
         raise ValueError(f"prepare_array needs RGB uint8 [H, W, 3], got shape {rgb.shape}")
     height, width = rgb.shape[:2]
-    circle = fov_circle if fov_circle is not None else detect_fov_circle(rgb)
+    circle, source = (fov_circle, "given") if fov_circle is not None else detect_fov(rgb)
     validate_fov_circle(circle, width, height)
     box, step = canvas_box(circle, model_size)
-    geometry = FrameGeometry(input_size=(width, height), fov_circle=circle, crop_box=box, model_size=model_size)
+    geometry = FrameGeometry(input_size=(width, height), fov_circle=circle, crop_box=box, model_size=model_size,
+                             fov_source=source)
     blind_mask = model_blind_mask(geometry)
     model_input = _to_model_input(_reduced_canvas(rgb, box, step), model_size, blind_mask)
     return PreparedFrame(model_input=model_input, blind_mask=blind_mask, geometry=geometry, input_rgb=rgb)

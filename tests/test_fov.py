@@ -11,6 +11,7 @@ from PIL import Image
 
 from model.errors import FovError
 from model.fov import (
+    detect_fov,
     detect_fov_circle,
     inscribed_circle,
     inside_circle_mask,
@@ -101,7 +102,19 @@ def test_frames_without_a_fisheye_border_get_the_inscribed_circle(case):
     elif case == "pillarbox":
         frame[:, :40] = 0
         frame[:, -40:] = 0
-    assert detect_fov_circle(frame) == inscribed_circle(320, 240) == FovCircle(160.0, 120.0, 120.0)
+    assert detect_fov(frame) == (inscribed_circle(320, 240), "fallback")
+    assert detect_fov_circle(frame) == FovCircle(160.0, 120.0, 120.0)
+
+
+@pytest.mark.parametrize("level", [0, 255])
+def test_an_all_black_or_all_white_frame_is_a_fallback(level):
+    assert detect_fov(np.full((240, 320, 3), level, np.uint8))[1] == "fallback"
+
+
+def test_a_found_circle_is_reported_as_detected():
+    circle, source = detect_fov(fisheye_frame(320, 240, 150, 131, 90))
+    assert source == "detected"
+    assert_close(circle, 150, 131, 90)
 
 
 def test_detection_is_deterministic():

@@ -147,3 +147,10 @@ def test_square_sample_without_mask_gets_the_inscribed_circle():
     assert np.array_equal(frame.blind_mask, (~inside_circle_mask(FovCircle(32, 32, 32), 64, 64)).astype(np.uint8))
     with pytest.raises(ValueError, match="square"):
         prepare_square_sample(random_rgb(64, 48), 64)
+
+
+def test_the_geometry_records_how_the_fov_circle_was_obtained():
+    fisheye = fisheye_frame(320, 240, 160, 120, 100)
+    assert prepare_array(fisheye, 128).geometry.fov_source == "detected"
+    assert prepare_array(fisheye, 128, FovCircle(160, 120, 100)).geometry.fov_source == "given"
+    assert prepare_array(np.full((240, 320, 3), 255, np.uint8), 128).geometry.fov_source == "fallback"
