@@ -11,6 +11,7 @@ import asyncio
 import math
 import time
 import uuid
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
@@ -46,6 +47,9 @@ class CompletionRequest:
     outputs: OutputOptions = field(default_factory=OutputOptions)
     request_id: str = field(default_factory=lambda: uuid.uuid4().hex)
     deadline: float | None = None  # ``loop.time()`` seconds
+    # Given a stage still running on a pool thread after the caller stopped waiting (deadline, cancel):
+    # the request's admission stays held until it ends, so its memory stays accounted.
+    linger: Callable[[asyncio.Future[Any]], None] | None = None
 
 
 @dataclass
@@ -116,6 +120,7 @@ def summarize_stage(predictor: Any, completion: Completion, decoded: DecodedRequ
     summary = summarize(completion)
     stats = {
         "fov_circle": summary["fov_circle"],
+        "fov_source": summary["fov_source"],  # "fallback": no border found, the inscribed circle assumed
         "blind_fraction": summary["blind_fraction"],
         "completed_fraction": summary["completed_fraction"],
         "uncovered_fraction": summary["uncovered_fraction"],
@@ -239,21 +244,37 @@ class CompletionPipeline:
         self._pool.shutdown(wait=True)
 
     async def run(self, request: CompletionRequest) -> CompletionResult:
-        loop = asyncio.get_running_loop()
         started = time.perf_counter()
         timings: dict[str, float] = {}
 
-        decoded, prepared = await loop.run_in_executor(self._pool, self._decode_and_prepare, request, timings)
-        if request.deadline is not None and loop.time() >= request.deadline:
-            raise DeadlineExceededError("the deadline passed while the image was being decoded")
+        decoded, prepared = await self._stage(request, "decoded", self._decode_and_prepare, request, timings)
         inference = await self.batcher.submit(prepared.model_input, request.deadline)
         timings["queue_wait"] = inference.queue_wait_s
         timings["inference"] = inference.inference_s
-        completion, summary, outputs = await loop.run_in_executor(
-            self._pool, self._finish_and_encode, prepared, inference, decoded, request.outputs, timings
+        completion, summary, outputs = await self._stage(
+            request, "finished and encoded", self._finish_and_encode, prepared, inference, decoded,
+            request.outputs, timings,
         )
         timings["total"] = time.perf_counter() - started
         return _result(self.predictor, request, completion, outputs, summary, timings, inference.batch_size)
+
+    async def _stage(self, request: CompletionRequest, what: str, work: Callable[..., Any], *args: Any) -> Any:
+        """``work(*args)`` on the stage pool, answered no later than the request's deadline."""
+        loop = asyncio.get_running_loop()
+        future = loop.run_in_executor(self._pool, work, *args)
+        remaining = None if request.deadline is None else request.deadline - loop.time()
+        try:
+            # shield: a thread cannot be stopped; the caller is answered, the thread runs to its end
+            return await asyncio.wait_for(asyncio.shield(future), remaining)
+        except asyncio.TimeoutError:  # TimeoutError itself only from 3.11; we support 3.10
+            if request.linger is not None:
+                request.linger(future)
+            raise DeadlineExceededError(f"the deadline passed while the image was being {what}; retry later "
+                                        "or with a smaller image") from None
+        except asyncio.CancelledError:
+            if request.linger is not None and not future.done():
+                request.linger(future)
+            raise
 
     def _decode_and_prepare(
         self, request: CompletionRequest, timings: dict[str, float]

@@ -75,7 +75,7 @@ class RegionValues(_message.Message):
     def __init__(self, in_fov: _Optional[_Mapping[str, float]] = ..., beyond_fov: _Optional[_Mapping[str, float]] = ...) -> None: ...
 
 class CompletionMetrics(_message.Message):
-    __slots__ = ("timings_ms", "batch_size", "runtime", "device", "precision", "blind_fraction", "class_fractions", "mean_confidence_in_fov", "mean_confidence_beyond_fov", "quality")
+    __slots__ = ("timings_ms", "batch_size", "runtime", "device", "precision", "blind_fraction", "class_fractions", "mean_confidence_in_fov", "mean_confidence_beyond_fov", "quality", "fov_source")
     class QualityEntry(_message.Message):
         __slots__ = ("key", "value")
         KEY_FIELD_NUMBER: _ClassVar[int]
@@ -93,6 +93,7 @@ class CompletionMetrics(_message.Message):
     MEAN_CONFIDENCE_IN_FOV_FIELD_NUMBER: _ClassVar[int]
     MEAN_CONFIDENCE_BEYOND_FOV_FIELD_NUMBER: _ClassVar[int]
     QUALITY_FIELD_NUMBER: _ClassVar[int]
+    FOV_SOURCE_FIELD_NUMBER: _ClassVar[int]
     timings_ms: Timings
     batch_size: int
     runtime: str
@@ -103,7 +104,8 @@ class CompletionMetrics(_message.Message):
     mean_confidence_in_fov: float
     mean_confidence_beyond_fov: float
     quality: _containers.ScalarMap[str, float]
-    def __init__(self, timings_ms: _Optional[_Union[Timings, _Mapping]] = ..., batch_size: _Optional[int] = ..., runtime: _Optional[str] = ..., device: _Optional[str] = ..., precision: _Optional[str] = ..., blind_fraction: _Optional[float] = ..., class_fractions: _Optional[_Union[RegionValues, _Mapping]] = ..., mean_confidence_in_fov: _Optional[float] = ..., mean_confidence_beyond_fov: _Optional[float] = ..., quality: _Optional[_Mapping[str, float]] = ...) -> None: ...
+    fov_source: str
+    def __init__(self, timings_ms: _Optional[_Union[Timings, _Mapping]] = ..., batch_size: _Optional[int] = ..., runtime: _Optional[str] = ..., device: _Optional[str] = ..., precision: _Optional[str] = ..., blind_fraction: _Optional[float] = ..., class_fractions: _Optional[_Union[RegionValues, _Mapping]] = ..., mean_confidence_in_fov: _Optional[float] = ..., mean_confidence_beyond_fov: _Optional[float] = ..., quality: _Optional[_Mapping[str, float]] = ..., fov_source: _Optional[str] = ...) -> None: ...
 
 class CompleteResponse(_message.Message):
     __slots__ = ("request_id", "width", "height", "fov_circle", "completed_image_png", "label_png", "label_color_png", "confidence_png", "metrics")
