@@ -29,8 +29,10 @@ class BatcherError(Exception):
 
 
 class QueueFullError(BatcherError):
-    def __init__(self, depth: int, retry_after_s: float) -> None:
-        super().__init__(f"the inference queue is full ({depth} frames waiting); retry in {retry_after_s:.0f} s")
+    def __init__(self, depth: int, retry_after_s: float, message: str | None = None) -> None:
+        super().__init__(
+            message or f"the inference queue is full ({depth} frames waiting); retry in {retry_after_s:.0f} s"
+        )
         self.retry_after_s = retry_after_s
 
 

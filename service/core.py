@@ -30,6 +30,7 @@ from service.batcher import (
     QueueFullError,
 )
 from service.errors import ErrorCode, ServiceError
+from service.memory import MIB, MemoryAccount, declared_pixels, mib, request_footprint
 from service.metrics import ServiceMetrics
 from service.pipeline import CompletionPipeline, CompletionRequest, CompletionResult
 from service.settings import AUTO_BATCH_SIZE_CPU, AUTO_BATCH_SIZE_CUDA, ServiceSettings
@@ -93,6 +94,47 @@ def sanitized_request_id(given: str | None) -> str:
 StatusOf = Callable[[ErrorCode | None], "str | int"]  # a front end's status table (None = success)
 
 
+class MemoryFullError(QueueFullError):
+    """The requests in progress hold so much of the request memory that this image does not fit now."""
+
+    def __init__(self, need_bytes: int, account: MemoryAccount, retry_after_s: float) -> None:
+        super().__init__(
+            0,
+            retry_after_s,
+            f"the requests in progress hold {mib(account.held_bytes)} of the {mib(account.budget_bytes)} request "
+            f"memory; this image needs {mib(need_bytes)}; retry in {retry_after_s:.0f} s",
+        )
+
+
+class Admission:
+    """One request's slot and memory charge, given back once the request is done *and* no stage of it
+    still runs on a pool thread (a stage the caller stopped waiting for keeps its memory)."""
+
+    def __init__(self, release: Callable[[], None]) -> None:
+        self._release: Callable[[], None] | None = release
+        self._running: set[asyncio.Future[Any]] = set()
+        self._left = False
+
+    def linger(self, stage: asyncio.Future[Any]) -> None:
+        self._running.add(stage)
+        stage.add_done_callback(self._stage_done)
+
+    def _stage_done(self, stage: asyncio.Future[Any]) -> None:
+        self._running.discard(stage)
+        if self._left and not self._running:
+            self._give_back()
+
+    def leave(self) -> None:
+        self._left = True
+        if not self._running:
+            self._give_back()
+
+    def _give_back(self) -> None:
+        if self._release is not None:
+            self._release, release = None, self._release
+            release()
+
+
 class RequestHandling:
     """One request inside :meth:`ServingCore.handling`: its id, and the core's ``complete`` under it."""
 
@@ -100,9 +142,17 @@ class RequestHandling:
         self.core = core
         self.request_id = request_id
         self.batch_sizes: list[int] = []
+        self.admissions = contextlib.ExitStack()  # left when the handling ends: the answer is built by then
 
-    async def complete(self, request: CompletionRequest) -> CompletionResult:
+    async def complete(
+        self, request: CompletionRequest, *, admitted: Callable[[], None] | None = None
+    ) -> CompletionResult:
+        """Admit ``request`` by its footprint (``admitted()`` is called once it is), then run it."""
         request.request_id = self.request_id
+        ticket = self.admissions.enter_context(self.core.admission(self.core.footprint_of(request)))
+        request.linger = ticket.linger
+        if admitted is not None:
+            admitted()
         result = await self.core.complete(request)
         self.batch_sizes.append(result.metrics.batch_size)
         return result
@@ -146,7 +196,11 @@ class ServingCore:
         self.pipeline: CompletionPipeline | None = None
         self.started_at = time.time()
         self._ready_listeners: list[Any] = []
-        self._in_flight = 0  # requests holding an admission slot: reading, decoding, queued, in the model, encoding
+        self._in_flight = 0  # requests holding an admission slot: decoding, queued, in the model, encoding
+        self.body_buffer = MemoryAccount("body buffer", settings.max_body_buffer_mib * MIB)
+        self.request_memory = MemoryAccount("request memory", settings.max_request_memory_mib * MIB)
+        self.metrics.track_accounts((self.body_buffer, self.request_memory))
+        self.model_size = 0  # the model's input side, known once it is loaded
         self.draining = asyncio.Event()  # set once shutdown begins: open streams stop reading frames
         self._watchdog: asyncio.Task[None] | None = None
 
@@ -179,6 +233,14 @@ class ServingCore:
                     settings.max_queue,
                     self.max_batch_size,
                     self.max_batch_size,
+                )
+            self.model_size = int(self.predictor.spec.input_size)
+            largest = request_footprint(settings.max_body_bytes, settings.max_pixels, self.model_size)
+            if largest > self.request_memory.budget_bytes:
+                raise ValueError(
+                    f"an image of max_pixels ({settings.max_pixels}) needs {mib(largest)} of request memory, more "
+                    f"than max_request_memory_mib ({settings.max_request_memory_mib}): it could never be served; "
+                    f"raise --max-request-memory-mib to at least {-(-largest // MIB)} or lower --max-pixels"
                 )
             injector = faults.from_environment(self.predictor.run_batch)  # None unless a fault test asks
             self.batcher = Batcher(
@@ -259,22 +321,46 @@ class ServingCore:
         """Requests the core holds at once, wherever they are: decoding, queued, in the model, encoding."""
         return self.settings.max_queue
 
-    @contextlib.contextmanager
-    def admission(self) -> Iterator[None]:
-        """Hold one of the ``max_queue`` slots for a request's whole stay; ``QueueFullError`` at once if none is free.
+    def _retry_after_s(self) -> float:
+        return self.batcher.retry_after_s() if self.batcher else 1.0
 
-        Transports enter it before reading a body and leave it once the answer is built, so under
-        overload rejected requests cost no reading or decoding, and no more than ``max_queue``
-        requests are ever being read, decoded, queued, run or encoded — peak memory is at most the
-        idle footprint plus ``max_queue`` per-request footprints.
-        """
+    def check_room(self) -> None:
+        """``QueueFullError`` when every slot is taken: a full server refuses before it reads a body."""
         if self._in_flight >= self.capacity:
-            raise QueueFullError(self._in_flight, self.batcher.retry_after_s() if self.batcher else 1.0)
+            raise QueueFullError(self._in_flight, self._retry_after_s())
+
+    def footprint_of(self, request: CompletionRequest) -> int:
+        """The request memory ``request`` needs, from its encoded sizes and the pixels its headers declare."""
+        pixels = 0
+        for data in (request.image, request.gt_image, request.gt_label):
+            declared = declared_pixels(data)
+            pixels += declared if declared <= self.settings.max_pixels else 0  # refused from its header
+        encoded = sum(len(data) for data in (request.image, request.gt_image, request.gt_label) if data)
+        return request_footprint(encoded, pixels, self.model_size)
+
+    @contextlib.contextmanager
+    def admission(self, footprint_bytes: int = 0) -> Iterator[Admission]:
+        """Hold one of the ``max_queue`` slots and ``footprint_bytes`` of request memory until the request is
+        done; ``QueueFullError`` at once if either is short.
+
+        A slot spans decoding, the queue, the model and encoding, so at most ``max_queue`` requests are
+        there, and together they account for at most ``max_request_memory_mib`` — peak memory is at
+        most the idle footprint plus that and the body buffer, whatever the frames' sizes.
+        """
+        self.check_room()
+        if not self.request_memory.try_charge(footprint_bytes):
+            raise MemoryFullError(footprint_bytes, self.request_memory, self._retry_after_s())
         self._in_flight += 1
-        try:
-            yield
-        finally:
+
+        def release() -> None:
             self._in_flight -= 1
+            self.request_memory.release(footprint_bytes)
+
+        ticket = Admission(release)
+        try:
+            yield ticket
+        finally:
+            ticket.leave()
 
     async def complete(self, request: CompletionRequest) -> CompletionResult:
         """Run one admitted request (the caller holds an :meth:`admission` slot)."""
@@ -284,6 +370,7 @@ class ServingCore:
             raise NotReadyError(self.state)
         result = await self.pipeline.run(request)
         self.metrics.queue_wait.observe(result.metrics.timings_ms.queue_wait / 1000.0)
+        self.metrics.fov_circles.labels(source=result.metrics.fov_source).inc()
         return result
 
     def check_ready(self) -> None:
@@ -300,9 +387,12 @@ class ServingCore:
         status_of: StatusOf,
         check_ready: bool = True,
     ) -> Iterator[RequestHandling]:
-        """Every front end's request lifecycle: ready check → admission → complete → classify → observe.
+        """Every front end's request lifecycle: ready check → room check → (body read by the front end) →
+        admission → complete → classify → observe.
 
-        The body runs holding an admission slot; any exception leaves as a classified
+        A full server refuses before the body runs; :meth:`RequestHandling.complete` takes the
+        admission (slot + memory) once the request's bytes are in, and it lasts until the body of
+        this ``with`` has built the answer. Any exception leaves as a classified
         :class:`ServiceError` (cancellation stays a cancellation), and the outcome is counted under
         ``route`` with the front end's status (``status_of``) and logged with the request id.
         """
@@ -312,7 +402,8 @@ class ServingCore:
         try:
             if check_ready:
                 self.check_ready()
-            with self.admission():
+            self.check_room()
+            with handling.admissions:
                 yield handling
         except asyncio.CancelledError:
             outcome = ErrorCode.CLIENT_DISCONNECTED

@@ -20,6 +20,7 @@ class ErrorCode(str, Enum):
     EMPTY_BODY = "empty_body"
     MISSING_IMAGE = "missing_image"
     BODY_TOO_LARGE = "body_too_large"
+    BODY_TIMEOUT = "body_timeout"  # the request body did not arrive in time (a slow upload)
     UNSUPPORTED_MEDIA_TYPE = "unsupported_media_type"
     NOT_FOUND = "not_found"  # an unknown route, model or model version
     UNAUTHENTICATED = "unauthenticated"

@@ -8,7 +8,7 @@ is the flat name list the three must agree on (a test checks them). A value that
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -65,6 +65,10 @@ class FrameMetrics(BaseModel):
         description="Fraction of the image the model completed (blind and in its canvas)."
     )
     uncovered_fraction: float = Field(description="Fraction of the image blind but outside the model's canvas.")
+    fov_source: Literal["given", "detected", "fallback"] = Field(
+        description="How the FoV circle was obtained: given in the request, detected from the dark border, or "
+        "fallback — no border was found and the inscribed circle was assumed (a plain photo, a blank frame)."
+    )
     class_fractions: RegionFractions
     mean_confidence: RegionConfidence
     quality: Quality | None = Field(None, description="Only when ground truth came with the request.")

@@ -33,6 +33,7 @@ METHOD_STREAM = f"/{SERVICE_NAME}/CompleteStream"
 METHOD_MODEL_INFO = f"/{SERVICE_NAME}/GetModelInfo"
 # Responses carry up to four PNGs of the input's size, so they may be larger than the request.
 MAX_SEND_MESSAGE_BYTES = 256 * 1024 * 1024
+FOV_SOURCE_METADATA = "fishdreamer-fov-source"  # trailing metadata of Complete; "fallback": no FoV border found
 CLIENT_OPTIONS = [("grpc.max_receive_message_length", MAX_SEND_MESSAGE_BYTES), ("grpc.max_send_message_length", -1)]
 
 
@@ -45,6 +46,7 @@ GRPC_STATUS: dict[ErrorCode, grpc.StatusCode] = {
     ErrorCode.EMPTY_BODY: grpc.StatusCode.INVALID_ARGUMENT,
     ErrorCode.MISSING_IMAGE: grpc.StatusCode.INVALID_ARGUMENT,
     ErrorCode.BODY_TOO_LARGE: grpc.StatusCode.RESOURCE_EXHAUSTED,  # as grpcio's own message limit answers
+    ErrorCode.BODY_TIMEOUT: grpc.StatusCode.DEADLINE_EXCEEDED,  # HTTP only: gRPC messages arrive whole
     ErrorCode.UNSUPPORTED_MEDIA_TYPE: grpc.StatusCode.INVALID_ARGUMENT,
     ErrorCode.NOT_FOUND: grpc.StatusCode.NOT_FOUND,
     ErrorCode.UNAUTHENTICATED: grpc.StatusCode.UNAUTHENTICATED,
@@ -93,6 +95,7 @@ def to_completion_metrics(metrics: FrameMetrics) -> pb.CompletionMetrics:
         blind_fraction=metrics.blind_fraction,
         completed_fraction=metrics.completed_fraction,
         uncovered_fraction=metrics.uncovered_fraction,
+        fov_source=metrics.fov_source,
         class_fractions=pb.RegionValues(
             in_fov=metrics.class_fractions.in_fov, beyond_fov=metrics.class_fractions.beyond_fov
         ),
@@ -186,6 +189,7 @@ class FishDreamerServicer(pb_grpc.FishDreamerServicer):
             ) as handled:
                 # the slot lasts until the answer message is built
                 result = await handled.complete(to_completion_request(request, self._deadline(context)))
+                context.set_trailing_metadata(((FOV_SOURCE_METADATA, result.metrics.fov_source),))
                 return to_complete_response(result)
         except ServiceError as error:
             await self._abort(context, error, error.request_id)
@@ -217,9 +221,10 @@ class FishDreamerServicer(pb_grpc.FishDreamerServicer):
                     message = pb.StreamResult(frame_id=frame.frame_id, result=to_complete_response(result))
             except ServiceError as error:
                 message = pb.StreamResult(frame_id=frame.frame_id, error=to_frame_error(error))
-            finally:
+            except BaseException:
                 in_flight.release()
-            await results.put(message)
+                raise
+            await results.put(message)  # its window place is given back once the answer was sent
 
         async def read_frames() -> None:
             nonlocal frames_taken
@@ -257,7 +262,10 @@ class FishDreamerServicer(pb_grpc.FishDreamerServicer):
                         "frames without a result were not taken"
                     )
                     await self._abort(context, ServiceError(refusal.code, detail, refusal.retry_after_s))
+                # Returns once grpc took the answer, which waits on the client's flow-control window: a
+                # client that does not read stops the stream taking frames (at most a window of answers wait).
                 yield item
+                in_flight.release()
         finally:
             reader.cancel()
             for task in list(tasks):

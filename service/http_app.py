@@ -22,10 +22,12 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 from model.errors import FovError
 from model.frame import FovCircle
 from service.auth import HttpApiKeyMiddleware
+from service.batcher import QueueFullError
 from service.core import NotReadyError, RequestHandling, ServingCore, classify, sanitized_request_id
 from service.errors import ErrorCode, ServiceError
 from service.frame_metrics import FrameMetrics
 from service.http_head import HeadAsGetMiddleware, allowed_methods
+from service.memory import MemoryAccount, mib
 from service.pipeline import CompletionRequest, CompletionResult, OutputOptions, checked_fov_circle
 
 log = logging.getLogger(__name__)
@@ -160,7 +162,8 @@ ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
         413: "Body larger than the byte limit, or an image header claiming more pixels than the pixel limit.",
         415: "Content type is neither multipart/form-data nor an image.",
         422: "Invalid parameters (e.g. the FoV circle).",
-        429: "Queue full; retry after the Retry-After header's seconds.",
+        408: "The request body did not arrive within the body timeout (the connection is closed).",
+        429: "Queue, request memory or body buffer full; retry after the Retry-After header's seconds.",
         503: "Not ready (warming up, inference stalled, or shutting down).",
         504: "The request's deadline passed before inference.",
     }.items()
@@ -168,8 +171,29 @@ ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
 
 
 # --- request parsing -----------------------------------------------------------------------------
-async def read_limited_body(request: Request, limit: int) -> bytes:
-    """The body, or 413 once it passes ``limit`` bytes (checked before anything is decoded)."""
+class BodyCharge:
+    """The bytes of one body being received, charged to the core's body buffer until it is admitted."""
+
+    def __init__(self, account: MemoryAccount) -> None:
+        self.account = account
+        self.bytes = 0
+
+    def add(self, nbytes: int) -> None:
+        if not self.account.try_charge(nbytes):
+            raise QueueFullError(
+                0, 1.0, f"the server is receiving {mib(self.account.held_bytes)} of request bodies at once, its "
+                "limit; retry in 1 s"
+            )
+        self.bytes += nbytes
+
+    def release(self) -> None:
+        self.account.release(self.bytes)
+        self.bytes = 0
+
+
+async def read_limited_body(request: Request, limit: int, charge: BodyCharge | None = None) -> bytes:
+    """The body, or 413 once it passes ``limit`` bytes (checked before anything is decoded); what is kept
+    is charged to ``charge`` as it arrives."""
     declared = request.headers.get("content-length")
     if declared is not None and declared.isdigit() and int(declared) > limit * DISCARD_FACTOR:
         raise ServiceError(ErrorCode.BODY_TOO_LARGE, f"body is {int(declared)} bytes, the limit is {limit} bytes")
@@ -178,12 +202,26 @@ async def read_limited_body(request: Request, limit: int) -> bytes:
     async for chunk in request.stream():
         size += len(chunk)
         if size <= limit:
+            if charge is not None:
+                charge.add(len(chunk))
             chunks.append(chunk)
         elif size > limit * DISCARD_FACTOR:
             break
     if size > limit:
         raise ServiceError(ErrorCode.BODY_TOO_LARGE, f"body is over {limit} bytes (the limit); downscale or recompress")
     return b"".join(chunks)
+
+
+async def read_body_in_time(request: Request, core: ServingCore, charge: BodyCharge) -> bytes:
+    """The body within ``http_body_timeout_s`` of the head (a slow upload is cut off with 408)."""
+    timeout_s = core.settings.http_body_timeout_s
+    try:
+        return await asyncio.wait_for(read_limited_body(request, core.settings.max_body_bytes, charge), timeout_s)
+    except asyncio.TimeoutError:  # TimeoutError itself only from 3.11; we support 3.10
+        raise ServiceError(
+            ErrorCode.BODY_TIMEOUT,
+            f"the request body did not arrive within {timeout_s:g} s of its head; send it faster or smaller",
+        ) from None
 
 
 async def _read_upload(form: Any, name: str, required: bool) -> bytes | None:
@@ -197,7 +235,9 @@ async def _read_upload(form: Any, name: str, required: bool) -> bytes | None:
     return await part.read()
 
 
-async def parse_complete_request(request: Request, core: ServingCore, request_id: str) -> CompletionRequest:
+async def parse_complete_request(
+    request: Request, core: ServingCore, request_id: str, charge: BodyCharge
+) -> CompletionRequest:
     """A multipart form or a raw image body → a transport-neutral :class:`CompletionRequest`."""
     content_type = request.headers.get("content-type", "").split(";")[0].strip().lower()
     is_multipart = content_type == "multipart/form-data"
@@ -209,7 +249,7 @@ async def parse_complete_request(request: Request, core: ServingCore, request_id
         )
     options = parse_options(request.query_params)
     options.fov_circle()  # cheap checks before reading the body
-    body = await read_limited_body(request, core.settings.max_body_bytes)
+    body = await read_body_in_time(request, core, charge)
     if not body:
         raise ServiceError(ErrorCode.EMPTY_BODY, "the request body is empty; send an image")
     gt_image = gt_label = None
@@ -297,6 +337,7 @@ HTTP_STATUS: dict[ErrorCode, int] = {
     ErrorCode.EMPTY_BODY: 400,
     ErrorCode.MISSING_IMAGE: 400,
     ErrorCode.BODY_TOO_LARGE: 413,
+    ErrorCode.BODY_TIMEOUT: 408,
     ErrorCode.UNSUPPORTED_MEDIA_TYPE: 415,
     ErrorCode.NOT_FOUND: 404,
     ErrorCode.UNAUTHENTICATED: 401,
@@ -370,13 +411,22 @@ def handling(request: Request, core: ServingCore, path: str, status_of: Any = ht
 # --- the app -------------------------------------------------------------------------------------
 async def _complete_admitted(request: Request, core: ServingCore, handled: RequestHandling) -> Response:
     """Read, run and answer one /complete request that holds an admission slot."""
-    completion_request = await parse_complete_request(request, core, handled.request_id)
-    wants_png = "image/png" in request.headers.get("accept", "")
-    if wants_png:
-        completion_request.outputs = OutputOptions(include_label=False, include_confidence=False)
-    completion_request.deadline = core.deadline_after(None)
-    result = await run_until_disconnect(request, handled.complete(completion_request))
-    headers = {"X-Request-Id": result.request_id, "X-Batch-Size": str(result.metrics.batch_size)}
+    charge = BodyCharge(core.body_buffer)  # the body costs buffer, not an inference slot, while it arrives
+    try:
+        completion_request = await parse_complete_request(request, core, handled.request_id, charge)
+        wants_png = "image/png" in request.headers.get("accept", "")
+        if wants_png:
+            completion_request.outputs = OutputOptions(include_label=False, include_confidence=False)
+        completion_request.deadline = core.deadline_after(None)
+        # once admitted, the body is part of the request's footprint: the buffer has it back
+        result = await run_until_disconnect(request, handled.complete(completion_request, admitted=charge.release))
+    finally:
+        charge.release()
+    headers = {
+        "X-Request-Id": result.request_id,
+        "X-Batch-Size": str(result.metrics.batch_size),
+        "X-FoV-Source": result.metrics.fov_source,  # "fallback": no FoV border found, the inscribed circle assumed
+    }
     if wants_png:
         return Response(result.outputs.completed_image_png, media_type="image/png", headers=headers)
     return Response(completion_response(result).model_dump_json(), media_type="application/json", headers=headers)
@@ -396,6 +446,8 @@ def error_response(
         headers["Retry-After"] = str(max(1, math.ceil(error.retry_after_s)))
     if request_id is not None:
         headers["X-Request-Id"] = request_id
+    if status == 408:  # the rest of the body may still be on its way: the connection cannot be reused
+        headers["Connection"] = "close"
     return JSONResponse(body, status_code=status, headers=headers)
 
 

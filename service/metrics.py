@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
+from typing import Any
 
 from prometheus_client import (
     CONTENT_TYPE_LATEST,
@@ -68,6 +69,32 @@ class ServiceMetrics:
             registry=self.registry,
         )
         self.ready = Gauge("fishdreamer_ready", "1 when warmed up and accepting requests.", registry=self.registry)
+        self.fov_circles = Counter(
+            "fishdreamer_fov_circles",
+            "Frames answered, by how their FoV circle was obtained (given, detected, fallback = no border found).",
+            ["source"],
+            registry=self.registry,
+        )
+        self.held_bytes = Gauge(
+            "fishdreamer_held_bytes",
+            "Bytes charged to a memory account now (body_buffer: bodies being received; request_memory: admitted).",
+            ["account"],
+            registry=self.registry,
+        )
+        self.held_peak_bytes = Gauge(
+            "fishdreamer_held_peak_bytes", "The most bytes a memory account has held.", ["account"],
+            registry=self.registry,
+        )
+        self.budget_bytes = Gauge(
+            "fishdreamer_budget_bytes", "The budget of a memory account.", ["account"], registry=self.registry
+        )
+
+    def track_accounts(self, accounts: Iterable[Any]) -> None:
+        for account in accounts:
+            label = account.name.replace(" ", "_")
+            self.held_bytes.labels(account=label).set_function(lambda a=account: float(a.held_bytes))
+            self.held_peak_bytes.labels(account=label).set_function(lambda a=account: float(a.peak_bytes))
+            self.budget_bytes.labels(account=label).set(account.budget_bytes)
 
     def track_queue_depth(self, depth: Callable[[], int]) -> None:
         self.queue_depth.set_function(lambda: float(depth()))

@@ -73,6 +73,25 @@ class ServiceSettings(BaseSettings):
     max_pixels: int = Field(
         4096 * 4096, ge=64, description="Largest image (width × height), checked before full decode."
     )
+    max_request_memory_mib: int = Field(
+        1536,
+        ge=16,
+        description="Memory the admitted requests may account for together (MiB): each is charged its encoded "
+        "bytes plus its working set by the pixels its header declares, so large frames are admitted fewer at a "
+        "time; beyond, 429 / RESOURCE_EXHAUSTED. Must fit one max_pixels image (checked at start).",
+    )
+    max_body_buffer_mib: int = Field(
+        256,
+        ge=1,
+        description="HTTP request bodies being received before admission, all connections together (MiB, by "
+        "bytes actually received); a body that would pass it gets 429. A slow upload holds no inference slot.",
+    )
+    http_body_timeout_s: float = Field(
+        60.0,
+        gt=0,
+        description="An HTTP request body must have arrived this long after its head; else 408 and the "
+        "connection is closed.",
+    )
 
     # Transports
     http_host: str = Field("127.0.0.1", description="HTTP bind address.")
