@@ -218,10 +218,14 @@ async def read_body_in_time(request: Request, core: ServingCore, charge: BodyCha
     try:
         return await asyncio.wait_for(read_limited_body(request, core.settings.max_body_bytes, charge), timeout_s)
     except asyncio.TimeoutError:  # TimeoutError itself only from 3.11; we support 3.10
+        request.state.close_connection = True
         raise ServiceError(
             ErrorCode.BODY_TIMEOUT,
             f"the request body did not arrive within {timeout_s:g} s of its head; send it faster or smaller",
         ) from None
+    except Exception:  # refused mid-body (too large, buffer full): the rest may still be on its way
+        request.state.close_connection = True
+        raise
 
 
 async def _read_upload(form: Any, name: str, required: bool) -> bytes | None:
@@ -446,8 +450,6 @@ def error_response(
         headers["Retry-After"] = str(max(1, math.ceil(error.retry_after_s)))
     if request_id is not None:
         headers["X-Request-Id"] = request_id
-    if status == 408:  # the rest of the body may still be on its way: the connection cannot be reused
-        headers["Connection"] = "close"
     return JSONResponse(body, status_code=status, headers=headers)
 
 
@@ -468,7 +470,10 @@ def create_app(core: ServingCore) -> FastAPI:
 
     @app.exception_handler(ServiceError)
     async def _service_error(request: Request, exc: ServiceError) -> JSONResponse:
-        return error_response(exc, getattr(request.state, "request_id", None))
+        response = error_response(exc, getattr(request.state, "request_id", None))
+        if getattr(request.state, "close_connection", False):  # refused before its body was all read
+            response.headers["Connection"] = "close"
+        return response
 
     @app.exception_handler(StarletteHTTPException)
     async def _http_error(_: Request, exc: StarletteHTTPException) -> JSONResponse:

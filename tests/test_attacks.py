@@ -280,3 +280,170 @@ def test_a_lone_stream_wider_than_the_queue_is_never_refused_queue_full(compact_
         assert len(results) == 24 and errors == [], errors
     finally:
         assert server.terminate() == 0, server.log()
+
+
+# --- D1: slow bodies -------------------------------------------------------------------------------
+BODY_TIMEOUT_S = 2.0
+
+
+@pytest.fixture(scope="module")
+def small_server(compact_weights):
+    """Two slots, a 1 MiB body buffer, short body timeout: slow or stalled uploads must not lock anyone out."""
+    server = start_server(compact_weights, max_batch_size=2, max_batch_delay_ms=5, max_queue=2,
+                          http_body_timeout_s=BODY_TIMEOUT_S, max_body_buffer_mib=1)
+    yield server
+    assert server.terminate() == 0, server.log()
+
+
+def _slow_upload(server, declared: int) -> socket.socket:
+    sock = socket.create_connection(("127.0.0.1", server.http_port))
+    sock.sendall(f"POST /complete HTTP/1.1\r\nHost: x\r\nContent-Type: image/png\r\nContent-Length: {declared}\r\n\r\n"
+                 .encode())
+    return sock
+
+
+def test_slow_uploads_hold_no_slot_and_are_cut_off_with_408(small_server):
+    server = small_server
+    slow = [_slow_upload(server, 1_000_000) for _ in range(16)]  # 16 × the 2 slots
+    try:
+        for sock in slow:
+            sock.sendall(b"\x89")
+        good_request(server)  # served while 16 uploads trickle in
+        for _ in range(5):  # a byte each per 0.1 s: far slower than the body timeout allows
+            for sock in slow:
+                sock.sendall(b"\0")
+            time.sleep(0.1)
+        answers = [closed_by_server(sock, BODY_TIMEOUT_S + 5.0) for sock in slow]
+        assert all(answer is not None and answer.startswith(b"HTTP/1.1 408") for answer in answers), [
+            answer[:40] if answer else answer for answer in answers
+        ]
+        assert b'"body_timeout"' in answers[0] and b"connection: close" in answers[0].lower()
+        good_request(server)
+    finally:
+        for sock in slow:
+            sock.close()
+
+
+def test_stalled_uploads_fill_only_the_body_buffer(small_server):
+    server = small_server
+    stalled = [_slow_upload(server, 2_000_000) for _ in range(3)]
+    try:
+        for sock in stalled:  # 3 × 400 KiB sent, then nothing: the third passes the 1 MiB buffer
+            sock.sendall(b"\x89PNG" + b"\0" * (400 * 1024 - 4))
+        refused = [closed_by_server(sock, 1.0) for sock in stalled]
+        over = [answer for answer in refused if answer is not None]
+        assert len(over) == 1 and over[0].startswith(b"HTTP/1.1 429"), refused
+        assert b"request bodies at once" in over[0] and b"retry-after" in over[0].lower()
+        good_request(server)  # a small body still fits beside the two held ones
+        assert all(closed_by_server(sock, BODY_TIMEOUT_S + 5.0) is not None for sock in stalled)
+        good_request(server)
+    finally:
+        for sock in stalled:
+            sock.close()
+
+
+# --- D3: large frames are accounted by their pixels; the deadline holds after the batch -----------
+BIG_SIDE = 2048
+
+
+@pytest.fixture(scope="module")
+def big_frame() -> tuple[bytes, bytes]:
+    """A 2048×2048 fisheye PNG (4.2 MP) and its complete frame."""
+    from tests.service_support import fisheye_frame, png_bytes
+
+    observed, complete = fisheye_frame((BIG_SIDE, BIG_SIDE), seed=1701)
+    return png_bytes(observed), png_bytes(complete)
+
+
+def test_large_frames_are_admitted_by_their_pixels_and_memory_stays_bounded(compact_weights, big_frame):
+    # One 2048² frame accounts ~170 MiB (service/memory.py); 256 MiB admit one at a time, small frames beside it.
+    server = start_server(compact_weights, max_batch_size=2, max_batch_delay_ms=5, max_queue=16,
+                          max_pixels=BIG_SIDE * BIG_SIDE, max_body_bytes=24 * 1024 * 1024,
+                          max_request_memory_mib=256)
+    try:
+        pid = server.process.pid
+        before = rss_mib(pid)
+        reset_peak_rss(pid)
+
+        async def attack() -> tuple[list[httpx.Response], int]:
+            async with httpx.AsyncClient(timeout=120) as client:
+                big = [client.post(server.url + "/complete", content=big_frame[0], headers=PNG) for _ in range(6)]
+                responses = await asyncio.gather(*big, good_request_async(server))
+            return list(responses[:-1]), responses[-1]
+
+        responses, good_status = asyncio.run(attack())
+        growth = rss_mib(pid, "VmHWM") - before
+        statuses = [r.status_code for r in responses]
+        assert set(statuses) <= {200, 429} and 200 in statuses and 429 in statuses, statuses
+        refused = next(r for r in responses if r.status_code == 429)
+        assert refused.json()["error"] == "queue_full" and "request memory" in refused.json()["detail"]
+        assert "retry-after" in refused.headers
+        for response in responses:
+            if response.status_code == 200:
+                assert_observed_pixels_kept(response.json(), big_frame[0])
+        assert good_status == 200
+        # Six at once unaccounted would hold ~6 × 170 MiB; accounted, the budget plus what is not charged
+        # (the bodies being read, the idle process' own variation) bounds it.
+        assert growth < 256 + 128, f"server RSS grew {growth:.0f} MiB with a 256 MiB request memory"
+    finally:
+        assert server.terminate() == 0, server.log()
+
+
+def test_the_deadline_holds_after_the_batch_too(compact_weights, big_frame):
+    # Decoding this 2048² frame and its ground truth takes ~1.5 s here, the (slowed) batch 2 s more, so
+    # the batch returns well before the 6 s deadline; finishing it with ground truth (SSIM and mIoU at
+    # full size, ~6 s) runs past it: the answer is 504 at the deadline, never a late 200.
+    server = start_server(compact_weights, max_batch_size=1, max_batch_delay_ms=0, request_timeout_s=6.0,
+                          max_pixels=BIG_SIDE * BIG_SIDE, max_body_bytes=24 * 1024 * 1024,
+                          fault_injection="hang@1:2.0")
+    try:
+        observed, complete = big_frame
+        response = httpx.post(server.url + "/complete", files={"image": ("f.png", observed, "image/png"),
+                                                               "gt_image": ("g.png", complete, "image/png")},
+                              timeout=60)
+        assert response.status_code == 504, response.text[:300]
+        assert response.json()["error"] == "deadline_exceeded"
+        assert "finished and encoded" in response.json()["detail"]
+        good_request(server)  # the orphaned stage finished in the background; the server goes on
+    finally:
+        assert server.terminate() == 0, server.log()
+
+
+# --- D6: a stream whose client never reads its answers ----------------------------------------------
+STREAM_WINDOW = 4
+
+
+def test_a_stream_that_is_not_read_stops_taking_frames(compact_weights):
+    server = start_server(compact_weights, max_batch_size=2, max_batch_delay_ms=5,
+                          stream_max_in_flight=STREAM_WINDOW)
+    try:
+        frame_png = fisheye_png((256, 256), seed=1702)  # answers of ~200 kB: a few fill the client's window
+        route = 'fishdreamer_requests_total{route="/fishdreamer.v1.FishDreamer/CompleteStream",status="OK"}'
+        from tests.service_support import metric
+
+        async def attack() -> tuple[int, float, int]:
+            # No BDP probing, a 64 KiB stream window: what the client does not read stays on the server.
+            options = [*CLIENT_OPTIONS, ("grpc.http2.bdp_probe", 0), ("grpc.http2.lookahead_bytes", 65536)]
+            async with grpc.aio.insecure_channel(server.grpc_address, options=options) as channel:
+                call = pb_grpc.FishDreamerStub(channel).CompleteStream(timeout=120)
+                written = 0
+                for index in range(60):
+                    frame = pb.StreamFrame(frame_id=str(index), request=pb.CompleteRequest(image=frame_png))
+                    try:
+                        await asyncio.wait_for(call.write(frame), 3.0)
+                    except asyncio.TimeoutError:
+                        break  # the server stopped reading: back-pressure reached the client
+                    written += 1
+                await asyncio.sleep(2.0)  # let the server take whatever it still would
+                answered = metric(server.url, route)
+                status = await good_request_async(server)
+                call.cancel()
+            return written, answered, status
+
+        written, answered, status = asyncio.run(attack())
+        # The window's frames, plus the answers that fit the client's 64 KiB window and the transport buffers.
+        assert answered <= STREAM_WINDOW + 6, f"{answered:.0f} frames answered, {written} written, none read"
+        assert status == 200
+        good_request(server)
+    finally:
+        assert server.terminate() == 0, server.log()

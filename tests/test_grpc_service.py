@@ -168,3 +168,13 @@ def test_message_over_the_limit_is_resource_exhausted(stub):
         stub.Complete(pb.CompleteRequest(image=b"\0" * (MAX_MESSAGE + 100)), timeout=30)
     assert failure.value.code() == grpc.StatusCode.RESOURCE_EXHAUSTED
     assert "larger than max" in failure.value.details()
+
+
+def test_a_fov_fallback_is_in_the_metrics_and_the_trailing_metadata(stub):
+    photo = png_bytes(np.random.default_rng(19).integers(30, 220, (80, 96, 3), dtype=np.uint8))  # no dark border
+    reply, call = stub.Complete.with_call(pb.CompleteRequest(image=photo), timeout=60)
+    assert reply.metrics.fov_source == "fallback"
+    assert ("fishdreamer-fov-source", "fallback") in tuple(call.trailing_metadata())
+    reply, call = stub.Complete.with_call(pb.CompleteRequest(image=fisheye_png(seed=20)), timeout=60)
+    assert reply.metrics.fov_source == "detected"
+    assert ("fishdreamer-fov-source", "detected") in tuple(call.trailing_metadata())

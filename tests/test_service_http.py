@@ -22,6 +22,7 @@ from tests.service_support import (
     decode_png,
     fisheye_frame,
     fisheye_png,
+    metric,
     png_bytes,
 )
 
@@ -248,3 +249,21 @@ def test_http_and_grpc_requests_share_batches(server):
         return [r.json()["metrics"]["batch_size"] for r in replies[:2]] + [r.metrics.batch_size for r in replies[2:]]
 
     assert max(asyncio.run(send_all())) > 2
+
+
+def test_a_frame_without_a_fov_border_is_answered_as_a_visible_fallback(server, client):
+    counted = 'fishdreamer_fov_circles_total{source="fallback"}'
+    before = metric(server.url, counted)
+    photo = png_bytes(np.random.default_rng(17).integers(30, 220, (80, 96, 3), dtype=np.uint8))  # no dark border
+    response = client.post("/complete", content=photo, headers={"content-type": "image/png"})
+    assert response.status_code == 200, response.text
+    assert response.headers["x-fov-source"] == "fallback"
+    assert response.json()["metrics"]["fov_source"] == "fallback"
+    assert response.json()["fov_circle"] == {"cx": 48.0, "cy": 40.0, "r": 40.0}  # the inscribed circle
+    assert metric(server.url, counted) == before + 1
+
+    fisheye = client.post("/complete", content=fisheye_png(seed=18), headers={"content-type": "image/png"})
+    assert fisheye.headers["x-fov-source"] == "detected" and fisheye.json()["metrics"]["fov_source"] == "detected"
+    given = client.post("/complete", content=photo, headers={"content-type": "image/png"},
+                        params={"cx": 48, "cy": 40, "r": 30})
+    assert given.headers["x-fov-source"] == "given"
