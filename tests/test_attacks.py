@@ -411,6 +411,7 @@ def test_the_deadline_holds_after_the_batch_too(compact_weights, big_frame):
 
 # --- D6: a stream whose client never reads its answers ----------------------------------------------
 STREAM_WINDOW = 4
+BOUND = STREAM_WINDOW + 6  # the window's frames, plus answers that fit the client's 64 KiB window and buffers
 
 
 def test_a_stream_that_is_not_read_stops_taking_frames(compact_weights):
@@ -434,15 +435,18 @@ def test_a_stream_that_is_not_read_stops_taking_frames(compact_weights):
                     except asyncio.TimeoutError:
                         break  # the server stopped reading: back-pressure reached the client
                     written += 1
-                await asyncio.sleep(2.0)  # let the server take whatever it still would
-                answered = metric(server.url, route)
+                answered, stable_since = metric(server.url, route), time.monotonic()
+                while time.monotonic() - stable_since < 4.0 and answered <= BOUND:  # until it stops growing
+                    await asyncio.sleep(0.25)
+                    now = metric(server.url, route)
+                    if now > answered:
+                        answered, stable_since = now, time.monotonic()
                 status = await good_request_async(server)
                 call.cancel()
             return written, answered, status
 
         written, answered, status = asyncio.run(attack())
-        # The window's frames, plus the answers that fit the client's 64 KiB window and the transport buffers.
-        assert answered <= STREAM_WINDOW + 6, f"{answered:.0f} frames answered, {written} written, none read"
+        assert answered <= BOUND, f"{answered:.0f} frames answered, {written} written, none read"
         assert status == 200
         good_request(server)
     finally:
