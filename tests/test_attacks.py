@@ -306,14 +306,13 @@ def test_slow_uploads_hold_no_slot_and_are_cut_off_with_408(small_server):
     server = small_server
     slow = [_slow_upload(server, 1_000_000) for _ in range(16)]  # 16 × the 2 slots
     try:
-        for sock in slow:
-            sock.sendall(b"\x89")
-        good_request(server)  # served while 16 uploads trickle in
-        for _ in range(5):  # a byte each per 0.1 s: far slower than the body timeout allows
+        good = ThreadPoolExecutor(1).submit(good_request, server)  # served while 16 uploads trickle in
+        for _ in range(3):  # a byte each per 0.1 s (stopping well before the body timeout cuts them off)
             for sock in slow:
                 sock.sendall(b"\0")
             time.sleep(0.1)
         answers = [closed_by_server(sock, BODY_TIMEOUT_S + 5.0) for sock in slow]
+        good.result(timeout=60)
         assert all(answer is not None and answer.startswith(b"HTTP/1.1 408") for answer in answers), [
             answer[:40] if answer else answer for answer in answers
         ]
