@@ -1,19 +1,25 @@
-"""Overload soak: twice the sustainable rate against ``fishdreamer serve``, memory bound checked.
+"""Overload soak with mixed frame sizes and hostile clients: twice the sustainable rate against
+``fishdreamer serve``, every accepted answer checked, memory against a bound measured for the mix.
 
     .venv/bin/python bench/bench_soak.py                                            # full: 60 s at 2x
-    .venv/bin/python bench/bench_soak.py --duration 20 --calibrate-seconds 8 --size 128 --image 320x240  # short
+    .venv/bin/python bench/bench_soak.py --duration 20 --calibrate-seconds 8 --mix 640x480:1  # short
 
-1. Start the server (--max-queue, --max-batch-size, one torch thread), warm it up, check answers.
-2. Sustainable rate R: closed-loop throughput at concurrency 2 × max batch for --calibrate-seconds.
-3. Warm idle RSS of the server process; its peak-RSS mark is reset (Linux clear_refs) right here.
-4. Open loop at --factor × R (default 2) for --duration seconds: arrivals on a fixed schedule, each
-   answer classified (200 accepted / 429 rejected / other); every accepted answer is checked
-   (observed pixels preserved exactly); the server's RSS is sampled throughout.
-5. Memory bound: peak RSS ≤ warm idle RSS + max queue × per-request footprint, where max queue is
-   what admission control lets in (requests held anywhere: decoding, queued, in the model,
-   encoding) and the footprint is measured: one request through every stage under tracemalloc,
-   plus what tracemalloc cannot see (Pillow's decode buffer) and the answer as it is held
-   (base64 strings and the JSON body).
+1. Start the server (--max-queue, --max-request-memory-mib, short header/body timeouts, one torch
+   thread), warm it up, check answers. Inputs are a mix of sizes (--mix, default 640×480 : 1920×1080 :
+   4096×4096 = 6 : 3 : 1 by count).
+2. Sustainable rate R: closed-loop throughput over the mix at concurrency 2 × max batch.
+3. Warm idle RSS of the server; the RSS one idle connection costs (200 opened and measured); the
+   peak-RSS mark is reset (Linux clear_refs) right here.
+4. Open loop at --factor × R (default 2) for --duration seconds over the mix, each answer classified
+   (200 accepted / 429 rejected / other) and every accepted one checked (observed pixels preserved
+   exactly), while hostile clients run beside it: slow bodies (1 byte/s, reopened when cut off),
+   idle connections (reopened when closed) and CompleteStreams that never read their answers.
+5. Memory bound, for the mix: idle RSS + what the server accounted at its peak (the body buffer and
+   the admitted requests' memory, from its own gauges) + what is deliberately not accounted (the
+   open connections, and each unread stream's window of frames and answers). The accounting itself
+   is checked against a traced measurement: one request of each size through every stage under
+   tracemalloc (plus Pillow's untraced decode buffer and the answer as HTTP holds it) must not
+   exceed what ``service.memory.request_footprint`` charges for it.
 6. The server must still be ready, answer correctly, and exit 0 on SIGTERM.
 
 Loopback only, bounded in time and count. Not a test: it prints numbers and PASS/FAIL lines.
@@ -96,8 +102,91 @@ def measured_footprint(weights: str, image: bytes, answer_bytes: int) -> list[tu
     ]
 
 
-async def soak(url: str, images: list[bytes], checker: ImageChecker, rate: float, duration_s: float,
-               pid: int) -> dict[str, object]:
+async def slow_bodies(port: int, count: int, stop: asyncio.Event, cut_off: Counter[str]) -> None:
+    """``count`` uploads declaring 1 MB and sending 1 byte/s; each one cut off is opened again."""
+
+    async def one() -> None:
+        while not stop.is_set():
+            reader, writer = await asyncio.open_connection("127.0.0.1", port)
+            writer.write(b"POST /complete HTTP/1.1\r\nHost: x\r\nContent-Type: image/png\r\n"
+                         b"Content-Length: 1000000\r\n\r\n")
+            try:
+                while not stop.is_set():
+                    writer.write(b"\0")
+                    await writer.drain()
+                    try:
+                        answer = await asyncio.wait_for(reader.read(200), 1.0)
+                    except asyncio.TimeoutError:
+                        continue
+                    cut_off[answer.split(b"\r\n")[0].decode(errors="replace") or "closed"] += 1
+                    break
+            except (ConnectionError, OSError):
+                cut_off["reset"] += 1
+            finally:
+                writer.close()
+
+    await asyncio.gather(*(one() for _ in range(count)))
+
+
+async def idle_connections(port: int, count: int, stop: asyncio.Event, closed: Counter[str]) -> None:
+    """``count`` connections that never send a byte; each one the server closes is opened again."""
+
+    async def one() -> None:
+        while not stop.is_set():
+            reader, writer = await asyncio.open_connection("127.0.0.1", port)
+            try:
+                while not stop.is_set():
+                    try:
+                        await asyncio.wait_for(reader.read(200), 1.0)
+                    except asyncio.TimeoutError:
+                        continue
+                    closed["closed by the server"] += 1
+                    break
+            except (ConnectionError, OSError):
+                closed["reset"] += 1
+            finally:
+                writer.close()
+
+    await asyncio.gather(*(one() for _ in range(count)))
+
+
+async def unread_streams(address: str, count: int, frame: bytes, stop: asyncio.Event,
+                         written: Counter[str]) -> None:
+    """``count`` CompleteStreams that send frames and never read an answer (64 KiB receive window)."""
+    import grpc
+
+    from service.grpc_gen import fishdreamer_pb2 as pb
+    from service.grpc_gen import fishdreamer_pb2_grpc as pb_grpc
+    from service.grpc_server import CLIENT_OPTIONS
+
+    options = [*CLIENT_OPTIONS, ("grpc.http2.bdp_probe", 0), ("grpc.http2.lookahead_bytes", 65536)]
+
+    async def one(stream: int) -> None:
+        async with grpc.aio.insecure_channel(address, options=options) as channel:
+            call = pb_grpc.FishDreamerStub(channel).CompleteStream()
+            index = 0
+            while not stop.is_set():
+                message = pb.StreamFrame(frame_id=f"{stream}-{index}", request=pb.CompleteRequest(image=frame))
+                write = asyncio.ensure_future(call.write(message))  # never cancelled: that would end the call
+                while not write.done() and not stop.is_set():
+                    if not (await asyncio.wait({write}, timeout=1.0))[0]:
+                        written["seconds a write was blocked (back-pressure)"] += 1
+                if not write.done():
+                    break
+                try:
+                    write.result()
+                except (grpc.aio.AioRpcError, asyncio.InvalidStateError) as error:
+                    written[f"stream ended: {error}"[:60]] += 1
+                    return
+                written["frames written"] += 1
+                index += 1
+            call.cancel()
+
+    await asyncio.gather(*(one(stream) for stream in range(count)))
+
+
+async def soak(url: str, images: list[bytes], order: list[int], checker: ImageChecker, rate: float,
+               duration_s: float, pid: int, hostile: dict[str, object]) -> dict[str, object]:
     import httpx
 
     outcomes: Counter[str] = Counter()
@@ -116,7 +205,7 @@ async def soak(url: str, images: list[bytes], checker: ImageChecker, rate: float
     async with httpx.AsyncClient(base_url=url, timeout=120, limits=limits) as client:
 
         async def one(index: int) -> None:
-            image_index = index % len(images)
+            image_index = order[index % len(order)]
             started = time.perf_counter()
             try:
                 response = await client.post("/complete", content=images[image_index], headers=PNG)
@@ -137,6 +226,18 @@ async def soak(url: str, images: list[bytes], checker: ImageChecker, rate: float
                 outcomes[f"{response.status_code} {response.json().get('error', '')}"] += 1
 
         sampler = asyncio.create_task(sample_rss())
+        stop_hostile = asyncio.Event()
+        port = int(url.rsplit(":", 1)[1])
+        tallies: dict[str, Counter[str]] = {"slow bodies": Counter(), "idle connections": Counter(),
+                                            "unread streams": Counter()}
+        adversaries = [
+            asyncio.create_task(slow_bodies(port, int(hostile["slow_bodies"]), stop_hostile,
+                                            tallies["slow bodies"])),
+            asyncio.create_task(idle_connections(port, int(hostile["idle_connections"]), stop_hostile,
+                                                 tallies["idle connections"])),
+            asyncio.create_task(unread_streams(str(hostile["grpc_address"]), int(hostile["unread_streams"]),
+                                               images[0], stop_hostile, tallies["unread streams"])),
+        ]
         tasks = []
         start = time.perf_counter()
         index = 0
@@ -147,93 +248,167 @@ async def soak(url: str, images: list[bytes], checker: ImageChecker, rate: float
             tasks.append(asyncio.create_task(one(index)))
             index += 1
         await asyncio.gather(*tasks)
+        wall_s = time.perf_counter() - start
+        stop_hostile.set()
+        await asyncio.gather(*adversaries)
         done.set()
         await sampler
     return {"sent": index, "outcomes": outcomes, "accepted_s": accepted_s, "rejected_s": rejected_s,
-            "wrong": wrong, "rss_samples": samples, "wall_s": time.perf_counter() - start}
+            "wrong": wrong, "rss_samples": samples, "wall_s": wall_s, "hostile": tallies}
+
+
+def parse_mix(text: str) -> list[tuple[int, int, int]]:
+    """"640x480:6,1920x1080:3" → [(640, 480, 6), (1920, 1080, 3)]."""
+    mix = []
+    for part in text.split(","):
+        size, _, weight = part.partition(":")
+        width, height = (int(v) for v in size.lower().split("x"))
+        mix.append((width, height, int(weight or 1)))
+    return mix
+
+
+def idle_connection_cost_mib(port: int, pid: int, count: int = 200) -> float:
+    """RSS one idle HTTP connection costs the server (``count`` opened, measured, closed)."""
+    import socket
+
+    before = rss_mib(pid)
+    sockets = [socket.create_connection(("127.0.0.1", port)) for _ in range(count)]
+    time.sleep(1.0)
+    cost = max(0.0, rss_mib(pid) - before) / count
+    for sock in sockets:
+        sock.close()
+    return cost
+
+
+def server_gauge(url: str, name: str, account: str) -> float:
+    import re
+
+    import httpx
+
+    text = httpx.get(url + "/metrics", timeout=10).text
+    found = re.search(rf'^{name}{{account="{account}"}} (\S+)$', text, re.MULTILINE)
+    return float(found.group(1)) if found else float("nan")
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--weights", help="weights directory (default: embedded, else seeded compact at --size)")
     parser.add_argument("--size", type=int, default=256, help="model size of the seeded stand-in weights")
-    parser.add_argument("--image", default="640x480", help="input image WxH (default 640x480)")
-    parser.add_argument("--images", type=int, default=16, help="distinct images (default 16)")
+    parser.add_argument("--mix", default="640x480:6,1920x1080:3,4096x4096:1",
+                        help="input sizes and their share by count (default 640x480:6,1920x1080:3,4096x4096:1)")
     parser.add_argument("--duration", type=float, default=60.0, help="overload seconds (default 60)")
     parser.add_argument("--factor", type=float, default=2.0, help="offered rate / sustainable rate (default 2)")
-    parser.add_argument("--calibrate-seconds", type=float, default=20.0, help="closed-loop calibration (default 20)")
+    parser.add_argument("--calibrate-seconds", type=float, default=30.0, help="closed-loop calibration (default 30)")
     parser.add_argument("--max-queue", type=int, default=16)
+    parser.add_argument("--max-request-memory-mib", type=int, default=1024)
     parser.add_argument("--max-batch-size", type=int, default=0, help="0 = the service's auto default")
     parser.add_argument("--max-batch-delay-ms", type=float, default=5.0)
     parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    parser.add_argument("--slow-bodies", type=int, default=8, help="uploads at 1 byte/s (default 8)")
+    parser.add_argument("--idle-connections", type=int, default=100, help="connections sending nothing (default 100)")
+    parser.add_argument("--unread-streams", type=int, default=2, help="CompleteStreams never read (default 2)")
+    parser.add_argument("--stream-window", type=int, default=8, help="the server's stream_max_in_flight (default 8)")
     args = parser.parse_args()
 
-    width, height = (int(v) for v in args.image.lower().split("x"))
-    images = fisheye_images(args.images, width, height)
+    mix = parse_mix(args.mix)
+    images: list[bytes] = []
+    sizes: list[tuple[int, int]] = []
+    order: list[int] = []  # the request sequence: image indices interleaving the sizes by their weights
+    for width, height, weight in mix:
+        first = len(images)
+        images += fisheye_images(2 if width * height <= 2_100_000 else 1, width, height)
+        sizes += [(width, height)] * (len(images) - first)
+        order += [first + k % (len(images) - first) for k in range(weight)]
+    order = [order[k] for k in np.random.default_rng(0).permutation(len(order))]
     checker = ImageChecker(images)
     verdicts: list[bool] = []
+    settings = dict(max_batch_size=args.max_batch_size, max_batch_delay_ms=args.max_batch_delay_ms,
+                    max_queue=args.max_queue, torch_threads=args.threads, request_timeout_s=120,
+                    max_request_memory_mib=args.max_request_memory_mib, http_header_timeout_s=5,
+                    http_body_timeout_s=10, stream_max_in_flight=args.stream_window)
     with tempfile.TemporaryDirectory() as scratch:
         weights, source = weights_for_bench(args.weights, args.size, Path(scratch))
         log_path = Path(scratch) / "server.log"
-        served = start_fishdreamer(weights, log_path=log_path, max_batch_size=args.max_batch_size,
-                                   max_batch_delay_ms=args.max_batch_delay_ms, max_queue=args.max_queue,
-                                   torch_threads=args.threads, request_timeout_s=120)
+        served = start_fishdreamer(weights, log_path=log_path, **settings)
         pid = served.process.pid
         try:
             import httpx
 
             info = httpx.get(served.url + "/v1/model", timeout=10).json()
-            capacity = info["batching"]["max_queue"]  # admission control holds at most this many requests
+            capacity = info["batching"]["max_queue"]
             batch = info["batching"]["max_batch_size"]  # resolved by the server when --max-batch-size is 0
-            print(f"weights: {source}; images {width}x{height} ({args.images} distinct); {args.threads} torch "
-                  f"thread(s); max batch {batch}, delay {args.max_batch_delay_ms} ms, max queue {capacity}",
-                  flush=True)
+            model_size = info["input_size"]
+            print(f"weights: {source} ({model_size} px); mix {args.mix} ({len(images)} distinct images); "
+                  f"{args.threads} torch thread(s); max batch {batch}, delay {args.max_batch_delay_ms} ms, max queue "
+                  f"{capacity}, request memory {args.max_request_memory_mib} MiB", flush=True)
 
             async def checked_load(concurrency: int, requests: int, seconds: float) -> LoadResult:
                 async with httpx.AsyncClient(base_url=served.url, timeout=300) as client:
 
-                    async def send(index: int) -> tuple[bool, int, str]:
+                    async def send(slot: int) -> tuple[bool, int, str]:
+                        index = order[slot]
                         response = await client.post("/complete", content=images[index], headers=PNG)
+                        if response.status_code == 429:
+                            await asyncio.sleep(0.5)  # closed loop: large frames may wait for request memory
+                            return await send(slot)
                         if response.status_code != 200:
                             return False, 0, f"{response.status_code}: {response.text[:200]}"
                         problem = await asyncio.to_thread(checker.check, index, response.json())
                         return problem is None, response.json()["metrics"]["batch_size"], problem or ""
 
-                    return await closed_loop(send, len(images), concurrency, requests, seconds)
+                    return await closed_loop(send, len(order), concurrency, requests, seconds)
 
-            warm = asyncio.run(checked_load(2, len(images), 600))
+            warm = asyncio.run(checked_load(2, len(order), 600))
             if warm.failures:
                 raise SystemExit(f"warm-up answers wrong: {warm.failures[0]}")
-            answer_bytes = len(httpx.post(served.url + "/complete", content=images[0], headers=PNG, timeout=120)
-                               .content)
+            answer_bytes = {}
+            for index, image in enumerate(images):
+                answer_bytes[sizes[index]] = len(httpx.post(served.url + "/complete", content=image, headers=PNG,
+                                                            timeout=300).content)
             calibration = asyncio.run(checked_load(2 * batch, 10**6, args.calibrate_seconds))
             if calibration.failures:
                 raise SystemExit(f"calibration answers wrong: {calibration.failures[0]}")
             sustainable = calibration.throughput
-            print(f"sustainable rate (closed loop, concurrency {2 * batch}, "
+            print(f"sustainable rate (closed loop over the mix, concurrency {2 * batch}, "
                   f"{args.calibrate_seconds:.0f} s): {sustainable:.2f} frames/s, mean batch "
                   f"{np.mean(calibration.batch_sizes):.2f}", flush=True)
 
             time.sleep(2.0)  # let the calibration's last answers drain
+            per_connection = idle_connection_cost_mib(int(served.url.rsplit(":", 1)[1]), pid)
+            time.sleep(1.0)
             idle = rss_mib(pid)
             peak_reset = reset_peak_rss(pid)
             rate = args.factor * sustainable
-            print(f"warm idle RSS {idle:.1f} MiB; offering {rate:.2f} requests/s ({args.factor:g}x) for "
-                  f"{args.duration:.0f} s", flush=True)
-            result = asyncio.run(soak(served.url, images, checker, rate, args.duration, pid))
+            print(f"warm idle RSS {idle:.1f} MiB; an idle connection costs {per_connection * 1024:.1f} KiB; offering "
+                  f"{rate:.2f} requests/s ({args.factor:g}x) for {args.duration:.0f} s with {args.slow_bodies} slow "
+                  f"bodies, {args.idle_connections} idle connections, {args.unread_streams} unread streams", flush=True)
+            hostile = {"slow_bodies": args.slow_bodies, "idle_connections": args.idle_connections,
+                       "unread_streams": args.unread_streams, "grpc_address": served.grpc_address}
+            result = asyncio.run(soak(served.url, images, order, checker, rate, args.duration, pid, hostile))
             peak = rss_mib(pid, "VmHWM") if peak_reset else max(result["rss_samples"])
             sampled_peak = max(result["rss_samples"])
+            accounted = {account: server_gauge(served.url, "fishdreamer_held_peak_bytes", account) / MIB
+                         for account in ("body_buffer", "request_memory")}
+            budgets = {account: server_gauge(served.url, "fishdreamer_budget_bytes", account) / MIB
+                       for account in ("body_buffer", "request_memory")}
 
             alive = served.process.poll() is None and httpx.get(served.url + "/readyz", timeout=10).status_code == 200
-            after = httpx.post(served.url + "/complete", content=images[1], headers=PNG, timeout=120)
-            after_ok = after.status_code == 200 and checker.check(1, after.json()) is None
+            after = httpx.post(served.url + "/complete", content=images[0], headers=PNG, timeout=300)
+            after_ok = after.status_code == 200 and checker.check(0, after.json()) is None
         finally:
             exit_code = served.stop()
         if exit_code != 0:
             print(log_path.read_text()[-3000:])
-        footprint = measured_footprint(weights, images[0], answer_bytes)
+        from service.memory import request_footprint
 
-    per_request = sum(b for _, b in footprint)
+        traced = []
+        for index, image in enumerate(images):
+            if sizes[index] in {size for size, *_ in traced}:
+                continue
+            parts = measured_footprint(weights, image, answer_bytes[sizes[index]])
+            pixels = sizes[index][0] * sizes[index][1]
+            traced.append((sizes[index], sum(b for _, b in parts), request_footprint(len(image), pixels, model_size)))
+
     outcomes: Counter[str] = result["outcomes"]  # type: ignore[assignment]
     accepted, rejected = result["accepted_s"], result["rejected_s"]
     print()
@@ -247,13 +422,24 @@ def main() -> int:
     if other:
         print(f"other outcomes: {dict((k, n) for k, n in outcomes.items() if not k.startswith(('200', '429')))}")
     print()
-    print("per-request footprint (measured on one request, see measured_footprint):")
-    for what, size in footprint:
-        print(f"  {size / MIB:8.2f} MiB  {what}")
-    print(f"  {per_request / MIB:8.2f} MiB  total")
-    bound = idle + capacity * per_request / MIB
-    print(f"memory bound = warm idle RSS + max queue × footprint = {idle:.1f} + {capacity} × "
-          f"{per_request / MIB:.2f} = {bound:.1f} MiB")
+    for name, tally in result["hostile"].items():  # type: ignore[union-attr]
+        print(f"{name}: {dict(tally) or 'none'}")
+    print()
+    print("| input | traced footprint MiB | accounted by the server MiB |")
+    print("|---|---:|---:|")
+    for (width, height), measured, charged in traced:
+        print(f"| {width}×{height} | {measured / MIB:.1f} | {charged / MIB:.1f} |")
+    streams_mib = args.unread_streams * args.stream_window * (len(images[0]) + answer_bytes[sizes[0]]) / MIB
+    connections_mib = (args.idle_connections + args.slow_bodies) * per_connection
+    bound = idle + accounted["body_buffer"] + accounted["request_memory"] + streams_mib + connections_mib
+    ceiling = idle + budgets["body_buffer"] + budgets["request_memory"] + streams_mib + connections_mib
+    print()
+    print(f"memory bound = idle RSS + accounted peak (body buffer + request memory) + unread streams' windows + "
+          f"connections = {idle:.1f} + ({accounted['body_buffer']:.1f} + {accounted['request_memory']:.1f}) + "
+          f"{args.unread_streams} × {args.stream_window} × {(len(images[0]) + answer_bytes[sizes[0]]) / MIB:.2f} + "
+          f"{args.idle_connections + args.slow_bodies} × {per_connection * 1024:.1f} KiB = {bound:.1f} MiB")
+    print(f"configured ceiling (the same with the budgets {budgets['body_buffer']:.0f} + "
+          f"{budgets['request_memory']:.0f} MiB in place of the accounted peaks) = {ceiling:.1f} MiB")
     print(f"peak RSS {peak:.1f} MiB ({'VmHWM since the reset' if peak_reset else 'max of 4 Hz samples'}; "
           f"sampled max {sampled_peak:.1f} MiB); growth over idle {peak - idle:+.1f} MiB")
 
@@ -261,6 +447,8 @@ def main() -> int:
         verdicts.append(ok)
         print(f"{'PASS' if ok else 'FAIL'}  {text}")
 
+    verdict(all(measured <= charged for _, measured, charged in traced),
+            "the server's accounting covers the traced footprint of every input size")
     verdict(peak <= bound, f"peak RSS {peak:.1f} MiB ≤ bound {bound:.1f} MiB")
     verdict(not result["wrong"], f"every accepted answer correct ({len(accepted) - len(result['wrong'])}/"
                                  f"{len(accepted)} with observed pixels preserved exactly)")
