@@ -118,14 +118,29 @@ def main() -> int:
     from bench.loadgen import free_port
 
     message = os.urandom(int(args.message_mib * 1024 * 1024))
-    print(f"flood: {args.calls} concurrent calls × {args.message_mib:g} MiB; cap {args.cap}; calls hold "
-          f"{args.hold_s:g} s; health probed every 50 ms\n")
+    print(
+        f"flood: {args.calls} concurrent calls × {args.message_mib:g} MiB; cap {args.cap}; calls hold "
+        f"{args.hold_s:g} s; health probed every 50 ms\n"
+    )
     print("| cap | flood outcomes | health checks SERVING | peak RSS growth MiB | flood wall s |")
     print("|---|---|---:|---:|---:|")
     for mode in ("maximum_concurrent_rpcs", "CallLimiter"):
         port = free_port()
-        server = subprocess.Popen([sys.executable, __file__, "--serve", mode, str(port), "--cap", str(args.cap),
-                                   "--hold-s", str(args.hold_s)], stdout=subprocess.PIPE, text=True)
+        server = subprocess.Popen(
+            [
+                sys.executable,
+                __file__,
+                "--serve",
+                mode,
+                str(port),
+                "--cap",
+                str(args.cap),
+                "--hold-s",
+                str(args.hold_s),
+            ],
+            stdout=subprocess.PIPE,
+            text=True,
+        )
         try:
             assert server.stdout is not None and server.stdout.readline().strip() == "listening"
             time.sleep(0.5)
@@ -137,8 +152,11 @@ def main() -> int:
         serving = probes.get("SERVING", 0)
         total = sum(probes.values())
         outcomes = ", ".join(f"{k} {n}" for k, n in sorted(result["outcomes"].items()))  # type: ignore[union-attr]
-        print(f"| {mode} | {outcomes} | {serving}/{total} ({100 * serving / max(1, total):.0f} %) | "
-              f"{result['growth']:.0f} | {result['wall']:.1f} |", flush=True)
+        print(
+            f"| {mode} | {outcomes} | {serving}/{total} ({100 * serving / max(1, total):.0f} %) | "
+            f"{result['growth']:.0f} | {result['wall']:.1f} |",
+            flush=True,
+        )
         if serving < total:
             print(f"|   | health failures: {dict((k, n) for k, n in probes.items() if k != 'SERVING')} | | | |")
     return 0

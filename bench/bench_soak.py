@@ -108,8 +108,9 @@ async def slow_bodies(port: int, count: int, stop: asyncio.Event, cut_off: Count
     async def one() -> None:
         while not stop.is_set():
             reader, writer = await asyncio.open_connection("127.0.0.1", port)
-            writer.write(b"POST /complete HTTP/1.1\r\nHost: x\r\nContent-Type: image/png\r\n"
-                         b"Content-Length: 1000000\r\n\r\n")
+            writer.write(
+                b"POST /complete HTTP/1.1\r\nHost: x\r\nContent-Type: image/png\r\nContent-Length: 1000000\r\n\r\n"
+            )
             try:
                 while not stop.is_set():
                     writer.write(b"\0")
@@ -150,8 +151,7 @@ async def idle_connections(port: int, count: int, stop: asyncio.Event, closed: C
     await asyncio.gather(*(one() for _ in range(count)))
 
 
-async def unread_streams(address: str, count: int, frame: bytes, stop: asyncio.Event,
-                         written: Counter[str]) -> None:
+async def unread_streams(address: str, count: int, frame: bytes, stop: asyncio.Event, written: Counter[str]) -> None:
     """``count`` CompleteStreams that send frames and never read an answer (64 KiB receive window)."""
     import grpc
 
@@ -185,8 +185,16 @@ async def unread_streams(address: str, count: int, frame: bytes, stop: asyncio.E
     await asyncio.gather(*(one(stream) for stream in range(count)))
 
 
-async def soak(url: str, images: list[bytes], order: list[int], checker: ImageChecker, rate: float,
-               duration_s: float, pid: int, hostile: dict[str, object]) -> dict[str, object]:
+async def soak(
+    url: str,
+    images: list[bytes],
+    order: list[int],
+    checker: ImageChecker,
+    rate: float,
+    duration_s: float,
+    pid: int,
+    hostile: dict[str, object],
+) -> dict[str, object]:
     import httpx
 
     outcomes: Counter[str] = Counter()
@@ -228,15 +236,25 @@ async def soak(url: str, images: list[bytes], order: list[int], checker: ImageCh
         sampler = asyncio.create_task(sample_rss())
         stop_hostile = asyncio.Event()
         port = int(url.rsplit(":", 1)[1])
-        tallies: dict[str, Counter[str]] = {"slow bodies": Counter(), "idle connections": Counter(),
-                                            "unread streams": Counter()}
+        tallies: dict[str, Counter[str]] = {
+            "slow bodies": Counter(),
+            "idle connections": Counter(),
+            "unread streams": Counter(),
+        }
         adversaries = [
-            asyncio.create_task(slow_bodies(port, int(hostile["slow_bodies"]), stop_hostile,
-                                            tallies["slow bodies"])),
-            asyncio.create_task(idle_connections(port, int(hostile["idle_connections"]), stop_hostile,
-                                                 tallies["idle connections"])),
-            asyncio.create_task(unread_streams(str(hostile["grpc_address"]), int(hostile["unread_streams"]),
-                                               images[0], stop_hostile, tallies["unread streams"])),
+            asyncio.create_task(slow_bodies(port, int(hostile["slow_bodies"]), stop_hostile, tallies["slow bodies"])),
+            asyncio.create_task(
+                idle_connections(port, int(hostile["idle_connections"]), stop_hostile, tallies["idle connections"])
+            ),
+            asyncio.create_task(
+                unread_streams(
+                    str(hostile["grpc_address"]),
+                    int(hostile["unread_streams"]),
+                    images[0],
+                    stop_hostile,
+                    tallies["unread streams"],
+                )
+            ),
         ]
         tasks = []
         start = time.perf_counter()
@@ -253,12 +271,20 @@ async def soak(url: str, images: list[bytes], order: list[int], checker: ImageCh
         await asyncio.gather(*adversaries)
         done.set()
         await sampler
-    return {"sent": index, "outcomes": outcomes, "accepted_s": accepted_s, "rejected_s": rejected_s,
-            "wrong": wrong, "rss_samples": samples, "wall_s": wall_s, "hostile": tallies}
+    return {
+        "sent": index,
+        "outcomes": outcomes,
+        "accepted_s": accepted_s,
+        "rejected_s": rejected_s,
+        "wrong": wrong,
+        "rss_samples": samples,
+        "wall_s": wall_s,
+        "hostile": tallies,
+    }
 
 
 def parse_mix(text: str) -> list[tuple[int, int, int]]:
-    """"640x480:6,1920x1080:3" → [(640, 480, 6), (1920, 1080, 3)]."""
+    """ "640x480:6,1920x1080:3" → [(640, 480, 6), (1920, 1080, 3)]."""
     mix = []
     for part in text.split(","):
         size, _, weight = part.partition(":")
@@ -294,8 +320,11 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--weights", help="weights directory (default: embedded, else seeded compact at --size)")
     parser.add_argument("--size", type=int, default=256, help="model size of the seeded stand-in weights")
-    parser.add_argument("--mix", default="640x480:6,1920x1080:3,4096x4096:1",
-                        help="input sizes and their share by count (default 640x480:6,1920x1080:3,4096x4096:1)")
+    parser.add_argument(
+        "--mix",
+        default="640x480:6,1920x1080:3,4096x4096:1",
+        help="input sizes and their share by count (default 640x480:6,1920x1080:3,4096x4096:1)",
+    )
     parser.add_argument("--duration", type=float, default=60.0, help="overload seconds (default 60)")
     parser.add_argument("--factor", type=float, default=2.0, help="offered rate / sustainable rate (default 2)")
     parser.add_argument("--calibrate-seconds", type=float, default=30.0, help="closed-loop calibration (default 30)")
@@ -322,10 +351,17 @@ def main() -> int:
     order = [order[k] for k in np.random.default_rng(0).permutation(len(order))]
     checker = ImageChecker(images)
     verdicts: list[bool] = []
-    settings = dict(max_batch_size=args.max_batch_size, max_batch_delay_ms=args.max_batch_delay_ms,
-                    max_queue=args.max_queue, torch_threads=args.threads, request_timeout_s=120,
-                    max_request_memory_mib=args.max_request_memory_mib, http_header_timeout_s=5,
-                    http_body_timeout_s=10, stream_max_in_flight=args.stream_window)
+    settings = dict(
+        max_batch_size=args.max_batch_size,
+        max_batch_delay_ms=args.max_batch_delay_ms,
+        max_queue=args.max_queue,
+        torch_threads=args.threads,
+        request_timeout_s=120,
+        max_request_memory_mib=args.max_request_memory_mib,
+        http_header_timeout_s=5,
+        http_body_timeout_s=10,
+        stream_max_in_flight=args.stream_window,
+    )
     with tempfile.TemporaryDirectory() as scratch:
         weights, source = weights_for_bench(args.weights, args.size, Path(scratch))
         log_path = Path(scratch) / "server.log"
@@ -338,9 +374,12 @@ def main() -> int:
             capacity = info["batching"]["max_queue"]
             batch = info["batching"]["max_batch_size"]  # resolved by the server when --max-batch-size is 0
             model_size = info["input_size"]
-            print(f"weights: {source} ({model_size} px); mix {args.mix} ({len(images)} distinct images); "
-                  f"{args.threads} torch thread(s); max batch {batch}, delay {args.max_batch_delay_ms} ms, max queue "
-                  f"{capacity}, request memory {args.max_request_memory_mib} MiB", flush=True)
+            print(
+                f"weights: {source} ({model_size} px); mix {args.mix} ({len(images)} distinct images); "
+                f"{args.threads} torch thread(s); max batch {batch}, delay {args.max_batch_delay_ms} ms, max queue "
+                f"{capacity}, request memory {args.max_request_memory_mib} MiB",
+                flush=True,
+            )
 
             async def checked_load(concurrency: int, requests: int, seconds: float) -> LoadResult:
                 async with httpx.AsyncClient(base_url=served.url, timeout=300) as client:
@@ -363,15 +402,19 @@ def main() -> int:
                 raise SystemExit(f"warm-up answers wrong: {warm.failures[0]}")
             answer_bytes = {}
             for index, image in enumerate(images):
-                answer_bytes[sizes[index]] = len(httpx.post(served.url + "/complete", content=image, headers=PNG,
-                                                            timeout=300).content)
+                answer_bytes[sizes[index]] = len(
+                    httpx.post(served.url + "/complete", content=image, headers=PNG, timeout=300).content
+                )
             calibration = asyncio.run(checked_load(2 * batch, 10**6, args.calibrate_seconds))
             if calibration.failures:
                 raise SystemExit(f"calibration answers wrong: {calibration.failures[0]}")
             sustainable = calibration.throughput
-            print(f"sustainable rate (closed loop over the mix, concurrency {2 * batch}, "
-                  f"{args.calibrate_seconds:.0f} s): {sustainable:.2f} frames/s, mean batch "
-                  f"{np.mean(calibration.batch_sizes):.2f}", flush=True)
+            print(
+                f"sustainable rate (closed loop over the mix, concurrency {2 * batch}, "
+                f"{args.calibrate_seconds:.0f} s): {sustainable:.2f} frames/s, mean batch "
+                f"{np.mean(calibration.batch_sizes):.2f}",
+                flush=True,
+            )
 
             time.sleep(2.0)  # let the calibration's last answers drain
             per_connection = idle_connection_cost_mib(int(served.url.rsplit(":", 1)[1]), pid)
@@ -379,18 +422,29 @@ def main() -> int:
             idle = rss_mib(pid)
             peak_reset = reset_peak_rss(pid)
             rate = args.factor * sustainable
-            print(f"warm idle RSS {idle:.1f} MiB; an idle connection costs {per_connection * 1024:.1f} KiB; offering "
-                  f"{rate:.2f} requests/s ({args.factor:g}x) for {args.duration:.0f} s with {args.slow_bodies} slow "
-                  f"bodies, {args.idle_connections} idle connections, {args.unread_streams} unread streams", flush=True)
-            hostile = {"slow_bodies": args.slow_bodies, "idle_connections": args.idle_connections,
-                       "unread_streams": args.unread_streams, "grpc_address": served.grpc_address}
+            print(
+                f"warm idle RSS {idle:.1f} MiB; an idle connection costs {per_connection * 1024:.1f} KiB; offering "
+                f"{rate:.2f} requests/s ({args.factor:g}x) for {args.duration:.0f} s with {args.slow_bodies} slow "
+                f"bodies, {args.idle_connections} idle connections, {args.unread_streams} unread streams",
+                flush=True,
+            )
+            hostile = {
+                "slow_bodies": args.slow_bodies,
+                "idle_connections": args.idle_connections,
+                "unread_streams": args.unread_streams,
+                "grpc_address": served.grpc_address,
+            }
             result = asyncio.run(soak(served.url, images, order, checker, rate, args.duration, pid, hostile))
             peak = rss_mib(pid, "VmHWM") if peak_reset else max(result["rss_samples"])
             sampled_peak = max(result["rss_samples"])
-            accounted = {account: server_gauge(served.url, "fishdreamer_held_peak_bytes", account) / MIB
-                         for account in ("body_buffer", "request_memory")}
-            budgets = {account: server_gauge(served.url, "fishdreamer_budget_bytes", account) / MIB
-                       for account in ("body_buffer", "request_memory")}
+            accounted = {
+                account: server_gauge(served.url, "fishdreamer_held_peak_bytes", account) / MIB
+                for account in ("body_buffer", "request_memory")
+            }
+            budgets = {
+                account: server_gauge(served.url, "fishdreamer_budget_bytes", account) / MIB
+                for account in ("body_buffer", "request_memory")
+            }
 
             alive = served.process.poll() is None and httpx.get(served.url + "/readyz", timeout=10).status_code == 200
             after = httpx.post(served.url + "/complete", content=images[0], headers=PNG, timeout=300)
@@ -412,13 +466,17 @@ def main() -> int:
     outcomes: Counter[str] = result["outcomes"]  # type: ignore[assignment]
     accepted, rejected = result["accepted_s"], result["rejected_s"]
     print()
-    print("| offered req/s | seconds | sent | accepted | rejected (429) | other | p50 accepted ms | "
-          "p99 accepted ms | p50 rejected ms | accepted/s |")
+    print(
+        "| offered req/s | seconds | sent | accepted | rejected (429) | other | p50 accepted ms | "
+        "p99 accepted ms | p50 rejected ms | accepted/s |"
+    )
     print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     other = sum(n for k, n in outcomes.items() if not k.startswith(("200", "429")))
-    print(f"| {rate:.2f} | {result['wall_s']:.0f} | {result['sent']} | {len(accepted)} | {len(rejected)} | {other} | "
-          f"{percentile(accepted, 50) * 1000:.0f} | {percentile(accepted, 99) * 1000:.0f} | "
-          f"{percentile(rejected, 50) * 1000:.1f} | {len(accepted) / result['wall_s']:.2f} |")
+    print(
+        f"| {rate:.2f} | {result['wall_s']:.0f} | {result['sent']} | {len(accepted)} | {len(rejected)} | {other} | "
+        f"{percentile(accepted, 50) * 1000:.0f} | {percentile(accepted, 99) * 1000:.0f} | "
+        f"{percentile(rejected, 50) * 1000:.1f} | {len(accepted) / result['wall_s']:.2f} |"
+    )
     if other:
         print(f"other outcomes: {dict((k, n) for k, n in outcomes.items() if not k.startswith(('200', '429')))}")
     print()
@@ -434,24 +492,35 @@ def main() -> int:
     bound = idle + accounted["body_buffer"] + accounted["request_memory"] + streams_mib + connections_mib
     ceiling = idle + budgets["body_buffer"] + budgets["request_memory"] + streams_mib + connections_mib
     print()
-    print(f"memory bound = idle RSS + accounted peak (body buffer + request memory) + unread streams' windows + "
-          f"connections = {idle:.1f} + ({accounted['body_buffer']:.1f} + {accounted['request_memory']:.1f}) + "
-          f"{args.unread_streams} × {args.stream_window} × {(len(images[0]) + answer_bytes[sizes[0]]) / MIB:.2f} + "
-          f"{args.idle_connections + args.slow_bodies} × {per_connection * 1024:.1f} KiB = {bound:.1f} MiB")
-    print(f"configured ceiling (the same with the budgets {budgets['body_buffer']:.0f} + "
-          f"{budgets['request_memory']:.0f} MiB in place of the accounted peaks) = {ceiling:.1f} MiB")
-    print(f"peak RSS {peak:.1f} MiB ({'VmHWM since the reset' if peak_reset else 'max of 4 Hz samples'}; "
-          f"sampled max {sampled_peak:.1f} MiB); growth over idle {peak - idle:+.1f} MiB")
+    print(
+        f"memory bound = idle RSS + accounted peak (body buffer + request memory) + unread streams' windows + "
+        f"connections = {idle:.1f} + ({accounted['body_buffer']:.1f} + {accounted['request_memory']:.1f}) + "
+        f"{args.unread_streams} × {args.stream_window} × {(len(images[0]) + answer_bytes[sizes[0]]) / MIB:.2f} + "
+        f"{args.idle_connections + args.slow_bodies} × {per_connection * 1024:.1f} KiB = {bound:.1f} MiB"
+    )
+    print(
+        f"configured ceiling (the same with the budgets {budgets['body_buffer']:.0f} + "
+        f"{budgets['request_memory']:.0f} MiB in place of the accounted peaks) = {ceiling:.1f} MiB"
+    )
+    print(
+        f"peak RSS {peak:.1f} MiB ({'VmHWM since the reset' if peak_reset else 'max of 4 Hz samples'}; "
+        f"sampled max {sampled_peak:.1f} MiB); growth over idle {peak - idle:+.1f} MiB"
+    )
 
     def verdict(ok: bool, text: str) -> None:
         verdicts.append(ok)
         print(f"{'PASS' if ok else 'FAIL'}  {text}")
 
-    verdict(all(measured <= charged for _, measured, charged in traced),
-            "the server's accounting covers the traced footprint of every input size")
+    verdict(
+        all(measured <= charged for _, measured, charged in traced),
+        "the server's accounting covers the traced footprint of every input size",
+    )
     verdict(peak <= bound, f"peak RSS {peak:.1f} MiB ≤ bound {bound:.1f} MiB")
-    verdict(not result["wrong"], f"every accepted answer correct ({len(accepted) - len(result['wrong'])}/"
-                                 f"{len(accepted)} with observed pixels preserved exactly)")
+    verdict(
+        not result["wrong"],
+        f"every accepted answer correct ({len(accepted) - len(result['wrong'])}/"
+        f"{len(accepted)} with observed pixels preserved exactly)",
+    )
     verdict(len(rejected) > 0 and other == 0, "overload answered with 429 only (no 5xx, no timeouts, no resets)")
     verdict(alive and after_ok, "server stayed up: ready and answering correctly after the soak")
     verdict(exit_code == 0, f"server exited {exit_code} on SIGTERM")

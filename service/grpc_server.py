@@ -378,9 +378,13 @@ class GrpcFrontEnd:
         self.core = core
         settings = core.settings
         if stream_window(settings) < settings.stream_max_in_flight:
-            log.warning("stream max in flight %d > max queue %d: each CompleteStream keeps at most %d frames in "
-                        "flight; raise --max-queue or lower --stream-max-in-flight to silence this",
-                        settings.stream_max_in_flight, settings.max_queue, stream_window(settings))
+            log.warning(
+                "stream max in flight %d > max queue %d: each CompleteStream keeps at most %d frames in "
+                "flight; raise --max-queue or lower --stream-max-in-flight to silence this",
+                settings.stream_max_in_flight,
+                settings.max_queue,
+                stream_window(settings),
+            )
         protected = (f"/{SERVICE_NAME}/",)
         # Outermost: bytes in flight are capped before anything else, then the key; neither reads the message.
         interceptors: list[grpc.aio.ServerInterceptor] = [CallLimiter(settings.grpc_max_concurrent_calls, protected)]

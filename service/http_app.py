@@ -181,8 +181,10 @@ class BodyCharge:
     def add(self, nbytes: int) -> None:
         if not self.account.try_charge(nbytes):
             raise QueueFullError(
-                0, 1.0, f"the server is receiving {mib(self.account.held_bytes)} of request bodies at once, its "
-                "limit; retry in 1 s"
+                0,
+                1.0,
+                f"the server is receiving {mib(self.account.held_bytes)} of request bodies at once, its "
+                "limit; retry in 1 s",
             )
         self.bytes += nbytes
 

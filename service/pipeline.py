@@ -252,8 +252,14 @@ class CompletionPipeline:
         timings["queue_wait"] = inference.queue_wait_s
         timings["inference"] = inference.inference_s
         completion, summary, outputs = await self._stage(
-            request, "finished and encoded", self._finish_and_encode, prepared, inference, decoded,
-            request.outputs, timings,
+            request,
+            "finished and encoded",
+            self._finish_and_encode,
+            prepared,
+            inference,
+            decoded,
+            request.outputs,
+            timings,
         )
         timings["total"] = time.perf_counter() - started
         return _result(self.predictor, request, completion, outputs, summary, timings, inference.batch_size)
@@ -269,8 +275,9 @@ class CompletionPipeline:
         except asyncio.TimeoutError:  # TimeoutError itself only from 3.11; we support 3.10
             if request.linger is not None:
                 request.linger(future)
-            raise DeadlineExceededError(f"the deadline passed while the image was being {what}; retry later "
-                                        "or with a smaller image") from None
+            raise DeadlineExceededError(
+                f"the deadline passed while the image was being {what}; retry later or with a smaller image"
+            ) from None
         except asyncio.CancelledError:
             if request.linger is not None and not future.done():
                 request.linger(future)

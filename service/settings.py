@@ -118,7 +118,7 @@ class ServiceSettings(BaseSettings):
         30.0, gt=0, description="An idle kept-alive HTTP connection is closed after this long."
     )
     grpc_max_concurrent_calls: int = Field(
-        64,
+        32,
         ge=1,
         description="FishDreamer gRPC calls (Complete, CompleteStream, GetModelInfo) open at once; beyond, "
         "RESOURCE_EXHAUSTED before the request message is received (health and reflection are not counted), "

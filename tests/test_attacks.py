@@ -48,8 +48,7 @@ def open_fds(pid: int) -> int:
 
 
 def good_request(server, headers: dict[str, str] | None = None) -> None:
-    response = httpx.post(server.url + "/complete", content=GOOD_IMAGE, headers={**PNG, **(headers or {})},
-                          timeout=60)
+    response = httpx.post(server.url + "/complete", content=GOOD_IMAGE, headers={**PNG, **(headers or {})}, timeout=60)
     assert response.status_code == 200, response.text
     assert_observed_pixels_kept(response.json(), GOOD_IMAGE)
 
@@ -80,8 +79,14 @@ def closed_by_server(sock: socket.socket, timeout: float) -> bytes | None:
 
 @pytest.fixture(scope="module")
 def http_server(compact_weights):
-    server = start_server(compact_weights, max_batch_size=2, max_batch_delay_ms=5, max_queue=8,
-                          http_header_timeout_s=HEADER_TIMEOUT_S, http_limit_concurrency=MAX_CONNECTIONS)
+    server = start_server(
+        compact_weights,
+        max_batch_size=2,
+        max_batch_delay_ms=5,
+        max_queue=8,
+        http_header_timeout_s=HEADER_TIMEOUT_S,
+        http_limit_concurrency=MAX_CONNECTIONS,
+    )
     yield server
     assert server.terminate() == 0, server.log()
 
@@ -147,8 +152,16 @@ def test_a_slow_header_sender_gets_408_while_others_are_served(http_server):
 
 
 # --- D5: undecodable static paths --------------------------------------------------------------
-@pytest.mark.parametrize("path", ["/static/app.js%00.png", "/static/%00", "/static/" + "a" * 5000,
-                                  "/static/%FF%FE.js", "/static/..%2F..%2Fetc%2Fpasswd"])
+@pytest.mark.parametrize(
+    "path",
+    [
+        "/static/app.js%00.png",
+        "/static/%00",
+        "/static/" + "a" * 5000,
+        "/static/%FF%FE.js",
+        "/static/..%2F..%2Fetc%2Fpasswd",
+    ],
+)
 def test_a_static_path_naming_no_file_is_404_not_500(http_server, path):
     response = httpx.get(http_server.url + path, timeout=10)
     assert response.status_code == 404, response.text[:300]
@@ -159,8 +172,9 @@ def test_a_static_path_naming_no_file_is_404_not_500(http_server, path):
 
 
 # --- D8: HEAD and Allow ----------------------------------------------------------------------------
-@pytest.mark.parametrize("path", ["/healthz", "/readyz", "/v1/model", "/", "/samples", "/static/app.js",
-                                  "/metrics", "/openapi.json"])
+@pytest.mark.parametrize(
+    "path", ["/healthz", "/readyz", "/v1/model", "/", "/samples", "/static/app.js", "/metrics", "/openapi.json"]
+)
 def test_head_answers_every_get_route_without_a_body(http_server, path):
     get = httpx.get(http_server.url + path, timeout=10)
     head = httpx.head(http_server.url + path, timeout=10)
@@ -189,8 +203,9 @@ MAX_CALLS = 6
 
 @pytest.fixture(scope="module")
 def keyed_server(compact_weights):
-    server = start_server(compact_weights, max_batch_size=2, max_batch_delay_ms=5, api_key=API_KEY,
-                          grpc_max_concurrent_calls=MAX_CALLS)
+    server = start_server(
+        compact_weights, max_batch_size=2, max_batch_delay_ms=5, api_key=API_KEY, grpc_max_concurrent_calls=MAX_CALLS
+    )
     yield server
     assert server.terminate() == 0, server.log()
 
@@ -269,8 +284,7 @@ def test_grpc_calls_beyond_the_cap_are_refused_before_their_message_and_health_s
 
 # --- D7: a stream's window never exceeds the queue --------------------------------------------------
 def test_a_lone_stream_wider_than_the_queue_is_never_refused_queue_full(compact_weights):
-    server = start_server(compact_weights, max_batch_size=2, max_batch_delay_ms=5, max_queue=3,
-                          stream_max_in_flight=32)
+    server = start_server(compact_weights, max_batch_size=2, max_batch_delay_ms=5, max_queue=3, stream_max_in_flight=32)
     try:
         assert "each CompleteStream keeps at most 3 frames in flight" in server.log()
         frames = [pb.StreamFrame(frame_id=str(i), request=pb.CompleteRequest(image=GOOD_IMAGE)) for i in range(24)]
@@ -289,16 +303,23 @@ BODY_TIMEOUT_S = 2.0
 @pytest.fixture(scope="module")
 def small_server(compact_weights):
     """Two slots, a 1 MiB body buffer, short body timeout: slow or stalled uploads must not lock anyone out."""
-    server = start_server(compact_weights, max_batch_size=2, max_batch_delay_ms=5, max_queue=2,
-                          http_body_timeout_s=BODY_TIMEOUT_S, max_body_buffer_mib=1)
+    server = start_server(
+        compact_weights,
+        max_batch_size=2,
+        max_batch_delay_ms=5,
+        max_queue=2,
+        http_body_timeout_s=BODY_TIMEOUT_S,
+        max_body_buffer_mib=1,
+    )
     yield server
     assert server.terminate() == 0, server.log()
 
 
 def _slow_upload(server, declared: int) -> socket.socket:
     sock = socket.create_connection(("127.0.0.1", server.http_port))
-    sock.sendall(f"POST /complete HTTP/1.1\r\nHost: x\r\nContent-Type: image/png\r\nContent-Length: {declared}\r\n\r\n"
-                 .encode())
+    sock.sendall(
+        f"POST /complete HTTP/1.1\r\nHost: x\r\nContent-Type: image/png\r\nContent-Length: {declared}\r\n\r\n".encode()
+    )
     return sock
 
 
@@ -356,9 +377,15 @@ def big_frame() -> tuple[bytes, bytes]:
 
 def test_large_frames_are_admitted_by_their_pixels_and_memory_stays_bounded(compact_weights, big_frame):
     # One 2048² frame accounts ~170 MiB (service/memory.py); 256 MiB admit one at a time, small frames beside it.
-    server = start_server(compact_weights, max_batch_size=2, max_batch_delay_ms=5, max_queue=16,
-                          max_pixels=BIG_SIDE * BIG_SIDE, max_body_bytes=24 * 1024 * 1024,
-                          max_request_memory_mib=256)
+    server = start_server(
+        compact_weights,
+        max_batch_size=2,
+        max_batch_delay_ms=5,
+        max_queue=16,
+        max_pixels=BIG_SIDE * BIG_SIDE,
+        max_body_bytes=24 * 1024 * 1024,
+        max_request_memory_mib=256,
+    )
     try:
         pid = server.process.pid
         before = rss_mib(pid)
@@ -392,14 +419,22 @@ def test_the_deadline_holds_after_the_batch_too(compact_weights, big_frame):
     # Decoding this 2048² frame and its ground truth takes ~1.5 s here, the (slowed) batch 2 s more, so
     # the batch returns well before the 6 s deadline; finishing it with ground truth (SSIM and mIoU at
     # full size, ~6 s) runs past it: the answer is 504 at the deadline, never a late 200.
-    server = start_server(compact_weights, max_batch_size=1, max_batch_delay_ms=0, request_timeout_s=6.0,
-                          max_pixels=BIG_SIDE * BIG_SIDE, max_body_bytes=24 * 1024 * 1024,
-                          fault_injection="hang@1:2.0")
+    server = start_server(
+        compact_weights,
+        max_batch_size=1,
+        max_batch_delay_ms=0,
+        request_timeout_s=6.0,
+        max_pixels=BIG_SIDE * BIG_SIDE,
+        max_body_bytes=24 * 1024 * 1024,
+        fault_injection="hang@1:2.0",
+    )
     try:
         observed, complete = big_frame
-        response = httpx.post(server.url + "/complete", files={"image": ("f.png", observed, "image/png"),
-                                                               "gt_image": ("g.png", complete, "image/png")},
-                              timeout=60)
+        response = httpx.post(
+            server.url + "/complete",
+            files={"image": ("f.png", observed, "image/png"), "gt_image": ("g.png", complete, "image/png")},
+            timeout=60,
+        )
         assert response.status_code == 504, response.text[:300]
         assert response.json()["error"] == "deadline_exceeded"
         assert "finished and encoded" in response.json()["detail"]
@@ -414,8 +449,7 @@ BOUND = STREAM_WINDOW + 6  # the window's frames, plus answers that fit the clie
 
 
 def test_a_stream_that_is_not_read_stops_taking_frames(compact_weights):
-    server = start_server(compact_weights, max_batch_size=2, max_batch_delay_ms=5,
-                          stream_max_in_flight=STREAM_WINDOW)
+    server = start_server(compact_weights, max_batch_size=2, max_batch_delay_ms=5, stream_max_in_flight=STREAM_WINDOW)
     try:
         frame_png = fisheye_png((256, 256), seed=1702)  # answers of ~200 kB: a few fill the client's window
         route = 'fishdreamer_requests_total{route="/fishdreamer.v1.FishDreamer/CompleteStream",status="OK"}'
