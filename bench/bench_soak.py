@@ -8,8 +8,8 @@
    thread), warm it up, check answers. Inputs are a mix of sizes (--mix, default 640×480 : 1920×1080 :
    4096×4096 = 6 : 3 : 1 by count).
 2. Sustainable rate R: closed-loop throughput over the mix at concurrency 2 × max batch.
-3. Warm idle RSS of the server; the RSS one idle connection costs (200 opened and measured); the
-   peak-RSS mark is reset (Linux clear_refs) right here.
+3. Warm idle RSS of the server (the RSS one idle connection costs was measured at start: 200 opened);
+   the peak-RSS mark is reset (Linux clear_refs) right here.
 4. Open loop at --factor × R (default 2) for --duration seconds over the mix, each answer classified
    (200 accepted / 429 rejected / other) and every accepted one checked (observed pixels preserved
    exactly), while hostile clients run beside it: slow bodies (1 byte/s, reopened when cut off),
@@ -397,6 +397,9 @@ def main() -> int:
 
                     return await closed_loop(send, len(order), concurrency, requests, seconds)
 
+            # Measured first, while the heap is tight (after large frames, freed memory the allocator keeps
+            # would absorb new connections and hide their cost).
+            per_connection = idle_connection_cost_mib(int(served.url.rsplit(":", 1)[1]), pid)
             warm = asyncio.run(checked_load(2, len(order), 600))
             if warm.failures:
                 raise SystemExit(f"warm-up answers wrong: {warm.failures[0]}")
@@ -417,8 +420,6 @@ def main() -> int:
             )
 
             time.sleep(2.0)  # let the calibration's last answers drain
-            per_connection = idle_connection_cost_mib(int(served.url.rsplit(":", 1)[1]), pid)
-            time.sleep(1.0)
             idle = rss_mib(pid)
             peak_reset = reset_peak_rss(pid)
             rate = args.factor * sustainable

@@ -267,8 +267,10 @@ class CompletionPipeline:
     async def _stage(self, request: CompletionRequest, what: str, work: Callable[..., Any], *args: Any) -> Any:
         """``work(*args)`` on the stage pool, answered no later than the request's deadline."""
         loop = asyncio.get_running_loop()
-        future = loop.run_in_executor(self._pool, work, *args)
         remaining = None if request.deadline is None else request.deadline - loop.time()
+        if remaining is not None and remaining <= 0:  # no work started for a caller already answered
+            raise DeadlineExceededError(f"the deadline passed before the image could be {what}; retry later")
+        future = loop.run_in_executor(self._pool, work, *args)
         try:
             # shield: a thread cannot be stopped; the caller is answered, the thread runs to its end
             return await asyncio.wait_for(asyncio.shield(future), remaining)

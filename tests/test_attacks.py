@@ -415,6 +415,17 @@ def test_large_frames_are_admitted_by_their_pixels_and_memory_stays_bounded(comp
         assert server.terminate() == 0, server.log()
 
 
+def test_a_request_memory_too_small_for_one_max_pixels_image_is_refused_at_start(compact_weights):
+    from tests.service_support import ServerProcess
+
+    server = ServerProcess(compact_weights, max_request_memory_mib=16)  # 4096² needs ~700 MiB
+    try:
+        assert server.process.wait(timeout=120) == 1
+        assert "could never be served; raise --max-request-memory-mib to at least" in server.log()
+    finally:
+        server.terminate()
+
+
 def test_the_deadline_holds_after_the_batch_too(compact_weights, big_frame):
     # Decoding this 2048² frame and its ground truth takes ~1.5 s here, the (slowed) batch 2 s more, so
     # the batch returns well before the 6 s deadline; finishing it with ground truth (SSIM and mIoU at
