@@ -3,9 +3,10 @@
     .venv/bin/python bench/bench_grpc_limits.py                      # 40 calls × 8 MiB, cap 8, calls hold 2 s
     .venv/bin/python bench/bench_grpc_limits.py --calls 80 --message-mib 30
 
-Two servers, each a child process with one slow method (it holds its request for --hold-s seconds,
+Three servers, each a child process with one slow method (it holds its request for --hold-s seconds,
 like a call waiting for inference) and the standard health service:
 
+- no cap: the baseline, every call received and held;
 - ``maximum_concurrent_rpcs``: grpc's own server option, at the cap;
 - ``CallLimiter``: this project's interceptor (``service/grpc_limits.py``) at the same cap, which
   counts only the slow method and refuses before the message is read.
@@ -51,6 +52,8 @@ async def serve(mode: str, port: int, cap: int, hold_s: float) -> None:
     options = [("grpc.max_receive_message_length", 64 * 1024 * 1024)]
     if mode == "maximum_concurrent_rpcs":
         server = grpc.aio.server(options=options, maximum_concurrent_rpcs=cap)
+    elif mode == "no cap":
+        server = grpc.aio.server(options=options)
     else:
         server = grpc.aio.server(options=options, interceptors=[CallLimiter(cap, ("/bench.",))])
     server.add_generic_rpc_handlers(
@@ -124,7 +127,7 @@ def main() -> int:
     )
     print("| cap | flood outcomes | health checks SERVING | peak RSS growth MiB | flood wall s |")
     print("|---|---|---:|---:|---:|")
-    for mode in ("maximum_concurrent_rpcs", "CallLimiter"):
+    for mode in ("no cap", "maximum_concurrent_rpcs", "CallLimiter"):
         port = free_port()
         server = subprocess.Popen(
             [
