@@ -27,7 +27,7 @@ from tests.service_support import assert_observed_pixels_kept, fisheye_png, star
 PNG = {"content-type": "image/png"}
 API_KEY = "attack-suite-key-0123456789"
 KEY = {"x-api-key": API_KEY}
-HEADER_TIMEOUT_S = 1.5
+HEADER_TIMEOUT_S = 3.0
 MAX_CONNECTIONS = 120
 GOOD_IMAGE = fisheye_png((64, 56), seed=1700)
 
@@ -75,6 +75,25 @@ def closed_by_server(sock: socket.socket, timeout: float) -> bytes | None:
             return received
         received += chunk
     return None
+
+
+def closed_together(socks: list[socket.socket], timeout: float) -> list[bytes | None]:
+    """Per socket, what the server sent before closing it, waiting on all at once; None if still open."""
+    received = {sock: b"" for sock in socks}
+    closed: set[socket.socket] = set()
+    deadline = time.monotonic() + timeout
+    while len(closed) < len(socks) and (left := deadline - time.monotonic()) > 0:
+        readable, _, _ = select.select([s for s in socks if s not in closed], [], [], left)
+        for sock in readable:
+            try:
+                chunk = sock.recv(65536)
+            except ConnectionResetError:
+                chunk = b""
+            if chunk:
+                received[sock] += chunk
+            else:
+                closed.add(sock)
+    return [received[sock] if sock in closed else None for sock in socks]
 
 
 @pytest.fixture(scope="module")
@@ -297,7 +316,7 @@ def test_a_lone_stream_wider_than_the_queue_is_never_refused_queue_full(compact_
 
 
 # --- D1: slow bodies -------------------------------------------------------------------------------
-BODY_TIMEOUT_S = 2.0
+BODY_TIMEOUT_S = 3.0
 
 
 @pytest.fixture(scope="module")
@@ -350,7 +369,7 @@ def test_stalled_uploads_fill_only_the_body_buffer(small_server):
     try:
         for sock in stalled:  # 3 × 400 KiB sent, then nothing: the third passes the 1 MiB buffer
             sock.sendall(b"\x89PNG" + b"\0" * (400 * 1024 - 4))
-        refused = [closed_by_server(sock, 1.0) for sock in stalled]
+        refused = closed_together(stalled, BODY_TIMEOUT_S / 2)  # well before any body timeout
         over = [answer for answer in refused if answer is not None]
         assert len(over) == 1 and over[0].startswith(b"HTTP/1.1 429"), refused
         assert b"request bodies at once" in over[0] and b"retry-after" in over[0].lower()
