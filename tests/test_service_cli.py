@@ -7,7 +7,9 @@ import json
 import os
 import subprocess
 import sys
+import threading
 
+import httpx
 import numpy as np
 import pytest
 
@@ -26,7 +28,7 @@ def fishdreamer(*args: str, env: dict[str, str] | None = None) -> subprocess.Com
 
 @pytest.fixture(scope="module")
 def server(compact_weights):
-    # A queue of one frame: a folder streamed with many frames in flight must be retried through it.
+    # A queue of one frame: streamed frames meet a full queue while other callers hold the slot, and are retried.
     process = start_server(compact_weights, max_batch_size=1, max_batch_delay_ms=0, max_queue=1)
     yield process
     assert process.terminate() == 0, process.log()
@@ -79,8 +81,23 @@ def test_batch_streams_a_folder_retrying_a_full_queue(tmp_path, server):
         (frames / f"f{index}.png").write_bytes(fisheye_png((64, 64), seed=30 + index))
     (frames / "broken.png").write_bytes(b"\x89PNG\r\n\x1a\nnot really")
     out = tmp_path / "out"
-    result = fishdreamer("batch", str(frames), "--grpc", server.grpc_address, "--out", str(out),
-                         "--max-in-flight", "6", "--backoff", "0.05", "--retries", "20")
+    # A stream's window never exceeds the queue, so the one slot is kept busy by HTTP callers meanwhile:
+    # the stream's frames meet a full queue and are retried.
+    done = threading.Event()
+
+    def keep_the_slot_busy() -> None:
+        with httpx.Client(base_url=server.url, timeout=60) as http:
+            while not done.is_set():
+                http.post("/complete", content=fisheye_png((64, 64), seed=29), headers={"content-type": "image/png"})
+
+    busy = threading.Thread(target=keep_the_slot_busy)
+    busy.start()
+    try:
+        result = fishdreamer("batch", str(frames), "--grpc", server.grpc_address, "--out", str(out),
+                             "--max-in-flight", "6", "--backoff", "0.05", "--retries", "40")
+    finally:
+        done.set()
+        busy.join()
     assert result.returncode == 1, result.stderr  # one frame cannot be completed
     assert "6/7 frames completed" in result.stdout
     rows = {row["frame"]: row for row in csv.DictReader((out / "metrics.csv").open())}
