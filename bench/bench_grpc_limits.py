@@ -55,7 +55,7 @@ async def serve(mode: str, port: int, cap: int, hold_s: float) -> None:
     elif mode == "no cap":
         server = grpc.aio.server(options=options)
     else:
-        server = grpc.aio.server(options=options, interceptors=[CallLimiter(cap, ("/bench.",))])
+        server = grpc.aio.server(options=options, interceptors=[CallLimiter(cap, ("/grpc.health.v1.Health/",))])
     server.add_generic_rpc_handlers(
         [grpc.method_handlers_generic_handler("bench.Hold", {"Call": grpc.unary_unary_rpc_method_handler(hold)})]
     )

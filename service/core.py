@@ -144,6 +144,11 @@ class RequestHandling:
         self.batch_sizes: list[int] = []
         self.admissions = contextlib.ExitStack()  # left when the handling ends: the answer is built by then
 
+    def admit_frames(self, frames: int) -> None:
+        """A request that turned out to carry ``frames`` frames: each takes its own admission in
+        :meth:`complete`; refuse at once when they cannot all be admitted now."""
+        self.core.check_room(frames)
+
     async def complete(
         self, request: CompletionRequest, *, admitted: Callable[[], None] | None = None
     ) -> CompletionResult:
@@ -324,9 +329,9 @@ class ServingCore:
     def _retry_after_s(self) -> float:
         return self.batcher.retry_after_s() if self.batcher else 1.0
 
-    def check_room(self) -> None:
-        """``QueueFullError`` when every slot is taken: a full server refuses before it reads a body."""
-        if self._in_flight >= self.capacity:
+    def check_room(self, frames: int = 1) -> None:
+        """``QueueFullError`` unless ``frames`` slots are free now: a full server refuses before it reads a body."""
+        if self._in_flight + frames > self.capacity:
             raise QueueFullError(self._in_flight, self._retry_after_s())
 
     def footprint_of(self, request: CompletionRequest) -> int:

@@ -89,16 +89,17 @@ def guarded_before_receiving(
 
 
 class CallLimiter(grpc.aio.ServerInterceptor):
-    """RESOURCE_EXHAUSTED for a protected call while ``max_calls`` are already open (before reading it)."""
+    """RESOURCE_EXHAUSTED for a call while ``max_calls`` are already open (before reading it); methods under
+    ``uncounted_prefixes`` (health, reflection) are never counted nor refused."""
 
-    def __init__(self, max_calls: int, protected_prefixes: tuple[str, ...]) -> None:
+    def __init__(self, max_calls: int, uncounted_prefixes: tuple[str, ...]) -> None:
         self.max_calls = max_calls
-        self.protected_prefixes = protected_prefixes
+        self.uncounted_prefixes = uncounted_prefixes
         self.open_calls = 0
 
     async def intercept_service(self, continuation: Any, handler_call_details: grpc.HandlerCallDetails) -> Any:
         handler = await continuation(handler_call_details)
-        if handler is None or not handler_call_details.method.startswith(self.protected_prefixes):
+        if handler is None or handler_call_details.method.startswith(self.uncounted_prefixes):
             return handler
         return guarded_before_receiving(handler, self._enter, self._leave)
 
