@@ -277,6 +277,7 @@ def finish_frame(prepared: PreparedFrame, predicted_image: np.ndarray, logits: n
         confidence=confidence,
         blind_mask=blind_mask,
         fov_circle=geometry.fov_circle,
+        fov_source=geometry.fov_source,
         extras=extras,
     )
 
@@ -334,6 +335,7 @@ def summarize(completion: Completion) -> dict[str, object]:
     circle = completion.fov_circle
     return {
         "fov_circle": {"cx": float(circle.cx), "cy": float(circle.cy), "r": float(circle.r)},
+        "fov_source": completion.fov_source,
         "blind_fraction": (beyond_pixels + uncovered_pixels) / total,
         "completed_fraction": beyond_pixels / total,
         "uncovered_fraction": uncovered_pixels / total,

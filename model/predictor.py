@@ -169,7 +169,7 @@ class Predictor:
     ) -> PreparedFrame:
         """The model's canvas of one frame. With ``camera`` (a stream, a camera id) and no circle, the
         circle is detected once per camera and frame size and reused from ``fov_cache`` after that."""
-        from model.fov import detect_fov_circle, validate_fov_circle
+        from model.fov import detect_fov, validate_fov_circle
         from model.imageio import rgb_array
         from model.preprocess import prepare_decoded, scaled_circle
 
@@ -181,12 +181,18 @@ class Predictor:
         find_circle = None
         if camera is not None and fov_circle is None:
 
-            def find_circle(pixels: np.ndarray, factor: int, width: int, height: int) -> FovCircle:
-                def detect() -> FovCircle:
-                    circle = scaled_circle(detect_fov_circle(pixels), factor)
-                    return validate_fov_circle(circle, width, height)
+            def find_circle(pixels: np.ndarray, factor: int, width: int, height: int) -> tuple[FovCircle, str]:
+                found: dict[str, str] = {}
 
-                return self.fov_cache.circle_for(camera, width, height, detect)[0]
+                def detect() -> FovCircle:
+                    circle, found["source"] = detect_fov(pixels)
+                    return validate_fov_circle(scaled_circle(circle, factor), width, height)
+
+                circle, cached = self.fov_cache.circle_for(camera, width, height, detect)
+                source = "detected" if cached else found["source"]
+                if source == "fallback":
+                    self.fov_cache.reset(camera)  # no border found: detect again on the camera's next frame
+                return circle, source
 
         return prepare_decoded(image, self.spec.input_size, fov_circle, find_circle=find_circle)
 

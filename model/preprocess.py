@@ -22,8 +22,8 @@ import cv2
 import numpy as np
 from PIL import Image
 
-from model.fov import detect_fov_circle, inside_circle_mask, validate_fov_circle
-from model.frame import FovCircle, FrameGeometry, PreparedFrame
+from model.fov import detect_fov, inside_circle_mask, validate_fov_circle
+from model.frame import FovCircle, FovSource, FrameGeometry, PreparedFrame
 from model.frame_decode import DecodedFrame
 from model.imageio import rgb_array
 
@@ -122,17 +122,21 @@ def _to_model_input(canvas: np.ndarray, model_size: int, blind_mask: np.ndarray)
     return np.ascontiguousarray(canvas_f.transpose(2, 0, 1))
 
 
-def prepare_array(rgb: np.ndarray, model_size: int, fov_circle: FovCircle | None = None) -> PreparedFrame:
-    """RGB uint8 [H, W, 3] → ``PreparedFrame``; the circle is detected when not given."""
+def prepare_array(
+    rgb: np.ndarray, model_size: int, fov_circle: FovCircle | None = None, fov_source: FovSource | None = None
+) -> PreparedFrame:
+    """RGB uint8 [H, W, 3] → ``PreparedFrame``; the circle is detected when not given (``fov_source`` says
+    how a given circle was found, when the caller detected it itself)."""
     _check_model_size(model_size)
     rgb = np.ascontiguousarray(rgb, dtype=np.uint8)
     if rgb.ndim != 3 or rgb.shape[2] != 3:
         raise ValueError(f"prepare_array needs RGB uint8 [H, W, 3], got shape {rgb.shape}")
     height, width = rgb.shape[:2]
-    circle = fov_circle if fov_circle is not None else detect_fov_circle(rgb)
+    circle, source = (fov_circle, fov_source or "given") if fov_circle is not None else detect_fov(rgb)
     validate_fov_circle(circle, width, height)
     box, step = canvas_box(circle, model_size)
-    geometry = FrameGeometry(input_size=(width, height), fov_circle=circle, crop_box=box, model_size=model_size)
+    geometry = FrameGeometry(input_size=(width, height), fov_circle=circle, crop_box=box, model_size=model_size,
+                             fov_source=source)
     blind_mask = model_blind_mask(geometry)
     model_input = _to_model_input(_reduced_canvas(rgb, box, step), model_size, blind_mask)
     return PreparedFrame(model_input=model_input, blind_mask=blind_mask, geometry=geometry, input_rgb=rgb)
@@ -147,30 +151,36 @@ def prepare_decoded(
     model_size: int,
     fov_circle: FovCircle | None = None,
     *,
-    find_circle: Callable[[np.ndarray, int, int, int], FovCircle] | None = None,
+    find_circle: Callable[[np.ndarray, int, int, int], tuple[FovCircle, FovSource]] | None = None,
 ) -> PreparedFrame:
     """A ``DecodedFrame`` → ``PreparedFrame``; the canvas comes from its reduced copy when it has one.
 
     ``find_circle(pixels, reduction, width, height)`` replaces plain detection when no circle is given
     (the FoV cache); it gets the pixels detection would use, their scale-down factor and the full
-    frame's size, and returns the circle in full-resolution pixels.
+    frame's size, and returns the circle in full-resolution pixels and how it was found.
     """
     _check_model_size(model_size)
     source, factor = frame.model_source
+    fov_source: FovSource = "given"
     if fov_circle is None:
         if find_circle is not None:
-            fov_circle = find_circle(source, factor, frame.width, frame.height)
+            fov_circle, fov_source = find_circle(source, factor, frame.width, frame.height)
         else:
-            fov_circle = scaled_circle(detect_fov_circle(source), factor)
+            found, fov_source = detect_fov(source)
+            fov_circle = scaled_circle(found, factor)
     validate_fov_circle(fov_circle, frame.width, frame.height)
     if factor == 1:
-        prepared = prepare_array(source, model_size, fov_circle)
+        prepared = prepare_array(source, model_size, fov_circle, fov_source)
         prepared.input_rgb = frame.rgb
         return prepared
     reduced_box, step = canvas_box(scaled_circle(fov_circle, 1.0 / factor), model_size)
     box = tuple(v * factor for v in reduced_box)  # the same canvas in full-resolution pixels
     geometry = FrameGeometry(
-        input_size=(frame.width, frame.height), fov_circle=fov_circle, crop_box=box, model_size=model_size
+        input_size=(frame.width, frame.height),
+        fov_circle=fov_circle,
+        crop_box=box,
+        model_size=model_size,
+        fov_source=fov_source,
     )
     blind_mask = model_blind_mask(geometry)
     model_input = _to_model_input(_reduced_canvas(source, reduced_box, step), model_size, blind_mask)

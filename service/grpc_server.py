@@ -24,6 +24,7 @@ from service.frame_metrics import FrameMetrics
 from service.grpc_gen import fishdreamer_pb2 as pb
 from service.grpc_gen import fishdreamer_pb2_grpc as pb_grpc
 from service.grpc_gen import grpc_service_pb2, grpc_service_pb2_grpc, model_config_pb2
+from service.grpc_limits import CallLimiter
 from service.grpc_status import GRPC_STATUS, abort_with, grpc_status_of
 from service.pipeline import CompletionRequest, CompletionResult, OutputOptions, checked_fov_circle
 from service.v2_grpc import SERVICE_NAME as V2_SERVICE_NAME
@@ -37,6 +38,7 @@ METHOD_STREAM = f"/{SERVICE_NAME}/CompleteStream"
 METHOD_MODEL_INFO = f"/{SERVICE_NAME}/GetModelInfo"
 # Responses carry up to four PNGs of the input's size, so they may be larger than the request.
 MAX_SEND_MESSAGE_BYTES = 256 * 1024 * 1024
+FOV_SOURCE_METADATA = "fishdreamer-fov-source"  # trailing metadata of Complete; "fallback": no FoV border found
 CLIENT_OPTIONS = [("grpc.max_receive_message_length", MAX_SEND_MESSAGE_BYTES), ("grpc.max_send_message_length", -1)]
 
 
@@ -92,6 +94,7 @@ def to_completion_metrics(metrics: FrameMetrics) -> pb.CompletionMetrics:
         blind_fraction=metrics.blind_fraction,
         completed_fraction=metrics.completed_fraction,
         uncovered_fraction=metrics.uncovered_fraction,
+        fov_source=metrics.fov_source,
         class_fractions=pb.RegionValues(
             in_fov=metrics.class_fractions.in_fov, beyond_fov=metrics.class_fractions.beyond_fov
         ),
@@ -149,9 +152,16 @@ def to_frame_error(error: ServiceError) -> pb.FrameError:
 
 
 # --- the servicer --------------------------------------------------------------------------------
+def stream_window(settings: Any) -> int:
+    """Frames one CompleteStream may have in flight: never more than the server holds at once (max queue),
+    or a lone stream would be refused its own frames (queue_full) by admission."""
+    return min(settings.stream_max_in_flight, settings.max_queue)
+
+
 class FishDreamerServicer(pb_grpc.FishDreamerServicer):
     def __init__(self, core: ServingCore) -> None:
         self.core = core
+        self.stream_window = stream_window(core.settings)
 
     def _deadline(self, context: grpc.aio.ServicerContext) -> float:
         return self.core.deadline_after(context.time_remaining())
@@ -168,6 +178,7 @@ class FishDreamerServicer(pb_grpc.FishDreamerServicer):
             ) as handled:
                 # the slot lasts until the answer message is built
                 result = await handled.complete(to_completion_request(request, self._deadline(context)))
+                context.set_trailing_metadata(((FOV_SOURCE_METADATA, result.metrics.fov_source),))
                 return to_complete_response(result)
         except ServiceError as error:
             await self._abort(context, error, error.request_id)
@@ -181,7 +192,7 @@ class FishDreamerServicer(pb_grpc.FishDreamerServicer):
         except NotReadyError as exc:
             await self._abort(context, classify(exc))
         results: asyncio.Queue[pb.StreamResult | BaseException | CoreState | None] = asyncio.Queue()
-        in_flight = asyncio.Semaphore(self.core.settings.stream_max_in_flight)
+        in_flight = asyncio.Semaphore(self.stream_window)
         tasks: set[asyncio.Task[None]] = set()
         frames_taken = 0
 
@@ -199,9 +210,10 @@ class FishDreamerServicer(pb_grpc.FishDreamerServicer):
                     message = pb.StreamResult(frame_id=frame.frame_id, result=to_complete_response(result))
             except ServiceError as error:
                 message = pb.StreamResult(frame_id=frame.frame_id, error=to_frame_error(error))
-            finally:
+            except BaseException:
                 in_flight.release()
-            await results.put(message)
+                raise
+            await results.put(message)  # its window place is given back once the answer was sent
 
         async def read_frames() -> None:
             nonlocal frames_taken
@@ -239,7 +251,10 @@ class FishDreamerServicer(pb_grpc.FishDreamerServicer):
                         "frames without a result were not taken"
                     )
                     await self._abort(context, ServiceError(refusal.code, detail, refusal.retry_after_s))
+                # Returns once grpc took the answer, which waits on the client's flow-control window: a
+                # client that does not read stops the stream taking frames (at most a window of answers wait).
                 yield item
+                in_flight.release()
         finally:
             reader.cancel()
             for task in list(tasks):
@@ -363,8 +378,19 @@ class GrpcFrontEnd:
     def __init__(self, core: ServingCore) -> None:
         self.core = core
         settings = core.settings
-        interceptors: list[grpc.aio.ServerInterceptor] = []
-        if settings.api_key is not None:  # outermost: an unauthenticated caller learns nothing else
+        if stream_window(settings) < settings.stream_max_in_flight:
+            log.warning(
+                "stream max in flight %d > max queue %d: each CompleteStream keeps at most %d frames in "
+                "flight; raise --max-queue or lower --stream-max-in-flight to silence this",
+                settings.stream_max_in_flight,
+                settings.max_queue,
+                stream_window(settings),
+            )
+        # Outermost: calls in flight are capped before anything else, then the key; neither reads the message.
+        interceptors: list[grpc.aio.ServerInterceptor] = [
+            CallLimiter(settings.grpc_max_concurrent_calls, OPEN_GRPC_PREFIXES)
+        ]
+        if settings.api_key is not None:  # an unauthenticated caller learns nothing else
             interceptors.append(GrpcApiKeyInterceptor(settings.api_key.get_secret_value(), OPEN_GRPC_PREFIXES))
         interceptors.append(MessageGuard())
         self.server = grpc.aio.server(

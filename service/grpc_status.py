@@ -15,6 +15,7 @@ GRPC_STATUS: dict[ErrorCode, grpc.StatusCode] = {
     ErrorCode.EMPTY_BODY: grpc.StatusCode.INVALID_ARGUMENT,
     ErrorCode.MISSING_IMAGE: grpc.StatusCode.INVALID_ARGUMENT,
     ErrorCode.BODY_TOO_LARGE: grpc.StatusCode.RESOURCE_EXHAUSTED,  # as grpcio's own message limit answers
+    ErrorCode.BODY_TIMEOUT: grpc.StatusCode.DEADLINE_EXCEEDED,  # HTTP only: gRPC messages arrive whole
     ErrorCode.UNSUPPORTED_MEDIA_TYPE: grpc.StatusCode.INVALID_ARGUMENT,
     ErrorCode.NOT_FOUND: grpc.StatusCode.NOT_FOUND,
     ErrorCode.UNAUTHENTICATED: grpc.StatusCode.UNAUTHENTICATED,

@@ -23,9 +23,12 @@ from model.encode import MEDIA_TYPES
 from model.errors import FovError
 from model.frame import FovCircle
 from service.auth import HttpApiKeyMiddleware
+from service.batcher import QueueFullError
 from service.core import NotReadyError, RequestHandling, ServingCore, classify, sanitized_request_id
 from service.errors import ErrorCode, ServiceError
 from service.frame_metrics import FrameMetrics
+from service.http_head import HeadAsGetMiddleware, allowed_methods
+from service.memory import MemoryAccount, mib
 from service.pipeline import (
     CompletionRequest,
     CompletionResult,
@@ -206,7 +209,8 @@ ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
         413: "Body larger than the byte limit, or an image header claiming more pixels than the pixel limit.",
         415: "Content type is neither multipart/form-data nor an image.",
         422: "Invalid parameters (e.g. the FoV circle).",
-        429: "Queue full; retry after the Retry-After header's seconds.",
+        408: "The request body did not arrive within the body timeout (the connection is closed).",
+        429: "Queue, request memory or body buffer full; retry after the Retry-After header's seconds.",
         503: "Not ready (warming up, inference stalled, or shutting down).",
         504: "The request's deadline passed before inference.",
     }.items()
@@ -214,8 +218,31 @@ ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
 
 
 # --- request parsing -----------------------------------------------------------------------------
-async def read_limited_body(request: Request, limit: int) -> bytes:
-    """The body, or 413 once it passes ``limit`` bytes (checked before anything is decoded)."""
+class BodyCharge:
+    """The bytes of one body being received, charged to the core's body buffer until it is admitted."""
+
+    def __init__(self, account: MemoryAccount) -> None:
+        self.account = account
+        self.bytes = 0
+
+    def add(self, nbytes: int) -> None:
+        if not self.account.try_charge(nbytes):
+            raise QueueFullError(
+                0,
+                1.0,
+                f"the server is receiving {mib(self.account.held_bytes)} of request bodies at once, its "
+                "limit; retry in 1 s",
+            )
+        self.bytes += nbytes
+
+    def release(self) -> None:
+        self.account.release(self.bytes)
+        self.bytes = 0
+
+
+async def read_limited_body(request: Request, limit: int, charge: BodyCharge | None = None) -> bytes:
+    """The body, or 413 once it passes ``limit`` bytes (checked before anything is decoded); what is kept
+    is charged to ``charge`` as it arrives."""
     declared = request.headers.get("content-length")
     if declared is not None and declared.isdigit() and int(declared) > limit * DISCARD_FACTOR:
         raise ServiceError(ErrorCode.BODY_TOO_LARGE, f"body is {int(declared)} bytes, the limit is {limit} bytes")
@@ -224,12 +251,30 @@ async def read_limited_body(request: Request, limit: int) -> bytes:
     async for chunk in request.stream():
         size += len(chunk)
         if size <= limit:
+            if charge is not None:
+                charge.add(len(chunk))
             chunks.append(chunk)
         elif size > limit * DISCARD_FACTOR:
             break
     if size > limit:
         raise ServiceError(ErrorCode.BODY_TOO_LARGE, f"body is over {limit} bytes (the limit); downscale or recompress")
     return b"".join(chunks)
+
+
+async def read_body_in_time(request: Request, core: ServingCore, charge: BodyCharge) -> bytes:
+    """The body within ``http_body_timeout_s`` of the head (a slow upload is cut off with 408)."""
+    timeout_s = core.settings.http_body_timeout_s
+    try:
+        return await asyncio.wait_for(read_limited_body(request, core.settings.max_body_bytes, charge), timeout_s)
+    except asyncio.TimeoutError:  # TimeoutError itself only from 3.11; we support 3.10
+        request.state.close_connection = True
+        raise ServiceError(
+            ErrorCode.BODY_TIMEOUT,
+            f"the request body did not arrive within {timeout_s:g} s of its head; send it faster or smaller",
+        ) from None
+    except Exception:  # refused mid-body (too large, buffer full): the rest may still be on its way
+        request.state.close_connection = True
+        raise
 
 
 async def _read_upload(form: Any, name: str, required: bool) -> bytes | None:
@@ -243,7 +288,9 @@ async def _read_upload(form: Any, name: str, required: bool) -> bytes | None:
     return await part.read()
 
 
-async def parse_complete_request(request: Request, core: ServingCore, request_id: str) -> CompletionRequest:
+async def parse_complete_request(
+    request: Request, core: ServingCore, request_id: str, charge: BodyCharge
+) -> CompletionRequest:
     """A multipart form or a raw image body → a transport-neutral :class:`CompletionRequest`."""
     content_type = request.headers.get("content-type", "").split(";")[0].strip().lower()
     is_multipart = content_type == "multipart/form-data"
@@ -256,7 +303,7 @@ async def parse_complete_request(request: Request, core: ServingCore, request_id
     options = parse_options(request.query_params)
     options.fov_circle()  # cheap checks before reading the body
     options.outputs(accepted_image_format(request))
-    body = await read_limited_body(request, core.settings.max_body_bytes)
+    body = await read_body_in_time(request, core, charge)
     if not body:
         raise ServiceError(ErrorCode.EMPTY_BODY, "the request body is empty; send an image")
     gt_image = gt_label = None
@@ -377,6 +424,7 @@ HTTP_STATUS: dict[ErrorCode, int] = {
     ErrorCode.EMPTY_BODY: 400,
     ErrorCode.MISSING_IMAGE: 400,
     ErrorCode.BODY_TOO_LARGE: 413,
+    ErrorCode.BODY_TIMEOUT: 408,
     ErrorCode.UNSUPPORTED_MEDIA_TYPE: 415,
     ErrorCode.NOT_FOUND: 404,
     ErrorCode.UNAUTHENTICATED: 401,
@@ -450,11 +498,20 @@ def handling(request: Request, core: ServingCore, path: str, status_of: Any = ht
 # --- the app -------------------------------------------------------------------------------------
 async def _complete_admitted(request: Request, core: ServingCore, handled: RequestHandling) -> Response:
     """Read, run and answer one /complete request that holds an admission slot."""
-    completion_request = await parse_complete_request(request, core, handled.request_id)
-    image_only = accepted_image_format(request) is not None
-    completion_request.deadline = core.deadline_after(None)
-    result = await run_until_disconnect(request, handled.complete(completion_request))
-    headers = {"X-Request-Id": result.request_id, "X-Batch-Size": str(result.metrics.batch_size)}
+    charge = BodyCharge(core.body_buffer)  # the body costs buffer, not an inference slot, while it arrives
+    try:
+        completion_request = await parse_complete_request(request, core, handled.request_id, charge)
+        image_only = accepted_image_format(request) is not None
+        completion_request.deadline = core.deadline_after(None)
+        # once admitted, the body is part of the request's footprint: the buffer has it back
+        result = await run_until_disconnect(request, handled.complete(completion_request, admitted=charge.release))
+    finally:
+        charge.release()
+    headers = {
+        "X-Request-Id": result.request_id,
+        "X-Batch-Size": str(result.metrics.batch_size),
+        "X-FoV-Source": result.metrics.fov_source,  # "fallback": no FoV border found, the inscribed circle assumed
+    }
     if image_only:
         media_type = MEDIA_TYPES[result.outputs.completed_image_format]
         return Response(result.outputs.completed_image_png, media_type=media_type, headers=headers)
@@ -488,18 +545,25 @@ def create_app(core: ServingCore) -> FastAPI:
         version="1.0",
     )
     app.state.core = core
+    app.add_middleware(HeadAsGetMiddleware)  # innermost: auth and metrics see the request as sent
     if core.settings.api_key is not None:  # added first, so the metrics middleware around it counts the 401s
         app.add_middleware(HttpApiKeyMiddleware, api_key=core.settings.api_key.get_secret_value())
     app.add_middleware(RequestMetricsMiddleware, core=core)
 
     @app.exception_handler(ServiceError)
     async def _service_error(request: Request, exc: ServiceError) -> JSONResponse:
-        return error_response(exc, getattr(request.state, "request_id", None))
+        response = error_response(exc, getattr(request.state, "request_id", None))
+        if getattr(request.state, "close_connection", False):  # refused before its body was all read
+            response.headers["Connection"] = "close"
+        return response
 
     @app.exception_handler(StarletteHTTPException)
     async def _http_error(_: Request, exc: StarletteHTTPException) -> JSONResponse:
         code = _HTTP_CODES.get(exc.status_code, f"http_{exc.status_code}")
-        return JSONResponse({"error": code, "detail": str(exc.detail)}, status_code=exc.status_code)
+        headers = dict(exc.headers or {})  # e.g. a 405's Allow
+        if "Allow" in headers:
+            headers["Allow"] = allowed_methods(headers["Allow"])
+        return JSONResponse({"error": code, "detail": str(exc.detail)}, status_code=exc.status_code, headers=headers)
 
     @app.exception_handler(RequestValidationError)
     async def _validation_error(_: Request, exc: RequestValidationError) -> JSONResponse:

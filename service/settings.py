@@ -85,6 +85,25 @@ class ServiceSettings(BaseSettings):
     max_pixels: int = Field(
         4096 * 4096, ge=64, description="Largest image (width × height), checked before full decode."
     )
+    max_request_memory_mib: int = Field(
+        1536,
+        ge=16,
+        description="Memory the admitted requests may account for together (MiB): each is charged its encoded "
+        "bytes plus its working set by the pixels its header declares, so large frames are admitted fewer at a "
+        "time; beyond, 429 / RESOURCE_EXHAUSTED. Must fit one max_pixels image (checked at start).",
+    )
+    max_body_buffer_mib: int = Field(
+        256,
+        ge=1,
+        description="HTTP request bodies being received before admission, all connections together (MiB, by "
+        "bytes actually received); a body that would pass it gets 429. A slow upload holds no inference slot.",
+    )
+    http_body_timeout_s: float = Field(
+        60.0,
+        gt=0,
+        description="An HTTP request body must have arrived this long after its head; else 408 and the "
+        "connection is closed.",
+    )
 
     # Transports
     http_host: str = Field("127.0.0.1", description="HTTP bind address.")
@@ -93,6 +112,29 @@ class ServiceSettings(BaseSettings):
     grpc_port: int = Field(50051, ge=0, le=65535, description="gRPC port; 0 disables gRPC.")
     drain_timeout_s: float = Field(
         30.0, ge=0, description="On SIGTERM/SIGINT, how long in-flight requests may take to finish."
+    )
+
+    # Connection guards (slow, idle and flooding clients)
+    http_limit_concurrency: int = Field(
+        512,
+        ge=1,
+        description="HTTP connections held at once; beyond, a new connection is answered 503 and closed at accept.",
+    )
+    http_header_timeout_s: float = Field(
+        10.0,
+        gt=0,
+        description="An HTTP request head (request line + headers) must arrive within this long of the connection "
+        "opening, or of its first byte on a kept-alive connection; else 408 and close (idle sockets: close).",
+    )
+    http_keep_alive_timeout_s: float = Field(
+        30.0, gt=0, description="An idle kept-alive HTTP connection is closed after this long."
+    )
+    grpc_max_concurrent_calls: int = Field(
+        32,
+        ge=1,
+        description="FishDreamer gRPC calls (Complete, CompleteStream, GetModelInfo) open at once; beyond, "
+        "RESOURCE_EXHAUSTED before the request message is received (health and reflection are not counted), "
+        "so calls in flight hold at most this × max_body_bytes.",
     )
 
     # Security (all off by default)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import base64
 import binascii
+import functools
 import json
 from typing import Any
 
@@ -21,7 +22,14 @@ from pydantic import BaseModel, Field, ValidationError
 from service import v2_contract as v2
 from service.core import NotReadyError, ServingCore, classify
 from service.errors import ErrorCode, ServiceError
-from service.http_app import HTTP_STATUS, error_response, handling, read_limited_body, run_until_disconnect
+from service.http_app import (
+    HTTP_STATUS,
+    BodyCharge,
+    error_response,
+    handling,
+    read_body_in_time,
+    run_until_disconnect,
+)
 
 HEADER_LENGTH = "inference-header-content-length"
 
@@ -274,17 +282,25 @@ def create_router(core: ServingCore) -> APIRouter:
         try:
             with handling(request, core, path, status_of=v2_status_of) as handled:
                 v2.check_model(name, version)  # before the body is read
-                body = await read_limited_body(request, core.settings.max_body_bytes)
-                infer_request = parse_infer_body(body, request.headers.get(HEADER_LENGTH), name, version)
-                plan = v2.plan_request(infer_request, core.max_batch_size)
-                handled.admit_frames(len(plan.frames))  # N elements hold N of the max_queue slots
-                deadline = core.deadline_after(plan.timeout_s)
-                for frame in plan.frames:
-                    frame.deadline = deadline
-                results = await run_until_disconnect(request, v2.run_frames(handled.complete, plan.frames))
+                charge = BodyCharge(core.body_buffer)  # a slow upload costs buffer, not a slot, while it arrives
+                try:
+                    body = await read_body_in_time(request, core, charge)
+                    infer_request = parse_infer_body(body, request.headers.get(HEADER_LENGTH), name, version)
+                    plan = v2.plan_request(infer_request, core.max_batch_size)
+                    handled.admit_frames(len(plan.frames))  # N elements take N of the max_queue slots
+                    deadline = core.deadline_after(plan.timeout_s)
+                    for frame in plan.frames:
+                        frame.deadline = deadline
+                    complete = functools.partial(handled.complete, admitted=charge.release)
+                    results = await run_until_disconnect(request, v2.run_frames(complete, plan.frames))
+                finally:
+                    charge.release()
                 return infer_response(v2.build_response(infer_request, plan, results), infer_request)
         except ServiceError as error:
-            return v2_error(error, error.request_id)
+            response = v2_error(error, error.request_id)
+            if getattr(request.state, "close_connection", False):  # refused before its body was all read
+                response.headers["Connection"] = "close"
+            return response
 
     for prefix, versioned in (("/models/{name}", False), ("/models/{name}/versions/{version}", True)):
         suffix = " (one version)" if versioned else ""

@@ -160,18 +160,19 @@ def test_predictor_reuses_a_cameras_circle_until_reset(compact_weights, monkeypa
 
     predictor = Predictor.load(compact_weights, device="cpu")
     detections: list[tuple[int, int]] = []
-    real_detect = fov.detect_fov_circle
+    real_detect = fov.detect_fov
 
-    def counting(rgb: np.ndarray) -> FovCircle:
+    def counting(rgb: np.ndarray) -> tuple[FovCircle, str]:
         detections.append(rgb.shape[:2])
         return real_detect(rgb)
 
-    monkeypatch.setattr(fov, "detect_fov_circle", counting)
-    monkeypatch.setattr(preprocess, "detect_fov_circle", counting)
+    monkeypatch.setattr(fov, "detect_fov", counting)
+    monkeypatch.setattr(preprocess, "detect_fov", counting)
     frame = fisheye_frame(320, 240, 160, 120, 110, seed=1)
     first = predictor.prepare(frame, camera="cam")
     second = predictor.prepare(fisheye_frame(320, 240, 160, 120, 110, seed=2), camera="cam")
     assert len(detections) == 1 and second.geometry.fov_circle == first.geometry.fov_circle
+    assert first.geometry.fov_source == second.geometry.fov_source == "detected"  # a cached circle was detected
     predictor.prepare(fisheye_frame(400, 300, 200, 150, 140), camera="cam")  # another size: detected again
     assert len(detections) == 2
     assert predictor.fov_cache.reset("cam")
@@ -222,3 +223,15 @@ def test_unsupported_formats_and_qualities_are_named() -> None:
     with pytest.raises(UnsupportedFormatError, match="quality must be 1..100"):
         encode_image(random_rgb(20, 20), "jpeg", quality=0)
     assert check_format("JPG") == "jpeg"
+
+
+def test_a_cameras_fallback_circle_is_not_cached(compact_weights) -> None:
+    """A frame with no dark border falls back to the inscribed circle; the camera's next frame is detected anew."""
+    from model.predictor import Predictor
+
+    predictor = Predictor.load(compact_weights, device="cpu")
+    plain = np.full((240, 320, 3), 128, dtype=np.uint8)
+    assert predictor.prepare(plain, camera="cam").geometry.fov_source == "fallback"
+    assert "cam" not in predictor.fov_cache
+    fisheye = predictor.prepare(fisheye_frame(320, 240, 160, 120, 110, seed=3), camera="cam")
+    assert fisheye.geometry.fov_source == "detected"

@@ -22,6 +22,7 @@ from tests.service_support import (
     decode_png,
     fisheye_frame,
     fisheye_png,
+    metric,
     png_bytes,
 )
 
@@ -172,7 +173,6 @@ BAD_REQUESTS = {
     "1x1 px": (dict(content=png_bytes(np.zeros((1, 1, 3), np.uint8)), headers=PNG), {400, 422}, "too small"),
     "huge dimensions": (dict(content=_png_header_only(30000, 30000), headers=PNG), {413}, "limit"),
     "decompression bomb": (dict(content=_bomb_png(), headers=PNG), {413}, "limit"),
-    "unsupported mode": (dict(content=_cmyk_jpeg(), headers={"content-type": "image/jpeg"}), {400, 415}, "CMYK"),
     "wrong content type": (dict(content=b"{}", headers={"content-type": "application/json"}), {415}, "multipart"),
     "body over the limit": (dict(content=b"\0" * (MAX_BODY + 10), headers=PNG), {413}, "limit"),
     "multipart without image": (dict(files={"picture": ("a.png", b"x", "image/png")}), {400}, "'image'"),
@@ -194,6 +194,12 @@ def test_bad_input_gets_a_4xx_with_a_message(client, case):
     body = response.json()
     assert set(body) == {"error", "detail"}
     assert message.lower() in body["detail"].lower(), body
+
+
+def test_a_cmyk_jpeg_is_served_as_rgb(client):
+    response = client.post("/complete", content=_cmyk_jpeg(), headers={"content-type": "image/jpeg"})
+    assert response.status_code == 200, response.text
+    assert (response.json()["width"], response.json()["height"]) == (64, 64)
 
 
 def test_service_still_healthy_after_bad_inputs(client):
@@ -243,3 +249,21 @@ def test_http_and_grpc_requests_share_batches(server):
         return [r.json()["metrics"]["batch_size"] for r in replies[:2]] + [r.metrics.batch_size for r in replies[2:]]
 
     assert max(asyncio.run(send_all())) > 2
+
+
+def test_a_frame_without_a_fov_border_is_answered_as_a_visible_fallback(server, client):
+    counted = 'fishdreamer_fov_circles_total{source="fallback"}'
+    before = metric(server.url, counted)
+    photo = png_bytes(np.random.default_rng(17).integers(30, 220, (80, 96, 3), dtype=np.uint8))  # no dark border
+    response = client.post("/complete", content=photo, headers={"content-type": "image/png"})
+    assert response.status_code == 200, response.text
+    assert response.headers["x-fov-source"] == "fallback"
+    assert response.json()["metrics"]["fov_source"] == "fallback"
+    assert response.json()["fov_circle"] == {"cx": 48.0, "cy": 40.0, "r": 40.0}  # the inscribed circle
+    assert metric(server.url, counted) == before + 1
+
+    fisheye = client.post("/complete", content=fisheye_png(seed=18), headers={"content-type": "image/png"})
+    assert fisheye.headers["x-fov-source"] == "detected" and fisheye.json()["metrics"]["fov_source"] == "detected"
+    given = client.post("/complete", content=photo, headers={"content-type": "image/png"},
+                        params={"cx": 48, "cy": 40, "r": 30})
+    assert given.headers["x-fov-source"] == "given"
