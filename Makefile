@@ -23,12 +23,12 @@ run: $(STAMP)
 
 test: $(STAMP)
 	bash scripts/ci_system_deps
-	$(BIN)/ruff check .
+	$(MAKE) --no-print-directory lint
 	$(BIN)/python -m pytest -q
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
-	$(BIN)/ruff format --check . || true  # TODO(this session): drop after the one-time ruff format
+	$(BIN)/ruff format --check .
 
 proto: $(STAMP)
 	$(BIN)/python scripts/gen_proto

@@ -96,8 +96,10 @@ class FishDreamerLitAPI(ls.LitAPI):
 
         images, logits = self.predictor.run_batch(np.stack([prepared.model_input for _, prepared in frames]))
         size = len(frames)
-        return [(decoded, prepared, InferenceResult(images[i], logits[i], size, 0.0, 0.0))
-                for i, (decoded, prepared) in enumerate(frames)]
+        return [
+            (decoded, prepared, InferenceResult(images[i], logits[i], size, 0.0, 0.0))
+            for i, (decoded, prepared) in enumerate(frames)
+        ]
 
     def unbatch(self, outputs: list[Any]) -> list[Any]:
         return outputs
@@ -125,7 +127,6 @@ class FishDreamerLitAPI(ls.LitAPI):
         }
 
 
-
 def run_litserve(args: argparse.Namespace) -> int:
     api = FishDreamerLitAPI(args.weights, args.threads, args.max_batch_size, args.max_batch_delay_ms / 1000.0)
     server = ls.LitServer(api, accelerator="cpu", devices=1, workers_per_device=1, timeout=300)
@@ -136,9 +137,21 @@ def run_litserve(args: argparse.Namespace) -> int:
 def start_litserve(weights: str, args: argparse.Namespace) -> Served:
     port = free_port()
     process = subprocess.Popen(
-        [sys.executable, str(Path(__file__).resolve()), "--litserve-server", "--weights", weights, "--port", str(port),
-         "--threads", str(args.threads), "--max-batch-size", str(args.max_batch_size),
-         "--max-batch-delay-ms", str(args.max_batch_delay_ms)],
+        [
+            sys.executable,
+            str(Path(__file__).resolve()),
+            "--litserve-server",
+            "--weights",
+            weights,
+            "--port",
+            str(port),
+            "--threads",
+            str(args.threads),
+            "--max-batch-size",
+            str(args.max_batch_size),
+            "--max-batch-delay-ms",
+            str(args.max_batch_delay_ms),
+        ],
         cwd=tempfile.gettempdir(),  # LitServe may write helper files into its working directory
         start_new_session=True,  # its own process group: stopping it stops its API server and worker too
     )
@@ -148,8 +161,14 @@ def start_litserve(weights: str, args: argparse.Namespace) -> Served:
 
 
 # --- the load generator ---------------------------------------------------------------------------
-async def measure(served: Served, images: list[bytes], concurrency: int, requests: int, max_seconds: float,
-                  checker: ImageChecker | None = None) -> dict[str, float]:
+async def measure(
+    served: Served,
+    images: list[bytes],
+    concurrency: int,
+    requests: int,
+    max_seconds: float,
+    checker: ImageChecker | None = None,
+) -> dict[str, float]:
     import httpx
 
     limits = httpx.Limits(max_connections=concurrency, max_keepalive_connections=concurrency)
@@ -189,8 +208,10 @@ def start_background_load(count: int, seconds: float) -> list[subprocess.Popen]:
     import os
 
     cores = sorted(os.sched_getaffinity(0))
-    return [subprocess.Popen([sys.executable, "-c", BUSY_LOOP, str(seconds), str(cores[i % len(cores)])])
-            for i in range(count)]
+    return [
+        subprocess.Popen([sys.executable, "-c", BUSY_LOOP, str(seconds), str(cores[i % len(cores)])])
+        for i in range(count)
+    ]
 
 
 def main() -> int:
@@ -202,13 +223,26 @@ def main() -> int:
     parser.add_argument("--concurrency", nargs="+", type=int, default=[1, 8, 32])
     parser.add_argument("--requests", type=int, default=64, help="requests per level (default 64)")
     parser.add_argument("--max-seconds", type=float, default=120.0, help="time bound per level (default 120)")
-    parser.add_argument("--max-batch-size", type=int, default=0,
-                        help="both servers; 0 = the service's auto default on this machine's device")
+    parser.add_argument(
+        "--max-batch-size",
+        type=int,
+        default=0,
+        help="both servers; 0 = the service's auto default on this machine's device",
+    )
     parser.add_argument("--max-batch-delay-ms", type=float, default=5.0)
-    parser.add_argument("--threads", type=int, default=1,
-                        help="torch threads, both servers (default 1); 0 = the service's default for this machine")
-    parser.add_argument("--background-load", type=int, default=0, metavar="N",
-                        help="processes keeping N cores busy during the measurement (default 0)")
+    parser.add_argument(
+        "--threads",
+        type=int,
+        default=1,
+        help="torch threads, both servers (default 1); 0 = the service's default for this machine",
+    )
+    parser.add_argument(
+        "--background-load",
+        type=int,
+        default=0,
+        metavar="N",
+        help="processes keeping N cores busy during the measurement (default 0)",
+    )
     parser.add_argument("--rounds", type=int, default=2, help="interleaved repetitions; medians are shown")
     parser.add_argument("--litserve-server", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--port", type=int, help=argparse.SUPPRESS)
@@ -230,13 +264,21 @@ def main() -> int:
     images = fisheye_images(args.images, width, height)
     with tempfile.TemporaryDirectory() as scratch:
         weights, source = weights_for_bench(args.weights, args.size, Path(scratch))
-        print(f"weights: {source}; images {width}x{height} ({args.images} distinct); {args.threads} torch thread(s) "
-              f"per server; max batch {args.max_batch_size}, delay {args.max_batch_delay_ms} ms; "
-              f"{args.requests} requests or {args.max_seconds:.0f} s per level; {args.rounds} round(s)", flush=True)
+        print(
+            f"weights: {source}; images {width}x{height} ({args.images} distinct); {args.threads} torch thread(s) "
+            f"per server; max batch {args.max_batch_size}, delay {args.max_batch_delay_ms} ms; "
+            f"{args.requests} requests or {args.max_seconds:.0f} s per level; {args.rounds} round(s)",
+            flush=True,
+        )
         servers = {
-            "fishdreamer": start_fishdreamer(weights, max_batch_size=args.max_batch_size,
-                                             max_batch_delay_ms=args.max_batch_delay_ms, max_queue=256,
-                                             torch_threads=args.threads, request_timeout_s=600),
+            "fishdreamer": start_fishdreamer(
+                weights,
+                max_batch_size=args.max_batch_size,
+                max_batch_delay_ms=args.max_batch_delay_ms,
+                max_queue=256,
+                torch_threads=args.threads,
+                request_timeout_s=600,
+            ),
             "litserve": start_litserve(weights, args),
         }
         load_seconds = 2 * args.max_seconds * len(args.concurrency) * args.rounds * len(servers) + 600
@@ -255,11 +297,14 @@ def main() -> int:
                     order = list(servers.items()) if round_index % 2 == 0 else list(reversed(servers.items()))
                     for name, served in order:
                         row[(name, concurrency)] = asyncio.run(
-                            measure(served, images, concurrency, args.requests, args.max_seconds))
+                            measure(served, images, concurrency, args.requests, args.max_seconds)
+                        )
                         r = row[(name, concurrency)]
-                        print(f"  round {round_index + 1} {name:<11} c={concurrency:<3} {r['throughput']:7.2f} fr/s "
-                              f"p50 {r['p50']:8.1f} ms  p99 {r['p99']:8.1f} ms  batch {r['mean_batch']:.2f}",
-                              flush=True)
+                        print(
+                            f"  round {round_index + 1} {name:<11} c={concurrency:<3} {r['throughput']:7.2f} fr/s "
+                            f"p50 {r['p50']:8.1f} ms  p99 {r['p99']:8.1f} ms  batch {r['mean_batch']:.2f}",
+                            flush=True,
+                        )
                 rounds.append(row)
         finally:
             for process in background:
@@ -271,19 +316,25 @@ def main() -> int:
     keys = list(rounds[0])
     table = {key: {m: statistics.median(r[key][m] for r in rounds) for m in rounds[0][key]} for key in keys}
     print()
-    print(f"| {'server':<11} | {'conc':>4} | {'answers':>7} | {'frames/s':>8} | {'p50 ms':>8} | {'p99 ms':>8} | "
-          f"{'mean batch':>10} |")
+    print(
+        f"| {'server':<11} | {'conc':>4} | {'answers':>7} | {'frames/s':>8} | {'p50 ms':>8} | {'p99 ms':>8} | "
+        f"{'mean batch':>10} |"
+    )
     print("|" + "|".join("-" * (w + 2) for w in (11, 4, 7, 8, 8, 8, 10)) + "|")
     for (name, concurrency), r in table.items():
-        print(f"| {name:<11} | {concurrency:>4} | {r['ok']:>7.0f} | {r['throughput']:>8.2f} | {r['p50']:>8.1f} | "
-              f"{r['p99']:>8.1f} | {r['mean_batch']:>10.2f} |")
+        print(
+            f"| {name:<11} | {concurrency:>4} | {r['ok']:>7.0f} | {r['throughput']:>8.2f} | {r['p50']:>8.1f} | "
+            f"{r['p99']:>8.1f} | {r['mean_batch']:>10.2f} |"
+        )
     print()
     print(f"| {'conc':>4} | {'throughput ours/LitServe':>24} | {'p50 ours/LitServe':>17} | {'p99 ours/LitServe':>17} |")
     print("|" + "|".join("-" * (w + 2) for w in (4, 24, 17, 17)) + "|")
     for concurrency in args.concurrency:
         ours, peer = table[("fishdreamer", concurrency)], table[("litserve", concurrency)]
-        print(f"| {concurrency:>4} | {ours['throughput'] / peer['throughput']:>24.2f} | "
-              f"{ours['p50'] / peer['p50']:>17.2f} | {ours['p99'] / peer['p99']:>17.2f} |")
+        print(
+            f"| {concurrency:>4} | {ours['throughput'] / peer['throughput']:>24.2f} | "
+            f"{ours['p50'] / peer['p50']:>17.2f} | {ours['p99'] / peer['p99']:>17.2f} |"
+        )
     return 0
 
 

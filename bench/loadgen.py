@@ -80,7 +80,6 @@ def percentile(values: list[float], q: float) -> float:
     return float(np.percentile(np.asarray(values), q)) if values else float("nan")
 
 
-
 def weights_for_bench(weights: str | None, size: int, scratch: Path) -> tuple[str, str]:
     """(weights directory, description): the given one, the embedded default, or seeded compact weights."""
     if weights:
@@ -160,12 +159,22 @@ def start_fishdreamer(weights: str, *, log_path: Path | None = None, tree: Path 
     """
     http_port, grpc_port = free_port(), free_port()
     env = {k: v for k, v in os.environ.items() if not k.startswith("FISHDREAMER_")}
-    env.update(FISHDREAMER_WEIGHTS=weights, FISHDREAMER_DEVICE="cpu", FISHDREAMER_HTTP_PORT=str(http_port),
-               FISHDREAMER_GRPC_PORT=str(grpc_port), FISHDREAMER_LOG_LEVEL="warning")
+    env.update(
+        FISHDREAMER_WEIGHTS=weights,
+        FISHDREAMER_DEVICE="cpu",
+        FISHDREAMER_HTTP_PORT=str(http_port),
+        FISHDREAMER_GRPC_PORT=str(grpc_port),
+        FISHDREAMER_LOG_LEVEL="warning",
+    )
     env.update({f"FISHDREAMER_{k.upper()}": str(v) for k, v in settings.items()})
     output = log_path.open("wb") if log_path else subprocess.DEVNULL
-    process = subprocess.Popen([sys.executable, "-c", "import sys; from service.cli import main; sys.exit(main())",
-                                "serve"], cwd=tree, env=env, stdout=output, stderr=subprocess.STDOUT)
+    process = subprocess.Popen(
+        [sys.executable, "-c", "import sys; from service.cli import main; sys.exit(main())", "serve"],
+        cwd=tree,
+        env=env,
+        stdout=output,
+        stderr=subprocess.STDOUT,
+    )
     url = f"http://127.0.0.1:{http_port}"
     wait_http_ready(process, url + "/readyz")
     return Served(process, url, "/complete", f"127.0.0.1:{grpc_port}")
@@ -218,10 +227,14 @@ class LoadResult:
         return len(self.latencies_s) / self.wall_s if self.wall_s else float("nan")
 
     def summary(self) -> dict[str, float]:
-        return {"throughput": self.throughput, "p50": percentile(self.latencies_s, 50) * 1000,
-                "p99": percentile(self.latencies_s, 99) * 1000,
-                "mean_batch": float(np.mean(self.batch_sizes)) if self.batch_sizes else float("nan"),
-                "ok": len(self.latencies_s), "failed": len(self.failures)}
+        return {
+            "throughput": self.throughput,
+            "p50": percentile(self.latencies_s, 50) * 1000,
+            "p99": percentile(self.latencies_s, 99) * 1000,
+            "mean_batch": float(np.mean(self.batch_sizes)) if self.batch_sizes else float("nan"),
+            "ok": len(self.latencies_s),
+            "failed": len(self.failures),
+        }
 
 
 Send = Callable[[int], Awaitable[tuple[bool, int, str]]]  # image index → (ok, batch size, problem)

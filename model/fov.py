@@ -64,9 +64,7 @@ def _dark_threshold(luma: np.ndarray) -> float:
 def _observed_region(dark: np.ndarray) -> np.ndarray | None:
     """uint8 mask of the largest region not connected to the frame edge through dark pixels."""
     _, dark_labels = cv2.connectedComponents(dark.astype(np.uint8), connectivity=8)
-    edge_labels = np.unique(
-        np.concatenate([dark_labels[0], dark_labels[-1], dark_labels[:, 0], dark_labels[:, -1]])
-    )
+    edge_labels = np.unique(np.concatenate([dark_labels[0], dark_labels[-1], dark_labels[:, 0], dark_labels[:, -1]]))
     edge_labels = edge_labels[edge_labels > 0]
     if edge_labels.size == 0:
         return None
@@ -193,7 +191,10 @@ def _refine_on_rays(luma: np.ndarray, coarse: FovCircle, band: float) -> FovCirc
     xs, ys, angles = xs[inside], ys[inside], angles[inside]
     # remap samples at pixel-index coordinates: continuous coordinate minus the half-pixel offset.
     profile = cv2.remap(
-        luma, (xs - 0.5).astype(np.float32), (ys - 0.5).astype(np.float32), cv2.INTER_LINEAR,
+        luma,
+        (xs - 0.5).astype(np.float32),
+        (ys - 0.5).astype(np.float32),
+        cv2.INTER_LINEAR,
         borderMode=cv2.BORDER_REPLICATE,
     )
     quarter = max(2, len(offsets) // 4)
@@ -214,9 +215,7 @@ def _refine_on_rays(luma: np.ndarray, coarse: FovCircle, band: float) -> FovCirc
     v0, v1 = profile[rows, last_above], profile[rows, last_above + 1]
     frac = np.clip((v0 - mid[:, 0]) / np.maximum(v0 - v1, 1e-6), 0.0, 1.0)
     edge_r = coarse.r + offsets[last_above] + frac * step
-    points = np.stack(
-        [coarse.cx + np.cos(angles) * edge_r, coarse.cy + np.sin(angles) * edge_r], axis=1
-    )
+    points = np.stack([coarse.cx + np.cos(angles) * edge_r, coarse.cy + np.sin(angles) * edge_r], axis=1)
     fit = _fit_circle(points, tolerance=1.0)
     if fit is None:
         return coarse
@@ -300,8 +299,7 @@ def validate_fov_circle(
     limit = max_radius_factor * max(width, height)
     if circle.r > limit:
         raise FovError(
-            f"FoV circle radius {circle.r:g} px is too large for a {width}×{height} image "
-            f"(at most {limit:g} px)"
+            f"FoV circle radius {circle.r:g} px is too large for a {width}×{height} image (at most {limit:g} px)"
         )
     # Distance from the centre to the nearest point of the frame rectangle.
     dx = max(0.0, -circle.cx, circle.cx - width)

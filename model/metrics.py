@@ -181,8 +181,12 @@ def image_scores(reference: np.ndarray, completed: np.ndarray, blind_mask: np.nd
     _check_pair(reference, completed)
     error = (_as_float(reference) - _as_float(completed)) ** 2
     similarity = ssim_map(reference, completed)  # computed once for both regions
-    scores: dict[str, float | None] = {"psnr": psnr_from_mse(float(error.mean())), "ssim": mean_ssim(similarity),
-                                       "psnr_blind": None, "ssim_blind": None}
+    scores: dict[str, float | None] = {
+        "psnr": psnr_from_mse(float(error.mean())),
+        "ssim": mean_ssim(similarity),
+        "psnr_blind": None,
+        "ssim_blind": None,
+    }
     if blind.any():
         scores["psnr_blind"] = psnr_from_mse(float(error[blind].mean()))
         with contextlib.suppress(MetricsError):  # the blind area lies entirely in the SSIM border

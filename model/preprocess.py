@@ -135,8 +135,9 @@ def prepare_array(
     circle, source = (fov_circle, fov_source or "given") if fov_circle is not None else detect_fov(rgb)
     validate_fov_circle(circle, width, height)
     box, step = canvas_box(circle, model_size)
-    geometry = FrameGeometry(input_size=(width, height), fov_circle=circle, crop_box=box, model_size=model_size,
-                             fov_source=source)
+    geometry = FrameGeometry(
+        input_size=(width, height), fov_circle=circle, crop_box=box, model_size=model_size, fov_source=source
+    )
     blind_mask = model_blind_mask(geometry)
     model_input = _to_model_input(_reduced_canvas(rgb, box, step), model_size, blind_mask)
     return PreparedFrame(model_input=model_input, blind_mask=blind_mask, geometry=geometry, input_rgb=rgb)

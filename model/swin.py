@@ -143,8 +143,9 @@ def shifted_window_mask(h: int, w: int, window: int, shift: int, device: torch.d
 
 
 class SwinStage(nn.Module):
-    def __init__(self, dim: int, depth: int, heads: int, window: int, mlp_ratio: float,
-                 drop_paths: list[float], downsample: bool) -> None:
+    def __init__(
+        self, dim: int, depth: int, heads: int, window: int, mlp_ratio: float, drop_paths: list[float], downsample: bool
+    ) -> None:
         super().__init__()
         self.window, self.shift = window, window // 2
         self.blocks = nn.ModuleList(
@@ -190,8 +191,15 @@ class SwinBackbone(nn.Module):
         start = 0
         for i, depth in enumerate(config.depths):
             self.layers.append(
-                SwinStage(config.stage_channels[i], depth, config.num_heads[i], config.window_size,
-                          config.mlp_ratio, rates[start:start + depth], downsample=i < len(config.depths) - 1)
+                SwinStage(
+                    config.stage_channels[i],
+                    depth,
+                    config.num_heads[i],
+                    config.window_size,
+                    config.mlp_ratio,
+                    rates[start : start + depth],
+                    downsample=i < len(config.depths) - 1,
+                )
             )
             start += depth
         for i, channels in enumerate(config.stage_channels):

@@ -71,10 +71,12 @@ class _Pending:
         """At the deadline, queued or mid-batch: answer the caller now; a late result is discarded."""
         if not self.future.done():
             self.expired = True
-            self.future.set_exception(DeadlineExceededError(
-                "no inference result before the request deadline (queued behind others, or the model is "
-                "overloaded or stuck); retry later"
-            ))
+            self.future.set_exception(
+                DeadlineExceededError(
+                    "no inference result before the request deadline (queued behind others, or the model is "
+                    "overloaded or stuck); retry later"
+                )
+            )
 
     def drop_reason(self, now: float) -> str | None:
         """Why the frame must not reach the model (its caller is told), or None to run it."""

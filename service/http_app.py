@@ -93,8 +93,9 @@ class CompleteOptions(BaseModel):
     include_label: bool = Field(True, description="Add label_png and label_color_png (false = label_format none).")
     include_completed: bool = Field(True, description="Add the completed image (false: labels and metrics only).")
     image_format: str = Field(
-        "png", description="Completed image format: png (lossless, default), jpeg or webp; Accept: image/jpeg, "
-        "image/webp or image/png answers with the image bytes alone in that format."
+        "png",
+        description="Completed image format: png (lossless, default), jpeg or webp; Accept: image/jpeg, "
+        "image/webp or image/png answers with the image bytes alone in that format.",
     )
     image_quality: int | None = Field(None, description="jpeg / webp quality 1-100 (default 90 / 80).")
     label_format: str = Field(

@@ -59,9 +59,7 @@ class ServiceMetrics:
             buckets=INFERENCE_BUCKETS_S,
             registry=self.registry,
         )
-        self.queue_depth = Gauge(
-            "fishdreamer_queue_depth", "Frames waiting for inference.", registry=self.registry
-        )
+        self.queue_depth = Gauge("fishdreamer_queue_depth", "Frames waiting for inference.", registry=self.registry)
         self.dropped = Counter(
             "fishdreamer_dropped_frames",
             "Frames dropped before inference, by reason (cancelled = caller left, deadline = too late).",
@@ -82,7 +80,9 @@ class ServiceMetrics:
             registry=self.registry,
         )
         self.held_peak_bytes = Gauge(
-            "fishdreamer_held_peak_bytes", "The most bytes a memory account has held.", ["account"],
+            "fishdreamer_held_peak_bytes",
+            "The most bytes a memory account has held.",
+            ["account"],
             registry=self.registry,
         )
         self.budget_bytes = Gauge(

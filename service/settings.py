@@ -71,7 +71,9 @@ class ServiceSettings(BaseSettings):
     )
     warmup_batches: int = Field(1, ge=0, description="Full-size batches run at start before readiness.")
     pipeline_threads: int = Field(
-        0, ge=0, description="Threads for decode / prepare / finish / encode (off the event loop); 0 = the cores "
+        0,
+        ge=0,
+        description="Threads for decode / prepare / finish / encode (off the event loop); 0 = the cores "
         "available, at least 2 and at most 4.",
     )
     stream_max_in_flight: int = Field(
@@ -79,9 +81,7 @@ class ServiceSettings(BaseSettings):
     )
 
     # Limits, enforced before expensive work
-    max_body_bytes: int = Field(
-        32 * 1024 * 1024, ge=1024, description="Largest request body / gRPC message (bytes)."
-    )
+    max_body_bytes: int = Field(32 * 1024 * 1024, ge=1024, description="Largest request body / gRPC message (bytes).")
     max_pixels: int = Field(
         4096 * 4096, ge=64, description="Largest image (width × height), checked before full decode."
     )

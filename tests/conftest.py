@@ -15,8 +15,9 @@ from model.weights import save_weights
 TEST_MODEL_SIZE = 128
 
 
-def make_weights(out_dir: Path, variant: str = "fishdreamer-compact", img_size: int = TEST_MODEL_SIZE,
-                 seed: int = 0) -> Path:
+def make_weights(
+    out_dir: Path, variant: str = "fishdreamer-compact", img_size: int = TEST_MODEL_SIZE, seed: int = 0
+) -> Path:
     config = get_config(variant, img_size=img_size)
     torch.manual_seed(seed)
     model = create_model(config)

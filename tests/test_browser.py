@@ -224,8 +224,10 @@ def test_a_server_with_an_api_key_asks_for_it_and_completes_with_it(tmp_path: Pa
     _require(CHROMIUM.exists(), f"{CHROMIUM} is not installed (Debian packages chromium, chromium-driver)")
     key = "browser-test-key-0123"
     (tmp_path / "keyed").mkdir()
-    with serve_entry_command(tmp_path / "keyed", {"FISHDREAMER_API_KEY": key}) as keyed, \
-            open_page(keyed, tmp_path) as page:
+    with (
+        serve_entry_command(tmp_path / "keyed", {"FISHDREAMER_API_KEY": key}) as keyed,
+        open_page(keyed, tmp_path) as page,
+    ):
         page.goto(keyed.base_url + "/")
         page.wait_for_function("!document.getElementById('model-info').textContent.startsWith('Loading')")
         assert "requires an API key" in page.inner_text("#model-info")

@@ -95,7 +95,7 @@ def test_dockerfile_is_multi_stage_with_a_cpu_default_and_a_cuda_variant() -> No
     assert any("--from=builder" in args for args in runtime.all("COPY")), "runtime must copy the builder's venv"
     # The CPU image finds the locked CPU torch wheel on PyTorch's CPU index; the CUDA one uses cuda.lock.
     assert "https://download.pytorch.org/whl/cpu" in text
-    assert 'requirements/${VARIANT}.lock' in text
+    assert "requirements/${VARIANT}.lock" in text
     assert stages[names.index("base-cuda")].parent.startswith("${CUDA_BASE_IMAGE")
 
 

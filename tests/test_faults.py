@@ -37,10 +37,12 @@ PNG = {"content-type": "image/png"}
 
 async def _post_all(url: str, images: list[bytes], ids: list[str]) -> list[httpx.Response]:
     async with httpx.AsyncClient(base_url=url, timeout=60) as http:
-        return await asyncio.gather(*(
-            http.post("/complete", content=image, headers={**PNG, "x-request-id": rid})
-            for image, rid in zip(images, ids, strict=True)
-        ))
+        return await asyncio.gather(
+            *(
+                http.post("/complete", content=image, headers={**PNG, "x-request-id": rid})
+                for image, rid in zip(images, ids, strict=True)
+            )
+        )
 
 
 async def _grpc_complete(address: str, image: bytes, request_id: str) -> pb.CompleteResponse | grpc.aio.AioRpcError:
@@ -128,8 +130,13 @@ TIMEOUT_S = 2.0
 
 
 def test_a_hung_inference_is_cut_off_by_the_request_timeout(compact_weights):
-    server = start_server(compact_weights, max_batch_size=2, max_batch_delay_ms=0, request_timeout_s=TIMEOUT_S,
-                          fault_injection=f"hang@1:{HANG_S}")
+    server = start_server(
+        compact_weights,
+        max_batch_size=2,
+        max_batch_delay_ms=0,
+        request_timeout_s=TIMEOUT_S,
+        fault_injection=f"hang@1:{HANG_S}",
+    )
     try:
         image = fisheye_png((64, 56), seed=720)
         started = time.monotonic()
@@ -162,13 +169,22 @@ def _health(address: str) -> int:
 
 def test_a_stalled_batch_takes_the_server_out_of_rotation_until_it_finishes(compact_weights):
     # The first batch hangs 15 s; past the 1 s stall timeout the server must stop taking traffic.
-    server = start_server(compact_weights, max_batch_size=1, max_batch_delay_ms=0, request_timeout_s=2,
-                          stall_timeout_s=1, fault_injection="hang@1:15")
+    server = start_server(
+        compact_weights,
+        max_batch_size=1,
+        max_batch_delay_ms=0,
+        request_timeout_s=2,
+        stall_timeout_s=1,
+        fault_injection="hang@1:15",
+    )
     try:
         image = fisheye_png((64, 56), seed=750)
         assert _health(server.grpc_address) == health_pb2.HealthCheckResponse.SERVING
-        stuck = threading.Thread(target=httpx.post, args=(server.url + "/complete",),
-                                 kwargs={"content": image, "headers": PNG, "timeout": 60})
+        stuck = threading.Thread(
+            target=httpx.post,
+            args=(server.url + "/complete",),
+            kwargs={"content": image, "headers": PNG, "timeout": 60},
+        )
         stuck.start()
         wait_until(lambda: httpx.get(server.url + "/readyz", timeout=5).status_code == 503, timeout=10)
         readyz = httpx.get(server.url + "/readyz", timeout=5)
@@ -191,8 +207,14 @@ def test_a_stalled_batch_takes_the_server_out_of_rotation_until_it_finishes(comp
 
 def test_sigterm_with_a_batch_stuck_in_the_model_exits_1_instead_of_hanging(compact_weights):
     # A device that never returns must not keep the process alive: after the grace it exits 1.
-    server = start_server(compact_weights, max_batch_size=1, max_batch_delay_ms=0, request_timeout_s=1,
-                          drain_timeout_s=1, fault_injection="hang@1:300")
+    server = start_server(
+        compact_weights,
+        max_batch_size=1,
+        max_batch_delay_ms=0,
+        request_timeout_s=1,
+        drain_timeout_s=1,
+        fault_injection="hang@1:300",
+    )
     try:
         stuck = httpx.post(server.url + "/complete", content=fisheye_png((64, 56), seed=755), headers=PNG, timeout=60)
         assert stuck.status_code == 504, stuck.text  # the caller was cut off; the batch is still in the model
@@ -209,8 +231,9 @@ def test_sigterm_with_a_batch_stuck_in_the_model_exits_1_instead_of_hanging(comp
 def test_a_full_server_refuses_before_decoding(compact_weights):
     # Capacity = max queue 2 (held requests, wherever they are). The first batch hangs, so two requests
     # fill the server for a while.
-    server = start_server(compact_weights, max_batch_size=1, max_batch_delay_ms=0, max_queue=2,
-                          fault_injection="hang@1:4")
+    server = start_server(
+        compact_weights, max_batch_size=1, max_batch_delay_ms=0, max_queue=2, fault_injection="hang@1:4"
+    )
     try:
         images = [fisheye_png((64, 56), seed=725 + i) for i in range(2)]
 
@@ -275,8 +298,15 @@ def test_a_client_that_disconnects_frees_its_queue_slot(compact_weights):
 Spans = dict[str, tuple[float, float]]  # request id → (sent, answered), time.monotonic()
 
 
-def _http_load(url: str, images: list[bytes], worker: int, outcomes: dict[str, object], spans: Spans,
-               lock: threading.Lock, stop: threading.Event) -> None:
+def _http_load(
+    url: str,
+    images: list[bytes],
+    worker: int,
+    outcomes: dict[str, object],
+    spans: Spans,
+    lock: threading.Lock,
+    stop: threading.Event,
+) -> None:
     """Closed loop, a fresh connection per request, until the server refuses (or the test says stop)."""
     for index in range(10_000):
         request_id = f"load-{worker}-{index}"
@@ -295,15 +325,17 @@ def _http_load(url: str, images: list[bytes], worker: int, outcomes: dict[str, o
             return
 
 
-def _grpc_load(address: str, images: list[bytes], outcomes: dict[str, object], lock: threading.Lock,
-               stop: threading.Event) -> None:
+def _grpc_load(
+    address: str, images: list[bytes], outcomes: dict[str, object], lock: threading.Lock, stop: threading.Event
+) -> None:
     with grpc.insecure_channel(address, options=CLIENT_OPTIONS) as channel:
         stub = pb_grpc.FishDreamerStub(channel)
         for index in range(10_000):
             request_id = f"grpc-{index}"
             try:
-                outcome: object = stub.Complete(pb.CompleteRequest(image=images[index % len(images)],
-                                                                   request_id=request_id), timeout=120)
+                outcome: object = stub.Complete(
+                    pb.CompleteRequest(image=images[index % len(images)], request_id=request_id), timeout=120
+                )
             except grpc.RpcError as error:
                 outcome = error
             with lock:
@@ -313,14 +345,16 @@ def _grpc_load(address: str, images: list[bytes], outcomes: dict[str, object], l
 
 
 def test_sigterm_under_load_loses_no_accepted_request(compact_weights):
-    server = start_server(compact_weights, max_batch_size=4, max_batch_delay_ms=50, max_queue=64,
-                          drain_timeout_s=60, log_format="json")
+    server = start_server(
+        compact_weights, max_batch_size=4, max_batch_delay_ms=50, max_queue=64, drain_timeout_s=60, log_format="json"
+    )
     images = [fisheye_png((64, 56), seed=740 + i) for i in range(6)]
     outcomes: dict[str, object] = {}
     lock, stop = threading.Lock(), threading.Event()
     spans: Spans = {}
-    threads = [threading.Thread(target=_http_load, args=(server.url, images, w, outcomes, spans, lock, stop))
-               for w in range(6)]
+    threads = [
+        threading.Thread(target=_http_load, args=(server.url, images, w, outcomes, spans, lock, stop)) for w in range(6)
+    ]
     threads.append(threading.Thread(target=_grpc_load, args=(server.grpc_address, images, outcomes, lock, stop)))
     try:
         for thread in threads:
@@ -415,9 +449,12 @@ def test_sigterm_ends_an_open_stream_after_its_taken_frames_are_answered(compact
     for result in results:  # every frame the server took got its full answer, none an error
         assert result.WhichOneof("outcome") == "result", result.error
         response = result.result
-        body = {"completed_image_png": base64.b64encode(response.completed_image_png),
-                "width": response.width, "height": response.height,
-                "fov_circle": {"cx": response.fov_circle.cx, "cy": response.fov_circle.cy, "r": response.fov_circle.r}}
+        body = {
+            "completed_image_png": base64.b64encode(response.completed_image_png),
+            "width": response.width,
+            "height": response.height,
+            "fov_circle": {"cx": response.fov_circle.cx, "cy": response.fov_circle.cy, "r": response.fov_circle.r},
+        }
         assert_observed_pixels_kept(body, sent[result.frame_id])
     taken = int(re.search(r"(\d+) frames were answered", ended[0].details()).group(1))
     assert taken == len(results)  # the server's count of frames taken equals the answers the client got

@@ -104,8 +104,9 @@ def test_health_and_reflection(channel):
         reply = health.Check(health_pb2.HealthCheckRequest(service=service), timeout=10)
         assert reply.status == health_pb2.HealthCheckResponse.SERVING
     reflection = reflection_pb2_grpc.ServerReflectionStub(channel)
-    replies = list(reflection.ServerReflectionInfo(iter([reflection_pb2.ServerReflectionRequest(list_services="")]),
-                                                   timeout=10))
+    replies = list(
+        reflection.ServerReflectionInfo(iter([reflection_pb2.ServerReflectionRequest(list_services="")]), timeout=10)
+    )
     names = {s.name for s in replies[0].list_services_response.service}
     assert {"fishdreamer.v1.FishDreamer", "grpc.health.v1.Health"} <= names
 
@@ -139,10 +140,14 @@ BAD_REQUESTS = {
     "truncated png": (pb.CompleteRequest(image=fisheye_png((96, 96), seed=13)[:200]), "truncated"),
     "1x1 px": (pb.CompleteRequest(image=png_bytes(np.zeros((1, 1, 3), np.uint8))), "too small"),
     "too many pixels": (pb.CompleteRequest(image=png_bytes(np.zeros((1100, 1000), np.uint8))), "limit"),
-    "zero radius": (pb.CompleteRequest(image=fisheye_png(seed=14), fov_circle=pb.FovCircle(cx=5, cy=5, r=0)),
-                    "positive"),
-    "nan centre": (pb.CompleteRequest(image=fisheye_png(seed=14), fov_circle=pb.FovCircle(cx=float("nan"), r=5)),
-                   "finite"),
+    "zero radius": (
+        pb.CompleteRequest(image=fisheye_png(seed=14), fov_circle=pb.FovCircle(cx=5, cy=5, r=0)),
+        "positive",
+    ),
+    "nan centre": (
+        pb.CompleteRequest(image=fisheye_png(seed=14), fov_circle=pb.FovCircle(cx=float("nan"), r=5)),
+        "finite",
+    ),
 }
 
 

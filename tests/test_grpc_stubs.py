@@ -12,8 +12,12 @@ COMMITTED = REPO / "service" / "grpc_gen"
 
 def test_committed_stubs_match_a_fresh_generation(tmp_path):
     out = tmp_path / "grpc_gen"
-    subprocess.run([sys.executable, str(REPO / "scripts" / "gen_proto"), "--out", str(out)], check=True,
-                   capture_output=True, cwd=REPO)
+    subprocess.run(
+        [sys.executable, str(REPO / "scripts" / "gen_proto"), "--out", str(out)],
+        check=True,
+        capture_output=True,
+        cwd=REPO,
+    )
     fresh = {p.name: p.read_text() for p in out.iterdir() if p.is_file()}
     committed = {p.name: p.read_text() for p in COMMITTED.iterdir() if p.is_file()}
     assert sorted(fresh) == sorted(committed), "stub files differ; run scripts/gen_proto and commit service/grpc_gen"

@@ -126,9 +126,13 @@ def test_labels_equal_argmax_of_bilinearly_resampled_logits(width, height, circl
     completion = finish_frame(prepared, np.zeros((3, size, size), np.float32), logits)
     left, top, right, _ = prepared.geometry.crop_box
     side = right - left
-    dense = torch.nn.functional.interpolate(
-        torch.from_numpy(logits)[None], size=(side, side), mode="bilinear", align_corners=False
-    )[0].argmax(0).numpy()
+    dense = (
+        torch.nn.functional.interpolate(
+            torch.from_numpy(logits)[None], size=(side, side), mode="bilinear", align_corners=False
+        )[0]
+        .argmax(0)
+        .numpy()
+    )
     reference = np.where(dense == 19, VOID, dense).astype(np.uint8)
     x0, y0, x1, y1 = canvas_overlap(prepared)
     found = completion.label_map[y0:y1, x0:x1]

@@ -42,8 +42,6 @@ MAX_BODY = 1024 * 1024
 MAX_PIXELS = 512 * 512
 
 
-
-
 @pytest.fixture(scope="module")
 def certificates(tmp_path_factory) -> dict[str, Path]:
     directory = tmp_path_factory.mktemp("tls")
@@ -55,8 +53,14 @@ def certificates(tmp_path_factory) -> dict[str, Path]:
 @pytest.fixture(scope="module")
 def guarded(compact_weights, certificates):
     """A server with an API key and gRPC over TLS."""
-    server = start_server(compact_weights, max_batch_size=2, max_batch_delay_ms=5, api_key=API_KEY,
-                          grpc_tls_cert=certificates["cert"], grpc_tls_key=certificates["key"])
+    server = start_server(
+        compact_weights,
+        max_batch_size=2,
+        max_batch_delay_ms=5,
+        api_key=API_KEY,
+        grpc_tls_cert=certificates["cert"],
+        grpc_tls_key=certificates["key"],
+    )
     yield server
     assert server.terminate() == 0, server.log()
 
@@ -75,8 +79,7 @@ def test_http_without_or_with_a_wrong_key_is_401(guarded):
     assert missing.status_code == 401
     assert missing.json()["error"] == "unauthenticated" and "X-API-Key" in missing.json()["detail"]
     assert missing.headers["www-authenticate"].startswith("Bearer")
-    wrong = httpx.post(guarded.url + "/complete", content=image, headers={**PNG, "x-api-key": API_KEY[:-1]},
-                       timeout=30)
+    wrong = httpx.post(guarded.url + "/complete", content=image, headers={**PNG, "x-api-key": API_KEY[:-1]}, timeout=30)
     assert wrong.status_code == 401 and "not valid" in wrong.json()["detail"]
     for path in ("/v1/model", "/metrics", "/no-such-route"):  # protected unless listed open
         assert httpx.get(guarded.url + path, timeout=10).status_code == 401, path
@@ -101,8 +104,9 @@ def test_probes_and_docs_stay_open_and_refusals_are_counted(guarded):
 def test_http_key_is_checked_before_the_body_is_read(guarded):
     # Headers announcing 50 MB, then nothing: the 401 must come without waiting for the body.
     with socket.create_connection(("127.0.0.1", guarded.http_port), timeout=10) as sock:
-        sock.sendall(b"POST /complete HTTP/1.1\r\nHost: x\r\nContent-Type: image/png\r\n"
-                     b"Content-Length: 50000000\r\n\r\n")
+        sock.sendall(
+            b"POST /complete HTTP/1.1\r\nHost: x\r\nContent-Type: image/png\r\nContent-Length: 50000000\r\n\r\n"
+        )
         assert sock.recv(4096).startswith(b"HTTP/1.1 401")
 
 
@@ -123,8 +127,9 @@ def test_grpc_without_or_with_a_wrong_token_is_unauthenticated(tls_channel):
     assert raised.value.code() is grpc.StatusCode.UNAUTHENTICATED
 
 
-@pytest.mark.parametrize("metadata", [("authorization", f"Bearer {API_KEY}"), ("x-api-key", API_KEY)],
-                         ids=["bearer", "x-api-key"])
+@pytest.mark.parametrize(
+    "metadata", [("authorization", f"Bearer {API_KEY}"), ("x-api-key", API_KEY)], ids=["bearer", "x-api-key"]
+)
 def test_grpc_with_the_token_over_tls_is_served(tls_channel, metadata):
     stub = pb_grpc.FishDreamerStub(tls_channel)
     image = fisheye_png((64, 56), seed=803)
@@ -155,8 +160,14 @@ def test_grpc_tls_refuses_plaintext_and_unknown_certificates(guarded, certificat
 def _cli(*args: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess:
     environment = {k: v for k, v in os.environ.items() if not k.startswith("FISHDREAMER_")}
     environment.update(env or {})
-    return subprocess.run([sys.executable, "-c", "import sys; from service.cli import main; sys.exit(main())", *args],
-                          cwd=REPO, env=environment, capture_output=True, text=True, timeout=300)
+    return subprocess.run(
+        [sys.executable, "-c", "import sys; from service.cli import main; sys.exit(main())", *args],
+        cwd=REPO,
+        env=environment,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
 
 
 def test_the_cli_clients_present_the_key_and_trust_the_certificate(guarded, certificates, tmp_path):
@@ -167,30 +178,75 @@ def test_the_cli_clients_present_the_key_and_trust_the_certificate(guarded, cert
     image, tls = frames / "f806.png", ["--tls-ca", str(certificates["cert"])]
     refused = _cli("complete", str(image), "--grpc", guarded.grpc_address, *tls, "--out-dir", str(tmp_path / "no"))
     assert refused.returncode == 2 and "UNAUTHENTICATED" in refused.stderr, refused.stderr
-    by_grpc = _cli("complete", str(image), "--grpc", guarded.grpc_address, *tls, "--api-key", API_KEY,
-                   "--out-dir", str(tmp_path / "grpc"))
+    by_grpc = _cli(
+        "complete",
+        str(image),
+        "--grpc",
+        guarded.grpc_address,
+        *tls,
+        "--api-key",
+        API_KEY,
+        "--out-dir",
+        str(tmp_path / "grpc"),
+    )
     assert by_grpc.returncode == 0, by_grpc.stderr
     assert (tmp_path / "grpc" / "f806_completed.png").is_file()
-    by_http = _cli("complete", str(image), "--url", guarded.url, "--out-dir", str(tmp_path / "http"),
-                   env={"FISHDREAMER_API_KEY": API_KEY})  # the key from the environment
+    by_http = _cli(
+        "complete",
+        str(image),
+        "--url",
+        guarded.url,
+        "--out-dir",
+        str(tmp_path / "http"),
+        env={"FISHDREAMER_API_KEY": API_KEY},
+    )  # the key from the environment
     assert by_http.returncode == 0, by_http.stderr
-    streamed = _cli("batch", str(frames), "--grpc", guarded.grpc_address, *tls, "--api-key", API_KEY,
-                    "--out", str(tmp_path / "batch"))
+    streamed = _cli(
+        "batch",
+        str(frames),
+        "--grpc",
+        guarded.grpc_address,
+        *tls,
+        "--api-key",
+        API_KEY,
+        "--out",
+        str(tmp_path / "batch"),
+    )
     assert streamed.returncode == 0 and "2/2 frames completed" in streamed.stdout, streamed.stderr[-2000:]
 
 
 def _serve_exit(args: list[str], timeout: float = 120) -> subprocess.CompletedProcess:
     environment = {k: v for k, v in os.environ.items() if not k.startswith("FISHDREAMER_")}
     return subprocess.run(
-        [sys.executable, "-c", "import sys; from service.cli import main; sys.exit(main())", "serve",
-         "--http-port", str(free_port()), "--grpc-port", str(free_port()), "--device", "cpu", *args],
-        cwd=REPO, env=environment, capture_output=True, text=True, timeout=timeout,
+        [
+            sys.executable,
+            "-c",
+            "import sys; from service.cli import main; sys.exit(main())",
+            "serve",
+            "--http-port",
+            str(free_port()),
+            "--grpc-port",
+            str(free_port()),
+            "--device",
+            "cpu",
+            *args,
+        ],
+        cwd=REPO,
+        env=environment,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
     )
 
 
 def test_https_serves_with_the_certificate_and_refuses_plaintext(compact_weights, certificates, tmp_path):
-    server = start_server(compact_weights, max_batch_size=2, max_batch_delay_ms=5,
-                          http_tls_cert=certificates["cert"], http_tls_key=certificates["key"])
+    server = start_server(
+        compact_weights,
+        max_batch_size=2,
+        max_batch_delay_ms=5,
+        http_tls_cert=certificates["cert"],
+        http_tls_key=certificates["key"],
+    )
     try:
         assert server.url.startswith("https://")
         image = fisheye_png((64, 56), seed=812)
@@ -198,15 +254,26 @@ def test_https_serves_with_the_certificate_and_refuses_plaintext(compact_weights
         assert served.status_code == 200, served.text
         assert_observed_pixels_kept(served.json(), image)
         with pytest.raises(httpx.ConnectError):  # a certificate nobody vouched for is refused by the client
-            httpx.get(server.url + "/readyz", timeout=10,
-                      verify=ssl.create_default_context(cafile=str(certificates["stranger"])))
+            httpx.get(
+                server.url + "/readyz",
+                timeout=10,
+                verify=ssl.create_default_context(cafile=str(certificates["stranger"])),
+            )
         with pytest.raises(httpx.HTTPError):  # plaintext HTTP gets no answer from a TLS socket
             httpx.get(server.url.replace("https://", "http://") + "/readyz", timeout=10)
         # The CLI client trusts the server certificate with --tls-ca, as it does for gRPC.
         frame = tmp_path / "https.png"
         frame.write_bytes(image)
-        result = _cli("complete", str(frame), "--url", server.url, "--tls-ca", str(certificates["cert"]),
-                      "--out-dir", str(tmp_path / "out"))
+        result = _cli(
+            "complete",
+            str(frame),
+            "--url",
+            server.url,
+            "--tls-ca",
+            str(certificates["cert"]),
+            "--out-dir",
+            str(tmp_path / "out"),
+        )
         assert result.returncode == 0, result.stderr
         assert (tmp_path / "out" / "https_completed.png").is_file()
     finally:
@@ -223,12 +290,21 @@ def test_a_tls_ca_that_is_not_pem_is_a_one_line_error(tmp_path):
 
 
 @pytest.mark.parametrize("transport", ["http", "grpc"])
-def test_a_key_that_does_not_fit_the_certificate_is_refused_at_start(compact_weights, certificates, tmp_path,
-                                                                     transport):
+def test_a_key_that_does_not_fit_the_certificate_is_refused_at_start(
+    compact_weights, certificates, tmp_path, transport
+):
     wrong_key = tmp_path / "other.key"
     self_signed(tmp_path, "other")  # writes other.crt and other.key: a valid key, not the certificate's
-    result = _serve_exit(["--weights", str(compact_weights), f"--{transport}-tls-cert", str(certificates["cert"]),
-                          f"--{transport}-tls-key", str(wrong_key)])
+    result = _serve_exit(
+        [
+            "--weights",
+            str(compact_weights),
+            f"--{transport}-tls-cert",
+            str(certificates["cert"]),
+            f"--{transport}-tls-key",
+            str(wrong_key),
+        ]
+    )
     assert result.returncode == 2, result.stderr
     assert f"cannot use --{transport}-tls-cert" in result.stderr and "Traceback" not in result.stderr, result.stderr
 
@@ -236,8 +312,16 @@ def test_a_key_that_does_not_fit_the_certificate_is_refused_at_start(compact_wei
 def test_half_a_tls_configuration_is_refused_at_start(compact_weights, certificates, tmp_path):
     result = _serve_exit(["--weights", str(compact_weights), "--grpc-tls-cert", str(certificates["cert"])])
     assert result.returncode == 2 and "both grpc_tls_cert and grpc_tls_key" in result.stderr, result.stderr
-    result = _serve_exit(["--weights", str(compact_weights), "--grpc-tls-cert", str(tmp_path / "missing.crt"),
-                          "--grpc-tls-key", str(certificates["key"])])
+    result = _serve_exit(
+        [
+            "--weights",
+            str(compact_weights),
+            "--grpc-tls-cert",
+            str(tmp_path / "missing.crt"),
+            "--grpc-tls-key",
+            str(certificates["key"]),
+        ]
+    )
     assert result.returncode == 2 and "grpc_tls_cert" in result.stderr, result.stderr
     assert len(result.stderr.strip().splitlines()) == 1  # one actionable line, no traceback
 
@@ -245,8 +329,9 @@ def test_half_a_tls_configuration_is_refused_at_start(compact_weights, certifica
 # --- limits before decoding (auth off: the default) -----------------------------------------------
 @pytest.fixture(scope="module")
 def limited(compact_weights):
-    server = start_server(compact_weights, max_batch_size=2, max_batch_delay_ms=5, max_body_bytes=MAX_BODY,
-                          max_pixels=MAX_PIXELS)
+    server = start_server(
+        compact_weights, max_batch_size=2, max_batch_delay_ms=5, max_body_bytes=MAX_BODY, max_pixels=MAX_PIXELS
+    )
     yield server
     assert server.terminate() == 0, server.log()
 
@@ -261,8 +346,9 @@ def test_auth_is_off_by_default(limited):
 
 def test_a_declared_oversized_body_is_refused_without_reading_it(limited):
     with socket.create_connection(("127.0.0.1", limited.http_port), timeout=10) as sock:
-        sock.sendall(b"POST /complete HTTP/1.1\r\nHost: x\r\nContent-Type: image/png\r\n"
-                     b"Content-Length: 1000000000\r\n\r\n")
+        sock.sendall(
+            b"POST /complete HTTP/1.1\r\nHost: x\r\nContent-Type: image/png\r\nContent-Length: 1000000000\r\n\r\n"
+        )
         answer = _read_response(sock)
     assert answer.startswith(b"HTTP/1.1 413") and b"body_too_large" in answer
 
@@ -283,8 +369,9 @@ def test_an_endless_chunked_body_is_cut_off(limited):
     chunk = b"\0" * 65536
     sent = 0
     with socket.create_connection(("127.0.0.1", limited.http_port), timeout=10) as sock:
-        sock.sendall(b"POST /complete HTTP/1.1\r\nHost: x\r\nContent-Type: image/png\r\n"
-                     b"Transfer-Encoding: chunked\r\n\r\n")
+        sock.sendall(
+            b"POST /complete HTTP/1.1\r\nHost: x\r\nContent-Type: image/png\r\nTransfer-Encoding: chunked\r\n\r\n"
+        )
         answer = b""
         while sent < 200 * MAX_BODY:  # far more than the server may read
             readable, _, _ = select.select([sock], [], [], 0)
@@ -359,9 +446,18 @@ def test_importing_a_checkpoint_that_runs_code_is_refused_by_the_cli(tmp_path):
     checkpoint = tmp_path / "evil.ckpt"
     torch.save({"state_dict": {}, "payload": _RunsCode(marker)}, checkpoint)
     result = subprocess.run(
-        [sys.executable, "-c", "import sys; from service.cli import main; sys.exit(main())", "import-official",
-         str(checkpoint), str(tmp_path / "out")],
-        cwd=REPO, capture_output=True, text=True, timeout=120,
+        [
+            sys.executable,
+            "-c",
+            "import sys; from service.cli import main; sys.exit(main())",
+            "import-official",
+            str(checkpoint),
+            str(tmp_path / "out"),
+        ],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=120,
     )
     assert result.returncode == 2 and "execute code" in result.stderr, result.stderr
     assert not marker.exists()
@@ -376,8 +472,12 @@ def _unsafe_loads(path: Path, root: Path = REPO) -> list[str]:
             continue
         name = ast.unparse(node.func)
         keywords = {k.arg: ast.unparse(k.value) for k in node.keywords}
-        if name == "torch.load" and keywords.get("weights_only") != "True" and (
-            keywords.get("pickle_module") != "_RestrictedPickleModule"  # model/official.py's allow-list
+        if (
+            name == "torch.load"
+            and keywords.get("weights_only") != "True"
+            and (
+                keywords.get("pickle_module") != "_RestrictedPickleModule"  # model/official.py's allow-list
+            )
         ):
             findings.append(f"{where}:{node.lineno} torch.load without weights_only=True")
         if name in ("pickle.load", "pickle.loads", "pickle.Unpickler") and path.name != "official.py":
@@ -396,7 +496,11 @@ def test_no_code_path_unpickles_arbitrary_objects():
 def test_the_scan_would_notice_an_unsafe_load(tmp_path):
     # The scan above proves something only if it can fail.
     sample = tmp_path / "loader.py"
-    sample.write_text("import pickle, torch\nstate = torch.load('x.pt')\nsafe = torch.load('y.pt', weights_only=True)\n"
-                      "obj = pickle.loads(b'')\n")
-    assert _unsafe_loads(sample, tmp_path) == ["loader.py:2 torch.load without weights_only=True",
-                                               "loader.py:4 pickle.loads"]
+    sample.write_text(
+        "import pickle, torch\nstate = torch.load('x.pt')\nsafe = torch.load('y.pt', weights_only=True)\n"
+        "obj = pickle.loads(b'')\n"
+    )
+    assert _unsafe_loads(sample, tmp_path) == [
+        "loader.py:2 torch.load without weights_only=True",
+        "loader.py:4 pickle.loads",
+    ]

@@ -22,7 +22,11 @@ def fishdreamer(*args: str, env: dict[str, str] | None = None) -> subprocess.Com
     base["FISHDREAMER_TORCH_THREADS"] = "1"
     return subprocess.run(
         [sys.executable, "-c", "import sys; from service.cli import main; sys.exit(main())", *args],
-        cwd=REPO, env={**base, **(env or {})}, capture_output=True, text=True, timeout=300,
+        cwd=REPO,
+        env={**base, **(env or {})},
+        capture_output=True,
+        text=True,
+        timeout=300,
     )
 
 
@@ -47,8 +51,9 @@ def check_outputs(folder, stem: str, size: tuple[int, int]) -> dict:
 def test_complete_in_process_writes_outputs_beside_the_image(tmp_path, compact_weights):
     image = tmp_path / "street.png"
     image.write_bytes(fisheye_png((80, 64), seed=21))
-    result = fishdreamer("complete", str(image), "--weights", str(compact_weights), "--device", "cpu",
-                         "--include-confidence")
+    result = fishdreamer(
+        "complete", str(image), "--weights", str(compact_weights), "--device", "cpu", "--include-confidence"
+    )
     assert result.returncode == 0, result.stderr
     summary = check_outputs(tmp_path, "street", (80, 64))
     assert summary["metrics"]["batch_size"] == 1 and summary["metrics"]["runtime"] == "torch"
@@ -93,8 +98,20 @@ def test_batch_streams_a_folder_retrying_a_full_queue(tmp_path, server):
     busy = threading.Thread(target=keep_the_slot_busy)
     busy.start()
     try:
-        result = fishdreamer("batch", str(frames), "--grpc", server.grpc_address, "--out", str(out),
-                             "--max-in-flight", "6", "--backoff", "0.05", "--retries", "40")
+        result = fishdreamer(
+            "batch",
+            str(frames),
+            "--grpc",
+            server.grpc_address,
+            "--out",
+            str(out),
+            "--max-in-flight",
+            "6",
+            "--backoff",
+            "0.05",
+            "--retries",
+            "40",
+        )
     finally:
         done.set()
         busy.join()
@@ -160,8 +177,16 @@ def test_json_log_lines_carry_the_extra_fields():
 
     from service.logging import JsonFormatter
 
-    record = logging.makeLogRecord({"name": "service.http_app", "levelname": "INFO", "msg": "POST %s %d",
-                                    "args": ("/complete", 200), "status": 200, "route": "/complete"})
+    record = logging.makeLogRecord(
+        {
+            "name": "service.http_app",
+            "levelname": "INFO",
+            "msg": "POST %s %d",
+            "args": ("/complete", 200),
+            "status": 200,
+            "route": "/complete",
+        }
+    )
     line = json.loads(JsonFormatter().format(record))
     assert line["message"] == "POST /complete 200" and line["level"] == "info"
     assert line["status"] == 200 and line["route"] == "/complete" and line["ts"].endswith("Z")

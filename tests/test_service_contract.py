@@ -164,8 +164,19 @@ def test_include_label_works_from_the_form_and_the_query_wins(http):
 
 def test_the_openapi_schema_documents_every_option_from_the_model(http):
     operation = http.get("/openapi.json").json()["paths"]["/complete"]["post"]
-    options = {"cx", "cy", "r", "include_confidence", "include_label", "include_completed", "image_format",
-               "image_quality", "label_format", "camera_id", "reset_camera"}
+    options = {
+        "cx",
+        "cy",
+        "r",
+        "include_confidence",
+        "include_label",
+        "include_completed",
+        "image_format",
+        "image_quality",
+        "label_format",
+        "camera_id",
+        "reset_camera",
+    }
     assert {p["name"] for p in operation["parameters"] if p["in"] == "query"} == options
     form = operation["requestBody"]["content"]["multipart/form-data"]["schema"]
     assert set(form["properties"]) == options | {"image", "gt_image", "gt_label"}

@@ -176,13 +176,22 @@ BAD_REQUESTS = {
     "wrong content type": (dict(content=b"{}", headers={"content-type": "application/json"}), {415}, "multipart"),
     "body over the limit": (dict(content=b"\0" * (MAX_BODY + 10), headers=PNG), {413}, "limit"),
     "multipart without image": (dict(files={"picture": ("a.png", b"x", "image/png")}), {400}, "'image'"),
-    "negative radius": (dict(content=fisheye_png(seed=5), headers=PNG, params={"cx": 40, "cy": 40, "r": -3}),
-                        {422}, "positive"),
+    "negative radius": (
+        dict(content=fisheye_png(seed=5), headers=PNG, params={"cx": 40, "cy": 40, "r": -3}),
+        {422},
+        "positive",
+    ),
     "partial circle": (dict(content=fisheye_png(seed=5), headers=PNG, params={"cx": 40}), {422}, "missing"),
-    "circle off the image": (dict(content=fisheye_png(seed=5), headers=PNG, params={"cx": 900, "cy": 900, "r": 30}),
-                             {422}, "overlap"),
-    "circle not a number": (dict(content=fisheye_png(seed=5), headers=PNG, params={"cx": "x", "cy": 1, "r": 2}),
-                            {422}, "cx"),
+    "circle off the image": (
+        dict(content=fisheye_png(seed=5), headers=PNG, params={"cx": 900, "cy": 900, "r": 30}),
+        {422},
+        "overlap",
+    ),
+    "circle not a number": (
+        dict(content=fisheye_png(seed=5), headers=PNG, params={"cx": "x", "cy": 1, "r": 2}),
+        {422},
+        "cx",
+    ),
 }
 
 
@@ -222,8 +231,13 @@ def test_operational_endpoints(client):
     missing = client.get("/no-such-route")
     assert missing.status_code == 404 and missing.json()["error"] == "not_found"
     exposition = client.get("/metrics").text
-    for name in ("fishdreamer_requests_total", "fishdreamer_request_latency_seconds_bucket",
-                 "fishdreamer_batch_size_bucket", "fishdreamer_queue_depth", "fishdreamer_inference_seconds_bucket"):
+    for name in (
+        "fishdreamer_requests_total",
+        "fishdreamer_request_latency_seconds_bucket",
+        "fishdreamer_batch_size_bucket",
+        "fishdreamer_queue_depth",
+        "fishdreamer_inference_seconds_bucket",
+    ):
         assert name in exposition
     assert re.search(r'fishdreamer_requests_total\{route="POST /complete",status="200"\} [1-9]', exposition)
     assert re.search(r'fishdreamer_requests_total\{route="POST /complete",status="415"\} [1-9]', exposition)
@@ -238,9 +252,10 @@ def test_http_and_grpc_requests_share_batches(server):
     images = [fisheye_png((64, 64), seed=600 + i) for i in range(4)]
 
     async def send_all() -> list[int]:
-        async with httpx.AsyncClient(base_url=server.url, timeout=60) as http, grpc.aio.insecure_channel(
-            server.grpc_address, options=CLIENT_OPTIONS
-        ) as channel:
+        async with (
+            httpx.AsyncClient(base_url=server.url, timeout=60) as http,
+            grpc.aio.insecure_channel(server.grpc_address, options=CLIENT_OPTIONS) as channel,
+        ):
             stub = pb_grpc.FishDreamerStub(channel)
             replies = await asyncio.gather(
                 *(http.post("/complete", content=im, headers=PNG) for im in images[:2]),
@@ -264,6 +279,7 @@ def test_a_frame_without_a_fov_border_is_answered_as_a_visible_fallback(server, 
 
     fisheye = client.post("/complete", content=fisheye_png(seed=18), headers={"content-type": "image/png"})
     assert fisheye.headers["x-fov-source"] == "detected" and fisheye.json()["metrics"]["fov_source"] == "detected"
-    given = client.post("/complete", content=photo, headers={"content-type": "image/png"},
-                        params={"cx": 48, "cy": 40, "r": 30})
+    given = client.post(
+        "/complete", content=photo, headers={"content-type": "image/png"}, params={"cx": 48, "cy": 40, "r": 30}
+    )
     assert given.headers["x-fov-source"] == "given"

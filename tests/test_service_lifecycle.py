@@ -55,8 +55,10 @@ def observe_startup(server: ServerProcess, timeout: float = 120.0) -> dict[str, 
                 stub.Complete(pb.CompleteRequest(image=fisheye_png(seed=1)), timeout=5)
                 seen.setdefault("grpc", "OK")
             except grpc.RpcError as exc:
-                if exc.code() != grpc.StatusCode.UNAVAILABLE or "ready" in (exc.details() or "") or "loading" in (
-                    exc.details() or ""
+                if (
+                    exc.code() != grpc.StatusCode.UNAVAILABLE
+                    or "ready" in (exc.details() or "")
+                    or "loading" in (exc.details() or "")
                 ):
                     seen.setdefault("grpc", (exc.code(), exc.details()))
             time.sleep(0.05)
@@ -149,8 +151,9 @@ def test_stop_signal_with_requests_in_flight_loses_none(compact_weights, stop_si
 
     def post(image: bytes) -> None:
         try:
-            result: httpx.Response | Exception = httpx.post(server.url + "/complete", content=image, headers=PNG,
-                                                            timeout=120)
+            result: httpx.Response | Exception = httpx.post(
+                server.url + "/complete", content=image, headers=PNG, timeout=120
+            )
         except Exception as exc:
             result = exc
         with lock:

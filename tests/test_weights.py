@@ -68,8 +68,12 @@ def test_foreign_json_and_future_version(tmp_path: Path) -> None:
 
 
 def test_info_command_prints_variant_and_provenance(compact_weights: Path) -> None:
-    result = subprocess.run([sys.executable, "-m", "service.cli", "info", str(compact_weights), "--json"],
-                            capture_output=True, text=True, timeout=120)
+    result = subprocess.run(
+        [sys.executable, "-m", "service.cli", "info", str(compact_weights), "--json"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert result.returncode == 0, result.stderr
     summary = json.loads(result.stdout)
     assert summary["variant"] == "fishdreamer-compact"
@@ -79,7 +83,11 @@ def test_info_command_prints_variant_and_provenance(compact_weights: Path) -> No
 
 
 def test_info_command_error_is_one_line(tmp_path: Path) -> None:
-    result = subprocess.run([sys.executable, "-m", "service.cli", "info", str(tmp_path / "missing")],
-                            capture_output=True, text=True, timeout=120)
+    result = subprocess.run(
+        [sys.executable, "-m", "service.cli", "info", str(tmp_path / "missing")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert result.returncode == 2
     assert "no weights at" in result.stderr and "Traceback" not in result.stderr

@@ -28,8 +28,9 @@ def choose_providers(device: str) -> list[str]:
 
 
 class OnnxRuntime:
-    def __init__(self, onnx_path: str | Path, device: str = "auto", precision: str = "fp32",
-                 threads: int | None = None) -> None:
+    def __init__(
+        self, onnx_path: str | Path, device: str = "auto", precision: str = "fp32", threads: int | None = None
+    ) -> None:
         import onnxruntime as ort
 
         if precision != "fp32":

@@ -59,10 +59,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "Both write per-frame outputs and metrics.csv into --out, skip frames whose outputs are already there "
         "(resume), and list bad frames with their error instead of stopping.",
     )
-    batch.add_argument("directory", metavar="DIR", help="folder of images, or a .txt list of image paths, one per "
-                       "line (--engine ray: also a URI prefix, or URIs in the list)")
-    batch.add_argument("--engine", choices=("grpc", "ray"), help="where frames are completed (default: grpc "
-                       "when --grpc is given, else ray)")
+    batch.add_argument(
+        "directory",
+        metavar="DIR",
+        help="folder of images, or a .txt list of image paths, one per "
+        "line (--engine ray: also a URI prefix, or URIs in the list)",
+    )
+    batch.add_argument(
+        "--engine",
+        choices=("grpc", "ray"),
+        help="where frames are completed (default: grpc when --grpc is given, else ray)",
+    )
     batch.add_argument("--out", type=Path, help="output folder (default DIR/completed)")
     batch.add_argument("--overwrite", action="store_true", help="complete every frame again, even those done")
     grpc_engine = batch.add_argument_group("--engine grpc")
@@ -71,8 +78,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     grpc_engine.add_argument("--retries", type=int, default=6, help="retries per frame before giving up (default 6)")
     grpc_engine.add_argument("--backoff", type=float, default=0.25, help="first retry delay in seconds (doubles)")
     ray_engine = batch.add_argument_group("--engine ray")
-    ray_engine.add_argument("--ray-address", metavar="ADDR", help="an existing cluster: its head's HOST:6379, or "
-                            "auto on a cluster node (default: start a local Ray on this machine)")
+    ray_engine.add_argument(
+        "--ray-address",
+        metavar="ADDR",
+        help="an existing cluster: its head's HOST:6379, or "
+        "auto on a cluster node (default: start a local Ray on this machine)",
+    )
     ray_engine.add_argument("--replicas", type=int, default=1, help="actors, each with its own model (default 1)")
     ray_engine.add_argument("--batch-size", type=int, default=2, help="frames per model batch (default 2; 8 on a GPU)")
     ray_engine.add_argument("--cpus-per-replica", type=float, default=1.0, help="CPUs each actor reserves (default 1)")
@@ -88,10 +99,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _add_access_options(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--api-key", default=os.environ.get("FISHDREAMER_API_KEY") or None,
-                        help="the server's API key (default: $FISHDREAMER_API_KEY; none = no auth)")
-    parser.add_argument("--tls-ca", type=Path, metavar="PEM",
-                        help="TLS (gRPC, or HTTPS with an https:// --url): the server certificate or its CA to trust")
+    parser.add_argument(
+        "--api-key",
+        default=os.environ.get("FISHDREAMER_API_KEY") or None,
+        help="the server's API key (default: $FISHDREAMER_API_KEY; none = no auth)",
+    )
+    parser.add_argument(
+        "--tls-ca",
+        type=Path,
+        metavar="PEM",
+        help="TLS (gRPC, or HTTPS with an https:// --url): the server certificate or its CA to trust",
+    )
 
 
 @dataclass(frozen=True)
@@ -112,8 +130,10 @@ class Access:
             try:
                 ssl.create_default_context(cafile=str(tls_ca))
             except ssl.SSLError as exc:
-                raise CommandError(f"--tls-ca {tls_ca} is not a PEM certificate ({exc.reason}); pass the "
-                                   "server's certificate or its CA in PEM form") from None
+                raise CommandError(
+                    f"--tls-ca {tls_ca} is not a PEM certificate ({exc.reason}); pass the "
+                    "server's certificate or its CA in PEM form"
+                ) from None
         return cls(getattr(args, "api_key", None), tls_ca)
 
     def http_headers(self) -> dict[str, str]:
@@ -223,7 +243,11 @@ def _complete_in_process(
 
 
 def _complete_http(
-    url: str, image: bytes, fov: tuple[float, float, float] | None, include_confidence: bool, timeout: float,
+    url: str,
+    image: bytes,
+    fov: tuple[float, float, float] | None,
+    include_confidence: bool,
+    timeout: float,
     access: Access = Access(),
 ) -> tuple[dict[str, bytes], dict[str, Any]]:
     import httpx
@@ -235,8 +259,14 @@ def _complete_http(
     if fov:
         params.update(cx=fov[0], cy=fov[1], r=fov[2])
     try:
-        response = httpx.post(endpoint, files={"image": ("image", image)}, params=params, timeout=timeout,
-                              headers=access.http_headers(), verify=access.http_verify())
+        response = httpx.post(
+            endpoint,
+            files={"image": ("image", image)},
+            params=params,
+            timeout=timeout,
+            headers=access.http_headers(),
+            verify=access.http_verify(),
+        )
     except httpx.HTTPError as exc:
         raise CommandError(f"cannot reach {endpoint}: {exc}") from None
     if response.status_code != 200:
@@ -273,7 +303,11 @@ def response_summary(response: Any) -> tuple[dict[str, bytes], dict[str, Any]]:
 
 
 def _complete_grpc(
-    address: str, image: bytes, fov: tuple[float, float, float] | None, include_confidence: bool, timeout: float,
+    address: str,
+    image: bytes,
+    fov: tuple[float, float, float] | None,
+    include_confidence: bool,
+    timeout: float,
     access: Access = Access(),
 ) -> tuple[dict[str, bytes], dict[str, Any]]:
     import grpc
@@ -283,8 +317,9 @@ def _complete_grpc(
     with access.channel(address) as channel:
         stub = pb_grpc.FishDreamerStub(channel)
         try:
-            response = stub.Complete(grpc_request(image, fov, include_confidence), timeout=timeout,
-                                     metadata=access.grpc_metadata())
+            response = stub.Complete(
+                grpc_request(image, fov, include_confidence), timeout=timeout, metadata=access.grpc_metadata()
+            )
         except grpc.RpcError as exc:
             raise CommandError(f"{address} answered {exc.code().name}: {exc.details()}") from None
     return response_summary(response)
@@ -301,8 +336,20 @@ class FrameJob:
 
 
 CSV_COLUMNS = (
-    "frame", "status", "error", "attempts", "width", "height", "batch_size", "client_ms", "total_ms",
-    "queue_wait_ms", "inference_ms", "blind_fraction", "mean_confidence_in_fov", "mean_confidence_beyond_fov",
+    "frame",
+    "status",
+    "error",
+    "attempts",
+    "width",
+    "height",
+    "batch_size",
+    "client_ms",
+    "total_ms",
+    "queue_wait_ms",
+    "inference_ms",
+    "blind_fraction",
+    "mean_confidence_in_fov",
+    "mean_confidence_beyond_fov",
 )
 
 
@@ -332,8 +379,17 @@ def run_batch(args: argparse.Namespace) -> int:
     if engine == "grpc":
         if args.max_in_flight < 1:
             raise CommandError("--max-in-flight must be at least 1")
-        runner = BatchRunner(args.grpc, [Path(p) for p in todo], out_dir, args.max_in_flight, args.retries,
-                             args.backoff, _fov_from_args(args), args.include_confidence, Access.from_args(args))
+        runner = BatchRunner(
+            args.grpc,
+            [Path(p) for p in todo],
+            out_dir,
+            args.max_in_flight,
+            args.retries,
+            args.backoff,
+            _fov_from_args(args),
+            args.include_confidence,
+            Access.from_args(args),
+        )
         jobs = asyncio.run(runner.run()) if todo else []
         rows = [job.outcome or {"frame": job.path.name, "status": "not_sent"} for job in jobs]
     else:
@@ -343,8 +399,9 @@ def run_batch(args: argparse.Namespace) -> int:
     write_metrics_csv(out_dir, all_rows)
     failed = [row for row in all_rows if row.get("status") not in ("ok", "resumed")]
     resumed = f" ({len(earlier)} done in an earlier run)" if earlier else ""
-    print(f"{len(all_rows) - len(failed)}/{len(all_rows)} frames completed{resumed}; outputs and metrics.csv in "
-          f"{out_dir}")
+    print(
+        f"{len(all_rows) - len(failed)}/{len(all_rows)} frames completed{resumed}; outputs and metrics.csv in {out_dir}"
+    )
     for row in failed[:10]:
         print(f"  failed {row['frame']}: {row.get('error')}")
     return 1 if failed else 0
@@ -453,8 +510,11 @@ def _run_ray_batch(args: argparse.Namespace, todo: list[str], out_dir: Path) -> 
     for flag, value, least in (("--replicas", args.replicas, 1), ("--batch-size", args.batch_size, 1)):
         if value < least:
             raise CommandError(f"{flag} must be at least {least}")
-    overrides = {k: getattr(args, k) for k in ("weights", "runtime", "device", "precision", "torch_threads")
-                 if getattr(args, k) is not None}
+    overrides = {
+        k: getattr(args, k)
+        for k in ("weights", "runtime", "device", "precision", "torch_threads")
+        if getattr(args, k) is not None
+    }
     settings = ServiceSettings(**overrides)
     if not todo:
         return []
@@ -469,9 +529,14 @@ def _run_ray_batch(args: argparse.Namespace, todo: list[str], out_dir: Path) -> 
     rows = []
     with tqdm(total=len(todo), unit="frame", desc="completing") as progress:
         for outcome in complete_with_ray(
-            paths, model=model, max_pixels=settings.max_pixels, replicas=args.replicas,
-            batch_size=args.batch_size, cpus_per_replica=args.cpus_per_replica,
-            gpus_per_replica=args.gpus_per_replica, include_confidence=args.include_confidence,
+            paths,
+            model=model,
+            max_pixels=settings.max_pixels,
+            replicas=args.replicas,
+            batch_size=args.batch_size,
+            cpus_per_replica=args.cpus_per_replica,
+            gpus_per_replica=args.gpus_per_replica,
+            include_confidence=args.include_confidence,
             fov_circle=_fov_from_args(args),
         ):
             name = _name(outcome.path)

@@ -57,8 +57,10 @@ def run_serve(args: argparse.Namespace) -> int:
 
 def check_tls(settings: ServiceSettings) -> None:
     """Load each certificate/key pair now, so a bad one is a one-line error before any port is bound."""
-    for transport, cert, key in (("http", settings.http_tls_cert, settings.http_tls_key),
-                                 ("grpc", settings.grpc_tls_cert, settings.grpc_tls_key)):
+    for transport, cert, key in (
+        ("http", settings.http_tls_cert, settings.http_tls_key),
+        ("grpc", settings.grpc_tls_cert, settings.grpc_tls_key),
+    ):
         if cert is None or key is None:
             continue
         try:
@@ -172,8 +174,9 @@ async def serve(settings: ServiceSettings) -> int:
     model_grace_s = model_grace_after_drain_s(settings)
     if not await core.close(timeout_s=model_grace_s):
         # A stuck device: its thread would block interpreter exit forever; exit so the orchestrator restarts us.
-        log.error("a batch is still stuck in the model %.0f s after the transports stopped; exiting without it",
-                  model_grace_s)
+        log.error(
+            "a batch is still stuck in the model %.0f s after the transports stopped; exiting without it", model_grace_s
+        )
         logging.shutdown()
         os._exit(1)
     stop_task.cancel()
