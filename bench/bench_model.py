@@ -29,9 +29,10 @@ from model.weights import save_weights
 
 
 def gflops(variant: str, size: int) -> float:
-    model = create_model(get_config(variant, img_size=size)).eval()
+    config = get_config(variant, img_size=size)
+    model = create_model(config).eval()
     with torch.inference_mode(), FlopCounterMode(display=False) as counter:
-        model(torch.zeros(1, 3, size, size))
+        model(torch.zeros(1, config.input_channels, size, size))
     return counter.get_total_flops() / 1e9
 
 
@@ -74,7 +75,8 @@ def main() -> int:
                         print(f"skip {variant} {runtime} {precision}: {exc}", file=sys.stderr)
                         continue
                     for b in args.batch_sizes:
-                        batch = np.random.default_rng(0).random((b, 3, args.size, args.size), dtype=np.float32)
+                        shape = (b, predictor.spec.input_channels, args.size, args.size)
+                        batch = np.random.default_rng(0).random(shape, dtype=np.float32)
                         times = time_batch(predictor, batch, args.warmup, args.repeats)
                         median = statistics.median(times)
                         rows.append((variant, runtime, predictor.spec.device, precision, b, flops,

@@ -51,7 +51,16 @@ class FishDreamerConfig:
     outpaint_channels: tuple[int, int, int, int] = (1024, 512, 256, 128)  # conv1, conv2 (P), conv3, conv4
     pca: PcaConfig = field(default_factory=PcaConfig)
     dropout: float = 0.1
+    # "none": the paper's input (the zeroed frame). "radial": the input is [composite RGB, blind mask]
+    # with a classical fill in the blind area (model/fill.py) and the image head predicts a residual on it.
+    fill: str = "none"
     description: str = ""
+
+    @property
+    def input_channels(self) -> int:
+        from model.fill import input_channels
+
+        return input_channels(self.fill)
 
     def replace(self, **changes: object) -> FishDreamerConfig:
         return dataclasses.replace(self, **changes)  # type: ignore[arg-type]
@@ -130,6 +139,17 @@ FISHDREAMER_COMPACT = register(
 )
 
 
+# The compact design with a classical fill as input and a residual image head (issue: completions that
+# carry the border's colours on real photographs). Same backbone and heads; 4 input channels.
+FISHDREAMER_COMPACT_FILL = register(
+    FISHDREAMER_COMPACT.replace(
+        name="fishdreamer-compact-fill",
+        fill="radial",
+        description="fishdreamer-compact fed a radial / push-pull fill + blind mask; predicts a residual on it.",
+    )
+)
+
+
 def _ablation(base: FishDreamerConfig, suffix: str, **pca_changes: object) -> FishDreamerConfig:
     pca = dataclasses.replace(base.pca, **pca_changes)  # type: ignore[arg-type]
     name = f"{base.name}-{suffix}"
@@ -137,7 +157,7 @@ def _ablation(base: FishDreamerConfig, suffix: str, **pca_changes: object) -> Fi
 
 
 # The paper's ablations (Table 3): number of polar masks, fusion direction, no polar mask.
-for _base in (FISHDREAMER_S, FISHDREAMER_COMPACT):
+for _base in (FISHDREAMER_S, FISHDREAMER_COMPACT, FISHDREAMER_COMPACT_FILL):
     _ablation(_base, "masks2", num_masks=2)
     _ablation(_base, "masks8", num_masks=8)
     _ablation(_base, "s2p", fusion="s2p")

@@ -4,7 +4,14 @@ Each sample is fed as the paper's task poses it: the complete fisheye image with
 zeroed, and the FoV circle taken from the sample's mask. The completion is compared with the
 complete image and label map: PSNR, SSIM, FID (only with user-supplied Inception weights) and mIoU
 as in the paper's Table 2, plus the same restricted to the blind area (beyond-FoV) and the in-FoV
-mIoU. See ``model.metrics`` for the exact definitions.
+mIoU, and the CIEDE2000 colour error over the blind area. See ``model.metrics`` for the exact
+definitions.
+
+Image-only sets (e.g. the real-photograph set, ``model.data.realphoto``) get the image metrics only;
+their label columns are n/a. Where the manifest records a sample's own FoV circle (sets derived
+with a lens variation, whose circles may be clipped by the frame) that circle is used; otherwise it
+is estimated from the mask. ``outputs`` writes each completion (and label map) as PNGs, which the
+model card's picture sheet is made from.
 """
 
 from __future__ import annotations
@@ -48,6 +55,32 @@ def _samples(data: Path, split: str, limit: int | None) -> list[DerivedSample]:
         raise DatasetError(f"{data} is not a derived set (no {MANIFEST_NAME}); create one with `fishdreamer derive`")
     samples = list_samples(Path(data), split)
     return samples[:limit] if limit else samples
+
+
+def recorded_circles(data: Path) -> dict[tuple[str, str, str], FovCircle]:
+    """FoV circles the manifest records per sample (split, city, stem); empty for fixed-geometry sets."""
+    files = json.loads((Path(data) / MANIFEST_NAME).read_text()).get("files", [])
+    return {
+        (entry["split"], entry["city"], entry["stem"]): FovCircle(**entry["fov_circle"])
+        for entry in files
+        if entry.get("fov_circle")
+    }
+
+
+def _circle(circles: dict[tuple[str, str, str], FovCircle], split: str, sample: DerivedSample, blind: np.ndarray):
+    return circles.get((split, sample.city, sample.name)) or circle_from_mask(blind)
+
+
+def _save_outputs(
+    outputs: Path | None, sample: DerivedSample, completed: np.ndarray, predicted: np.ndarray | None
+) -> None:
+    if outputs is None:
+        return
+    from model.data.pngio import encode_png, write_atomic
+
+    write_atomic(Path(outputs) / f"{sample.name}_completed.png", encode_png(completed, rgb=True))
+    if predicted is not None:
+        write_atomic(Path(outputs) / f"{sample.name}_label.png", encode_png(np.asarray(predicted, dtype=np.uint8)))
 
 
 def _resolve_device(device: str) -> str:
@@ -142,24 +175,30 @@ def evaluate_baseline(
     fid_weights: Path | None = None,
     device: str = "auto",
     progress: bool = True,
+    outputs: Path | None = None,
 ) -> dict[str, object]:
+    """An image-only set scores the image completer alone (no segmenter is fitted; named by the completer)."""
     spec = parse_baseline(baseline)
     samples = _samples(data, split, limit)
-    table, table_source = load_or_fit_segmenter(Path(data), spec, table_path, progress)
+    image_only = all(s.label is None for s in samples)
+    table, table_source = (None, None) if image_only else load_or_fit_segmenter(Path(data), spec, table_path, progress)
+    circles = recorded_circles(Path(data))
     fid = _fid(fid_weights, device)
     meter = CompletionMeter()
     started = time.perf_counter()
     for sample in tqdm(samples, desc=f"evaluate {spec.name}", unit="sample", disable=not progress):
         image, label, blind = load_sample(sample)
-        circle = circle_from_mask(blind)
+        circle = _circle(circles, split, sample, blind)
         observed = np.where(blind[..., None], 0, image).astype(np.uint8)  # the baseline never sees the blind area
         completed = complete_image(spec.image, observed, blind, circle)
-        predicted = table.predict(label.shape[0], label.shape[1], circle)
+        predicted = table.predict(image.shape[0], image.shape[1], circle) if table is not None else None
         meter.update(image, completed, label, predicted, blind)
+        _save_outputs(outputs, sample, completed, predicted)
         if fid is not None:
             fid.update(image[None], completed[None])
-    details = {"image": spec.image, "segmenter": spec.segmenter, "table": table_source}
-    return _result("baseline", spec.name, Path(data), split, meter, fid, started, details)
+    details = {"image": spec.image, "segmenter": None if image_only else spec.segmenter, "table": table_source}
+    name = spec.image if image_only else spec.name
+    return _result("baseline", name, Path(data), split, meter, fid, started, details)
 
 
 def evaluate_predictor(
@@ -174,36 +213,38 @@ def evaluate_predictor(
     fid_weights: Path | None = None,
     progress: bool = True,
     predictor=None,
+    outputs: Path | None = None,
 ) -> dict[str, object]:
     """Evaluate ``weights`` (None: the embedded default) or an already loaded ``predictor``."""
     from PIL import Image
 
     from model.predictor import Predictor
-    from model.preprocess import prepare_square_sample
 
     if batch_size < 1:
         raise DatasetError(f"batch size must be at least 1, got {batch_size}")
     samples = _samples(data, split, limit)
     if predictor is None:
         predictor = Predictor.load(weights, runtime=runtime, device=device, precision=precision)
+    circles = recorded_circles(Path(data))
     fid = _fid(fid_weights, device)
     meter = CompletionMeter()
     started = time.perf_counter()
-    size = predictor.spec.input_size
     bar = tqdm(total=len(samples), desc=f"evaluate {predictor.spec.variant}", unit="sample", disable=not progress)
     for first in range(0, len(samples), batch_size):
-        batch = [load_sample(s) for s in samples[first : first + batch_size]]
+        chunk = samples[first : first + batch_size]
+        batch = [load_sample(s) for s in chunk]
         frames = []
-        for image, _, blind in batch:
+        for sample, (image, _, blind) in zip(chunk, batch, strict=True):
             observed = np.where(blind[..., None], 0, image).astype(np.uint8)
-            circle = circle_from_mask(blind)
+            circle = _circle(circles, split, sample, blind)
             if image.shape[0] == image.shape[1] and _is_inscribed(circle, image.shape[0]):
-                frames.append(prepare_square_sample(observed, size, blind.astype(np.uint8)))
+                frames.append(predictor.prepare_square(observed, blind.astype(np.uint8)))
             else:
                 frames.append(predictor.prepare(Image.fromarray(observed), circle))
         completions = predictor.complete(frames)
-        for (image, label, blind), completion in zip(batch, completions, strict=True):
+        for sample, (image, label, blind), completion in zip(chunk, batch, completions, strict=True):
             meter.update(image, completion.completed_image, label, completion.label_map, blind)
+            _save_outputs(outputs, sample, completion.completed_image, completion.label_map)
             if fid is not None:
                 fid.update(image[None], completion.completed_image[None])
         bar.update(len(batch))
@@ -224,13 +265,15 @@ _COLUMNS = (
     ("mIoU", "miou", "{:.2f}"),
     ("PSNR blind", "psnr_blind", "{:.2f}"),
     ("SSIM blind", "ssim_blind", "{:.3f}"),
+    ("ΔE00 blind", "ciede2000_blind", "{:.2f}"),
     ("mIoU in-FoV", "miou_in_fov", "{:.2f}"),
     ("mIoU beyond-FoV", "miou_beyond_fov", "{:.2f}"),
 )
 
 
 def format_table(results: list[dict[str, object]]) -> str:
-    """A Markdown table: the paper's Table 2 columns, then the blind-area (beyond-FoV) ones."""
+    """A Markdown table: the paper's Table 2 columns, then the blind-area (beyond-FoV) ones; n/a where a
+    metric does not apply (e.g. mIoU on an image-only set)."""
     header = "| Method | " + " | ".join(title for title, _, _ in _COLUMNS) + " | n |"
     rule = "|---|" + "---:|" * (len(_COLUMNS) + 1)
     rows = [header, rule]

@@ -17,11 +17,13 @@ OPSET = 17
 
 
 def export_onnx(model: nn.Module, img_size: int, out_path: str | Path, opset: int = OPSET) -> Path:
-    """Write ``out_path``; the input is ``image`` float32 [batch, 3, S, S], S fixed at ``img_size``."""
+    """Write ``out_path``; the input is ``image`` float32 [batch, C, S, S] (C = the config's input channels:
+    3, or 4 for a fill variant), S fixed at ``img_size``."""
     out_path = Path(out_path)
     out_path.parent.mkdir(parents=True, exist_ok=True)
     model = model.cpu().eval()
-    dummy = torch.zeros(2, 3, img_size, img_size)
+    channels = getattr(getattr(model, "config", None), "input_channels", 3)
+    dummy = torch.zeros(2, channels, img_size, img_size)
     with warnings.catch_warnings(), torch.no_grad():
         warnings.simplefilter("ignore")  # tracer warnings about python-side shape arithmetic (constant here)
         torch.onnx.export(

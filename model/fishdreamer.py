@@ -97,13 +97,15 @@ class BiDecoder(nn.Module):
 class FishDreamer(nn.Module):
     """``forward(x)``: x is RGB in [0, 1], ``[B, 3, H, W]``, blind area zeroed, H and W multiples of 32.
 
+    With ``config.fill != "none"`` x is ``[B, 4, H, W]``: the classically filled composite and the
+    blind mask (``model.fill``), and the predicted image is that composite plus the image head's output.
     Returns ``(predicted_image [B, 3, H, W]`` unclipped, ``seg_logits [B, num_classes, H, W])``.
     """
 
     def __init__(self, config: FishDreamerConfig) -> None:
         super().__init__()
         self.config = config
-        self.backbone = SwinBackbone(config.swin)
+        self.backbone = SwinBackbone(config.swin, config.input_channels)
         self.bi_decoder = BiDecoder(config)
 
     def forward_features(self, x: Tensor) -> list[Tensor]:
@@ -113,5 +115,10 @@ class FishDreamer(nn.Module):
         h, w = x.shape[2:]
         if h % 32 or w % 32:
             raise ValueError(f"FishDreamer needs H and W that are multiples of 32, got {h}x{w}")
+        if x.shape[1] != self.config.input_channels:
+            raise ValueError(f"{self.config.name} takes {self.config.input_channels} input channels, got {x.shape[1]}")
         image, seg_logits = self.bi_decoder(self.forward_features(x))
-        return resize(image, (h, w)), resize(seg_logits, (h, w))
+        image = resize(image, (h, w))
+        if self.config.fill != "none":
+            image = image + x[:, :3]  # a residual on the classical fill: its worst case is that fill
+        return image, resize(seg_logits, (h, w))

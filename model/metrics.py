@@ -1,5 +1,6 @@
-"""Fisheye semantic completion metrics: PSNR, SSIM (whole frame and blind area), mIoU (whole frame,
-in-FoV, beyond-FoV) with per-class IoU, and FID from a user-supplied Inception.
+"""Fisheye semantic completion metrics: PSNR, SSIM (whole frame and blind area), CIEDE2000 colour
+error (blind area), mIoU (whole frame, in-FoV, beyond-FoV) with per-class IoU, and FID from a
+user-supplied Inception.
 
 Conventions (each follows the reference implementation the tests compare against):
 - PSNR is scikit-image's ``10·log10(R² / MSE)`` over all pixels and channels; the blind-area PSNR
@@ -8,6 +9,9 @@ Conventions (each follows the reference implementation the tests compare against
 - SSIM is scikit-image's default (7×7 uniform window, sample covariance, K1 = 0.01, K2 = 0.03,
   per channel, border of 3 px excluded from the mean). The blind-area SSIM averages the same SSIM
   map (mean over channels) over the blind pixels that are not in that border.
+- CIEDE2000 (ΔE00): scikit-image's ``deltaE_ciede2000`` between the CIELAB values (``rgb2lab``,
+  sRGB, D65) of reference and completion, averaged over the blind pixels of an image; the data-set
+  value is the mean over images, like PSNR. About 2.3 is a just-noticeable difference.
 - mIoU: a 19-class confusion matrix accumulated over the data set; ground truth 255 is ignored, a
   prediction outside 0..18 (void) counts as wrong. IoU = TP / (TP + FP + FN); the mean is over
   classes whose union is non-empty (absent-and-never-predicted classes are not averaged in).
@@ -74,6 +78,23 @@ def psnr_from_mse(mse: float, data_range: float = 255.0) -> float:
     if mse <= data_range**2 * 10 ** (-PSNR_CAP / 10):
         return PSNR_CAP
     return 10.0 * math.log10(data_range**2 / mse)
+
+
+def ciede2000(reference: np.ndarray, prediction: np.ndarray, mask: np.ndarray | None = None) -> float:
+    """Mean CIEDE2000 colour difference of RGB uint8 [H, W, 3] images, over ``mask`` when given."""
+    from skimage.color import deltaE_ciede2000, rgb2lab
+
+    _check_pair(reference, prediction)
+    if reference.ndim != 3 or reference.shape[2] != 3:
+        raise MetricsError(f"CIEDE2000 needs RGB images [H, W, 3], got {reference.shape}")
+    region = _region(mask, reference.shape)
+    if region is not None:
+        if not region.any():
+            raise MetricsError("the CIEDE2000 region is empty")
+        reference, prediction = reference[region][None], prediction[region][None]  # [1, N, 3]: only those pixels
+    lab_reference = rgb2lab(np.asarray(reference, dtype=np.uint8))
+    lab_prediction = rgb2lab(np.asarray(prediction, dtype=np.uint8))
+    return float(deltaE_ciede2000(lab_reference, lab_prediction).mean())
 
 
 def ssim_map(reference: np.ndarray, prediction: np.ndarray, data_range: float = 255.0) -> np.ndarray:
@@ -175,16 +196,18 @@ class ConfusionMatrix:
 
 
 def image_scores(reference: np.ndarray, completed: np.ndarray, blind_mask: np.ndarray) -> dict[str, float | None]:
-    """PSNR and SSIM of one image pair over the frame and over the blind area (None where not computable)."""
+    """PSNR, SSIM over the frame and the blind area, ΔE00 over the blind area (None where not computable)."""
     blind = _region(blind_mask, reference.shape)
     assert blind is not None
     _check_pair(reference, completed)
     error = (_as_float(reference) - _as_float(completed)) ** 2
     similarity = ssim_map(reference, completed)  # computed once for both regions
     scores: dict[str, float | None] = {"psnr": psnr_from_mse(float(error.mean())), "ssim": mean_ssim(similarity),
-                                       "psnr_blind": None, "ssim_blind": None}
+                                       "psnr_blind": None, "ssim_blind": None, "ciede2000_blind": None}
     if blind.any():
         scores["psnr_blind"] = psnr_from_mse(float(error[blind].mean()))
+        if reference.ndim == 3 and reference.shape[2] == 3:
+            scores["ciede2000_blind"] = ciede2000(reference, completed, blind)
         with contextlib.suppress(MetricsError):  # the blind area lies entirely in the SSIM border
             scores["ssim_blind"] = mean_ssim(similarity, blind)
     return scores
@@ -214,7 +237,9 @@ class CompletionMeter:
 
     def __init__(self) -> None:
         self.in_fov, self.beyond_fov = ConfusionMatrix(), ConfusionMatrix()
-        self.image_scores: dict[str, list[float]] = {"psnr": [], "ssim": [], "psnr_blind": [], "ssim_blind": []}
+        self.image_scores: dict[str, list[float]] = {
+            "psnr": [], "ssim": [], "psnr_blind": [], "ssim_blind": [], "ciede2000_blind": []
+        }  # fmt: skip
 
     @property
     def whole(self) -> ConfusionMatrix:
@@ -224,13 +249,16 @@ class CompletionMeter:
         self,
         reference_image: np.ndarray,
         completed_image: np.ndarray,
-        label: np.ndarray,
-        predicted_label: np.ndarray,
+        label: np.ndarray | None,
+        predicted_label: np.ndarray | None,
         blind_mask: np.ndarray,
     ) -> None:
+        """``label`` None (an image-only sample, e.g. a real photograph): image metrics only."""
         for name, value in image_scores(reference_image, completed_image, blind_mask).items():
             if value is not None:
                 self.image_scores[name].append(value)
+        if label is None or predicted_label is None:
+            return
         in_fov, beyond_fov = fov_confusions(label, predicted_label, blind_mask)
         self.in_fov.merge(in_fov)
         self.beyond_fov.merge(beyond_fov)
@@ -250,6 +278,7 @@ class CompletionMeter:
             "ssim": mean(self.image_scores["ssim"]),
             "psnr_blind": mean(self.image_scores["psnr_blind"]),
             "ssim_blind": mean(self.image_scores["ssim_blind"]),
+            "ciede2000_blind": mean(self.image_scores["ciede2000_blind"]),
             "miou": percent(whole.miou()),
             "miou_in_fov": percent(self.in_fov.miou()),
             "miou_beyond_fov": percent(self.beyond_fov.miou()),

@@ -30,6 +30,7 @@ class ModelSpec:
     variant: str
     input_size: int
     num_classes: int
+    input_channels: int  # 3 (the zeroed frame) or 4 (a fill variant: composite RGB + blind mask)
     class_names: list[str]
     palette: list[list[int]]
     runtime: str
@@ -98,6 +99,7 @@ class Predictor:
         rt = runtime.info
         self.spec = ModelSpec(
             variant=info.variant, input_size=info.input_size, num_classes=info.config.num_classes,
+            input_channels=info.config.input_channels,
             class_names=list(info.classes), palette=[list(c) for c in info.palette], runtime=rt.name,
             device=rt.device, precision=rt.precision, runtime_detail=rt.detail, weights_path=str(info.path),
             weights_sha256=info.sha256, parameters=info.parameters, provenance=dict(info.provenance),
@@ -113,12 +115,27 @@ class Predictor:
     def prepare(self, image: Image.Image, fov_circle: FovCircle | None = None) -> PreparedFrame:
         from model.preprocess import prepare_frame
 
-        return prepare_frame(image, self.spec.input_size, fov_circle)
+        return self._with_model_channels(prepare_frame(image, self.spec.input_size, fov_circle))
+
+    def prepare_square(self, rgb: np.ndarray, blind_mask: np.ndarray | None = None) -> PreparedFrame:
+        """A sample already in the release's geometry (see ``model.preprocess.prepare_square_sample``)."""
+        from model.preprocess import prepare_square_sample
+
+        return self._with_model_channels(prepare_square_sample(rgb, self.spec.input_size, blind_mask))
+
+    def _with_model_channels(self, frame: PreparedFrame) -> PreparedFrame:
+        """Fill variants are fed the classical fill + mask (model.fill); the others the zeroed frame."""
+        fill = self.info.config.fill
+        if fill != "none":
+            from model.fill import fill_model_input
+
+            frame.model_input = fill_model_input(frame.model_input, frame.blind_mask)
+        return frame
 
     def run_batch(self, batch: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        size = self.spec.input_size
-        if batch.ndim != 4 or batch.shape[1:] != (3, size, size):
-            raise FishDreamerError(f"a batch must be [B, 3, {size}, {size}], got {list(batch.shape)}")
+        size, channels = self.spec.input_size, self.spec.input_channels
+        if batch.ndim != 4 or batch.shape[1:] != (channels, size, size):
+            raise FishDreamerError(f"a batch must be [B, {channels}, {size}, {size}], got {list(batch.shape)}")
         return self.runtime.run(batch)
 
     def finish(self, prepared: PreparedFrame, image: np.ndarray, logits: np.ndarray) -> Completion:
@@ -135,4 +152,4 @@ class Predictor:
     def warmup(self, batch_sizes: tuple[int, ...] = (1,)) -> None:
         size = self.spec.input_size
         for b in batch_sizes:
-            self.run_batch(np.zeros((b, 3, size, size), dtype=np.float32))
+            self.run_batch(np.zeros((b, self.spec.input_channels, size, size), dtype=np.float32))

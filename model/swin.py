@@ -163,10 +163,10 @@ class SwinStage(nn.Module):
 
 
 class PatchEmbed(nn.Module):
-    def __init__(self, patch: int, dim: int) -> None:
+    def __init__(self, patch: int, dim: int, in_channels: int = 3) -> None:
         super().__init__()
         self.patch = patch
-        self.proj = nn.Conv2d(3, dim, kernel_size=patch, stride=patch)
+        self.proj = nn.Conv2d(in_channels, dim, kernel_size=patch, stride=patch)
         self.norm = nn.LayerNorm(dim)
 
     def forward(self, x: Tensor) -> Tensor:
@@ -181,10 +181,10 @@ class PatchEmbed(nn.Module):
 class SwinBackbone(nn.Module):
     """Returns the four stage outputs (strides 4/8/16/32) as NCHW maps, each after its own LayerNorm."""
 
-    def __init__(self, config: SwinConfig) -> None:
+    def __init__(self, config: SwinConfig, in_channels: int = 3) -> None:
         super().__init__()
         self.config = config
-        self.patch_embed = PatchEmbed(config.patch_size, config.embed_dim)
+        self.patch_embed = PatchEmbed(config.patch_size, config.embed_dim, in_channels)
         rates = torch.linspace(0, config.drop_path_rate, sum(config.depths)).tolist()
         self.layers = nn.ModuleList()
         start = 0

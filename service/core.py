@@ -178,8 +178,8 @@ class ServingCore:
             )
             self.metrics.track_queue_depth(lambda: self.batcher.queue_depth if self.batcher else 0)
             self.batcher.start()
-            size = self.predictor.spec.input_size
-            await self.batcher.warm_up(np.zeros((3, size, size), dtype=np.float32), settings.warmup_batches)
+            shape = (self.predictor.spec.input_channels, self.predictor.spec.input_size, self.predictor.spec.input_size)
+            await self.batcher.warm_up(np.zeros(shape, dtype=np.float32), settings.warmup_batches)
             if injector is not None:
                 injector.arm()  # warm-up batches are never faulted
             self.pipeline = CompletionPipeline(

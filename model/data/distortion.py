@@ -16,6 +16,15 @@ Coordinates (documented because the geometry of every derived set follows from t
   With the defaults they are the far corners of the blind area (≈ 2.5 % of the frame for a 2:1
   source such as Cityscapes; ≈ 12 % of the blind area).
 
+Varied geometry (real-photo evaluation, domain randomisation), all off by default so the release
+geometry and every existing manifest stay as they were:
+- ``circle_radius``, ``circle_dx``, ``circle_dy``: the FoV circle's radius and centre offset as
+  fractions of ``size/2`` (radius > 1 or an offset centre gives a circle clipped by the frame, as a
+  full-frame fisheye shows); ``r_f`` is then measured from that centre in units of that radius.
+- ``clip_left`` … ``clip_bottom``: fractions of the side beyond the sensor's edge. Those bands are
+  blind (in the mask) although the image keeps their ground truth: in the service's canvas geometry
+  this is what a circle clipped by the frame looks like (zero padding beyond the image edge).
+
 Defaults: the authors do not publish their k1..k4. The defaults are the Taylor coefficients of
 ``x / tan(x)`` at ``x = π/4 · r``, i.e. an equidistant fisheye whose FoV circle spans 90° of the
 pinhole view (``r_o ∝ tan(45° · r_f)``); ``fov_fill = 0.9``.
@@ -23,6 +32,7 @@ pinhole view (``r_o ∝ tan(45° · r_f)``); ``fov_fill = 0.9``.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import asdict, dataclass
 from functools import lru_cache
@@ -62,6 +72,13 @@ class FisheyeDistortion:
     size: int = DEFAULT_SIZE
     fov_fill: float = DEFAULT_FOV_FILL
     interpolation: str = "bilinear"
+    circle_radius: float = 1.0
+    circle_dx: float = 0.0
+    circle_dy: float = 0.0
+    clip_left: float = 0.0
+    clip_top: float = 0.0
+    clip_right: float = 0.0
+    clip_bottom: float = 0.0
 
     def __post_init__(self) -> None:
         if self.size < 16:
@@ -72,17 +89,26 @@ class FisheyeDistortion:
             raise DistortionError(
                 f"interpolation {self.interpolation!r} is unknown; use one of {sorted(IMAGE_INTERPOLATIONS)}"
             )
-        radii = np.linspace(0.0, _CORNER_RADIUS, 2049)
+        if not 0.1 <= self.circle_radius <= 4.0:
+            raise DistortionError(f"circle_radius must be in [0.1, 4], got {self.circle_radius}")
+        if max(abs(self.circle_dx), abs(self.circle_dy)) > 1.0:
+            raise DistortionError("circle_dx and circle_dy must be in [-1, 1] (the centre stays in the frame)")
+        clips = (self.clip_left, self.clip_top, self.clip_right, self.clip_bottom)
+        if min(clips) < 0 or self.clip_left + self.clip_right >= 1 or self.clip_top + self.clip_bottom >= 1:
+            raise DistortionError(f"clip fractions must be >= 0 and leave part of the frame, got {clips}")
+        reach = self.max_radius()
+        radii = np.linspace(0.0, reach, 2049)
         poly = self.polynomial(radii)
         if np.any(poly <= 0):
             raise DistortionError(
-                f"P(r) = 1 + k1 r² + … must stay positive up to the corners (r = √2); "
+                f"P(r) = 1 + k1 r² + … must stay positive up to the corners (r = {reach:.3g}); "
                 f"k = {self.coefficients} reaches {poly.min():.3g}"
             )
         source_radius = radii / poly
         if np.any(np.diff(source_radius) <= 0):
             raise DistortionError(
-                f"k = {self.coefficients} folds the image (r / P(r) is not increasing up to r = √2); use smaller |k|"
+                f"k = {self.coefficients} folds the image (r / P(r) is not increasing up to r = {reach:.3g}); "
+                "use smaller |k|"
             )
 
     @property
@@ -96,14 +122,32 @@ class FisheyeDistortion:
 
     def fov_circle(self) -> FovCircle:
         half = self.size / 2.0
-        return FovCircle(cx=half, cy=half, r=half)
+        return FovCircle(cx=half * (1 + self.circle_dx), cy=half * (1 + self.circle_dy), r=half * self.circle_radius)
+
+    def max_radius(self) -> float:
+        """Largest normalised radius r_f in the frame (its farthest corner from the circle centre)."""
+        if self.circle_radius == 1.0 and self.circle_dx == 0.0 and self.circle_dy == 0.0:
+            return _CORNER_RADIUS
+        dx, dy = 1.0 + abs(self.circle_dx), 1.0 + abs(self.circle_dy)
+        return math.hypot(dx, dy) / self.circle_radius
 
     def as_dict(self) -> dict[str, float | int | str]:
-        return asdict(self)
+        """The parameters; the varied-geometry ones only when set, so default manifests are unchanged."""
+        values = asdict(self)
+        for name in _GEOMETRY_DEFAULTS:
+            if values[name] == _GEOMETRY_DEFAULTS[name]:
+                del values[name]
+        return values
 
     def blind_mask(self) -> np.ndarray:
-        """uint8 [size, size], 255 outside the FoV circle (blind), 0 inside."""
-        return (_normalised_radius(self.size) > 1.0).astype(np.uint8) * 255
+        """uint8 [size, size], 255 outside the FoV circle or beyond the sensor's edge (blind), 0 inside."""
+        blind = _normalised_radius(self.size, self.circle_radius, self.circle_dx, self.circle_dy) > 1.0
+        if any((self.clip_left, self.clip_top, self.clip_right, self.clip_bottom)):
+            centres = (np.arange(self.size) + 0.5) / self.size
+            outside_x = (centres < self.clip_left) | (centres > 1.0 - self.clip_right)
+            outside_y = (centres < self.clip_top) | (centres > 1.0 - self.clip_bottom)
+            blind = blind | outside_x[None, :] | outside_y[:, None]
+        return blind.astype(np.uint8) * 255
 
     def source_map(self, source_width: int, source_height: int) -> tuple[np.ndarray, np.ndarray]:
         """Source coordinates (pixel-centre index convention, as ``cv2.remap``) of each output pixel."""
@@ -135,19 +179,29 @@ class FisheyeDistortion:
         return fisheye, fisheye_label, self.blind_mask()
 
 
+_GEOMETRY_DEFAULTS = {"circle_radius": 1.0, "circle_dx": 0.0, "circle_dy": 0.0, "clip_left": 0.0,
+                      "clip_top": 0.0, "clip_right": 0.0, "clip_bottom": 0.0}  # fmt: skip
+
+
+def _normalised_axes(size: int, radius: float, dx: float, dy: float) -> tuple[np.ndarray, np.ndarray]:
+    """Pixel-centre positions relative to the circle centre, in circle radii, along x and y."""
+    half = size / 2.0
+    base = np.arange(size, dtype=np.float64) + 0.5
+    return (base - half * (1 + dx)) / (half * radius), (base - half * (1 + dy)) / (half * radius)
+
+
 @lru_cache(maxsize=8)
-def _normalised_radius(size: int) -> np.ndarray:
-    centres = (np.arange(size, dtype=np.float64) + 0.5 - size / 2.0) / (size / 2.0)
-    radius = np.hypot(centres[None, :], centres[:, None])
-    radius.flags.writeable = False
-    return radius
+def _normalised_radius(size: int, radius: float = 1.0, dx: float = 0.0, dy: float = 0.0) -> np.ndarray:
+    xs, ys = _normalised_axes(size, radius, dx, dy)
+    distance = np.hypot(xs[None, :], ys[:, None])
+    distance.flags.writeable = False
+    return distance
 
 
 @lru_cache(maxsize=16)
 def _source_map(distortion: FisheyeDistortion, source_width: int, source_height: int) -> tuple[np.ndarray, np.ndarray]:
-    size = distortion.size
-    centres = (np.arange(size, dtype=np.float64) + 0.5 - size / 2.0) / (size / 2.0)
-    qx, qy = np.meshgrid(centres, centres)
+    xs, ys = _normalised_axes(distortion.size, distortion.circle_radius, distortion.circle_dx, distortion.circle_dy)
+    qx, qy = np.meshgrid(xs, ys)
     radius = np.hypot(qx, qy)
     scale = distortion.polynomial(1.0) * distortion.fov_fill * min(source_width, source_height) / 2.0
     factor = scale / distortion.polynomial(radius)
@@ -180,3 +234,16 @@ def _resample_image(
     return cv2.remap(
         np.ascontiguousarray(image), map_x, map_y, interpolation, borderMode=cv2.BORDER_CONSTANT, borderValue=0
     )
+
+
+def void_free_fov_fill(distortion: FisheyeDistortion, source_width: int, source_height: int) -> float:
+    """The largest ``fov_fill`` for which every output pixel samples inside the source (no void).
+
+    The source map is linear in ``fov_fill`` about the source centre, so one map at fill 1 gives it.
+    """
+    unit = dataclasses.replace(distortion, fov_fill=1.0)
+    map_x, map_y = unit.source_map(source_width, source_height)
+    reach_x = float(np.abs(map_x + 0.5 - source_width / 2.0).max())
+    reach_y = float(np.abs(map_y + 0.5 - source_height / 2.0).max())
+    # nearest-neighbour validity needs the rounded position inside: keep a pixel of margin
+    return min((source_width / 2.0 - 1.0) / reach_x, (source_height / 2.0 - 1.0) / reach_y, 4.0)

@@ -12,7 +12,9 @@
   KITTI360-BF counts (9,800 / 2,455) from the official lists — the paper does not state how it
   subsampled, so this is an approximation.
 - ``folder``: ``SRC/images/<name>.(png|jpg|jpeg)`` with ``SRC/labels/<name>.png``, or the same under
-  ``SRC/<split>/``; labels are trainIds (255 void) unless ``label_format="labelIds"``.
+  ``SRC/<split>/``; labels are trainIds (255 void) unless ``label_format="labelIds"``. A folder
+  without ``labels/`` is image-only (e.g. real photographs): its samples get no label map, and
+  evaluation scores only the image metrics.
 """
 
 from __future__ import annotations
@@ -30,7 +32,7 @@ _IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg")
 @dataclass(frozen=True)
 class SourcePair:
     image: Path
-    label: Path
+    label: Path | None  # None: an image-only sample (no label map)
     label_format: str  # "labelIds" | "trainIds"
     split: str
     city: str  # the folder the derived sample goes into
@@ -63,7 +65,7 @@ def discover(
     if layout != "kitti360" and every > 1:
         pairs = [p for i, p in enumerate(pairs) if i % every == 0]
     if not pairs:
-        raise DatasetError(f"no image/label pairs found in {root} for the {layout} layout (see --help)")
+        raise DatasetError(f"no images found in {root} for the {layout} layout (see --help)")
     stems = [(p.split, p.city, p.stem) for p in pairs]
     if len(set(stems)) != len(stems):
         raise DatasetError(f"two source images in {root} would derive to the same name")
@@ -140,11 +142,12 @@ def _folder(root: Path, splits: tuple[str, ...] | None, label_format: str) -> li
         raise DatasetError(f"{root} is not in the folder layout: expected {root}/images and {root}/labels")
     pairs = []
     for folder, split in groups:
+        labelled = (folder / "labels").is_dir()  # no labels/ at all: an image-only folder
         for image in sorted((folder / "images").iterdir()):
             if image.suffix.lower() not in _IMAGE_EXTENSIONS:
                 continue
             label = folder / "labels" / f"{image.stem}.png"
-            if not label.is_file():
-                raise DatasetError(f"no label for {image}: expected {label}")
-            pairs.append(SourcePair(image, label, label_format, split, "folder", image.stem))
+            if labelled and not label.is_file():
+                raise DatasetError(f"no label for {image}: expected {label} (or remove labels/ for image-only)")
+            pairs.append(SourcePair(image, label if labelled else None, label_format, split, "folder", image.stem))
     return pairs

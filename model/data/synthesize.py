@@ -22,9 +22,10 @@ from model.data import DatasetError
 from model.data.derive import DeriveJob, check_previous_parameters, derive_arrays, existing_record, write_manifest
 from model.data.distortion import FisheyeDistortion
 from model.data.layouts import SourcePair
+from model.data.lens import LensVariation
 from model.data.parallel import run_parallel
 from model.data.pngio import encode_png, write_atomic
-from model.data.synthstreet import DEFAULT_HEIGHT, DEFAULT_WIDTH, render
+from model.data.synthstreet import DEFAULT_HEIGHT, DEFAULT_WIDTH, DomainRandomisation, render
 from model.labels import NUM_CLASSES
 
 CITY = "synthstreet"
@@ -124,6 +125,7 @@ class SynthDeriveJob:
     derive: DeriveJob
     width: int
     height: int
+    randomisation: DomainRandomisation | None = None
 
 
 def _source_pair(source_root: Path, split: str, seed: int) -> SourcePair:
@@ -138,13 +140,16 @@ def _synth_derive_one(job: SynthDeriveJob, item: tuple[str, int]) -> dict[str, o
     done = existing_record(job.derive, pair)
     if done is not None:
         return done
-    image, train_ids = render(seed, job.width, job.height)
+    image, train_ids = render(seed, job.width, job.height, job.randomisation)
     return derive_arrays(job.derive, pair, image, train_ids)
 
 
-def source_record(source_root: Path, runs: list[tuple[str, int, int]], width: int, height: int) -> dict[str, object]:
+def source_record(
+    source_root: Path, runs: list[tuple[str, int, int]], width: int, height: int,
+    randomisation: DomainRandomisation | None = None,
+) -> dict[str, object]:  # fmt: skip
     """How a SynthStreet-BF manifest describes its source: the generator, its version and the seeds."""
-    return {
+    record: dict[str, object] = {
         "path": source_root.name,  # relative to the derived set, so equal runs give equal manifests
         "layout": "cityscapes",
         "generator": "synthstreet",
@@ -153,6 +158,9 @@ def source_record(source_root: Path, runs: list[tuple[str, int, int]], width: in
         "height": height,
         "runs": [{"split": split, "count": count, "seed": seed} for split, count, seed in runs],
     }
+    if randomisation is not None:
+        record["randomisation"] = randomisation.as_dict()
+    return record
 
 
 def synthesize_derived(
@@ -163,19 +171,24 @@ def synthesize_derived(
     width: int = DEFAULT_WIDTH,
     height: int = DEFAULT_HEIGHT,
     progress: bool = True,
+    randomisation: DomainRandomisation | None = None,
+    lens: LensVariation | None = None,
 ) -> dict[str, object]:
     """Render and derive in one pass, without writing the perspective scenes.
 
     ``runs`` lists ``(split, count, base_seed)``. The derived files are byte-identical to running
     ``synthesize`` into ``out/source`` and then ``derive`` (PNG is lossless and labelIds map back to
-    the same trainIds), and so is the manifest.
+    the same trainIds), and so is the manifest. ``randomisation`` (textures, photometry) and ``lens``
+    (per-sample geometry) make the domain-randomised variant; without them the output is unchanged.
     """
     out = Path(out)
     for split, count, seed in runs:
         _check_arguments(count, seed, split, width, height)
-    check_previous_parameters(out, distortion)
+    check_previous_parameters(out, distortion, lens)
     source_root = out / "source"
-    job = SynthDeriveJob(DeriveJob(out, source_root, distortion), width, height)
+    derive_job = DeriveJob(out, source_root, distortion, lens, (width, height))
+    job = SynthDeriveJob(derive_job, width, height, randomisation)
     items = [(split, seed + k) for split, count, seed in runs for k in range(count)]
     records = list(run_parallel(partial(_synth_derive_one, job), items, workers, "synthstreet-bf", progress))
-    return write_manifest(records, source_record(source_root, runs, width, height), distortion, out)
+    source = source_record(source_root, runs, width, height, randomisation)
+    return write_manifest(records, source, distortion, out, lens)

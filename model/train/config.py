@@ -40,6 +40,11 @@ class DataSection:
     image_size: int = 0  # square side the samples are resized to; 0 keeps the derived size
     hflip: bool = True  # random horizontal flips (a fisheye image stays a valid fisheye image)
     num_workers: int = 0
+    # A second, label-free stream (an image-only derived set, e.g. `fishdreamer texture-bf`): each step
+    # adds this many of its frames to the batch; they feed the image losses only, never segmentation.
+    unlabelled_root: str = ""
+    unlabelled_split: str = "train"
+    unlabelled_batch_size: int = 0
 
 
 @dataclass
@@ -128,6 +133,7 @@ class TrainConfig:
         data["run"] = {"seed": run["seed"], "amp": run["amp"]}
         data["data"].pop("num_workers")
         data["data"].pop("root")  # a moved set is still the same set
+        data["data"].pop("unlabelled_root")
         return data
 
 
@@ -207,6 +213,11 @@ def validate(config: TrainConfig) -> None:
         ),
         (config.run.log_interval >= 1, "run.log_interval must be >= 1"),
         (config.run.threads >= 0, "run.threads must be >= 0 (0 = torch's default)"),
+        (config.data.unlabelled_batch_size >= 0, "data.unlabelled_batch_size must be >= 0"),
+        (
+            (config.data.unlabelled_batch_size > 0) == bool(config.data.unlabelled_root),
+            "data.unlabelled_root and data.unlabelled_batch_size > 0 go together (both or neither)",
+        ),
     ]
     for ok, message in checks:
         if not ok:

@@ -2,7 +2,11 @@
 
 One step = one generator update then one discriminator update on the same batch (LaMa's order):
 the generator's losses see the current discriminator; the discriminator then learns from the
-detached prediction. Resuming from a checkpoint restores everything that decides the next step —
+detached prediction. With a label-free stream (``data.unlabelled_root``) each step also draws a
+batch of image-only frames: they join the image losses and the discriminator, never segmentation.
+Fill variants (``model.fill``) are fed the classical fill + blind mask instead of the zeroed frame.
+
+Resuming from a checkpoint restores everything that decides the next step —
 weights, both optimisers and schedulers, the AMP scaler, the step, the python / numpy / torch
 (CPU and CUDA) RNG states, the augmentation RNG and the shuffle position — so on the same device a
 resumed run reproduces an uninterrupted one exactly.
@@ -28,6 +32,7 @@ from torch import Tensor, nn
 from torch.utils.data import DataLoader, Dataset
 
 from model.errors import CheckpointError
+from model.fill import model_input_for
 from model.labels import MODEL_VOID_INDEX, VOID
 from model.train import losses
 from model.train.config import TrainConfig, TrainConfigError, validate
@@ -138,6 +143,20 @@ def build_datasets(config: TrainConfig) -> tuple[Dataset, Dataset | None]:
     return train_set, val_set
 
 
+def build_unlabelled_set(config: TrainConfig) -> Dataset | None:
+    """The label-free stream's split, or None when the config has none."""
+    from model.data.dataset import FisheyeDataset
+
+    if not config.data.unlabelled_root:
+        return None
+    root = Path(config.data.unlabelled_root)
+    if not root.is_dir():
+        raise TrainConfigError(
+            f"data.unlabelled_root {root} does not exist; create it with `fishdreamer texture-bf` or `derive`"
+        )
+    return FisheyeDataset(root, config.data.unlabelled_split, size=config.data.image_size or None)
+
+
 def data_fingerprint(root: str | Path) -> dict[str, str]:
     """Identify the derived set: sha256 of its ``manifest.json`` (which lists every file's sha256).
 
@@ -165,6 +184,7 @@ class Trainer:
         generator: nn.Module | None = None,
         train_set: Dataset | None = None,
         val_set: Dataset | None = None,
+        unlabelled_set: Dataset | None = None,
     ) -> None:
         validate(config)
         self.config = config
@@ -181,6 +201,7 @@ class Trainer:
         if train_set is None:
             train_set, val_set = build_datasets(config)
         self.train_set, self.val_set = train_set, val_set
+        self.unlabelled_set = unlabelled_set if unlabelled_set is not None else build_unlabelled_set(config)
         self.model_config = None
         if generator is None:
             from model.config import create_model, get_config
@@ -188,6 +209,7 @@ class Trainer:
             self.model_config = get_config(config.model.variant, **config.model.overrides)
             generator = create_model(self.model_config)
         self.generator = generator.to(self.device)
+        self.fill = getattr(getattr(generator, "config", None), "fill", "none")  # what the generator is fed
 
         loss, disc = config.loss, config.discriminator
         # a loss weighted 0 is never computed: no discriminator without adv/fm, no φ without hp
@@ -211,6 +233,11 @@ class Trainer:
         self.scaler = torch.amp.GradScaler("cuda", enabled=self.amp_dtype is torch.float16)
 
         self.sampler = ResumableShuffleSampler(len(self.train_set), optim.batch_size, config.run.seed)
+        self.unlabelled_sampler = None
+        if self.unlabelled_set is not None:  # its own shuffle, advanced by the same batch count
+            self.unlabelled_sampler = ResumableShuffleSampler(
+                len(self.unlabelled_set), config.data.unlabelled_batch_size, config.run.seed + 7919
+            )
         self.augment_rng = torch.Generator().manual_seed(config.run.seed + 17)
         self.step = 0
         self.batches_consumed = 0
@@ -247,16 +274,24 @@ class Trainer:
             torch.nn.utils.clip_grad_norm_(list(params), self.config.optim.grad_clip)
         self.scaler.step(optimizer)
 
-    def train_step(self, batch: dict[str, Any]) -> dict[str, float]:
-        """One generator and one discriminator update; returns the unweighted losses and the totals."""
+    def train_step(self, batch: dict[str, Any], unlabelled: dict[str, Any] | None = None) -> dict[str, float]:
+        """One generator and one discriminator update; returns the unweighted losses and the totals.
+
+        ``unlabelled`` (image-only frames) joins the image losses and the discriminator only.
+        """
         cfg = self.config.loss
         image, label, mask = self._prepare(batch)
+        labelled = image.shape[0]
+        if unlabelled is not None:
+            extra_image, _, extra_mask = self._prepare(unlabelled)
+            image, mask = torch.cat([image, extra_image]), torch.cat([mask, extra_mask])
         visible_input = image * (1.0 - mask)
         self.generator.train()
 
         terms: dict[str, Tensor] = {}
         with self._autocast():
-            predicted_image, seg_logits = self.generator(visible_input)
+            predicted_image, seg_logits = self.generator(model_input_for(self.fill, visible_input, mask))
+            seg_logits = seg_logits[:labelled]  # segmentation losses only where labels exist
             if cfg.lambda_rec > 0:
                 terms["rec"] = losses.reconstruction_l1(predicted_image, image)
             if cfg.lambda_hp > 0:
@@ -403,7 +438,15 @@ class Trainer:
                 batch_size=self.config.run.val_batch_size,
                 max_samples=self.config.run.val_samples,
                 autocast=self._autocast,
+                fill=self.fill,
             )
+
+    def _unlabelled_provenance(self) -> dict[str, Any]:
+        if self.unlabelled_set is None:
+            return {}
+        root = Path(self.config.data.unlabelled_root)
+        fingerprint = data_fingerprint(root) if root.is_dir() else {}
+        return {"unlabelled": {"root": str(root), **fingerprint, "samples": len(self.unlabelled_set)}}
 
     def export(self, validation: dict[str, float], extra: dict[str, Any] | None = None) -> Path | None:
         if self.model_config is None:  # a stand-in generator has no variant to record
@@ -422,6 +465,7 @@ class Trainer:
                 **(data_fingerprint(root) if root.is_dir() else {}),
                 "train_samples": len(self.train_set),
                 "val_samples": len(self.val_set) if self.val_set is not None else 0,
+                **self._unlabelled_provenance(),
             },
             "validation": validation,
             "train_config": self.config.to_dict(),
@@ -432,12 +476,13 @@ class Trainer:
     # ----------------------------------------------------------------------------------------------
     # The loop
 
-    def _loader(self) -> DataLoader:
-        self.sampler.start_batch = self.batches_consumed
+    def _loader(self, dataset: Dataset | None = None, sampler: ResumableShuffleSampler | None = None) -> DataLoader:
+        dataset, sampler = dataset or self.train_set, sampler or self.sampler
+        sampler.start_batch = self.batches_consumed
         return DataLoader(
-            self.train_set,
-            batch_size=self.config.optim.batch_size,
-            sampler=self.sampler,
+            dataset,
+            batch_size=sampler.batch_size,
+            sampler=sampler,
             num_workers=self.config.data.num_workers,
             drop_last=True,
             pin_memory=self.device.type == "cuda",
@@ -467,11 +512,15 @@ class Trainer:
         last_checkpoint: Path | None = None
         validation: dict[str, float] = {}
         batches = iter(self._loader()) if self.step < target else iter(())
+        unlabelled_batches = None
+        if self.unlabelled_sampler is not None and self.step < target:
+            unlabelled_batches = iter(self._loader(self.unlabelled_set, self.unlabelled_sampler))
         window_start = time.perf_counter()
         with log_path.open("a") as log:
             while self.step < target:
                 started = time.perf_counter()
-                logged = self.train_step(next(batches))
+                extra = next(unlabelled_batches) if unlabelled_batches is not None else None
+                logged = self.train_step(next(batches), extra)
                 self.elapsed_s += time.perf_counter() - started
                 history.append(logged)
                 window.append(logged)

@@ -10,6 +10,7 @@ import torch
 from torch import Tensor, nn
 from torch.utils.data import DataLoader, Dataset, Subset
 
+from model.fill import model_input_for
 from model.metrics import CompletionMeter
 
 
@@ -25,6 +26,7 @@ def evaluate_generator(
     batch_size: int = 8,
     max_samples: int = 0,
     autocast: Callable[[], AbstractContextManager] = nullcontext,
+    fill: str = "none",
 ) -> dict[str, float]:
     """Scalar metrics of the completed images and label maps (observed pixels kept, as served).
 
@@ -41,7 +43,7 @@ def evaluate_generator(
             mask = batch["mask"].to(device, torch.float32)
             visible = image * (1.0 - mask)
             with autocast():
-                predicted_image, seg_logits = generator(visible)
+                predicted_image, seg_logits = generator(model_input_for(fill, visible, mask))
             completed = mask * predicted_image.float().clamp(0, 1) + visible
             predicted_label = seg_logits.float().argmax(1).to(torch.uint8).cpu().numpy()  # 19 = void
             references, completions = _to_uint8_hwc(image), _to_uint8_hwc(completed)

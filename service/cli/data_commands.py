@@ -1,4 +1,4 @@
-"""Data commands: ``synth``, ``derive``, ``synthstreet-bf`` and ``evaluate``."""
+"""Data commands: ``synth``, ``derive``, ``synthstreet-bf``, ``texture-bf``, ``realphoto-set`` and ``evaluate``."""
 
 from __future__ import annotations
 
@@ -15,6 +15,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     _register_synth(subparsers)
     _register_derive(subparsers)
     _register_synthstreet_bf(subparsers)
+    _register_texture_bf(subparsers)
+    _register_realphoto_set(subparsers)
     _register_evaluate(subparsers)
 
 
@@ -102,6 +104,12 @@ def _register_derive(subparsers: argparse._SubParsersAction) -> None:
         help="what the folder layout's label PNGs hold",
     )  # fmt: skip
     parser.add_argument("--workers", type=int, default=None, help="processes (default: CPU cores, max 8)")
+    parser.add_argument(
+        "--lens-seed", type=int, default=None,
+        help="give every sample its own seeded lens (k1..k4, circle radius and centre, clipped circles)",
+    )  # fmt: skip
+    parser.add_argument("--lens-geometry", choices=("frame", "canvas"), default="frame")
+    parser.add_argument("--variants", type=int, default=1, help="with --lens-seed: lens draws per source image")
     _add_distortion_arguments(parser)
     parser.set_defaults(handler=_derive)
 
@@ -112,9 +120,14 @@ def _derive(args: argparse.Namespace) -> int:
     workers = args.workers or _workers_default()
     splits = tuple(s for s in args.splits.split(",") if s) if args.splits else None
     started = time.perf_counter()
+    lens = None
+    if args.lens_seed is not None:
+        from model.data.lens import LensVariation
+
+        lens = LensVariation(seed=args.lens_seed, geometry=args.lens_geometry)
     manifest = derive(
         args.src, args.out, args.layout, _distortion_from(args), workers, splits=splits, every=args.every,
-        limit=args.limit, label_format=args.label_format,
+        limit=args.limit, label_format=args.label_format, lens=lens, variants=args.variants,
     )  # fmt: skip
     counts = ", ".join(f"{name} {s['count']}" for name, s in manifest["splits"].items())  # type: ignore[union-attr]
     print(f"derive: {counts} → {args.out} ({time.perf_counter() - started:.1f} s)")
@@ -137,6 +150,11 @@ def _register_synthstreet_bf(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--val", type=int, default=VAL_COUNT, help="val samples")
     parser.add_argument("--workers", type=int, default=None)
     parser.add_argument("--keep-source", action="store_true", help="keep the perspective scenes in OUT/source")
+    parser.add_argument(
+        "--randomise", action="store_true",
+        help="domain randomisation: natural-image textures, camera photometry and a per-sample lens "
+        "(k1..k4, FoV fill, clipped bands); the scenes and labels stay those of the seeds",
+    )  # fmt: skip
     _add_distortion_arguments(parser)
     parser.set_defaults(handler=_synthstreet_bf)
 
@@ -154,6 +172,14 @@ def _synthstreet_bf(args: argparse.Namespace) -> int:
     ]
     distortion = _distortion_from(args)
     started = time.perf_counter()
+    randomisation = lens = None
+    if args.randomise:
+        from model.data.lens import LensVariation
+        from model.data.synthstreet import DomainRandomisation
+
+        if args.keep_source:
+            raise CommandError("--randomise renders and derives in one pass; drop --keep-source")
+        randomisation, lens = DomainRandomisation(), LensVariation(seed=0, geometry="canvas", fov_fill=(0.7, 1.0))
     if args.keep_source:
         source = args.out / "source"
         for split, count, seed in runs:
@@ -162,7 +188,7 @@ def _synthstreet_bf(args: argparse.Namespace) -> int:
         splits = tuple(split for split, _, _ in runs)
         manifest = derive(source, args.out, "cityscapes", distortion, workers, splits=splits, source_record=record)
     else:
-        manifest = synthesize_derived(args.out, runs, distortion, workers)
+        manifest = synthesize_derived(args.out, runs, distortion, workers, randomisation=randomisation, lens=lens)
     elapsed = time.perf_counter() - started
     counts = ", ".join(f"{name} {s['count']}" for name, s in manifest["splits"].items())  # type: ignore[union-attr]
     total = sum(n for _, n, _ in runs)
@@ -170,6 +196,62 @@ def _synthstreet_bf(args: argparse.Namespace) -> int:
         f"synthstreet-bf: {counts} → {args.out} in {elapsed:.1f} s ({total / max(elapsed, 1e-9) * 60:.0f} "
         f"samples/min incl. resumed ones, {workers} workers)"
     )
+    return 0
+
+
+# --- texture-bf ----------------------------------------------------------------------------------
+def _register_texture_bf(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "texture-bf",
+        help="generate the label-free training stream (dead leaves, 1/f noise) as image-only fisheye frames",
+        description="Render COUNT procedural images with natural-image statistics (sample k uses seed S+k), "
+        "randomise their photometry and derive them with a per-sample lens into OUT/<split>. Image-only: "
+        "for the image-completion losses (data.unlabelled_root in a training config). Resumable.",
+    )
+    parser.add_argument("out", type=Path)
+    parser.add_argument("--count", type=int, required=True)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--split", default="train")
+    parser.add_argument("--workers", type=int, default=None)
+    _add_distortion_arguments(parser)
+    parser.set_defaults(handler=_texture_bf)
+
+
+def _texture_bf(args: argparse.Namespace) -> int:
+    from model.data.texture_stream import texture_derived
+
+    workers = args.workers or _workers_default()
+    started = time.perf_counter()
+    manifest = texture_derived(args.out, args.count, args.seed, args.split, _distortion_from(args), workers=workers)
+    print(f"texture-bf: {manifest['count']} frames → {args.out} ({time.perf_counter() - started:.1f} s)")
+    return 0
+
+
+# --- realphoto-set -------------------------------------------------------------------------------
+def _register_realphoto_set(subparsers: argparse._SubParsersAction) -> None:
+    from model.data.realphoto import DEFAULT_SEED, DEFAULT_VARIANTS, SPLIT
+
+    parser = subparsers.add_parser(
+        "realphoto-set",
+        help="derive the real-photograph evaluation set from scikit-image's colour photographs",
+        description="Write every colour photograph of skimage.data to OUT/source/images and derive it "
+        f"(image-only, --layout folder) with seeded lens draws into OUT/{SPLIT}. For evaluation only: "
+        f"`fishdreamer evaluate --data OUT --split {SPLIT} ...`. Never train or tune on it.",
+    )
+    parser.add_argument("out", type=Path)
+    parser.add_argument("--variants", type=int, default=DEFAULT_VARIANTS, help="lens draws per photograph")
+    parser.add_argument("--seed", type=int, default=DEFAULT_SEED, help="lens seed")
+    parser.add_argument("--size", type=int, default=512)
+    parser.add_argument("--workers", type=int, default=None)
+    parser.set_defaults(handler=_realphoto_set)
+
+
+def _realphoto_set(args: argparse.Namespace) -> int:
+    from model.data.realphoto import build_realphoto_set
+
+    started = time.perf_counter()
+    manifest = build_realphoto_set(args.out, args.variants, args.seed, args.size, args.workers or 1)
+    print(f"realphoto-set: {manifest['count']} frames → {args.out} ({time.perf_counter() - started:.1f} s)")
     return 0
 
 
@@ -190,6 +272,10 @@ def _register_evaluate(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--table", type=Path, default=None, help="fitted ring table JSON for the seg baseline")
     parser.add_argument("--fid-weights", type=Path, default=None, help="TorchScript Inception feature extractor")
     parser.add_argument("--json", type=Path, default=None, help="write the results here")
+    parser.add_argument(
+        "--outputs", type=Path, default=None,
+        help="write each completion (<name>_completed.png) and label map (<name>_label.png) here",
+    )  # fmt: skip
     parser.add_argument("--limit", type=int, default=None)
     parser.add_argument("--batch-size", type=int, default=4)
     parser.add_argument("--device", default="auto", help="auto | cpu | cuda | cuda:N")
@@ -206,13 +292,13 @@ def _evaluate(args: argparse.Namespace) -> int:
     if args.baseline:
         result = evaluate_baseline(
             args.data, args.baseline, split=args.split, table_path=args.table, limit=args.limit,
-            fid_weights=args.fid_weights, device=args.device,
+            fid_weights=args.fid_weights, device=args.device, outputs=args.outputs,
         )  # fmt: skip
     else:
         result = evaluate_predictor(
             args.data, weights=None if args.default_weights else args.weights, split=args.split, limit=args.limit,
             batch_size=args.batch_size, device=args.device, runtime=args.runtime, precision=args.precision,
-            fid_weights=args.fid_weights,
+            fid_weights=args.fid_weights, outputs=args.outputs,
         )  # fmt: skip
     print(format_table([result]))
     if args.json:

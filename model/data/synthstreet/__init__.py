@@ -43,6 +43,7 @@ from model.data.synthstreet.finishing import finish
 from model.data.synthstreet.layout import Lighting, RoadLayout
 from model.data.synthstreet.palette import Colour
 from model.data.synthstreet.people import add_people
+from model.data.synthstreet.randomise import DomainRandomisation, randomise
 from model.data.synthstreet.road import paint_ground, paint_markings
 from model.data.synthstreet.roadside import add_roadside
 from model.data.synthstreet.scene import Scene
@@ -73,6 +74,7 @@ __all__ = [
     "VEGETATION",
     "WALL",
     "Colour",
+    "DomainRandomisation",
     "Lighting",
     "RoadLayout",
     "render",
@@ -85,10 +87,17 @@ DEFAULT_WIDTH = 1024
 DEFAULT_HEIGHT = 512
 
 
-def render(seed: int, width: int = DEFAULT_WIDTH, height: int = DEFAULT_HEIGHT) -> tuple[np.ndarray, np.ndarray]:
+def render(
+    seed: int,
+    width: int = DEFAULT_WIDTH,
+    height: int = DEFAULT_HEIGHT,
+    randomisation: DomainRandomisation | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
     """One scene: RGB uint8 [height, width, 3] and trainIds uint8 [height, width] (no void).
 
     The steps run in a fixed order because they share one random stream: changing it changes every scene.
+    ``randomisation`` perturbs the finished image from a stream of its own (see ``randomise``), so
+    the scene and its labels are the same with or without it.
     """
     scene = Scene(np.random.default_rng(seed), width, height)  # draws lighting, road layout, camera
     paint_sky(scene)
@@ -101,4 +110,7 @@ def render(seed: int, width: int = DEFAULT_WIDTH, height: int = DEFAULT_HEIGHT) 
     add_people(scene)
     scene.apply_shadow()  # onto the ground only: the objects queued above paint over it
     scene.paint_objects()
-    return finish(scene.rng, scene.canvas.image, scene.canvas.label), scene.canvas.label
+    image = finish(scene.rng, scene.canvas.image, scene.canvas.label)
+    if randomisation is not None:
+        image = randomise(image, scene.canvas.label, seed, randomisation)
+    return image, scene.canvas.label
