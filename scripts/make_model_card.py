@@ -5,6 +5,11 @@
         --baselines E/telea.json E/navier-stokes.json E/radial.json E/radial+polar-majority.json
     (E = model/weights/default/eval: the `fishdreamer evaluate --json` outputs of each row)
 
+    Real photographs (`fishdreamer realphoto-set data/realphoto`, evaluated with `--split test` and
+    `--outputs DIR`): add `--realphoto E/rp_default.json --realphoto-baselines E/rp_telea.json …` for
+    the table and `--sheet-data data/realphoto --sheet-outputs model=DIR telea=DIR …` for the picture
+    sheet (E/realphoto_sheet.jpg: input, completions, classical fills, ground truth, segmentation).
+
 Every number in the card comes from those files; nothing is typed in by hand.
 """
 
@@ -20,16 +25,57 @@ COLUMNS = (("psnr", "PSNR", "{:.2f}"), ("ssim", "SSIM", "{:.3f}"), ("psnr_blind"
            ("miou_in_fov", "mIoU in-FoV", "{:.2f}"), ("miou_beyond_fov", "mIoU beyond-FoV", "{:.2f}"))
 
 
-def row(label: str, result: dict) -> str:
-    cells = [fmt.format(result[key]) if result.get(key) is not None else "n/a" for key, _, fmt in COLUMNS]
+IMAGE_COLUMNS = (("psnr", "PSNR", "{:.2f}"), ("ssim", "SSIM", "{:.3f}"), ("psnr_blind", "PSNR beyond-FoV", "{:.2f}"),
+                 ("ssim_blind", "SSIM beyond-FoV", "{:.3f}"), ("ciede2000_blind", "ΔE00 beyond-FoV", "{:.2f}"))
+SHEET_CELL = 144  # px per picture in the sheet
+
+
+def row(label: str, result: dict, columns=COLUMNS) -> str:
+    cells = [fmt.format(result[key]) if result.get(key) is not None else "n/a" for key, _, fmt in columns]
     return f"| {label} | " + " | ".join(cells) + " |"
 
 
-def table(entries: list[tuple[str, dict]]) -> str:
-    lines = ["| method | " + " | ".join(title for _, title, _ in COLUMNS) + " |",
-             "|---|" + "---:|" * len(COLUMNS)]
-    lines += [row(label, result) for label, result in entries]
+def table(entries: list[tuple[str, dict]], columns=COLUMNS) -> str:
+    lines = ["| method | " + " | ".join(title for _, title, _ in columns) + " |",
+             "|---|" + "---:|" * len(columns)]
+    lines += [row(label, result, columns) for label, result in entries]
     return "\n".join(lines)
+
+
+def picture_sheet(data: Path, split: str, outputs: list[tuple[str, Path]], out: Path, variant: str = "-v0") -> Path:
+    """One row per photograph (its ``variant`` lens draw): input, each method's completion, ground truth,
+    and the first method's segmentation; written as a JPEG next to the card."""
+    import cv2
+    import numpy as np
+
+    from model.data.dataset import list_samples, load_sample
+    from model.labels import PALETTE
+
+    palette = np.concatenate([PALETTE, np.zeros((256 - len(PALETTE), 3), PALETTE.dtype)]).astype(np.uint8)
+    samples = [s for s in list_samples(data, split) if s.name.endswith(variant)] or list_samples(data, split)
+    titles = ["input", *(name for name, _ in outputs), "ground truth", f"{outputs[0][0]} labels"]
+    rows = []
+    for sample in samples:
+        image, _, blind = load_sample(sample)
+        observed = np.where(blind[..., None], 0, image).astype(np.uint8)
+        cells = [observed]
+        for _, folder in outputs:
+            completed = cv2.imread(str(folder / f"{sample.name}_completed.png"), cv2.IMREAD_COLOR)
+            if completed is None:
+                raise SystemExit(f"{folder} has no completion of {sample.name}; run evaluate with --outputs {folder}")
+            cells.append(cv2.cvtColor(completed, cv2.COLOR_BGR2RGB))
+        cells.append(image)
+        label = cv2.imread(str(outputs[0][1] / f"{sample.name}_label.png"), cv2.IMREAD_UNCHANGED)
+        cells.append(palette[label] if label is not None else np.zeros_like(image))
+        rows.append(np.concatenate([cv2.resize(c, (SHEET_CELL, SHEET_CELL), interpolation=cv2.INTER_AREA)
+                                    for c in cells], axis=1))
+    header = np.full((28, SHEET_CELL * len(titles), 3), 255, np.uint8)
+    for k, title in enumerate(titles):
+        cv2.putText(header, title, (k * SHEET_CELL + 4, 19), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (0, 0, 0), 1, cv2.LINE_AA)
+    sheet = np.concatenate([header, *rows], axis=0)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(out), cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 85])
+    return out
 
 
 def main() -> int:
@@ -39,6 +85,12 @@ def main() -> int:
     parser.add_argument("--compare", type=Path, nargs="*", default=[], help="other trained runs (ablations)")
     parser.add_argument("--baselines", type=Path, nargs="*", default=[])
     parser.add_argument("--notes", type=Path, default=None, help="a markdown file appended verbatim")
+    parser.add_argument("--realphoto", type=Path, nargs="*", default=[], help="evaluate JSONs on the real-photo set")
+    parser.add_argument("--realphoto-baselines", type=Path, nargs="*", default=[])
+    parser.add_argument("--sheet-data", type=Path, default=None, help="the real-photo set (for the picture sheet)")
+    parser.add_argument("--sheet-split", default="test")
+    parser.add_argument("--sheet-outputs", nargs="*", default=[], metavar="NAME=DIR",
+                        help="evaluate --outputs folders, the model's first")
     args = parser.parse_args()
 
     config = json.loads((args.weights / "config.json").read_text())
@@ -90,6 +142,36 @@ baselines, `--baseline NAME`. PSNR/SSIM over the whole 512×512 frame and over t
 FoV circle); mIoU (%) over the classes present, 255 ignored.
 
 {table(entries)}
+"""
+    if args.realphoto:
+        photo_entries = []
+        for path in args.realphoto:
+            result = json.loads(path.read_text())
+            photo_entries.append((result.get("label") or result.get("name") or path.stem, result))
+        photo_entries[0] = (f"**{photo_entries[0][0]} (these weights)**", photo_entries[0][1])
+        for path in args.realphoto_baselines:
+            base = json.loads(path.read_text())
+            photo_entries.append((f"baseline: {base['name']}", base))
+        count = photo_entries[0][1].get("count", "?")
+        text += f"""
+## Real photographs ({count} frames; never trained or tuned on)
+Every colour photograph in scikit-image's `skimage.data`, as fisheye frames with seeded lens draws
+(varied k1…k4, circle radius and centre, circles clipped by the frame): `fishdreamer realphoto-set
+data/realphoto`, then `fishdreamer evaluate --data data/realphoto --split test` with the weights or
+`--baseline NAME`. Image-only (photographs have no labels), so only image metrics; ΔE00 is the mean
+CIEDE2000 colour error over the blind area (lower is better). No hyper-parameter was chosen by these
+numbers; they are read once, at the end.
+
+{table(photo_entries, IMAGE_COLUMNS)}
+"""
+    if args.sheet_data and args.sheet_outputs:
+        outputs = [(item.split("=", 1)[0], Path(item.split("=", 1)[1])) for item in args.sheet_outputs]
+        sheet = picture_sheet(args.sheet_data, args.sheet_split, outputs, args.weights / "eval" / "realphoto_sheet.jpg")
+        text += f"""
+One lens draw per photograph (`-v0`), columns: the input (blind area black), each method's completion,
+the ground truth, and the model's segmentation (Cityscapes palette).
+
+![real-photograph sheet]({sheet.relative_to(args.weights).as_posix()})
 """
     if args.notes:
         text += "\n" + args.notes.read_text()

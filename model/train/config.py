@@ -30,6 +30,8 @@ class TrainConfigError(FishDreamerError, ValueError):
 class ModelSection:
     variant: str = "fishdreamer-compact"
     overrides: dict[str, Any] = field(default_factory=dict)  # passed to create_model(variant, **overrides)
+    init_from: str = ""  # a weights directory to warm-start from (model/train/warm_start.py); "" = from scratch
+    init_reset: tuple[str, ...] = ()  # parameter-name prefixes that keep their fresh initialisation
 
 
 @dataclass

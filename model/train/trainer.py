@@ -208,6 +208,10 @@ class Trainer:
 
             self.model_config = get_config(config.model.variant, **config.model.overrides)
             generator = create_model(self.model_config)
+            if config.model.init_from:
+                from model.train.warm_start import warm_start
+
+                warm_start(generator, config.model.init_from, config.model.init_reset)
         self.generator = generator.to(self.device)
         self.fill = getattr(getattr(generator, "config", None), "fill", "none")  # what the generator is fed
 
