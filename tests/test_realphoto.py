@@ -183,8 +183,11 @@ def test_the_real_photo_set_regenerates_bit_for_bit(tmp_path: Path) -> None:
     build_realphoto_set(tmp_path / "b", variants=2, size=64, progress=False)
     assert first["count"] == 2 * len(PHOTOGRAPHS) == 16
     assert (tmp_path / "a" / "manifest.json").read_bytes() == (tmp_path / "b" / "manifest.json").read_bytes()
-    radii = [f["distortion"]["circle_radius"] for f in first["files"]]
-    assert min(radii) < 1.0 < max(radii)
+    radii = [f["distortion"].get("circle_radius", 1.0) for f in first["files"]]
+    assert 1.0 in radii and max(radii) > 1.1  # inscribed circles and circles clipped by the frame
+    for entry in first["files"]:  # the service's canvas (the circle's bounding square) covers the frame
+        c = entry["fov_circle"]
+        assert c["cx"] - c["r"] <= 1e-6 and c["cy"] - c["r"] <= 1e-6 and c["cx"] + c["r"] >= 64 - 1e-6
     for entry in first["files"]:  # void-free: every blind pixel has ground truth
         image = np.asarray(Image.open(tmp_path / "a" / "test" / "folder" / f"{entry['stem']}_leftImg8bit.png"))
         assert not (image == 0).all(axis=2).all()

@@ -8,7 +8,9 @@ Two geometries:
 - ``frame``: as a user's photograph arrives: the circle's radius and centre vary in the frame,
   including circles larger than the frame (clipped by it). With ``void_free`` the FoV fill is fitted
   so every output pixel samples the source (real photographs have nothing beyond their edges, and
-  the blind area must have ground truth everywhere to be scored).
+  the blind area must have ground truth everywhere to be scored). With ``cover_frame`` the circle's
+  bounding square (the service's canvas) always covers the frame: the service completes the canvas
+  only and leaves frame pixels beyond it as they are, which would score the crop, not the model.
 - ``canvas``: as the model sees a frame after the service's crop (the circle inscribed in the
   canvas): k1…k4 and the FoV fill vary, and sometimes bands beyond the sensor's edge are blind
   although their ground truth is kept (a clipped circle, seen from the canvas).
@@ -43,6 +45,8 @@ class LensVariation:
     k_jitter: float = 0.3  # each k_i scaled by 1 ± this
     radius: tuple[float, float] = (0.8, 1.35)  # frame: circle radius / (size/2); > 1 is clipped by the frame
     offset: float = 0.08  # frame: centre offset / (size/2)
+    inscribed_probability: float = 0.0  # frame: share of draws with the release's centred, inscribed circle
+    cover_frame: bool = False  # frame: radius at least 1 + |offset| (the canvas covers the frame)
     fov_fill: tuple[float, float] = (0.8, 1.0)  # frame + void_free: × the fitted fill; canvas: the fill itself
     clip_probability: float = 0.3  # canvas: share of samples with a band beyond the sensor's edge
     clip_max: float = 0.18  # canvas: widest band, as a fraction of the side
@@ -77,6 +81,10 @@ class LensVariation:
         if self.geometry == "frame":
             radius = float(rng.uniform(*self.radius))
             dx, dy = (float(v) for v in rng.uniform(-self.offset, self.offset, 2))
+            if rng.random() < self.inscribed_probability:
+                radius, dx, dy = 1.0, 0.0, 0.0
+            elif self.cover_frame:
+                radius = max(radius, 1.0 + max(abs(dx), abs(dy)))
             candidate = dataclasses.replace(
                 base, k1=k[0], k2=k[1], k3=k[2], k4=k[3], circle_radius=round(radius, 6),
                 circle_dx=round(dx, 6), circle_dy=round(dy, 6),

@@ -8,8 +8,9 @@ SSIM and CIEDE2000 over the blind area.
 ``build_realphoto_set(OUT)`` (CLI: ``fishdreamer realphoto-set OUT``) regenerates it bit for bit:
 1. writes each photograph of ``PHOTOGRAPHS`` to ``OUT/source/images/<name>.png`` (lossless);
 2. derives ``OUT/test/folder/<name>-v<k>_*.png`` with ``derive --layout folder`` and a seeded
-   per-sample lens in frame geometry (``model.data.lens``): varied k1…k4, circle radius and centre,
-   circles clipped by the frame, and a FoV fill fitted so every output pixel has ground truth.
+   per-sample lens in frame geometry (``model.data.lens``): varied k1…k4; a third of the circles
+   inscribed (the release's geometry), the others off-centre and clipped by the frame, with varied
+   radii; a FoV fill fitted so every output pixel has ground truth.
 
 Which images count (scikit-image 0.26's ``skimage.data``, only what ships with the wheel; nothing
 is downloaded): the colour photographs below. Left out: ``cat`` (the same picture as ``chelsea``),
@@ -64,8 +65,16 @@ PHOTOGRAPHS: dict[str, Callable[[], np.ndarray]] = {
 
 
 def realphoto_lens(seed: int = DEFAULT_SEED) -> LensVariation:
-    """The set's geometry: frame-geometry lens draws, about a third of them clipped by the frame."""
-    return LensVariation(seed=seed, geometry="frame", radius=(0.8, 1.35), offset=0.08, void_free=True)
+    """The set's geometry: a third inscribed (the release's), the rest off-centre circles clipped by the frame.
+
+    Circles smaller than the frame are left out on purpose: the service completes the circle's
+    bounding square only (frame pixels beyond it stay black, ``uncovered_fraction``), which would
+    score that crop instead of the completion.
+    """
+    return LensVariation(
+        seed=seed, geometry="frame", radius=(1.0, 1.35), offset=0.08, void_free=True, inscribed_probability=1 / 3,
+        cover_frame=True,
+    )  # fmt: skip
 
 
 def export_photographs(source: Path) -> list[Path]:
