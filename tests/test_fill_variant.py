@@ -200,6 +200,18 @@ def test_fill_training_with_both_streams_resumes_exactly(fill_data, tmp_path) ->
     info = json.loads((tmp_path / "full" / "weights" / "config.json").read_text())
     assert info["variant"] == "fishdreamer-compact-fill" and info["provenance"]["data"]["unlabelled"]["samples"] == 4
 
+    from model.weights import load_weights
+    from service.cli import main
+
+    config_path = REPO / "configs" / "train_smoke.toml"
+    exported = tmp_path / "exported"
+    checkpoint = tmp_path / "split" / "checkpoints" / "step_0000003.pt"
+    assert main(["train", str(config_path), "--export-from", str(checkpoint), "--out", str(exported)]) == 0
+    model, exported_info = load_weights(exported)
+    saved = torch.load(checkpoint, weights_only=True)["generator"]
+    assert all(torch.equal(model.state_dict()[k], saved[k]) for k in saved)
+    assert exported_info.provenance["steps"] == 3 and exported_info.variant == "fishdreamer-compact-fill"
+
 
 def test_a_fill_run_warm_starts_from_plain_compact_weights(fill_data, tmp_path) -> None:
     from model.train.trainer import Trainer

@@ -595,3 +595,38 @@ def train(
     if resume is not None:
         trainer.load_checkpoint(resume)
     return trainer.fit(max_steps=max_steps, provenance=provenance)
+
+
+def export_checkpoint(checkpoint: str | Path, out_dir: str | Path) -> Path:
+    """Write the generator of a training checkpoint (e.g. the one with the best val) as weights.
+
+    The provenance records the checkpoint, its step and the validation the run logged at that step.
+    """
+    from model.config import create_model, get_config
+    from model.weights import hardware_summary, save_weights
+
+    checkpoint = Path(checkpoint)
+    try:
+        state = torch.load(checkpoint, map_location="cpu", weights_only=True)
+    except Exception as exc:
+        raise CheckpointError(f"cannot read training checkpoint {checkpoint} (weights_only=True): {exc}") from exc
+    if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
+        raise CheckpointError(f"{checkpoint} is not a `fishdreamer train` checkpoint")
+    saved = TrainConfig.from_dict(state["config"], where=f"{checkpoint}:config")
+    model_config = get_config(saved.model.variant, **saved.model.overrides)
+    generator = create_model(model_config)
+    generator.load_state_dict(state["generator"])
+    step = int(state["step"])
+    log = Path(saved.run.out_dir) / METRICS_FILE
+    validation = {}
+    if log.is_file():
+        for line in log.read_text().splitlines():
+            record = json.loads(line)
+            if record.get("kind") == "val" and record.get("step") == step:
+                validation = {k: v for k, v in record.items() if k not in ("step", "kind")}
+    provenance = {
+        "trained_with": "fishdreamer train", "steps": step, "wall_time_s": round(float(state["elapsed_s"]), 1),
+        "exported_from": str(checkpoint), "hardware": hardware_summary(), "validation": validation,
+        "train_config": saved.to_dict(),
+    }  # fmt: skip
+    return save_weights(generator, model_config, out_dir, provenance)

@@ -28,6 +28,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--data", type=Path, metavar="DIR", help="derived set to train on (overrides data.root)")
     parser.add_argument("--device", help="cpu, cuda, cuda:N or auto (overrides run.device)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar (logs still go to JSONL)")
+    parser.add_argument(
+        "--export-from", type=Path, metavar="CKPT",
+        help="do not train: write CKPT's generator as weights into --out (e.g. the checkpoint with the best val)",
+    )  # fmt: skip
     parser.set_defaults(handler=run_train)
 
 
@@ -36,6 +40,13 @@ def run_train(args: argparse.Namespace) -> int:
     from model.train.trainer import train
 
     config = load_config(args.config)
+    if args.export_from is not None:
+        from model.train.trainer import export_checkpoint
+
+        if args.out is None or not args.export_from.is_file():
+            raise CommandError("--export-from CKPT needs an existing checkpoint file and --out DIR")
+        print(export_checkpoint(args.export_from, args.out))
+        return 0
     if args.out is not None:
         config.run.out_dir = str(args.out)
     if args.data is not None:
