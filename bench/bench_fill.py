@@ -45,8 +45,10 @@ def main() -> int:
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
-    print(f"fill design cost, torch {torch.__version__} fp32 CPU, {torch.get_num_threads()} threads, batch 1, "
-          f"median of {args.repeats} interleaved rounds\n")
+    print(
+        f"fill design cost, torch {torch.__version__} fp32 CPU, {torch.get_num_threads()} threads, batch 1, "
+        f"median of {args.repeats} interleaved rounds\n"
+    )
     print("| size | variant | prepare ms | model ms | total ms | total / compact |")
     print("|---:|---|---:|---:|---:|---:|")
     with tempfile.TemporaryDirectory() as tmp:
@@ -73,8 +75,10 @@ def main() -> int:
             base = sum(medians[VARIANTS[0]].values())
             for variant in VARIANTS:
                 prepare, model = medians[variant]["prepare"], medians[variant]["model"]
-                print(f"| {size} | {variant} | {prepare:.1f} | {model:.1f} | {prepare + model:.1f} | "
-                      f"{(prepare + model) / base:.2f} |")
+                print(
+                    f"| {size} | {variant} | {prepare:.1f} | {model:.1f} | {prepare + model:.1f} | "
+                    f"{(prepare + model) / base:.2f} |"
+                )
     return 0
 
 
