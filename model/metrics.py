@@ -196,18 +196,16 @@ class ConfusionMatrix:
 
 
 def image_scores(reference: np.ndarray, completed: np.ndarray, blind_mask: np.ndarray) -> dict[str, float | None]:
-    """PSNR, SSIM over the frame and the blind area, ΔE00 over the blind area (None where not computable)."""
+    """PSNR and SSIM of one image pair over the frame and over the blind area (None where not computable)."""
     blind = _region(blind_mask, reference.shape)
     assert blind is not None
     _check_pair(reference, completed)
     error = (_as_float(reference) - _as_float(completed)) ** 2
     similarity = ssim_map(reference, completed)  # computed once for both regions
     scores: dict[str, float | None] = {"psnr": psnr_from_mse(float(error.mean())), "ssim": mean_ssim(similarity),
-                                       "psnr_blind": None, "ssim_blind": None, "ciede2000_blind": None}
+                                       "psnr_blind": None, "ssim_blind": None}
     if blind.any():
         scores["psnr_blind"] = psnr_from_mse(float(error[blind].mean()))
-        if reference.ndim == 3 and reference.shape[2] == 3:
-            scores["ciede2000_blind"] = ciede2000(reference, completed, blind)
         with contextlib.suppress(MetricsError):  # the blind area lies entirely in the SSIM border
             scores["ssim_blind"] = mean_ssim(similarity, blind)
     return scores
@@ -257,6 +255,9 @@ class CompletionMeter:
         for name, value in image_scores(reference_image, completed_image, blind_mask).items():
             if value is not None:
                 self.image_scores[name].append(value)
+        blind = np.asarray(blind_mask, dtype=bool)
+        if blind.any() and reference_image.ndim == 3 and reference_image.shape[2] == 3:
+            self.image_scores["ciede2000_blind"].append(ciede2000(reference_image, completed_image, blind))
         if label is None or predicted_label is None:
             return
         in_fov, beyond_fov = fov_confusions(label, predicted_label, blind_mask)

@@ -30,7 +30,10 @@ def test_ciede2000_matches_scikit_image_over_the_blind_area() -> None:
     expected = deltaE_ciede2000(rgb2lab(reference), rgb2lab(prediction))[blind].mean()
     assert ciede2000(reference, prediction, blind) == pytest.approx(expected, rel=1e-9)
     assert ciede2000(reference, reference, blind) == 0.0
-    assert image_scores(reference, prediction, blind)["ciede2000_blind"] == pytest.approx(expected, rel=1e-9)
+    meter = CompletionMeter()
+    meter.update(reference, prediction, None, None, blind)
+    assert meter.summary()["ciede2000_blind"] == pytest.approx(expected, rel=1e-9)
+    assert "ciede2000_blind" not in image_scores(reference, prediction, blind)  # the service's quality keys stay
 
 
 def test_a_red_continued_in_grey_costs_more_colour_error_than_a_darker_red() -> None:
