@@ -1,7 +1,8 @@
 """Evaluate a model (through ``model.predictor.Predictor``) or a classical baseline on a derived set.
 
 Each sample is fed as the paper's task poses it: the complete fisheye image with its blind area
-zeroed, and the FoV circle taken from the sample's mask. The completion is compared with the
+zeroed, and the FoV circle the data set's manifest records (estimated from the sample's mask only
+for sets whose manifest has none). The completion is compared with the
 complete image and label map: PSNR, SSIM, FID (only with user-supplied Inception weights) and mIoU
 as in the paper's Table 2, plus the same restricted to the blind area (beyond-FoV) and the in-FoV
 mIoU, and the CIEDE2000 colour error over the blind area. See ``model.metrics`` for the exact
@@ -45,6 +46,25 @@ def circle_from_mask(blind: np.ndarray) -> FovCircle:
     return FovCircle(cx=float(xs.mean()) + 0.5, cy=float(ys.mean()) + 0.5, r=math.sqrt(count / math.pi))
 
 
+class RecordedCircle:
+    """The FoV circle a derived set's manifest records (``fov_circle``, for its ``distortion.size``)."""
+
+    def __init__(self, data: Path) -> None:
+        try:
+            manifest = json.loads((Path(data) / MANIFEST_NAME).read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise DatasetError(f"{Path(data) / MANIFEST_NAME} is unreadable: {exc}") from None
+        record, size = manifest.get("fov_circle"), manifest.get("distortion", {}).get("size")
+        self.circle = FovCircle(float(record["cx"]), float(record["cy"]), float(record["r"])) if record else None
+        self.shape = (int(size), int(size)) if size else None
+        self.source = "manifest" if self.circle else "estimated from each sample's mask"
+
+    def for_sample(self, blind: np.ndarray) -> FovCircle:
+        if self.circle is not None and (self.shape is None or blind.shape == self.shape):
+            return self.circle
+        return circle_from_mask(blind)  # no recorded circle (or a sample of another size): estimate
+
+
 def _is_inscribed(circle: FovCircle, side: int) -> bool:
     half = side / 2.0
     return abs(circle.cx - half) < 1.0 and abs(circle.cy - half) < 1.0 and abs(circle.r - half) < 1.5
@@ -67,8 +87,12 @@ def recorded_circles(data: Path) -> dict[tuple[str, str, str], FovCircle]:
     }
 
 
-def _circle(circles: dict[tuple[str, str, str], FovCircle], split: str, sample: DerivedSample, blind: np.ndarray):
-    return circles.get((split, sample.city, sample.name)) or circle_from_mask(blind)
+def _circle(
+    circles: dict[tuple[str, str, str], FovCircle], split: str, sample: DerivedSample, blind: np.ndarray,
+    recorded: RecordedCircle,
+) -> FovCircle:  # fmt: skip
+    """The sample's own recorded circle (lens-varied sets), else the set's (``RecordedCircle``)."""
+    return circles.get((split, sample.city, sample.name)) or recorded.for_sample(blind)
 
 
 def _save_outputs(
@@ -100,11 +124,12 @@ def fit_segmenter(data: Path, spec: BaselineSpec, progress: bool = True) -> Pola
     """Fit the majority table of ``spec`` on the data set's training split."""
     samples = list_samples(Path(data), FIT_SPLIT)
     rings, sectors = spec.cells
+    recorded = RecordedCircle(Path(data))
 
     def labelled() -> Iterator[tuple[np.ndarray, FovCircle]]:
         for sample in tqdm(samples, desc=f"fit {spec.segmenter}", unit="sample", disable=not progress):
             _, label, blind = load_sample(sample)
-            yield label, circle_from_mask(blind)
+            yield label, recorded.for_sample(blind)
 
     return PolarMajority.fit(labelled(), rings, sectors)
 
@@ -184,11 +209,12 @@ def evaluate_baseline(
     table, table_source = (None, None) if image_only else load_or_fit_segmenter(Path(data), spec, table_path, progress)
     circles = recorded_circles(Path(data))
     fid = _fid(fid_weights, device)
+    recorded = RecordedCircle(Path(data))
     meter = CompletionMeter()
     started = time.perf_counter()
     for sample in tqdm(samples, desc=f"evaluate {spec.name}", unit="sample", disable=not progress):
         image, label, blind = load_sample(sample)
-        circle = _circle(circles, split, sample, blind)
+        circle = _circle(circles, split, sample, blind, recorded)
         observed = np.where(blind[..., None], 0, image).astype(np.uint8)  # the baseline never sees the blind area
         completed = complete_image(spec.image, observed, blind, circle)
         predicted = table.predict(image.shape[0], image.shape[1], circle) if table is not None else None
@@ -196,7 +222,10 @@ def evaluate_baseline(
         _save_outputs(outputs, sample, completed, predicted)
         if fid is not None:
             fid.update(image[None], completed[None])
-    details = {"image": spec.image, "segmenter": None if image_only else spec.segmenter, "table": table_source}
+    details = {
+        "image": spec.image, "segmenter": None if image_only else spec.segmenter, "table": table_source,
+        "fov_circle": "per sample (manifest)" if circles else recorded.source,
+    }  # fmt: skip
     name = spec.image if image_only else spec.name
     return _result("baseline", name, Path(data), split, meter, fid, started, details)
 
@@ -227,6 +256,7 @@ def evaluate_predictor(
         predictor = Predictor.load(weights, runtime=runtime, device=device, precision=precision)
     circles = recorded_circles(Path(data))
     fid = _fid(fid_weights, device)
+    recorded = RecordedCircle(Path(data))
     meter = CompletionMeter()
     started = time.perf_counter()
     bar = tqdm(total=len(samples), desc=f"evaluate {predictor.spec.variant}", unit="sample", disable=not progress)
@@ -236,7 +266,7 @@ def evaluate_predictor(
         frames = []
         for sample, (image, _, blind) in zip(chunk, batch, strict=True):
             observed = np.where(blind[..., None], 0, image).astype(np.uint8)
-            circle = _circle(circles, split, sample, blind)
+            circle = _circle(circles, split, sample, blind, recorded)
             if image.shape[0] == image.shape[1] and _is_inscribed(circle, image.shape[0]):
                 frames.append(predictor.prepare_square(observed, blind.astype(np.uint8)))
             else:
@@ -253,6 +283,7 @@ def evaluate_predictor(
     details = {
         "variant": spec.variant, "input_size": spec.input_size, "runtime": spec.runtime, "device": spec.device,
         "precision": spec.precision, "weights": spec.weights_path, "weights_sha256": spec.weights_sha256,
+        "fov_circle": recorded.source,
     }  # fmt: skip
     return _result("model", spec.variant, Path(data), split, meter, fid, started, details)
 

@@ -100,6 +100,14 @@ class RequestHandling:
         self.core = core
         self.request_id = request_id
         self.batch_sizes: list[int] = []
+        self.extra_slots = 0  # admission slots held beyond the request's own (one per further frame)
+
+    def admit_frames(self, frames: int) -> None:
+        """A request that turned out to carry ``frames`` frames holds one admission slot per frame."""
+        extra = frames - 1 - self.extra_slots
+        if extra > 0:
+            self.core.take_slots(extra)
+            self.extra_slots += extra
 
     async def complete(self, request: CompletionRequest) -> CompletionResult:
         request.request_id = self.request_id
@@ -117,7 +125,7 @@ def load_predictor(settings: ServiceSettings) -> Any:
         runtime=settings.runtime,
         device=settings.device,
         precision=settings.precision,
-        threads=settings.torch_threads or None,
+        threads=settings.inference_threads,
     )
 
 
@@ -196,7 +204,7 @@ class ServingCore:
             if injector is not None:
                 injector.arm()  # warm-up batches are never faulted
             self.pipeline = CompletionPipeline(
-                self.predictor, self.batcher, max_pixels=settings.max_pixels, threads=settings.pipeline_threads
+                self.predictor, self.batcher, max_pixels=settings.max_pixels, threads=settings.stage_threads
             )
         except Exception:
             self._set_state(CoreState.FAILED)
@@ -205,15 +213,18 @@ class ServingCore:
         self._watchdog = asyncio.get_running_loop().create_task(self._watch_for_stalls(), name="fishdreamer-watchdog")
         spec = self.predictor.spec
         log.info(
-            "ready: %s %d px on %s/%s/%s, max batch %d, max delay %.1f ms, queue %d",
+            "ready: %s %d px on %s/%s/%s (%s; %s), max batch %d, max delay %.1f ms, queue %d, %d stage threads",
             spec.variant,
             spec.input_size,
             spec.runtime,
             spec.device,
             spec.precision,
+            spec.runtime_selection,
+            spec.runtime_detail,
             self.max_batch_size,
             settings.max_batch_delay_ms,
             settings.max_queue,
+            settings.stage_threads,
         )
 
     async def _watch_for_stalls(self) -> None:
@@ -268,13 +279,17 @@ class ServingCore:
         requests are ever being read, decoded, queued, run or encoded — peak memory is at most the
         idle footprint plus ``max_queue`` per-request footprints.
         """
-        if self._in_flight >= self.capacity:
-            raise QueueFullError(self._in_flight, self.batcher.retry_after_s() if self.batcher else 1.0)
-        self._in_flight += 1
+        self.take_slots(1)
         try:
             yield
         finally:
             self._in_flight -= 1
+
+    def take_slots(self, count: int) -> None:
+        """``count`` more admission slots, or ``QueueFullError`` (the caller gives them back)."""
+        if self._in_flight + count > self.capacity:
+            raise QueueFullError(self._in_flight, self.batcher.retry_after_s() if self.batcher else 1.0)
+        self._in_flight += count
 
     async def complete(self, request: CompletionRequest) -> CompletionResult:
         """Run one admitted request (the caller holds an :meth:`admission` slot)."""
@@ -313,7 +328,10 @@ class ServingCore:
             if check_ready:
                 self.check_ready()
             with self.admission():
-                yield handling
+                try:
+                    yield handling
+                finally:
+                    self._in_flight -= handling.extra_slots
         except asyncio.CancelledError:
             outcome = ErrorCode.CLIENT_DISCONNECTED
             raise
@@ -370,6 +388,8 @@ class ServingCore:
             "runtime": spec.runtime,
             "device": spec.device,
             "precision": spec.precision,
+            "runtime_detail": spec.runtime_detail,
+            "runtime_selection": spec.runtime_selection,
             "provenance": {str(k): v for k, v in dict(spec.provenance or {}).items()},
             "batching": {
                 "max_batch_size": self.max_batch_size,
