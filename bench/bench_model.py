@@ -38,9 +38,10 @@ Run = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
 
 
 def gflops(variant: str, size: int) -> float:
-    model = create_model(get_config(variant, img_size=size)).eval()
+    config = get_config(variant, img_size=size)
+    model = create_model(config).eval()
     with torch.inference_mode(), FlopCounterMode(display=False) as counter:
-        model(torch.zeros(1, 3, size, size))
+        model(torch.zeros(1, config.input_channels, size, size))
     return counter.get_total_flops() / 1e9
 
 
@@ -111,11 +112,12 @@ def main() -> int:
                 config = get_config(variant, img_size=args.size)
                 torch.manual_seed(0)
                 weights = str(save_weights(create_model(config), config, Path(tmp) / variant, {"source": "bench"}))
-            size = Predictor.load(weights, device="cpu").spec.input_size
+            spec = Predictor.load(weights, device="cpu").spec
+            size, channels = spec.input_size, spec.input_channels
             flops = gflops(variant, size)
             runs = configurations(weights, args.threads)
             for b in args.batch_sizes:
-                batch = np.random.default_rng(0).random((b, 3, size, size), dtype=np.float32)
+                batch = np.random.default_rng(0).random((b, channels, size, size), dtype=np.float32)
                 reference = runs["torch fp32 eager"](batch)
                 parity = {}
                 for name, run in runs.items():

@@ -25,7 +25,8 @@ def external_data_path(onnx_path: str | Path) -> Path:
 
 
 def export_onnx(model: nn.Module, img_size: int, out_path: str | Path, opset: int = OPSET) -> Path:
-    """Write ``out_path``; the input is ``image`` float32 [batch, 3, S, S], S fixed at ``img_size``.
+    """Write ``out_path``; the input is ``image`` float32 [batch, C, S, S] (C = the config's input channels:
+    3, or 4 for a fill variant), S fixed at ``img_size``.
 
     Large models (``fishdreamer-s``: 1.1 GB) keep their weights in ``external_data_path(out_path)``."""
     out_path = Path(out_path)
@@ -34,7 +35,8 @@ def export_onnx(model: nn.Module, img_size: int, out_path: str | Path, opset: in
     data_path.unlink(missing_ok=True)  # onnx appends to an existing data file
     model = model.cpu().eval()
     weight_bytes = sum(t.numel() * t.element_size() for t in model.state_dict().values())
-    dummy = torch.zeros(2, 3, img_size, img_size)
+    channels = getattr(getattr(model, "config", None), "input_channels", 3)
+    dummy = torch.zeros(2, channels, img_size, img_size)
     with warnings.catch_warnings(), torch.no_grad():
         warnings.simplefilter("ignore")  # tracer warnings about python-side shape arithmetic (constant here)
         torch.onnx.export(
