@@ -261,6 +261,7 @@ class ServingCore:
             shape = (self.predictor.spec.input_channels, self.predictor.spec.input_size, self.predictor.spec.input_size)
             await self.batcher.warm_up(np.zeros(shape, dtype=np.float32), settings.warmup_batches)
             if injector is not None:
+                self.predictor.finish = injector.wrap_finish(self.predictor.finish)
                 injector.arm()  # warm-up batches are never faulted
             self.pipeline = CompletionPipeline(
                 self.predictor, self.batcher, max_pixels=settings.max_pixels, threads=settings.stage_threads

@@ -445,29 +445,28 @@ def test_a_request_memory_too_small_for_one_max_pixels_image_is_refused_at_start
         server.terminate()
 
 
-def test_the_deadline_holds_after_the_batch_too(compact_weights, big_frame):
-    # Decoding this 2048² frame and its ground truth takes ~1.5 s here, the (slowed) batch 2 s more, so
-    # the batch returns well before the 6 s deadline; finishing it with ground truth (SSIM and mIoU at
-    # full size, ~6 s) runs past it: the answer is 504 at the deadline, never a late 200.
+def test_the_deadline_holds_after_the_batch_too(compact_weights):
+    # A small frame's batch returns long before the 6 s deadline; its finish stage is held 15 s by the
+    # slowfinish fault, so the answer must be 504 at the deadline, never a late 200 once finishing ends.
     server = start_server(
         compact_weights,
         max_batch_size=1,
         max_batch_delay_ms=0,
         request_timeout_s=6.0,
-        max_pixels=BIG_SIDE * BIG_SIDE,
-        max_body_bytes=24 * 1024 * 1024,
-        fault_injection="hang@1:2.0",
+        fault_injection="slowfinish@1:15",
     )
     try:
-        observed, complete = big_frame
+        started = time.monotonic()
         response = httpx.post(
             server.url + "/complete",
-            files={"image": ("f.png", observed, "image/png"), "gt_image": ("g.png", complete, "image/png")},
+            files={"image": ("f.png", fisheye_png((256, 256), seed=1703), "image/png")},
             timeout=60,
         )
+        waited = time.monotonic() - started
         assert response.status_code == 504, response.text[:300]
         assert response.json()["error"] == "deadline_exceeded"
         assert "finished and encoded" in response.json()["detail"]
+        assert waited < 15, f"answered after {waited:.1f} s: the request waited for the stalled stage"
         good_request(server)  # the orphaned stage finished in the background; the server goes on
     finally:
         assert server.terminate() == 0, server.log()
