@@ -8,13 +8,15 @@ import os
 import subprocess
 import sys
 import threading
+import time
 
 import httpx
 import numpy as np
 import pytest
 
+from service.grpc_server import METHOD_STREAM
 from service.settings import ServiceSettings, flag_name
-from tests.service_support import REPO, decode_png, fisheye_png, start_server
+from tests.service_support import REPO, decode_png, fisheye_png, metric, start_server
 
 
 def fishdreamer(*args: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess:
@@ -86,13 +88,16 @@ def test_batch_streams_a_folder_retrying_a_full_queue(tmp_path, server):
         (frames / f"f{index}.png").write_bytes(fisheye_png((64, 64), seed=30 + index))
     (frames / "broken.png").write_bytes(b"\x89PNG\r\n\x1a\nnot really")
     out = tmp_path / "out"
-    # A stream's window never exceeds the queue, so the one slot is kept busy by HTTP callers meanwhile:
-    # the stream's frames meet a full queue and are retried.
+    # A stream's window never exceeds the queue, so the one slot is kept busy by HTTP callers meanwhile: the
+    # stream's frames meet a full queue and are retried. The slot is freed once the server has refused a stream
+    # frame twice (read off /metrics); a caller that never lets go would starve the stream however long it retries.
     done = threading.Event()
+    refused = f'fishdreamer_requests_total{{route="{METHOD_STREAM}",status="RESOURCE_EXHAUSTED"}}'
 
     def keep_the_slot_busy() -> None:
+        deadline = time.monotonic() + 240
         with httpx.Client(base_url=server.url, timeout=60) as http:
-            while not done.is_set():
+            while not done.is_set() and time.monotonic() < deadline and metric(server.url, refused) < 2:
                 http.post("/complete", content=fisheye_png((64, 64), seed=29), headers={"content-type": "image/png"})
 
     busy = threading.Thread(target=keep_the_slot_busy)
