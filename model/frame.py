@@ -46,6 +46,7 @@ class PreparedFrame:
     geometry: FrameGeometry
     input_rgb: np.ndarray | None  # uint8 [H, W, 3], the decoded input (after EXIF orientation); None when
     # the caller wants no completed image, so the full-resolution pixels were never decoded
+    fill: str = "none"  # a fill variant's classical fill (model.fill): model_input[:3] is then its composite
 
 
 @dataclass

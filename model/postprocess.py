@@ -8,6 +8,9 @@ Decisions:
   agree, that class wins every convex combination of their logits. Noisy logits (most quads
   mixed) take a dense path instead: each class resized once, a running argmax.
 - Confidence is the model-size softmax maximum, resampled bilinearly.
+- A fill variant's image is a residual on a classical fill (``model.fill``): the ring is that fill
+  computed again at the input's resolution plus the resampled residual (prediction − model-size
+  fill), so an untrained residual gives the full-resolution classical fill, not its 256 px blur.
 - Input pixels outside the canvas (beyond the circle's bounding square: the dark side bands of a
   non-square fisheye frame) have no model output: they keep the input pixel, label 255 (void) and
   confidence 0, and are blind. ``summarize`` counts them apart as "uncovered".
@@ -209,6 +212,35 @@ def _composite_blind_ring(
     return completed
 
 
+def _composite_on_fill(
+    prepared: PreparedFrame,
+    predicted_image: np.ndarray,
+    region: tuple[int, int, int, int],
+    blind_mask: np.ndarray,
+) -> np.ndarray:
+    """The input with its blind pixels inside the canvas replaced by full-resolution fill + model residual."""
+    from model.fill import radial_fill
+
+    geometry = prepared.geometry
+    input_rgb = prepared.input_rgb
+    left, top, right, _ = geometry.crop_box
+    side = right - left
+    x0, y0, x1, y1 = region
+    rows, cols = slice(y0 - top, y1 - top), slice(x0 - left, x1 - left)
+    # The canvas at input resolution, with the rule of the model-size fill: outside the image is blind.
+    canvas = np.zeros((side, side, 3), np.float32)
+    canvas_blind = np.ones((side, side), np.uint8)
+    canvas[rows, cols] = input_rgb[y0:y1, x0:x1] * np.float32(1.0 / 255.0)
+    canvas_blind[rows, cols] = blind_mask[y0:y1, x0:x1]
+    filled = radial_fill(canvas, canvas_blind)[rows, cols]
+    residual = np.ascontiguousarray((predicted_image - prepared.model_input[:3]).transpose(1, 2, 0))
+    filled += _warp_to_region(residual, geometry, region)
+    ring = np.rint(np.clip(filled, 0.0, 1.0) * 255.0).astype(np.uint8)
+    completed = input_rgb.copy()
+    completed[y0:y1, x0:x1] = cv2.copyTo(ring, blind_mask[y0:y1, x0:x1], np.ascontiguousarray(completed[y0:y1, x0:x1]))
+    return completed
+
+
 def input_blind_mask(prepared: PreparedFrame) -> np.ndarray:
     """uint8 [H, W], 1 = outside the FoV circle (pixel-centre rule shared with pre-processing)."""
     geometry = prepared.geometry
@@ -258,7 +290,9 @@ def finish_frame(prepared: PreparedFrame, predicted_image: np.ndarray, logits: n
 
     blind_mask = input_blind_mask(prepared)
     completed = None
-    if input_rgb is not None:
+    if input_rgb is not None and prepared.fill != "none":
+        completed = _composite_on_fill(prepared, predicted_image, region, blind_mask)
+    elif input_rgb is not None:
         completed = _composite_blind_ring(input_rgb, image_model, geometry, region, blind_mask)
 
     blind_pixels = int(np.count_nonzero(blind_mask))

@@ -213,6 +213,7 @@ class Predictor:
             from model.fill import fill_model_input
 
             frame.model_input = fill_model_input(frame.model_input, frame.blind_mask)
+            frame.fill = fill
         return frame
 
     def run_batch(self, batch: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -100,6 +100,38 @@ def test_the_predictor_feeds_fill_variants_the_fill_and_runs_onnx(fill_weights: 
     assert completion.completed_image.shape == (100, 120, 3)
 
 
+def test_the_ring_is_the_fill_at_the_inputs_resolution_plus_the_residual(tmp_path) -> None:
+    """Angular stripes finer than the model's grid: an untrained (zero) residual must continue each stripe on
+    its own ray at the input's resolution, where a model-size fill would blur them all to one purple."""
+    from model.frame import FovCircle
+    from model.predictor import Predictor
+    from model.weights import save_weights
+
+    config = get_config("fishdreamer-compact-fill", img_size=64)
+    model = create_model(config)
+    torch.nn.init.zeros_(model.bi_decoder.conv5[1].weight)  # residual 0: the prediction is the fill
+    torch.nn.init.zeros_(model.bi_decoder.conv5[1].bias)
+    weights = save_weights(model, config, tmp_path / "zero-residual", {"source": "tests"})
+    size, sectors = 512, 256
+    ys, xs = np.mgrid[0:size, 0:size] + 0.5
+    angle = np.arctan2(ys - size / 2, xs - size / 2)
+    red = (np.floor((angle + np.pi) / (2 * np.pi) * sectors).astype(int) % 2) == 0
+    frame = np.zeros((size, size, 3), np.uint8)
+    frame[red, 0], frame[~red, 2] = 230, 230
+    distance = np.hypot(xs - size / 2, ys - size / 2)
+    frame[distance > size / 2] = 0
+    predictor = Predictor.load(weights, runtime="torch", device="cpu")
+    prepared = predictor.prepare(frame, FovCircle(cx=size / 2, cy=size / 2, r=size / 2))
+    completed = predictor.complete([prepared])[0].completed_image
+    assert np.array_equal(completed[distance <= size / 2 - 1], frame[distance <= size / 2 - 1])
+    # mid-sector rays, 8-40 px beyond the rim: the stripe's own colour dominates
+    phase = ((angle + np.pi) / (2 * np.pi) * sectors) % 1.0
+    ring = (distance > size / 2 + 8) & (distance < size / 2 + 40) & (np.abs(phase - 0.5) < 0.2)
+    dominant_red = completed[..., 0].astype(int) > completed[..., 2].astype(int)
+    assert ring.sum() > 2000
+    assert np.mean(dominant_red[ring] == red[ring]) > 0.95
+
+
 def test_the_service_serves_a_fill_variant(fill_weights: Path) -> None:
     server = start_server(fill_weights, max_batch_size=2)
     try:
