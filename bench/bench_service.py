@@ -182,6 +182,8 @@ def baseline_tree(ref: str, scratch: Path) -> Path:
     tree = scratch / "baseline"
     with tarfile.open(archive) as tar:
         tar.extractall(tree, filter="data")
+    if (tree / "scripts" / "gen_proto").is_file():  # REF's stubs may need another protobuf than this venv's
+        subprocess.run([sys.executable, str(tree / "scripts" / "gen_proto")], check=True, cwd=tree)
     return tree
 
 
