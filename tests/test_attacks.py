@@ -22,7 +22,7 @@ from grpc_health.v1 import health_pb2, health_pb2_grpc
 from service.grpc_gen import fishdreamer_pb2 as pb
 from service.grpc_gen import fishdreamer_pb2_grpc as pb_grpc
 from service.grpc_server import CLIENT_OPTIONS
-from tests.service_support import assert_observed_pixels_kept, fisheye_png, start_server
+from tests.service_support import assert_observed_pixels_kept, fisheye_png, metric, start_server, wait_until
 
 PNG = {"content-type": "image/png"}
 API_KEY = "attack-suite-key-0123456789"
@@ -334,6 +334,9 @@ def small_server(compact_weights):
     assert server.terminate() == 0, server.log()
 
 
+BODY_BUFFER_HELD = 'fishdreamer_held_bytes{account="body_buffer"}'
+
+
 def _slow_upload(server, declared: int) -> socket.socket:
     sock = socket.create_connection(("127.0.0.1", server.http_port))
     sock.sendall(
@@ -367,8 +370,12 @@ def test_stalled_uploads_fill_only_the_body_buffer(small_server):
     server = small_server
     stalled = [_slow_upload(server, 2_000_000) for _ in range(3)]
     try:
-        for sock in stalled:  # 3 × 400 KiB sent, then nothing: the third passes the 1 MiB buffer
+        # 3 × 400 KiB sent, then nothing: the third passes the 1 MiB buffer. Each upload is sent once the server
+        # holds the previous ones' bytes, so the third alone crosses the limit (interleaved, two could).
+        for index, sock in enumerate(stalled):
             sock.sendall(b"\x89PNG" + b"\0" * (400 * 1024 - 4))
+            if index < 2:
+                wait_until(lambda held=(index + 1) * 400 * 1024: metric(server.url, BODY_BUFFER_HELD) >= held)
         refused = closed_together(stalled, BODY_TIMEOUT_S / 2)  # well before any body timeout
         over = [answer for answer in refused if answer is not None]
         assert len(over) == 1 and over[0].startswith(b"HTTP/1.1 429"), refused

@@ -8,15 +8,13 @@ import os
 import subprocess
 import sys
 import threading
-import time
 
 import httpx
 import numpy as np
 import pytest
 
-from service.grpc_server import METHOD_STREAM
 from service.settings import ServiceSettings, flag_name
-from tests.service_support import REPO, decode_png, fisheye_png, metric, start_server
+from tests.service_support import REPO, decode_png, fisheye_png, start_server, wait_until
 
 
 def fishdreamer(*args: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess:
@@ -81,28 +79,27 @@ def test_complete_reports_a_server_error_in_one_line(tmp_path, server):
     assert "invalid_image" in result.stderr and "Traceback" not in result.stderr
 
 
-def test_batch_streams_a_folder_retrying_a_full_queue(tmp_path, server):
+def test_batch_streams_a_folder_retrying_a_full_queue(tmp_path, compact_weights):
     frames = tmp_path / "frames"
     frames.mkdir()
     for index in range(6):
         (frames / f"f{index}.png").write_bytes(fisheye_png((64, 64), seed=30 + index))
     (frames / "broken.png").write_bytes(b"\x89PNG\r\n\x1a\nnot really")
     out = tmp_path / "out"
-    # A stream's window never exceeds the queue, so the one slot is kept busy by HTTP callers meanwhile: the
-    # stream's frames meet a full queue and are retried. The slot is freed once the server has refused a stream
-    # frame twice (read off /metrics); a caller that never lets go would starve the stream however long it retries.
-    done = threading.Event()
-    refused = f'fishdreamer_requests_total{{route="{METHOD_STREAM}",status="RESOURCE_EXHAUSTED"}}'
+    # A queue of one and a first batch that hangs 10 s: while an HTTP frame holds the queue's one place, the
+    # stream's first frames meet a full queue and are retried until the model is free again.
+    server = start_server(
+        compact_weights, max_batch_size=1, max_batch_delay_ms=0, max_queue=1, fault_injection="hang@1:10"
+    )
 
-    def keep_the_slot_busy() -> None:
-        deadline = time.monotonic() + 240
-        with httpx.Client(base_url=server.url, timeout=60) as http:
-            while not done.is_set() and time.monotonic() < deadline and metric(server.url, refused) < 2:
-                http.post("/complete", content=fisheye_png((64, 64), seed=29), headers={"content-type": "image/png"})
+    def post() -> None:
+        image = fisheye_png((64, 64), seed=29)
+        httpx.post(server.url + "/complete", content=image, headers={"content-type": "image/png"}, timeout=60)
 
-    busy = threading.Thread(target=keep_the_slot_busy)
-    busy.start()
+    caller = threading.Thread(target=post)
     try:
+        caller.start()
+        wait_until(lambda: "injected fault: batch 1 hangs" in server.log())
         result = fishdreamer(
             "batch",
             str(frames),
@@ -118,8 +115,8 @@ def test_batch_streams_a_folder_retrying_a_full_queue(tmp_path, server):
             "40",
         )
     finally:
-        done.set()
-        busy.join()
+        caller.join()
+        assert server.terminate() == 0, server.log()
     assert result.returncode == 1, result.stderr  # one frame cannot be completed
     assert "6/7 frames completed" in result.stdout
     rows = {row["frame"]: row for row in csv.DictReader((out / "metrics.csv").open())}
