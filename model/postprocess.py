@@ -191,34 +191,28 @@ def _warp_to_region(array: np.ndarray, geometry: FrameGeometry, region: tuple[in
 
 def _composite_blind_ring(
     input_rgb: np.ndarray,
-    image_model: np.ndarray,
-    geometry: FrameGeometry,
+    ring: np.ndarray,
     region: tuple[int, int, int, int],
     blind_mask: np.ndarray,
 ) -> np.ndarray:
-    """The input with its blind pixels inside the canvas replaced by the bilinearly resampled model image.
+    """The input with its blind pixels inside the canvas replaced by ``ring`` (uint8, the region's size).
 
-    Observed pixels are copied, never resampled. The model image is warped over the canvas' whole
-    overlap and copied through the blind mask: with OpenCV's SIMD that measured 1.2 ms at 1280×960,
-    against 8.8 ms for resampling only the ring's pixels through numpy index arrays.
+    Observed pixels are copied, never resampled. The ring image covers the canvas' whole overlap and
+    is copied through the blind mask: with OpenCV's SIMD that measured 1.2 ms at 1280×960, against
+    8.8 ms for resampling only the ring's pixels through numpy index arrays.
     """
     completed = input_rgb.copy()
     x0, y0, x1, y1 = region
     completed[y0:y1, x0:x1] = cv2.copyTo(  # ~10× faster than a masked numpy copy
-        _warp_to_region(image_model, geometry, region),
-        blind_mask[y0:y1, x0:x1],
-        np.ascontiguousarray(completed[y0:y1, x0:x1]),
+        ring, blind_mask[y0:y1, x0:x1], np.ascontiguousarray(completed[y0:y1, x0:x1])
     )
     return completed
 
 
-def _composite_on_fill(
-    prepared: PreparedFrame,
-    predicted_image: np.ndarray,
-    region: tuple[int, int, int, int],
-    blind_mask: np.ndarray,
+def _fill_plus_residual(
+    prepared: PreparedFrame, predicted_image: np.ndarray, region: tuple[int, int, int, int], blind_mask: np.ndarray
 ) -> np.ndarray:
-    """The input with its blind pixels inside the canvas replaced by full-resolution fill + model residual."""
+    """uint8 ring image of ``region``: the fill at input resolution + the resampled model residual."""
     from model.fill import radial_fill
 
     geometry = prepared.geometry
@@ -235,10 +229,7 @@ def _composite_on_fill(
     filled = radial_fill(canvas, canvas_blind)[rows, cols]
     residual = np.ascontiguousarray((predicted_image - prepared.model_input[:3]).transpose(1, 2, 0))
     filled += _warp_to_region(residual, geometry, region)
-    ring = np.rint(np.clip(filled, 0.0, 1.0) * 255.0).astype(np.uint8)
-    completed = input_rgb.copy()
-    completed[y0:y1, x0:x1] = cv2.copyTo(ring, blind_mask[y0:y1, x0:x1], np.ascontiguousarray(completed[y0:y1, x0:x1]))
-    return completed
+    return np.rint(np.clip(filled, 0.0, 1.0) * 255.0).astype(np.uint8)
 
 
 def input_blind_mask(prepared: PreparedFrame) -> np.ndarray:
@@ -269,9 +260,6 @@ def finish_frame(prepared: PreparedFrame, predicted_image: np.ndarray, logits: n
 
     model_index, max_logit = _argmax_and_max(logits)
     confidence_model = _softmax_max(logits, max_logit)
-    image_model = np.ascontiguousarray(
-        np.rint(np.clip(predicted_image, 0.0, 1.0).transpose(1, 2, 0) * 255.0).astype(np.uint8)
-    )
 
     left, top, right, _ = geometry.crop_box
     scale = size / (right - left)
@@ -290,10 +278,13 @@ def finish_frame(prepared: PreparedFrame, predicted_image: np.ndarray, logits: n
 
     blind_mask = input_blind_mask(prepared)
     completed = None
-    if input_rgb is not None and prepared.fill != "none":
-        completed = _composite_on_fill(prepared, predicted_image, region, blind_mask)
-    elif input_rgb is not None:
-        completed = _composite_blind_ring(input_rgb, image_model, geometry, region, blind_mask)
+    if input_rgb is not None:
+        if prepared.fill != "none":
+            ring = _fill_plus_residual(prepared, predicted_image, region, blind_mask)
+        else:
+            image_model = np.rint(np.clip(predicted_image, 0.0, 1.0).transpose(1, 2, 0) * 255.0).astype(np.uint8)
+            ring = _warp_to_region(np.ascontiguousarray(image_model), geometry, region)
+        completed = _composite_blind_ring(input_rgb, ring, region, blind_mask)
 
     blind_pixels = int(np.count_nonzero(blind_mask))
     completed_pixels = int(np.count_nonzero(blind_mask[y0:y1, x0:x1]))
