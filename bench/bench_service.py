@@ -16,8 +16,9 @@ or as PNG. Three measurements, on the same frames:
    process' CPU ms per frame (all its threads, from /proc): on a shared machine frames/s follow the
    share of the cores the server got, CPU per frame does not.
 3. ``--baseline REF``: the same served measurement against REF's code (``git archive`` into a
-   temporary folder, started as a second server with the same weights and the same venv), rounds
-   interleaved with the current code, so "frames/s now / REF" is measured in one run.
+   temporary folder, the same weights and the same venv), so "frames/s now / REF" is measured in
+   one run. Only one server is up at a time (each round starts and stops them in turn, the order
+   alternating between rounds), so neither takes cores or cache from the other.
 
 "+ms@c1" is the served p50 at concurrency 1 minus the in-process p50. Not a test: it prints tables.
 """
@@ -191,6 +192,29 @@ def start_server(weights: str, tree: Path, settings: dict[str, object]):
     return start_fishdreamer(weights, tree=tree, max_queue=256, request_timeout_s=600, **settings)
 
 
+def serve_rows(
+    code: str, served: Any, name: str, images: list[bytes], content_type: str, outputs: dict[str, str], args: Any
+) -> list[tuple[str, str, str, str, dict[str, float]]]:
+    """Every transport x concurrency measurement of one server on one input format."""
+    rows = []
+    for transport in args.transports:
+        for concurrency in args.concurrency:
+            pid = served.process.pid
+            runner = (
+                bench_http(served.url, images, content_type, outputs, concurrency, args.requests, pid)
+                if transport == "http"
+                else bench_grpc(served.grpc_address, images, outputs, concurrency, args.requests, pid)
+            )
+            r = asyncio.run(runner)
+            rows.append((code, name, transport, f"c={concurrency}", r))
+            print(
+                f"  {code:<8} {name} {transport} c={concurrency}: "
+                f"{r['throughput']:.2f} frames/s, p50 {r['p50']:.0f} ms",
+                flush=True,
+            )
+    return rows
+
+
 # --- output ----------------------------------------------------------------------------------------
 def print_stage_table(rows: list[tuple[str, dict[str, float]]]) -> None:
     print("\nIn-process, one frame at a time: CPU ms per stage (median); the model in CPU ms and wall ms")
@@ -283,64 +307,44 @@ def main() -> int:
     print(f"rendering {args.images} camera frames {width}x{height} per format ...", flush=True)
     inputs = {fmt: camera_frames(args.images, width, height, fmt) for fmt in args.formats}
     content_types = {"jpeg": "image/jpeg", "png": "image/png"}
+    import httpx
+
     with tempfile.TemporaryDirectory() as tmp:
         weights, source = weights_for_bench(args.weights, args.size, Path(tmp))
         common = {"max_batch_size": args.max_batch_size, "torch_threads": args.threads}
-        servers = {"now": start_server(weights, REPO, {**common, "runtime": args.runtime})}
-        import httpx
-
-        print(
-            f"served runtime: {httpx.get(servers['now'].url + '/v1/model').json().get('runtime_selection')}", flush=True
-        )
+        trees = {"now": (REPO, {**common, "runtime": args.runtime})}
         if args.baseline:
-            servers["baseline"] = start_server(weights, baseline_tree(args.baseline, Path(tmp)), common)
+            trees["baseline"] = (baseline_tree(args.baseline, Path(tmp)), common)
         in_process: dict[str, dict[str, float]] = {}
-        try:
-            if not args.skip_in_process:
-                from model.predictor import Predictor
+        if not args.skip_in_process:
+            from model.predictor import Predictor
 
-                predictor = Predictor.load(weights, runtime=args.runtime, device="cpu", threads=args.threads or None)
-                print(
-                    f"in-process runtime: {predictor.spec.runtime} {predictor.spec.precision} "
-                    f"({predictor.spec.runtime_selection})",
-                    flush=True,
-                )
-                for fmt, images in inputs.items():
-                    in_process[f"{fmt} {width}x{height}"] = bench_in_process(predictor, images, outputs, args.repeats)
-                del predictor
-            rounds: list[list[tuple[str, str, str, str, dict[str, float]]]] = []
-            for round_index in range(args.rounds):
-                rows = []
-                for fmt, images in inputs.items():
-                    name = f"{fmt} {width}x{height}"
-                    for transport in args.transports:
-                        for concurrency in args.concurrency:
-                            order = list(servers.items())
-                            if round_index % 2:
-                                order.reverse()
-                            for code, served in order:
-                                pid = served.process.pid
-                                runner = (
-                                    bench_http(
-                                        served.url, images, content_types[fmt], outputs, concurrency, args.requests, pid
-                                    )
-                                    if transport == "http"
-                                    else bench_grpc(
-                                        served.grpc_address, images, outputs, concurrency, args.requests, pid
-                                    )
-                                )
-                                rows.append((code, name, transport, f"c={concurrency}", asyncio.run(runner)))
-                                r = rows[-1][4]
-                                print(
-                                    f"  round {round_index + 1} {code:<8} {name} {transport} c={concurrency}: "
-                                    f"{r['throughput']:.2f} frames/s, p50 {r['p50']:.0f} ms",
-                                    flush=True,
-                                )
-                rounds.append(rows)
-        finally:
-            for served in servers.values():
-                served.stop()
-
+            predictor = Predictor.load(weights, runtime=args.runtime, device="cpu", threads=args.threads or None)
+            print(
+                f"in-process runtime: {predictor.spec.runtime} {predictor.spec.precision} "
+                f"({predictor.spec.runtime_selection})",
+                flush=True,
+            )
+            for fmt, images in inputs.items():
+                in_process[f"{fmt} {width}x{height}"] = bench_in_process(predictor, images, outputs, args.repeats)
+            del predictor
+        rounds: list[list[tuple[str, str, str, str, dict[str, float]]]] = []
+        for round_index in range(args.rounds):
+            rows = []
+            order = list(trees.items()) if round_index % 2 == 0 else list(trees.items())[::-1]
+            for code, (tree, settings) in order:  # one server up at a time: nothing else shares the cores
+                served = start_server(weights, tree, settings)
+                try:
+                    if round_index == 0 and code == "now":
+                        selection = httpx.get(served.url + "/v1/model").json().get("runtime_selection")
+                        print(f"served runtime: {selection}", flush=True)
+                    for fmt, images in inputs.items():
+                        name = f"{fmt} {width}x{height}"
+                        rows += serve_rows(code, served, name, images, content_types[fmt], outputs, args)
+                finally:
+                    served.stop()
+            # the same row order in every round, "now" before "baseline" in each measurement
+            rounds.append(sorted(rows, key=lambda row: (row[1], row[2], int(row[3][2:]), row[0] != "now")))
     rows = [
         (code, name, transport, load, {key: statistics.median(r[i][4][key] for r in rounds) for key in rounds[0][i][4]})
         for i, (code, name, transport, load, _) in enumerate(rounds[0])
