@@ -131,14 +131,15 @@ class Batcher:
         self._worker = asyncio.get_running_loop().create_task(self._form_batches(), name="fishdreamer-batcher")
 
     async def warm_up(self, sample_input: np.ndarray, batches: int) -> None:
-        """Run full-size batches straight on the worker thread (before any request is accepted)."""
-        batch = np.stack([sample_input] * self.max_batch_size)
+        """Run every batch size once, then ``batches`` full-size batches, straight on the worker thread
+        (before any request is accepted): a runtime may compile each batch size on first use."""
+        sizes = [*range(1, self.max_batch_size), *[self.max_batch_size] * batches] if batches else []
         loop = asyncio.get_running_loop()
-        for _ in range(batches):
+        for size in sizes:
             started = time.perf_counter()
-            await loop.run_in_executor(self._executor, self._run_batch, batch)
+            await loop.run_in_executor(self._executor, self._run_batch, np.stack([sample_input] * size))
             self._last_batch_s = time.perf_counter() - started
-            log.info("warm-up batch of %d ran in %.1f ms", len(batch), self._last_batch_s * 1000)
+            log.info("warm-up batch of %d ran in %.1f ms", size, self._last_batch_s * 1000)
 
     async def close(self) -> None:
         """Finish every frame already queued, then stop the worker. New frames are refused."""

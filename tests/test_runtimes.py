@@ -47,6 +47,27 @@ def test_exported_runtimes_match_torch(
         assert (logits.argmax(1) == ref_logits.argmax(1)).mean() >= 0.995
 
 
+def test_openvino_static_shapes_per_batch_size_and_dynamic_beyond(
+    compact_weights: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    if not openvino_runtime.openvino_available():
+        pytest.skip("openvino is not installed (the openvino extra)")
+    monkeypatch.setenv("FISHDREAMER_CACHE", str(tmp_path))
+    monkeypatch.setattr(openvino_runtime, "STATIC_BATCH_LIMIT", 2)
+    torch_pred = Predictor.load(compact_weights, runtime="torch", device="cpu")
+    ov_pred = Predictor.load(compact_weights, runtime="openvino", device="cpu")
+    size = ov_pred.spec.input_size
+    frames = np.random.default_rng(3).random((3, 3, size, size), dtype=np.float32)
+    for b in (2, 1, 3, 2):  # static 2, static 1, dynamic 3, static 2 again
+        image, logits = ov_pred.run_batch(frames[:b])
+        ref_image, ref_logits = torch_pred.run_batch(frames[:b])
+        assert image.shape == ref_image.shape and np.abs(image - ref_image).max() <= 1e-3
+        assert (logits.argmax(1) == ref_logits.argmax(1)).mean() >= 0.995
+    compiled = ov_pred.runtime._compiled
+    assert sorted(compiled) == [0, 1, 2]  # 0: the dynamic-batch compile
+    assert compiled[1].inputs[0].get_partial_shape().is_static and compiled[0].inputs[0].get_partial_shape().is_dynamic
+
+
 def test_openvino_refuses_bf16_without_hardware_bf16(
     compact_weights: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:

@@ -68,6 +68,19 @@ def test_each_frame_gets_its_own_result_and_batches_form(runtime, frames, predic
     assert not np.allclose(results[0].image, results[1].image)
 
 
+@pytest.mark.parametrize("warmup_batches", [0, 2])
+def test_warm_up_runs_every_batch_size_once_then_full_batches(runtime, frames, warmup_batches):
+    async def scenario():
+        batcher = Batcher(runtime, max_batch_size=3, max_delay_s=0.0, max_queue=16)
+        batcher.start()
+        await batcher.warm_up(frames[0], warmup_batches)
+        await batcher.close()
+
+    run(scenario())
+    # a runtime that compiles each batch shape on first use has compiled them all before serving
+    assert [len(b) for b in runtime.batches] == ([1, 2, 3, 3] if warmup_batches else [])
+
+
 def test_a_lone_frame_runs_after_the_max_delay(runtime, frames):
     async def scenario():
         batcher = Batcher(runtime, max_batch_size=8, max_delay_s=0.05, max_queue=16)

@@ -4,6 +4,10 @@ On this project's compact model it is the fastest fp32 CPU runtime measured (ben
 Its CPU plugin would silently run bf16 on CPUs with AMX; the precision is always set explicitly so
 ``fp32`` means fp32, and ``bf16`` is refused where the CPU has no hardware bf16 (emulated bf16 was
 measured 2-4× slower than fp32).
+
+Each batch size up to ``STATIC_BATCH_LIMIT`` gets its own static-shape compile, made on first use
+(the server's warm-up runs every size it batches): on the compact model at 256 px a static shape
+ran 1.15× (batch 1) and 1.27× (batch 2) faster than the dynamic-batch compile (bench/bench_model.py).
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ from model.runtime import RuntimeInfo
 from model.runtime.cpu_features import has_hardware_bf16
 
 _PRECISION_HINTS = {"fp32": "f32", "bf16": "bf16"}
+STATIC_BATCH_LIMIT = 8  # larger batches share one dynamic-shape compile (each compile costs about 2 s)
 
 
 def openvino_available() -> bool:
@@ -47,31 +52,55 @@ class OpenVinoRuntime:
                 "bf16 on openvino needs a CPU with hardware bf16 (avx512_bf16 or amx_bf16 in /proc/cpuinfo); "
                 "without it bf16 is emulated and slower than fp32: use precision fp32"
             )
-        core = ov.Core()
-        config: dict[str, object] = {
+        self._core = ov.Core()
+        self._config: dict[str, object] = {
             "INFERENCE_PRECISION_HINT": _PRECISION_HINTS[precision],
             "PERFORMANCE_HINT": "LATENCY",  # one stream: the batcher already sends one batch at a time
         }
         if threads:
-            config["INFERENCE_NUM_THREADS"] = int(threads)
-        self._compiled = core.compile_model(core.read_model(str(onnx_path)), "CPU", config)
-        self._output_images, self._output_logits = self._compiled.outputs[:2]
+            self._config["INFERENCE_NUM_THREADS"] = int(threads)
+        self._model = self._core.read_model(str(onnx_path))
+        self._compiled: dict[int, object] = {}  # batch size (0 = dynamic) -> compiled model
+        self._compile_lock = threading.Lock()
         self._local = threading.local()  # an infer request is not thread-safe; one per calling thread
-        used = self._compiled.get_property("INFERENCE_NUM_THREADS")
+        used = self._compiled_for(1).get_property("INFERENCE_NUM_THREADS")
         self.info = RuntimeInfo(
-            "openvino", "cpu", precision, f"OpenVINO {ov.get_version().split('-')[0]} CPU, {used} threads"
+            "openvino",
+            "cpu",
+            precision,
+            f"OpenVINO {ov.get_version().split('-')[0]} CPU, {used} threads, static shapes up to batch "
+            f"{STATIC_BATCH_LIMIT}",
         )
 
-    def _request(self):
-        request = getattr(self._local, "request", None)
+    def _compiled_for(self, batch_size: int):
+        key = batch_size if batch_size <= STATIC_BATCH_LIMIT else 0
+        compiled = self._compiled.get(key)
+        if compiled is None:
+            with self._compile_lock:
+                compiled = self._compiled.get(key)
+                if compiled is None:
+                    model = self._model.clone()
+                    if key:
+                        shape = [key, *[int(d.get_length()) for d in model.inputs[0].get_partial_shape()[1:]]]
+                        model.reshape({model.inputs[0]: shape})
+                    compiled = self._compiled[key] = self._core.compile_model(model, "CPU", self._config)
+        return compiled
+
+    def _request(self, batch_size: int):
+        requests = getattr(self._local, "requests", None)
+        if requests is None:
+            requests = self._local.requests = {}
+        key = batch_size if batch_size <= STATIC_BATCH_LIMIT else 0
+        request = requests.get(key)
         if request is None:
-            request = self._local.request = self._compiled.create_infer_request()
+            request = requests[key] = self._compiled_for(batch_size).create_infer_request()
         return request
 
     def run(self, batch: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        request = self._request()
+        request = self._request(len(batch))
         request.infer({0: np.ascontiguousarray(batch, dtype=np.float32)})
+        images_output, logits_output = request.model_outputs[:2]
         # copies: the request's output buffers are reused by its next inference
-        images = np.array(request.get_tensor(self._output_images).data, dtype=np.float32)
-        logits = np.array(request.get_tensor(self._output_logits).data, dtype=np.float32)
+        images = np.array(request.get_tensor(images_output).data, dtype=np.float32)
+        logits = np.array(request.get_tensor(logits_output).data, dtype=np.float32)
         return images, logits
