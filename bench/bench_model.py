@@ -5,7 +5,7 @@
     .venv/bin/python bench/bench_model.py --variants fishdreamer-s --size 512 --repeats 3   # seeded weights
 
 Configurations: torch fp32 eager (the baseline), torch fp32 channels_last, ONNX Runtime fp32,
-OpenVINO fp32, and bf16 (torch autocast, OpenVINO) only where the CPU has hardware bf16
+OpenVINO fp32 (static shapes per batch size, as served) and with one dynamic-batch compile, and bf16 (torch autocast, OpenVINO) only where the CPU has hardware bf16
 (avx512_bf16 / amx_bf16). Each timed repeat runs every configuration once in turn, so load on a
 shared machine hits all of them alike. Parity against torch fp32 eager on the same random batch:
 image max |Δ| and argmax label agreement. GFLOPs from torch.utils.flop_counter (multiply-adds × 2).
@@ -73,7 +73,13 @@ def configurations(weights: str, threads: int | None) -> dict[str, Run]:
     eager = Predictor.load(weights, runtime="torch", device="cpu", threads=threads)
     found["torch fp32 channels_last"] = channels_last(eager)
     add("onnxruntime fp32", "onnxruntime")
-    add("openvino fp32", "openvino")
+    ov = add("openvino fp32", "openvino")
+    if ov is not None:  # the same runtime without its per-batch-size static shapes
+        from model.predictor import onnx_cache_path
+        from model.runtime.openvino_runtime import OpenVinoRuntime
+
+        dynamic = OpenVinoRuntime(onnx_cache_path(ov.info), "cpu", "fp32", threads, static_batch_limit=0)
+        found["openvino fp32 dynamic batch"] = dynamic.run
     if has_hardware_bf16():
         add("torch bf16 autocast", "torch", "bf16")
         add("openvino bf16", "openvino", "bf16")

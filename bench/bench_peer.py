@@ -64,10 +64,13 @@ except ModuleNotFoundError:
 class FishDreamerLitAPI(ls.LitAPI):
     """LitServe's stages mapped onto the service pipeline's stage functions."""
 
-    def __init__(self, weights: str, threads: int, max_batch_size: int, batch_timeout_s: float) -> None:
+    def __init__(
+        self, weights: str, threads: int, max_batch_size: int, batch_timeout_s: float, runtime: str = "torch"
+    ) -> None:
         super().__init__(max_batch_size=max_batch_size, batch_timeout=batch_timeout_s)
         self.weights = weights
         self.threads = threads
+        self.runtime = runtime
 
     def setup(self, device: str) -> None:
         import torch
@@ -75,7 +78,7 @@ class FishDreamerLitAPI(ls.LitAPI):
         from model.predictor import Predictor
 
         torch.set_num_threads(self.threads)
-        self.predictor = Predictor.load(self.weights, runtime="torch", device="cpu")
+        self.predictor = Predictor.load(self.weights, runtime=self.runtime, device="cpu", threads=self.threads)
         self.predictor.warmup((self.max_batch_size,))
 
     def decode_request(self, request):
@@ -128,7 +131,9 @@ class FishDreamerLitAPI(ls.LitAPI):
 
 
 def run_litserve(args: argparse.Namespace) -> int:
-    api = FishDreamerLitAPI(args.weights, args.threads, args.max_batch_size, args.max_batch_delay_ms / 1000.0)
+    api = FishDreamerLitAPI(
+        args.weights, args.threads, args.max_batch_size, args.max_batch_delay_ms / 1000.0, args.runtime
+    )
     server = ls.LitServer(api, accelerator="cpu", devices=1, workers_per_device=1, timeout=300)
     server.run(host="127.0.0.1", port=args.port, log_level="warning", generate_client_file=False)
     return 0
@@ -147,6 +152,8 @@ def start_litserve(weights: str, args: argparse.Namespace) -> Served:
             str(port),
             "--threads",
             str(args.threads),
+            "--runtime",
+            args.runtime,
             "--max-batch-size",
             str(args.max_batch_size),
             "--max-batch-delay-ms",
@@ -237,6 +244,12 @@ def main() -> int:
         help="torch threads, both servers (default 1); 0 = the service's default for this machine",
     )
     parser.add_argument(
+        "--runtime",
+        default="torch",
+        choices=("torch", "onnxruntime", "openvino"),
+        help="the model runtime of both servers (default torch): the comparison is of the serving around it",
+    )
+    parser.add_argument(
         "--background-load",
         type=int,
         default=0,
@@ -277,6 +290,7 @@ def main() -> int:
                 max_batch_delay_ms=args.max_batch_delay_ms,
                 max_queue=256,
                 torch_threads=args.threads,
+                runtime=args.runtime,
                 request_timeout_s=600,
             ),
             "litserve": start_litserve(weights, args),

@@ -20,7 +20,8 @@ or as PNG. Three measurements, on the same frames:
    one run. Only one server is up at a time (each round starts and stops them in turn, the order
    alternating between rounds), so neither takes cores or cache from the other.
 
-"+ms@c1" is the served p50 at concurrency 1 minus the in-process p50. Not a test: it prints tables.
+"+ms@c1" is the served p50 at concurrency 1 minus the in-process p50, both with the server's inference
+thread count (``--threads``, default: what the server picks). Not a test: it prints tables.
 """
 
 from __future__ import annotations
@@ -318,11 +319,14 @@ def main() -> int:
         in_process: dict[str, dict[str, float]] = {}
         if not args.skip_in_process:
             from model.predictor import Predictor
+            from service.settings import ServiceSettings
 
-            predictor = Predictor.load(weights, runtime=args.runtime, device="cpu", threads=args.threads or None)
+            # the server's own inference thread count, so "+ms@c1" is the service's cost, not a thread choice
+            threads = args.threads or ServiceSettings(weights=weights).inference_threads
+            predictor = Predictor.load(weights, runtime=args.runtime, device="cpu", threads=threads)
             print(
                 f"in-process runtime: {predictor.spec.runtime} {predictor.spec.precision} "
-                f"({predictor.spec.runtime_selection})",
+                f"({predictor.spec.runtime_selection}), {threads} inference thread(s)",
                 flush=True,
             )
             for fmt, images in inputs.items():

@@ -47,6 +47,16 @@ class ModelSpec:
     provenance: dict = field(default_factory=dict)
 
 
+def cache_dir() -> Path:
+    """Where exports and probe results are kept (``FISHDREAMER_CACHE``, default ~/.cache/fishdreamer)."""
+    return Path(os.environ.get("FISHDREAMER_CACHE", Path.home() / ".cache" / "fishdreamer"))
+
+
+def weights_key(info: WeightsInfo) -> str:
+    # weights without a recorded hash are told apart by where they live
+    return info.sha256[:16] or hashlib.sha256(str(info.path.resolve()).encode()).hexdigest()[:16]
+
+
 def onnx_cache_path(info: WeightsInfo) -> Path:
     """Where the ONNX export of these weights lives: a current export beside them, else the user cache.
 
@@ -55,10 +65,7 @@ def onnx_cache_path(info: WeightsInfo) -> Path:
     beside = info.path / ONNX_FILE
     if _onnx_is_current(beside, info):
         return beside
-    cache = Path(os.environ.get("FISHDREAMER_CACHE", Path.home() / ".cache" / "fishdreamer"))
-    # weights without a recorded hash are told apart by where they live
-    key = info.sha256[:16] or hashlib.sha256(str(info.path.resolve()).encode()).hexdigest()[:16]
-    return cache / f"{info.variant}-{key}.onnx"
+    return cache_dir() / f"{info.variant}-{weights_key(info)}.onnx"
 
 
 def _onnx_is_current(onnx_path: Path, info: WeightsInfo) -> bool:
@@ -110,13 +117,15 @@ def build_runtime(
     if runtime != "auto":
         chosen = "fp32" if precision == "auto" else precision  # a fixed runtime: auto precision is fp32
         return _make_runtime(model, info, runtime, device, chosen, threads), info, f"{runtime} {chosen} as configured"
-    from model.runtime.auto import candidates, probe
+    from model.runtime.auto import cached_probe, candidates, probe_key
 
     options, skipped = candidates(device, precision, cuda=torch.cuda.is_available())
-    chosen_runtime, reason = probe(
+    chosen_runtime, reason = cached_probe(
         lambda option: _make_runtime(model, info, option.runtime, device, option.precision, threads),
         options,
+        cache_dir() / f"probe-{probe_key(weights_key(info), options, device, threads)}.json",
         info.input_size,
+        info.config.input_channels,
     )
     if skipped:
         reason += "; not tried: " + "; ".join(skipped)

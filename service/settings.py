@@ -29,7 +29,9 @@ class ServiceSettings(BaseSettings):
         None, description="Weights directory (model.safetensors + config.json); unset = embedded default."
     )
     runtime: Literal["torch", "onnxruntime", "openvino", "auto"] = Field(
-        "torch", description="Inference runtime; auto = the fastest of those installed, measured at start-up."
+        "auto",
+        description="Inference runtime; auto = the fastest of those installed, measured at start-up (and remembered "
+        "in FISHDREAMER_CACHE for this machine and weights).",
     )
     device: Literal["auto", "cpu", "cuda"] = Field("auto", description="Device; auto = cuda when available.")
     precision: Literal["fp32", "bf16", "fp16", "auto"] = Field(

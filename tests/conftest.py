@@ -24,6 +24,20 @@ def make_weights(
     return save_weights(model, config, out_dir, {"source": "tests (untrained)", "seed": seed})
 
 
+@pytest.fixture(scope="session", autouse=True)
+def session_cache(tmp_path_factory: pytest.TempPathFactory):
+    """One ONNX-export and runtime-probe cache for the whole run (servers included), never the user's."""
+    import os
+
+    previous = os.environ.get("FISHDREAMER_CACHE")
+    os.environ["FISHDREAMER_CACHE"] = str(tmp_path_factory.mktemp("fishdreamer-cache"))
+    yield Path(os.environ["FISHDREAMER_CACHE"])
+    if previous is None:
+        del os.environ["FISHDREAMER_CACHE"]
+    else:
+        os.environ["FISHDREAMER_CACHE"] = previous
+
+
 @pytest.fixture(scope="session")
 def compact_weights(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """Seeded, untrained compact weights at 128 px (a directory in the project's format)."""

@@ -95,7 +95,7 @@ class ServerProcess:
     def __init__(self, weights: Path, **settings: object) -> None:
         self.http_port = free_port()
         self.grpc_port = free_port()
-        env = {k: v for k, v in os.environ.items() if not k.startswith("FISHDREAMER_")}
+        env = {k: v for k, v in os.environ.items() if not k.startswith("FISHDREAMER_") or k == "FISHDREAMER_CACHE"}
         env.update(
             FISHDREAMER_WEIGHTS=str(weights),
             FISHDREAMER_DEVICE="cpu",

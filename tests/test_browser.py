@@ -150,7 +150,7 @@ def test_upload_a_sample_and_see_the_completion(page, server: RunningServer) -> 
         assert re.fullmatch(r"\d+\.\d ms", metrics.get(term, "")), f"{term}: {metrics}"
     assert int(metrics["Batch size"]) >= 1, metrics
     assert re.fullmatch(r"\d+(\.\d+)? %", metrics["Blind area"]), metrics
-    assert "torch" in metrics["Runtime"] or "onnxruntime" in metrics["Runtime"], metrics
+    assert metrics["Runtime"].split(" · ")[0] in ("torch", "onnxruntime", "openvino"), metrics
 
     legend_rows = page.eval_on_selector_all(
         "#legend tbody tr", "rows => rows.map(r => [r.cells[1].textContent, r.cells[0].firstChild.style.background])"

@@ -66,7 +66,11 @@ def test_unary_round_trip(stub):
     metrics = response.metrics
     assert metrics.batch_size >= 1 and metrics.timings_ms.inference > 0
     assert metrics.timings_ms.total >= metrics.timings_ms.inference
-    assert (metrics.runtime, metrics.device, metrics.precision) == ("torch", "cpu", "fp32")
+    # the default runtime=auto serves whichever fp32 runtime its start-up probe measured fastest
+    assert metrics.runtime in ("torch", "onnxruntime", "openvino") and (metrics.device, metrics.precision) == (
+        "cpu",
+        "fp32",
+    )
     assert 0 < metrics.blind_fraction < 1
     assert sum(metrics.class_fractions.in_fov.values()) == pytest.approx(1.0, abs=1e-6)
     assert 0 < metrics.mean_confidence_beyond_fov <= 1

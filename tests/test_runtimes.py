@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import logging
 from pathlib import Path
 
@@ -106,6 +107,48 @@ def test_auto_runtime_picks_a_measured_runtime_and_says_why(
     reference = Predictor.load(compact_weights, runtime="torch", device="cpu")
     x = np.random.default_rng(1).random((1, 3, 128, 128), dtype=np.float32)
     assert np.abs(predictor.run_batch(x)[0] - reference.run_batch(x)[0]).max() <= 1e-3
+
+
+def test_auto_probe_is_remembered_per_machine_and_weights(
+    compact_weights: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv("FISHDREAMER_CACHE", str(tmp_path))
+    first = Predictor.load(compact_weights, runtime="auto", device="cpu").spec
+    (record_file,) = tmp_path.glob("probe-*.json")
+    record = json.loads(record_file.read_text())
+    assert record["winner"] == f"{first.runtime} fp32" and record["reason"] == first.runtime_selection
+
+    probed: list[str] = []
+    real_probe = auto_runtime.probe
+    monkeypatch.setattr(auto_runtime, "probe", lambda *a, **k: probed.append("probe") or real_probe(*a, **k))
+    again = Predictor.load(compact_weights, runtime="auto", device="cpu").spec
+    assert probed == [] and again.runtime == first.runtime
+    assert f"remembered from {record['measured_at']} in {record_file}" in again.runtime_selection
+
+    # another CPU (or thread count, weights, runtime versions) is another key: it is measured afresh
+    monkeypatch.setattr(auto_runtime, "cpu_model", lambda: "another CPU")
+    Predictor.load(compact_weights, runtime="auto", device="cpu")
+    assert probed == ["probe"] and len(list(tmp_path.glob("probe-*.json"))) == 2
+
+    # a record naming a runtime that is not a candidate any more is measured again, not trusted
+    record_file.write_text(json.dumps({**record, "winner": "tensorrt fp32"}))
+    monkeypatch.undo()
+    monkeypatch.setenv("FISHDREAMER_CACHE", str(tmp_path))
+    remeasured = Predictor.load(compact_weights, runtime="auto", device="cpu").spec
+    assert "remembered" not in remeasured.runtime_selection
+    assert json.loads(record_file.read_text())["winner"] == f"{remeasured.runtime} fp32"
+
+
+def test_auto_probe_feeds_a_fill_variant_its_four_channels(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from model.config import create_model, get_config
+    from model.weights import save_weights
+
+    monkeypatch.setenv("FISHDREAMER_CACHE", str(tmp_path / "cache"))
+    config = get_config("fishdreamer-compact-fill", img_size=64)
+    torch.manual_seed(0)
+    weights = save_weights(create_model(config), config, tmp_path / "fill", {"source": "test"})
+    spec = Predictor.load(weights, runtime="auto", device="cpu").spec
+    assert spec.input_channels == 4 and "was fastest" in spec.runtime_selection
 
 
 def test_auto_device_falls_back_to_cpu(compact_weights: Path, caplog: pytest.LogCaptureFixture) -> None:

@@ -56,7 +56,11 @@ def test_complete_in_process_writes_outputs_beside_the_image(tmp_path, compact_w
     )
     assert result.returncode == 0, result.stderr
     summary = check_outputs(tmp_path, "street", (80, 64))
-    assert summary["metrics"]["batch_size"] == 1 and summary["metrics"]["runtime"] == "torch"
+    assert summary["metrics"]["batch_size"] == 1 and summary["metrics"]["runtime"] in (
+        "torch",
+        "onnxruntime",
+        "openvino",
+    )
     assert decode_png((tmp_path / "street_confidence.png").read_bytes()).shape == (64, 80)
 
 

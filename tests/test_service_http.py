@@ -62,7 +62,8 @@ def test_multipart_round_trip_keeps_observed_pixels_and_reports_metrics(client):
     assert all(v >= 0 for v in timings.values()) and timings["inference"] > 0
     assert timings["total"] >= timings["inference"] + timings["decode"]
     assert metrics["batch_size"] >= 1
-    assert (metrics["runtime"], metrics["device"], metrics["precision"]) == ("torch", "cpu", "fp32")
+    assert metrics["runtime"] in ("torch", "onnxruntime", "openvino")  # the default runtime=auto's pick
+    assert (metrics["device"], metrics["precision"]) == ("cpu", "fp32")
     r = body["fov_circle"]["r"]
     assert metrics["blind_fraction"] == pytest.approx(1 - np.pi * r * r / (96 * 80), abs=0.03)
     for region in ("in_fov", "beyond_fov"):
@@ -223,7 +224,7 @@ def test_operational_endpoints(client):
     info = client.get("/v1/model").json()
     assert info["variant"] == "fishdreamer-compact" and info["input_size"] == 128
     assert info["classes"][0] == {"train_id": 0, "name": "road", "color": [128, 64, 128]}
-    assert info["runtime"] == "torch" and info["device"] == "cpu"
+    assert info["runtime"] in ("torch", "onnxruntime", "openvino") and info["device"] == "cpu"
     assert "source" in info["provenance"]
     schema = client.get("/openapi.json").json()
     assert "multipart/form-data" in schema["paths"]["/complete"]["post"]["requestBody"]["content"]

@@ -156,8 +156,11 @@ def test_large_jpeg_keeps_observed_pixels_of_its_full_decode(client):
 
 def test_model_info_says_which_runtime_and_why(client, stub):
     info = client.get("/v1/model").json()
-    assert info["runtime"] == "torch" and info["runtime_selection"] == "torch fp32 as configured"
-    assert stub.GetModelInfo(pb.GetModelInfoRequest(), timeout=10).runtime_selection == "torch fp32 as configured"
+    # runtime=auto (the default): the winner of the start-up probe, with every candidate's time
+    assert info["runtime_selection"].startswith(f"{info['runtime']} fp32 was fastest in a start-up probe")
+    for candidate in ("torch fp32", "onnxruntime fp32"):
+        assert candidate in info["runtime_selection"]
+    assert stub.GetModelInfo(pb.GetModelInfoRequest(), timeout=10).runtime_selection == info["runtime_selection"]
 
 
 # --- gRPC ----------------------------------------------------------------------------------------

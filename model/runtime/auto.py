@@ -4,21 +4,32 @@ The fastest configuration depends on the CPU (OpenVINO fp32 led torch by 1.5-2×
 without AMX; bf16 was 2× faster on an AMX CPU and 2-4× slower without hardware bf16), so no fixed
 rule is right everywhere. Candidates are built from a rule (what is installed, what the hardware
 supports), then timed round-robin on the same zero batch; the lowest median wins.
+
+The winner is remembered in the cache folder (``FISHDREAMER_CACHE``) under a key of everything that
+could change the answer (weights, CPU model and flags, thread count, runtime versions, candidates),
+so a restarted replica on the same kind of machine starts without probing again; delete the file,
+or name a runtime, to measure again.
 """
 
 from __future__ import annotations
 
+import datetime
+import hashlib
+import json
 import logging
+import os
 import statistics
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from importlib import metadata
+from pathlib import Path
 
 import numpy as np
 
 from model.errors import FishDreamerError
 from model.runtime import Runtime
-from model.runtime.cpu_features import has_hardware_bf16
+from model.runtime.cpu_features import cpu_flags, cpu_model, has_hardware_bf16
 from model.runtime.openvino_runtime import openvino_available
 
 log = logging.getLogger(__name__)
@@ -64,10 +75,14 @@ def candidates(device: str, precision: str, *, cuda: bool) -> tuple[list[Candida
 
 
 def probe(
-    make: Callable[[Candidate], Runtime], options: list[Candidate], input_size: int, batch_size: int = 1
+    make: Callable[[Candidate], Runtime],
+    options: list[Candidate],
+    input_size: int,
+    batch_size: int = 1,
+    input_channels: int = 3,
 ) -> tuple[Runtime, str]:
     """Build every candidate, time them round-robin, keep the fastest; returns it and why it won."""
-    batch = np.zeros((batch_size, 3, input_size, input_size), dtype=np.float32)
+    batch = np.zeros((batch_size, input_channels, input_size, input_size), dtype=np.float32)
     built: dict[Candidate, Runtime] = {}
     failed: list[str] = []
     for option in options:
@@ -97,3 +112,55 @@ def probe(
     if failed:
         reason += "; not usable: " + "; ".join(failed)
     return built[best], reason
+
+
+def _version(package: str) -> str:
+    try:
+        return metadata.version(package)
+    except metadata.PackageNotFoundError:
+        return "-"
+
+
+def probe_key(weights_sha256: str, options: list[Candidate], device: str, threads: int | None) -> str:
+    """A digest of everything that could change which candidate wins."""
+    parts = {
+        "weights": weights_sha256,
+        "candidates": [str(option) for option in options],
+        "device": device,
+        "threads": threads or 0,
+        "cpu": cpu_model(),
+        "flags": sorted(cpu_flags()),
+        "versions": {name: _version(name) for name in ("torch", "onnxruntime", "openvino")},
+    }
+    return hashlib.sha256(json.dumps(parts, sort_keys=True).encode()).hexdigest()[:20]
+
+
+def cached_probe(
+    make: Callable[[Candidate], Runtime],
+    options: list[Candidate],
+    cache_file: Path,
+    input_size: int,
+    input_channels: int = 3,
+) -> tuple[Runtime, str]:
+    """``probe``, or the winner a probe with the same key recorded in ``cache_file``."""
+    try:
+        record = json.loads(cache_file.read_text())
+        winner = next(option for option in options if str(option) == record["winner"])
+        runtime = make(winner)
+        return runtime, f"{record['reason']} [remembered from {record['measured_at']} in {cache_file}]"
+    except (OSError, ValueError, KeyError, StopIteration, FishDreamerError):
+        pass  # no record, an unreadable one, or its winner no longer builds: measure
+    runtime, reason = probe(make, options, input_size, input_channels=input_channels)
+    record = {
+        "winner": reason.split(" was fastest", 1)[0],
+        "reason": reason,
+        "measured_at": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+    }
+    try:
+        cache_file.parent.mkdir(parents=True, exist_ok=True)
+        temporary = cache_file.with_suffix(f".{os.getpid()}.tmp")
+        temporary.write_text(json.dumps(record, indent=1) + "\n")
+        temporary.replace(cache_file)  # atomic: replicas sharing a cache never read half a record
+    except OSError as exc:
+        log.warning("runtime auto: could not remember the probe in %s (%s); the next start probes", cache_file, exc)
+    return runtime, reason

@@ -5,9 +5,11 @@ Its CPU plugin would silently run bf16 on CPUs with AMX; the precision is always
 ``fp32`` means fp32, and ``bf16`` is refused where the CPU has no hardware bf16 (emulated bf16 was
 measured 2-4× slower than fp32).
 
-Each batch size up to ``STATIC_BATCH_LIMIT`` gets its own static-shape compile, made on first use
-(the server's warm-up runs every size it batches): on the compact model at 256 px a static shape
-ran 1.15× (batch 1) and 1.27× (batch 2) faster than the dynamic-batch compile (bench/bench_model.py).
+Batches of up to ``STATIC_BATCH_LIMIT`` frames get a static-shape compile per size, made on first use
+(the server's warm-up runs every size it forms): on the compact model at 256 px, 2 threads, timed
+round-robin, a static shape ran 1.26× faster than the dynamic-batch compile at batch 1, 1.08× at 2
+and 1.06× at 4, so the gain is where a CPU server batches (auto: 2) and each compile (about 2 s,
+its own copy of the weights) is spent only there.
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ from model.runtime import RuntimeInfo
 from model.runtime.cpu_features import has_hardware_bf16
 
 _PRECISION_HINTS = {"fp32": "f32", "bf16": "bf16"}
-STATIC_BATCH_LIMIT = 8  # larger batches share one dynamic-shape compile (each compile costs about 2 s)
+STATIC_BATCH_LIMIT = 2  # larger batches share one dynamic-shape compile
 
 
 def openvino_available() -> bool:
@@ -35,7 +37,12 @@ def openvino_available() -> bool:
 
 class OpenVinoRuntime:
     def __init__(
-        self, onnx_path: str | Path, device: str = "auto", precision: str = "fp32", threads: int | None = None
+        self,
+        onnx_path: str | Path,
+        device: str = "auto",
+        precision: str = "fp32",
+        threads: int | None = None,
+        static_batch_limit: int | None = None,
     ) -> None:
         try:
             import openvino as ov
@@ -60,6 +67,7 @@ class OpenVinoRuntime:
         if threads:
             self._config["INFERENCE_NUM_THREADS"] = int(threads)
         self._model = self._core.read_model(str(onnx_path))
+        self._static_limit = STATIC_BATCH_LIMIT if static_batch_limit is None else static_batch_limit
         self._compiled: dict[int, object] = {}  # batch size (0 = dynamic) -> compiled model
         self._compile_lock = threading.Lock()
         self._local = threading.local()  # an infer request is not thread-safe; one per calling thread
@@ -69,11 +77,11 @@ class OpenVinoRuntime:
             "cpu",
             precision,
             f"OpenVINO {ov.get_version().split('-')[0]} CPU, {used} threads, static shapes up to batch "
-            f"{STATIC_BATCH_LIMIT}",
+            f"{self._static_limit}",
         )
 
     def _compiled_for(self, batch_size: int):
-        key = batch_size if batch_size <= STATIC_BATCH_LIMIT else 0
+        key = batch_size if batch_size <= self._static_limit else 0
         compiled = self._compiled.get(key)
         if compiled is None:
             with self._compile_lock:
@@ -90,7 +98,7 @@ class OpenVinoRuntime:
         requests = getattr(self._local, "requests", None)
         if requests is None:
             requests = self._local.requests = {}
-        key = batch_size if batch_size <= STATIC_BATCH_LIMIT else 0
+        key = batch_size if batch_size <= self._static_limit else 0
         request = requests.get(key)
         if request is None:
             request = requests[key] = self._compiled_for(batch_size).create_infer_request()

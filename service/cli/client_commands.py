@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from model.runtime import RUNTIMES
 from service.cli import CommandError
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".webp", ".bmp", ".tif", ".tiff")
@@ -42,7 +43,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     _add_frame_options(complete)
     complete.add_argument("--out-dir", type=Path, help="write outputs here instead of beside the image")
     complete.add_argument("--weights", help="in-process only: weights directory (default: embedded)")
-    complete.add_argument("--runtime", choices=("torch", "onnxruntime"), help="in-process only")
+    complete.add_argument("--runtime", choices=RUNTIMES, help="in-process only (default auto)")
     complete.add_argument("--device", choices=("auto", "cpu", "cuda"), help="in-process only")
     complete.add_argument("--precision", choices=("fp32", "bf16", "fp16"), help="in-process only")
     complete.add_argument("--timeout", type=float, default=60.0, help="seconds to wait for a server (default 60)")
@@ -89,7 +90,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     ray_engine.add_argument("--cpus-per-replica", type=float, default=1.0, help="CPUs each actor reserves (default 1)")
     ray_engine.add_argument("--gpus-per-replica", type=float, default=0.0, help="GPUs each actor reserves (default 0)")
     ray_engine.add_argument("--weights", help="weights directory every worker can read (default: embedded)")
-    ray_engine.add_argument("--runtime", choices=("torch", "onnxruntime"))
+    ray_engine.add_argument("--runtime", choices=RUNTIMES)
     ray_engine.add_argument("--device", choices=("auto", "cpu", "cuda"))
     ray_engine.add_argument("--precision", choices=("fp32", "bf16", "fp16"))
     ray_engine.add_argument("--torch-threads", type=int, help="inference threads per actor (default: library's)")
