@@ -5,10 +5,11 @@
     .venv/bin/python bench/bench_model.py --variants fishdreamer-s --size 512 --repeats 3   # seeded weights
 
 Configurations: torch fp32 eager (the baseline), torch fp32 channels_last, ONNX Runtime fp32,
-OpenVINO fp32 (static shapes per batch size, as served) and with one dynamic-batch compile, and bf16 (torch autocast, OpenVINO) only where the CPU has hardware bf16
-(avx512_bf16 / amx_bf16). Each timed repeat runs every configuration once in turn, so load on a
-shared machine hits all of them alike. Parity against torch fp32 eager on the same random batch:
-image max |Δ| and argmax label agreement. GFLOPs from torch.utils.flop_counter (multiply-adds × 2).
+OpenVINO fp32 (static shapes per batch size, as served) and with one dynamic-batch compile, and
+bf16 (torch autocast, OpenVINO) only where the CPU has hardware bf16 (avx512_bf16 / amx_bf16).
+Each timed repeat runs every configuration once in turn, so load on a shared machine hits all of
+them alike. Parity against torch fp32 eager on the same random batch: image max |Δ| and argmax
+label agreement. GFLOPs from torch.utils.flop_counter (multiply-adds × 2).
 """
 
 from __future__ import annotations
