@@ -7,9 +7,11 @@
 Configurations: torch fp32 eager (the baseline), torch fp32 channels_last, ONNX Runtime fp32,
 OpenVINO fp32 (static shapes per batch size, as served) and with one dynamic-batch compile, and
 bf16 (torch autocast, OpenVINO) only where the CPU has hardware bf16 (avx512_bf16 / amx_bf16).
-Each timed repeat runs every configuration once in turn, so load on a shared machine hits all of
-them alike. Parity against torch fp32 eager on the same random batch: image max |Δ| and argmax
-label agreement. GFLOPs from torch.utils.flop_counter (multiply-adds × 2).
+Each timed repeat runs every configuration once in turn (the order rotated every repeat, an idle
+pause before each run so no runtime's spinning thread pool takes cores from the next), so load on
+a shared machine hits all of them alike. Parity against torch fp32 eager on the same random
+batch: image max |Δ| and argmax label agreement. GFLOPs from torch.utils.flop_counter
+(multiply-adds × 2).
 """
 
 from __future__ import annotations
@@ -102,6 +104,7 @@ def main() -> int:
     parser.add_argument("--batch-sizes", nargs="+", type=int, default=[1])
     parser.add_argument("--warmup", type=int, default=3)
     parser.add_argument("--repeats", type=int, default=15)
+    parser.add_argument("--gap-ms", type=float, default=200.0, help="idle pause before each timed run (default 200)")
     parser.add_argument("--threads", type=int, default=None, help="intra-op threads of every runtime (default: all)")
     args = parser.parse_args()
     if args.threads:
@@ -135,10 +138,14 @@ def main() -> int:
                         float((logits.argmax(1) == reference[1].argmax(1)).mean()),
                     )
                 times: dict[str, list[float]] = {name: [] for name in runs}
-                for _ in range(args.repeats):  # round-robin
-                    for name, run in runs.items():
+                names = list(runs)
+                for repeat in range(args.repeats):  # round-robin, the order rotated every repeat
+                    for name in names[repeat % len(names) :] + names[: repeat % len(names)]:
+                        # a pause first: a runtime's pool spins for a while after its run (OpenMP, ONNX
+                        # Runtime) and would take cores from whichever configuration came next
+                        time.sleep(args.gap_ms / 1000.0)
                         started = time.perf_counter()
-                        run(batch)
+                        runs[name](batch)
                         times[name].append((time.perf_counter() - started) * 1000.0 / b)
                 base = statistics.median(times["torch fp32 eager"])
                 for name in runs:
