@@ -62,6 +62,7 @@ def main() -> int:
         "--batch-size", type=int, default=2, help="Ray frames per model batch (default 2 = the server's CPU auto batch)"
     )
     parser.add_argument("--max-in-flight", type=int, default=8, help="gRPC client window (default 8)")
+    parser.add_argument("--runtime", default="torch", help="the model runtime of every engine (default torch)")
     parser.add_argument("--ray-cpus", type=int, default=2, help="CPUs the local Ray offers (default 2)")
     parser.add_argument("--rounds", type=int, default=1, help="interleaved repetitions; medians are shown")
     args = parser.parse_args()
@@ -80,7 +81,7 @@ def main() -> int:
         for index, image in enumerate(fisheye_images(args.frames, width, height)):
             (frames / f"frame{index:04d}.png").write_bytes(image)
 
-        server = start_fishdreamer(weights, torch_threads=1)
+        server = start_fishdreamer(weights, torch_threads=1, runtime=args.runtime)
         ray.init(num_cpus=args.ray_cpus, include_dashboard=False, log_to_driver=False, configure_logging=False)
         engines = [
             ("gRPC client → 1 server", ["--grpc", server.grpc_address, "--max-in-flight", str(args.max_in_flight)])
@@ -101,6 +102,8 @@ def main() -> int:
                     "cpu",
                     "--torch-threads",
                     "1",
+                    "--runtime",
+                    args.runtime,
                 ],
             )
             for n in args.replicas

@@ -332,6 +332,7 @@ def main() -> int:
     parser.add_argument("--max-request-memory-mib", type=int, default=1024)
     parser.add_argument("--max-batch-size", type=int, default=0, help="0 = the service's auto default")
     parser.add_argument("--max-batch-delay-ms", type=float, default=5.0)
+    parser.add_argument("--runtime", default="torch", help="the server's runtime (default torch, as in the README)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
     parser.add_argument("--slow-bodies", type=int, default=8, help="uploads at 1 byte/s (default 8)")
     parser.add_argument("--idle-connections", type=int, default=100, help="connections sending nothing (default 100)")
@@ -356,6 +357,7 @@ def main() -> int:
         max_batch_delay_ms=args.max_batch_delay_ms,
         max_queue=args.max_queue,
         torch_threads=args.threads,
+        runtime=args.runtime,
         request_timeout_s=120,
         max_request_memory_mib=args.max_request_memory_mib,
         http_header_timeout_s=5,

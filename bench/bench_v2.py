@@ -130,6 +130,9 @@ def main() -> int:
     parser.add_argument("--max-batch-size", type=int, default=0, help="0 = the service's auto default (CPU: 2)")
     parser.add_argument("--max-batch-delay-ms", type=float, default=5.0)
     parser.add_argument("--threads", type=int, default=1, help="torch threads of the server (default 1)")
+    parser.add_argument(
+        "--runtime", default="torch", help="the server's runtime (default torch; both APIs share it either way)"
+    )
     parser.add_argument("--rounds", type=int, default=2, help="interleaved repetitions; medians are shown")
     args = parser.parse_args()
 
@@ -138,11 +141,16 @@ def main() -> int:
     results: dict[tuple[str, str, int], list[dict[str, float]]] = {}
     with tempfile.TemporaryDirectory() as tmp:
         weights, source = weights_for_bench(args.weights, args.size, Path(tmp))
-        settings = {"torch_threads": args.threads, "max_batch_delay_ms": args.max_batch_delay_ms, "max_queue": 256}
+        settings = {
+            "torch_threads": args.threads,
+            "runtime": args.runtime,
+            "max_batch_delay_ms": args.max_batch_delay_ms,
+            "max_queue": 256,
+        }
         if args.max_batch_size:
             settings["max_batch_size"] = args.max_batch_size
         print(
-            f"weights: {source}; images {width}x{height}; {args.threads} torch thread(s); max batch "
+            f"weights: {source}; images {width}x{height}; {args.runtime}, {args.threads} thread(s); max batch "
             f"{args.max_batch_size or 'auto'}, delay {args.max_batch_delay_ms} ms; {args.requests} requests per "
             f"measurement, {args.rounds} round(s)",
             flush=True,
