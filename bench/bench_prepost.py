@@ -79,7 +79,11 @@ def png_settings_table(rgb: np.ndarray, repeats: int) -> list[tuple[str, float, 
         "up": cv2.IMWRITE_PNG_FILTER_UP,
         "paeth": cv2.IMWRITE_PNG_FILTER_PAETH,
     }
-    strategies = {"rle": cv2.IMWRITE_PNG_STRATEGY_RLE, "default": cv2.IMWRITE_PNG_STRATEGY_DEFAULT}
+    strategies = {
+        "rle": cv2.IMWRITE_PNG_STRATEGY_RLE,
+        "huffman only": cv2.IMWRITE_PNG_STRATEGY_HUFFMAN_ONLY,
+        "default": cv2.IMWRITE_PNG_STRATEGY_DEFAULT,
+    }
     rows = []
     for level in (0, 1, 3, 6):
         for filter_name, filter_flag in filters.items():
