@@ -25,8 +25,9 @@ from tests.service_support import REPO, start_server
 
 pytestmark = pytest.mark.skipif(kubectl() is None, reason=f"kubectl (with kustomize) not found; {INSTALL_HINT}")
 
-# bench/bench_soak.py, README "Reliability": warm idle RSS and the per-request footprint at 640x480.
-SOAK_IDLE_MIB = 490.0
+# bench/bench_soak.py --runtime auto --mix 640x480:1 (README "Scaling out"): the default runtime's warm
+# idle RSS and the per-request footprint at 640x480.
+SOAK_IDLE_MIB = 737.2
 SOAK_FOOTPRINT_MIB = 16.83
 SETTINGS_OUTSIDE_SERVICE_SETTINGS = {"FISHDREAMER_CACHE"}  # read by model/predictor.py (ONNX export cache)
 
@@ -158,7 +159,7 @@ def test_a_broken_crd_field_is_named_with_its_object(tmp_path):
 
 def test_a_kserve_predictor_is_checked_as_a_pod_spec():
     service = yaml.safe_load((K8S / "kserve" / "inferenceservice.yaml").read_text())
-    service["spec"]["predictor"]["containers"][0]["resources"]["limits"]["memory"] = ["2560Mi"]
+    service["spec"]["predictor"]["containers"][0]["resources"]["limits"]["memory"] = ["2816Mi"]
     found = problems(service)
     assert found and found[0].startswith("InferenceService fishdreamer: spec.predictor.containers[0].resources"), found
 

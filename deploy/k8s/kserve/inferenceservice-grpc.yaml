@@ -58,8 +58,8 @@ spec:
             exec:
               command: ["sleep", "10"]
         resources:
-          requests: {cpu: "2", memory: 768Mi}
-          limits: {cpu: "2", memory: 2560Mi}
+          requests: {cpu: "2", memory: 1024Mi}
+          limits: {cpu: "2", memory: 2816Mi}
         securityContext:
           allowPrivilegeEscalation: false
           readOnlyRootFilesystem: true

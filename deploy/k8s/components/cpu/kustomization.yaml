@@ -1,5 +1,6 @@
-# CPU replicas, sized from bench/bench_soak.py (README "Reliability"): one replica on 2 cores with one
-# torch thread sustained 9.26 frames/s; warm idle RSS 490 MiB, 16.83 MiB per request held at 640x480.
+# CPU replicas, sized from bench/bench_soak.py --mix 640x480:1 (README "Scaling out"): one replica on 2
+# cores, default runtime (auto: OpenVINO), one inference thread, sustained 12.65 frames/s; warm idle RSS
+# 737.2 MiB, 16.83 MiB per request held at 640x480.
 apiVersion: kustomize.config.k8s.io/v1alpha1
 kind: Component
 images:
@@ -15,12 +16,12 @@ patches:
         value:
           requests:
             cpu: "2"
-            # measured bound at 640x480: 490.0 + 16 x 16.83 = 759.3 MiB (peak seen 571.1 MiB)
-            memory: 768Mi
+            # measured bound at 640x480, default runtime (auto: OpenVINO): 737.2 + 16 x 16.83 = 1006.5 MiB
+            memory: 1024Mi
           limits:
             cpu: "2"
-            # the bound with the footprint scaled to the 2 MP cap (MAX_PIXELS): 490 + 16 x 114 = 2314 MiB
-            memory: 2560Mi
+            # the bound with the footprint scaled to the 2 MP cap (MAX_PIXELS): 737 + 16 x 114 = 2561 MiB
+            memory: 2816Mi
   - target:
       kind: ConfigMap
       name: fishdreamer-settings
