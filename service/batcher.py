@@ -187,6 +187,11 @@ class Batcher:
         if (future.cancelled() or future.exception() is not None) and self._arrived is not None:
             self._arrived.set()  # wake the batch former to prune it: the caller's queue slot comes free now
 
+    @property
+    def last_batch_s(self) -> float:
+        """Seconds the latest batch (or warm-up batch) took in the model."""
+        return self._last_batch_s
+
     def running_for_s(self) -> float:
         """How long the batch now in the model has been running (0 when none is)."""
         if self._batch_started is None:

@@ -260,6 +260,9 @@ class ServingCore:
             self.batcher.start()
             shape = (self.predictor.spec.input_channels, self.predictor.spec.input_size, self.predictor.spec.input_size)
             await self.batcher.warm_up(np.zeros(shape, dtype=np.float32), settings.warmup_batches)
+            self.settings, notes = settings.fitted_to_batch(self.batcher.last_batch_s)
+            for note in notes:
+                log.warning("timeouts for this model's speed: %s", note)
             if injector is not None:
                 self.predictor.finish = injector.wrap_finish(self.predictor.finish)
                 injector.arm()  # warm-up batches are never faulted
@@ -273,7 +276,8 @@ class ServingCore:
         self._watchdog = asyncio.get_running_loop().create_task(self._watch_for_stalls(), name="fishdreamer-watchdog")
         spec = self.predictor.spec
         log.info(
-            "ready: %s %d px on %s/%s/%s (%s; %s), max batch %d, max delay %.1f ms, queue %d, %d stage threads",
+            "ready: %s %d px on %s/%s/%s (%s; %s), max batch %d, max delay %.1f ms, queue %d, %d stage threads, "
+            "request timeout %g s, stall timeout %g s",
             spec.variant,
             spec.input_size,
             spec.runtime,
@@ -285,6 +289,8 @@ class ServingCore:
             settings.max_batch_delay_ms,
             settings.max_queue,
             settings.stage_threads,
+            self.settings.request_timeout_s,
+            self.settings.stall_timeout_s,
         )
 
     async def _watch_for_stalls(self) -> None:

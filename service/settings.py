@@ -6,6 +6,7 @@ A flag given to ``fishdreamer serve`` wins over the environment, which wins over
 from __future__ import annotations
 
 import argparse
+import math
 from typing import Any, Literal, get_args, get_origin
 
 from pydantic import Field, FilePath, SecretStr, field_validator, model_validator
@@ -168,6 +169,29 @@ class ServiceSettings(BaseSettings):
     @classmethod
     def _no_empty_key(cls, key: SecretStr | None) -> SecretStr | None:
         return key if key is not None and key.get_secret_value() else None  # an empty variable means "off"
+
+    def fitted_to_batch(self, batch_s: float) -> tuple[ServiceSettings, list[str]]:
+        """These settings with timeouts that a full batch of ``batch_s`` seconds fits, and what was changed.
+
+        A model that takes tens of seconds per batch on a CPU (the release's ``fishdreamer-s``: 38.7 s
+        of model time per 512×512 frame, README "Release checkpoint") would time out every request at
+        the default 30 s and mark the server stalled at every batch of 2. A default request timeout is
+        raised to 3 batches (one ahead, its own, the stages), a default stall timeout to 5; a timeout
+        the operator set is kept, with a warning when one batch does not fit in it.
+        """
+        update: dict[str, float] = {}
+        notes: list[str] = []
+        for name, batches in (("request_timeout_s", 3), ("stall_timeout_s", 5)):
+            value, wanted = getattr(self, name), float(math.ceil(batches * batch_s))
+            if name not in self.model_fields_set and wanted > value:
+                update[name] = wanted
+                notes.append(f"{name} {value:g} -> {wanted:g} s ({batches} warm-up batches of {batch_s:.1f} s)")
+            elif name in self.model_fields_set and value < 1.5 * batch_s:
+                notes.append(
+                    f"{name} {value:g} s is shorter than 1.5 warm-up batches ({batch_s:.1f} s each): raise "
+                    f"--{name.replace('_', '-')} or every batch will exceed it"
+                )
+        return (self.model_copy(update=update) if update else self), notes
 
     @property
     def max_batch_delay_s(self) -> float:

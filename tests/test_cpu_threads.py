@@ -38,3 +38,24 @@ def test_hardware_bf16_is_read_from_the_cpu_flags(monkeypatch: pytest.MonkeyPatc
     assert not cpu_features.has_hardware_bf16()
     monkeypatch.setattr(cpu_features, "cpu_flags", lambda: frozenset({"avx512f", "amx_bf16"}))
     assert cpu_features.has_hardware_bf16()
+
+
+def test_default_timeouts_grow_to_fit_a_slow_model_and_explicit_ones_are_kept(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    for name in ("FISHDREAMER_REQUEST_TIMEOUT_S", "FISHDREAMER_STALL_TIMEOUT_S"):
+        monkeypatch.delenv(name, raising=False)
+    fast, notes = ServiceSettings().fitted_to_batch(0.12)  # the compact model: the defaults stand
+    assert (fast.request_timeout_s, fast.stall_timeout_s, notes) == (30.0, 60.0, [])
+
+    slow, notes = ServiceSettings().fitted_to_batch(70.4)  # fishdreamer-s on a CPU: a batch of 2
+    assert (slow.request_timeout_s, slow.stall_timeout_s) == (212.0, 352.0)
+    assert len(notes) == 2 and "request_timeout_s 30 -> 212 s" in notes[0]
+
+    monkeypatch.setenv("FISHDREAMER_STALL_TIMEOUT_S", "40")  # set by the operator: kept, with a warning
+    kept, notes = ServiceSettings(request_timeout_s=500).fitted_to_batch(70.4)
+    assert (kept.request_timeout_s, kept.stall_timeout_s) == (500.0, 40.0)
+    assert notes == [
+        "stall_timeout_s 40 s is shorter than 1.5 warm-up batches (70.4 s each): raise --stall-timeout-s "
+        "or every batch will exceed it"
+    ]
