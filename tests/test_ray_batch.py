@@ -156,7 +156,7 @@ def test_a_listing_of_paths_and_uris(tmp_path, local_ray, frames, compact_weight
 
 
 def cli(*args: str, prelude: str = "") -> subprocess.CompletedProcess:
-    env = {k: v for k, v in os.environ.items() if not k.startswith("FISHDREAMER_")}
+    env = {k: v for k, v in os.environ.items() if not k.startswith("FISHDREAMER_") or k == "FISHDREAMER_CACHE"}
     code = f"import sys; {prelude}from service.cli import main; sys.exit(main())"
     return subprocess.run(
         [sys.executable, "-c", code, *args], cwd=REPO, env=env, capture_output=True, text=True, timeout=120

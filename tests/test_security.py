@@ -158,7 +158,7 @@ def test_grpc_tls_refuses_plaintext_and_unknown_certificates(guarded, certificat
 
 
 def _cli(*args: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess:
-    environment = {k: v for k, v in os.environ.items() if not k.startswith("FISHDREAMER_")}
+    environment = {k: v for k, v in os.environ.items() if not k.startswith("FISHDREAMER_") or k == "FISHDREAMER_CACHE"}
     environment.update(env or {})
     return subprocess.run(
         [sys.executable, "-c", "import sys; from service.cli import main; sys.exit(main())", *args],
@@ -216,7 +216,7 @@ def test_the_cli_clients_present_the_key_and_trust_the_certificate(guarded, cert
 
 
 def _serve_exit(args: list[str], timeout: float = 120) -> subprocess.CompletedProcess:
-    environment = {k: v for k, v in os.environ.items() if not k.startswith("FISHDREAMER_")}
+    environment = {k: v for k, v in os.environ.items() if not k.startswith("FISHDREAMER_") or k == "FISHDREAMER_CACHE"}
     return subprocess.run(
         [
             sys.executable,

@@ -18,7 +18,7 @@ from tests.service_support import REPO, decode_png, fisheye_png, start_server, w
 
 
 def fishdreamer(*args: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess:
-    base = {k: v for k, v in os.environ.items() if not k.startswith("FISHDREAMER_")}
+    base = {k: v for k, v in os.environ.items() if not k.startswith("FISHDREAMER_") or k == "FISHDREAMER_CACHE"}
     base["FISHDREAMER_TORCH_THREADS"] = "1"
     return subprocess.run(
         [sys.executable, "-c", "import sys; from service.cli import main; sys.exit(main())", *args],
