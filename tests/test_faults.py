@@ -345,8 +345,16 @@ def _grpc_load(
 
 
 def test_sigterm_under_load_loses_no_accepted_request(compact_weights):
+    # The 4th batch hangs 3 s in the model and the signal comes while it does, so frames are surely mid-way
+    # (a fast runtime otherwise answers them all between two client sends).
     server = start_server(
-        compact_weights, max_batch_size=4, max_batch_delay_ms=50, max_queue=64, drain_timeout_s=60, log_format="json"
+        compact_weights,
+        max_batch_size=4,
+        max_batch_delay_ms=50,
+        max_queue=64,
+        drain_timeout_s=60,
+        log_format="json",
+        fault_injection="hang@4:3",
     )
     images = [fisheye_png((64, 56), seed=740 + i) for i in range(6)]
     outcomes: dict[str, object] = {}
@@ -359,7 +367,7 @@ def test_sigterm_under_load_loses_no_accepted_request(compact_weights):
     try:
         for thread in threads:
             thread.start()
-        wait_until(lambda: len(outcomes) >= 12, timeout=120)  # under load: batches are forming
+        wait_until(lambda: "injected fault: batch 4 hangs" in server.log(), timeout=120)  # under load, held
         signalled = time.monotonic()
         server.process.send_signal(signal.SIGTERM)
         for thread in threads:
