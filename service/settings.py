@@ -189,7 +189,7 @@ class ServiceSettings(BaseSettings):
             elif name in self.model_fields_set and value < 1.5 * batch_s:
                 notes.append(
                     f"{name} {value:g} s is shorter than 1.5 warm-up batches ({batch_s:.1f} s each): raise "
-                    f"--{name.replace('_', '-')} or every batch will exceed it"
+                    f"{flag_name(name)} or every batch will exceed it"
                 )
         return (self.model_copy(update=update) if update else self), notes
 

@@ -80,8 +80,8 @@ def probe(
     input_size: int,
     batch_size: int = 1,
     input_channels: int = 3,
-) -> tuple[Runtime, str]:
-    """Build every candidate, time them round-robin, keep the fastest; returns it and why it won."""
+) -> tuple[Runtime, Candidate, str]:
+    """Build every candidate, time them round-robin, keep the fastest; returns it, which it is and why."""
     batch = np.zeros((batch_size, input_channels, input_size, input_size), dtype=np.float32)
     built: dict[Candidate, Runtime] = {}
     failed: list[str] = []
@@ -111,7 +111,7 @@ def probe(
     )
     if failed:
         reason += "; not usable: " + "; ".join(failed)
-    return built[best], reason
+    return built[best], best, reason
 
 
 def _version(package: str) -> str:
@@ -150,9 +150,9 @@ def cached_probe(
         return runtime, f"{record['reason']} [remembered from {record['measured_at']} in {cache_file}]"
     except (OSError, ValueError, KeyError, StopIteration, FishDreamerError):
         pass  # no record, an unreadable one, or its winner no longer builds: measure
-    runtime, reason = probe(make, options, input_size, input_channels=input_channels)
+    runtime, winner, reason = probe(make, options, input_size, input_channels=input_channels)
     record = {
-        "winner": reason.split(" was fastest", 1)[0],
+        "winner": str(winner),
         "reason": reason,
         "measured_at": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
     }

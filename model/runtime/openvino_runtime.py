@@ -80,8 +80,12 @@ class OpenVinoRuntime:
             f"{self._static_limit}",
         )
 
+    def _shape_key(self, batch_size: int) -> int:
+        """The compile a batch runs on: its own static shape, or 0 (the dynamic-batch compile)."""
+        return batch_size if batch_size <= self._static_limit else 0
+
     def _compiled_for(self, batch_size: int):
-        key = batch_size if batch_size <= self._static_limit else 0
+        key = self._shape_key(batch_size)
         compiled = self._compiled.get(key)
         if compiled is None:
             with self._compile_lock:
@@ -98,7 +102,7 @@ class OpenVinoRuntime:
         requests = getattr(self._local, "requests", None)
         if requests is None:
             requests = self._local.requests = {}
-        key = batch_size if batch_size <= self._static_limit else 0
+        key = self._shape_key(batch_size)
         request = requests.get(key)
         if request is None:
             request = requests[key] = self._compiled_for(batch_size).create_infer_request()
