@@ -6,10 +6,10 @@ Its CPU plugin would silently run bf16 on CPUs with AMX; the precision is always
 measured 2-4× slower than fp32).
 
 Batches of up to ``STATIC_BATCH_LIMIT`` frames get a static-shape compile per size, made on first use
-(the server's warm-up runs every size it forms): on the compact model at 256 px, 2 threads, timed
-round-robin, a static shape ran 1.26× faster than the dynamic-batch compile at batch 1, 1.08× at 2
-and 1.06× at 4, so the gain is where a CPU server batches (auto: 2) and each compile (about 2 s,
-its own copy of the weights) is spent only there.
+(the server's warm-up runs every size it forms), larger ones the dynamic-batch compile. Measured on
+the compact model at 256 px, 2 threads (``bench/bench_model.py --batch-sizes 1 2 4 --repeats 10``):
+static 45.9 vs dynamic 52.0 ms/frame at batch 1, 46.8 vs 47.4 at batch 2 — so only batch 1 gets one;
+each compile costs about 2 s of start-up and its own copy of the weights.
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ from model.runtime import RuntimeInfo
 from model.runtime.cpu_features import has_hardware_bf16
 
 _PRECISION_HINTS = {"fp32": "f32", "bf16": "bf16"}
-STATIC_BATCH_LIMIT = 2  # larger batches share one dynamic-shape compile
+STATIC_BATCH_LIMIT = 1  # larger batches share one dynamic-shape compile
 
 
 def openvino_available() -> bool:
