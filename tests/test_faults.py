@@ -345,8 +345,8 @@ def _grpc_load(
 
 
 def test_sigterm_under_load_loses_no_accepted_request(compact_weights):
-    # The 4th batch hangs 3 s in the model and the signal comes while it does, so frames are surely mid-way
-    # (a fast runtime otherwise answers them all between two client sends).
+    # The 4th batch hangs 8 s in the model and the signal comes while it does and frames queue behind it, so
+    # frames are surely mid-way (a fast runtime otherwise answers them all between two client sends).
     server = start_server(
         compact_weights,
         max_batch_size=4,
@@ -354,7 +354,7 @@ def test_sigterm_under_load_loses_no_accepted_request(compact_weights):
         max_queue=64,
         drain_timeout_s=60,
         log_format="json",
-        fault_injection="hang@4:3",
+        fault_injection="hang@4:8",
     )
     images = [fisheye_png((64, 56), seed=740 + i) for i in range(6)]
     outcomes: dict[str, object] = {}
@@ -368,6 +368,8 @@ def test_sigterm_under_load_loses_no_accepted_request(compact_weights):
         for thread in threads:
             thread.start()
         wait_until(lambda: "injected fault: batch 4 hangs" in server.log(), timeout=120)  # under load, held
+        # ≥ 3 waiting behind it: at most one is the gRPC client's, so ≥ 2 HTTP requests answered after the signal
+        wait_until(lambda: metric(server.url, "fishdreamer_queue_depth") >= 3, timeout=6)
         signalled = time.monotonic()
         server.process.send_signal(signal.SIGTERM)
         for thread in threads:

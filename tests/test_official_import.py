@@ -6,6 +6,8 @@ import argparse
 import io
 import os
 import pickle
+import shutil
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -28,13 +30,17 @@ from model.weights import load_weights
 
 
 @pytest.fixture(scope="module")
-def release_checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return make_checkpoint_from_manifest(tmp_path_factory.mktemp("ckpt") / "fishdreamer_small.ckpt", seed=3)
+def release_checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
+    folder = tmp_path_factory.mktemp("ckpt")
+    yield make_checkpoint_from_manifest(folder / "fishdreamer_small.ckpt", seed=3)
+    shutil.rmtree(folder, ignore_errors=True)  # 1 GB: gone with the module, not at the session's end
 
 
 @pytest.fixture(scope="module")
-def seeded_import(release_checkpoint: Path, tmp_path_factory: pytest.TempPathFactory) -> OfficialImport:
-    return import_official(release_checkpoint, tmp_path_factory.mktemp("imported") / "fishdreamer-s")
+def seeded_import(release_checkpoint: Path, tmp_path_factory: pytest.TempPathFactory) -> Iterator[OfficialImport]:
+    folder = tmp_path_factory.mktemp("imported")
+    yield import_official(release_checkpoint, folder / "fishdreamer-s")
+    shutil.rmtree(folder, ignore_errors=True)
 
 
 @pytest.fixture(scope="module")
