@@ -1,7 +1,9 @@
 """The one batching core: a bounded queue of frames, closed into batches, run on one worker thread.
 
 HTTP and gRPC both call :meth:`Batcher.submit`. A batch closes when it holds ``max_batch_size``
-live frames or when its first frame has waited ``max_delay_s``. Frames whose caller went away
+live frames or when its first frame has waited ``max_delay_s`` — or, with ``wait="arriving"``, as
+soon as no other frame is on its way (:meth:`Batcher.arriving`: being decoded), since waiting then
+only adds latency. Frames whose caller went away
 (the awaiting task was cancelled) or whose deadline passed are dropped before inference. A full
 queue rejects at once instead of growing memory. Everything except the model call runs on the
 event loop, so no locks are needed.
@@ -10,10 +12,11 @@ event loop, so no locks are needed.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 import time
 from collections import deque
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
@@ -104,9 +107,12 @@ class Batcher:
         max_queue: int,
         on_batch: BatchObserver | None = None,
         on_drop: DropObserver | None = None,
+        wait: str = "delay",
     ) -> None:
         if max_batch_size < 1 or max_queue < 1 or max_delay_s < 0:
             raise ValueError("max_batch_size and max_queue must be ≥ 1, max_delay_s ≥ 0")
+        if wait not in ("arriving", "delay"):
+            raise ValueError(f"wait must be 'arriving' or 'delay', not {wait!r}")
         self._run_batch = run_batch
         self.max_batch_size = max_batch_size
         self.max_delay_s = max_delay_s
@@ -114,6 +120,8 @@ class Batcher:
         self._on_batch = on_batch
         self._on_drop = on_drop
         self._pending: deque[_Pending] = deque()
+        self._wait_only_for_arrivals = wait == "arriving"
+        self._arriving = 0  # frames on their way here (see ``arriving``)
         self._arrived: asyncio.Event | None = None
         self._worker: asyncio.Task[None] | None = None
         # One thread per model instance: batches run one after another, never concurrently.
@@ -151,6 +159,21 @@ class Batcher:
         await asyncio.to_thread(self._executor.shutdown, wait=True)  # off the loop: a caller may time it out
 
     # --- submitting ------------------------------------------------------------------------------
+    @contextlib.contextmanager
+    def arriving(self) -> Iterator[None]:
+        """Count one frame as on its way (decoding, preparing) until it is submitted or has failed.
+
+        Call on the event loop. With ``wait="arriving"`` a batch waits out its delay only while such
+        frames exist.
+        """
+        self._arriving += 1
+        try:
+            yield
+        finally:
+            self._arriving -= 1
+            if self._arrived is not None:
+                self._arrived.set()  # the batch former looks again: nothing more may be coming
+
     @property
     def queue_depth(self) -> int:
         return len(self._pending)
@@ -237,6 +260,8 @@ class Batcher:
             await self._arrived.wait()
         close_at = self._pending[0].enqueued_at + self.max_delay_s
         while len(self._pending) < self.max_batch_size and not self._closing:
+            if self._wait_only_for_arrivals and self._arriving == 0:
+                break  # no frame is on its way: waiting out the delay would only add latency
             remaining = close_at - loop.time()
             if remaining <= 0:
                 break

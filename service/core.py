@@ -253,6 +253,7 @@ class ServingCore:
                 max_batch_size=self.max_batch_size,
                 max_delay_s=settings.max_batch_delay_s,
                 max_queue=settings.max_queue,
+                wait=settings.batch_wait,
                 on_batch=self.metrics.observe_batch,
                 on_drop=self.metrics.observe_drop,
             )
@@ -276,8 +277,8 @@ class ServingCore:
         self._watchdog = asyncio.get_running_loop().create_task(self._watch_for_stalls(), name="fishdreamer-watchdog")
         spec = self.predictor.spec
         log.info(
-            "ready: %s %d px on %s/%s/%s (%s; %s), max batch %d, max delay %.1f ms, queue %d, %d stage threads, "
-            "request timeout %g s, stall timeout %g s",
+            "ready: %s %d px on %s/%s/%s (%s; %s), max batch %d, max delay %.1f ms (wait: %s), queue %d, "
+            "%d stage threads, request timeout %g s, stall timeout %g s",
             spec.variant,
             spec.input_size,
             spec.runtime,
@@ -287,6 +288,7 @@ class ServingCore:
             spec.runtime_detail,
             self.max_batch_size,
             settings.max_batch_delay_ms,
+            settings.batch_wait,
             settings.max_queue,
             settings.stage_threads,
             self.settings.request_timeout_s,
@@ -482,6 +484,7 @@ class ServingCore:
             "batching": {
                 "max_batch_size": self.max_batch_size,
                 "max_batch_delay_ms": self.settings.max_batch_delay_ms,
+                "batch_wait": self.settings.batch_wait,
                 "max_queue": self.settings.max_queue,
             },
             "limits": {"max_body_bytes": self.settings.max_body_bytes, "max_pixels": self.settings.max_pixels},

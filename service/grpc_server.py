@@ -135,6 +135,7 @@ def to_model_info(info: dict[str, Any]) -> pb.ModelInfo:
         max_batch_size=info["batching"]["max_batch_size"],
         max_batch_delay_ms=info["batching"]["max_batch_delay_ms"],
         max_queue=info["batching"]["max_queue"],
+        batch_wait=info["batching"]["batch_wait"],
         runtime_detail=info.get("runtime_detail", ""),
         runtime_selection=info.get("runtime_selection", ""),
     )

@@ -389,7 +389,8 @@ class CompletionPipeline:
         started = time.perf_counter()
         timings: dict[str, float] = {}
 
-        decoded, prepared = await self._stage(request, "decoded", self._decode_and_prepare, request, timings)
+        with self.batcher.arriving():  # a batch may wait for this frame while it is decoded
+            decoded, prepared = await self._stage(request, "decoded", self._decode_and_prepare, request, timings)
         inference = await self.batcher.submit(prepared.model_input, request.deadline)
         timings["queue_wait"] = inference.queue_wait_s
         timings["inference"] = inference.inference_s

@@ -57,6 +57,12 @@ class ServiceSettings(BaseSettings):
     max_batch_delay_ms: float = Field(
         5.0, ge=0, le=10_000, description="...or when its first frame has waited this long (ms)."
     )
+    batch_wait: Literal["arriving", "delay"] = Field(
+        "arriving",
+        description="arriving = a batch waits (at most max_batch_delay_ms) only while other frames are being "
+        "decoded to join it, and closes at once when none is; delay = it always waits the delay out for a "
+        "fuller batch (Triton's dynamic batcher).",
+    )
     max_queue: int = Field(
         64,
         ge=1,

@@ -165,7 +165,8 @@ SHARED_MAX_PIXELS = 1024 * 1024
 SHARED_MAX_BATCH_SIZE = 4
 SHARED_SERVER_SETTINGS = {
     "max_batch_size": SHARED_MAX_BATCH_SIZE,
-    "max_batch_delay_ms": 60,  # long enough for concurrent test requests to share a batch
+    "max_batch_delay_ms": 60,  # long enough for concurrent test requests to share a batch...
+    "batch_wait": "delay",  # ...even when one's body comes after another's decode (own servers test the default)
     "max_body_bytes": SHARED_MAX_BODY,
     "max_pixels": SHARED_MAX_PIXELS,
     "request_timeout_s": 20,

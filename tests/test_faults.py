@@ -66,7 +66,13 @@ def _assert_inference_failed(response: httpx.Response, request_id: str) -> None:
 @pytest.fixture(scope="module")
 def failing_server(compact_weights):
     # Batches of 3 close when full (or after 2 s): concurrent sends land in one batch. Batches 2 and 4 raise.
-    server = start_server(compact_weights, max_batch_size=3, max_batch_delay_ms=2000, fault_injection="raise@2,raise@4")
+    server = start_server(
+        compact_weights,
+        max_batch_size=3,
+        max_batch_delay_ms=2000,
+        batch_wait="delay",
+        fault_injection="raise@2,raise@4",
+    )
     yield server
     assert server.terminate() == 0, server.log()
 
@@ -264,7 +270,7 @@ def test_a_full_server_refuses_before_decoding(compact_weights):
 # --- clients that go away -------------------------------------------------------------------------
 def test_a_client_that_disconnects_frees_its_queue_slot(compact_weights):
     # A queue of two and a long batch delay: frames sit in the queue, so the slots are visible.
-    server = start_server(compact_weights, max_batch_size=8, max_batch_delay_ms=4000, max_queue=2)
+    server = start_server(compact_weights, max_batch_size=8, max_batch_delay_ms=4000, batch_wait="delay", max_queue=2)
     try:
         image = fisheye_png((64, 56), seed=730)
         queue_depth = "fishdreamer_queue_depth"

@@ -94,6 +94,57 @@ def test_a_lone_frame_runs_after_the_max_delay(runtime, frames):
     assert 0.04 <= result.queue_wait_s < 5
 
 
+# --- wait="arriving": a batch waits only for frames that are on their way --------------------------
+def test_with_nothing_on_its_way_a_lone_frame_does_not_wait_out_the_delay(runtime, frames):
+    async def scenario():
+        batcher = Batcher(runtime, max_batch_size=8, max_delay_s=60.0, max_queue=16, wait="arriving")
+        batcher.start()
+        result = await asyncio.wait_for(batcher.submit(frames[0]), 30)  # a 60 s wait would time out
+        await batcher.close()
+        return result
+
+    result = run(scenario())
+    assert result.batch_size == 1 and result.queue_wait_s < 30
+
+
+def test_a_batch_waits_for_a_frame_that_is_being_decoded(runtime, frames):
+    async def scenario():
+        batcher = Batcher(runtime, max_batch_size=2, max_delay_s=60.0, max_queue=16, wait="arriving")
+        batcher.start()
+        with batcher.arriving():  # the second frame is still being decoded
+            first = asyncio.create_task(batcher.submit(frames[0]))
+            await asyncio.sleep(0.3)
+            waited = not first.done() and not runtime.batches
+        second = await batcher.submit(frames[1])  # submitted as it stops arriving, like the pipeline does
+        results = [await first, second]
+        await batcher.close()
+        return waited, results
+
+    waited, results = run(scenario())
+    assert waited, "the first frame went to the model without the one on its way"
+    assert [r.batch_size for r in results] == [2, 2] and [len(b) for b in runtime.batches] == [2]
+
+
+def test_a_frame_that_fails_on_its_way_stops_the_wait_for_it(runtime, frames):
+    async def scenario():
+        batcher = Batcher(runtime, max_batch_size=2, max_delay_s=60.0, max_queue=16, wait="arriving")
+        batcher.start()
+        with pytest.raises(ValueError), batcher.arriving():  # e.g. its image did not decode
+            first = asyncio.create_task(batcher.submit(frames[0]))
+            await asyncio.sleep(0.1)
+            raise ValueError("undecodable")
+        result = await asyncio.wait_for(first, 30)
+        await batcher.close()
+        return result
+
+    assert run(scenario()).batch_size == 1
+
+
+def test_an_unknown_wait_rule_is_refused():
+    with pytest.raises(ValueError, match="'arriving' or 'delay'"):
+        Batcher(lambda batch: batch, max_batch_size=1, max_delay_s=0, max_queue=1, wait="sometimes")
+
+
 def test_cancelled_and_expired_frames_never_reach_the_model(runtime, frames):
     drops: list[str] = []
 

@@ -24,6 +24,7 @@ from tests.service_support import (
     fisheye_png,
     metric,
     png_bytes,
+    start_server,
 )
 
 MAX_BODY = SHARED_MAX_BODY
@@ -284,3 +285,26 @@ def test_a_frame_without_a_fov_border_is_answered_as_a_visible_fallback(server, 
         "/complete", content=photo, headers={"content-type": "image/png"}, params={"cx": 48, "cy": 40, "r": 30}
     )
     assert given.headers["x-fov-source"] == "given"
+
+
+def test_a_lone_request_does_not_wait_out_the_batch_delay(compact_weights):
+    # The default batch_wait="arriving": with no other frame being decoded, nothing can join the batch,
+    # so a lone caller is not held for max_batch_delay_ms (5 s here) on the chance of a partner.
+    from service.grpc_gen import fishdreamer_pb2 as pb
+    from service.grpc_gen import fishdreamer_pb2_grpc as pb_grpc
+    from service.grpc_server import CLIENT_OPTIONS
+
+    server = start_server(compact_weights, max_batch_size=4, max_batch_delay_ms=5000)
+    try:
+        image = fisheye_png((64, 56), seed=880)
+        for _ in range(2):
+            response = httpx.post(server.url + "/complete", content=image, headers=PNG, timeout=60)
+            assert response.status_code == 200, response.text
+            metrics = response.json()["metrics"]
+            assert metrics["batch_size"] == 1 and metrics["timings_ms"]["queue_wait"] < 2500, metrics
+        assert httpx.get(server.url + "/v1/model", timeout=10).json()["batching"]["batch_wait"] == "arriving"
+        with grpc.insecure_channel(server.grpc_address, options=CLIENT_OPTIONS) as channel:
+            info = pb_grpc.FishDreamerStub(channel).GetModelInfo(pb.GetModelInfoRequest(), timeout=10)
+        assert info.batch_wait == "arriving" and info.max_batch_delay_ms == 5000
+    finally:
+        assert server.terminate() == 0, server.log()

@@ -196,7 +196,7 @@ class ClassInfo(_message.Message):
     def __init__(self, train_id: _Optional[int] = ..., name: _Optional[str] = ..., color: _Optional[_Iterable[int]] = ...) -> None: ...
 
 class ModelInfo(_message.Message):
-    __slots__ = ("variant", "input_size", "num_classes", "classes", "runtime", "device", "precision", "provenance", "max_batch_size", "max_batch_delay_ms", "max_queue", "runtime_detail", "runtime_selection")
+    __slots__ = ("variant", "input_size", "num_classes", "classes", "runtime", "device", "precision", "provenance", "max_batch_size", "max_batch_delay_ms", "max_queue", "runtime_detail", "runtime_selection", "batch_wait")
     class ProvenanceEntry(_message.Message):
         __slots__ = ("key", "value")
         KEY_FIELD_NUMBER: _ClassVar[int]
@@ -217,6 +217,7 @@ class ModelInfo(_message.Message):
     MAX_QUEUE_FIELD_NUMBER: _ClassVar[int]
     RUNTIME_DETAIL_FIELD_NUMBER: _ClassVar[int]
     RUNTIME_SELECTION_FIELD_NUMBER: _ClassVar[int]
+    BATCH_WAIT_FIELD_NUMBER: _ClassVar[int]
     variant: str
     input_size: int
     num_classes: int
@@ -230,4 +231,5 @@ class ModelInfo(_message.Message):
     max_queue: int
     runtime_detail: str
     runtime_selection: str
-    def __init__(self, variant: _Optional[str] = ..., input_size: _Optional[int] = ..., num_classes: _Optional[int] = ..., classes: _Optional[_Iterable[_Union[ClassInfo, _Mapping]]] = ..., runtime: _Optional[str] = ..., device: _Optional[str] = ..., precision: _Optional[str] = ..., provenance: _Optional[_Mapping[str, str]] = ..., max_batch_size: _Optional[int] = ..., max_batch_delay_ms: _Optional[float] = ..., max_queue: _Optional[int] = ..., runtime_detail: _Optional[str] = ..., runtime_selection: _Optional[str] = ...) -> None: ...
+    batch_wait: str
+    def __init__(self, variant: _Optional[str] = ..., input_size: _Optional[int] = ..., num_classes: _Optional[int] = ..., classes: _Optional[_Iterable[_Union[ClassInfo, _Mapping]]] = ..., runtime: _Optional[str] = ..., device: _Optional[str] = ..., precision: _Optional[str] = ..., provenance: _Optional[_Mapping[str, str]] = ..., max_batch_size: _Optional[int] = ..., max_batch_delay_ms: _Optional[float] = ..., max_queue: _Optional[int] = ..., runtime_detail: _Optional[str] = ..., runtime_selection: _Optional[str] = ..., batch_wait: _Optional[str] = ...) -> None: ...
