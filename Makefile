@@ -23,6 +23,7 @@ run: $(STAMP)
 
 test: $(STAMP)
 	bash scripts/ci_system_deps
+	bash scripts/check_disk
 	$(MAKE) --no-print-directory lint
 	$(BIN)/python -m pytest -q
 
