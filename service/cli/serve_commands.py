@@ -106,6 +106,7 @@ def longest_shutdown_s(settings: ServiceSettings) -> float:
 
 async def serve(settings: ServiceSettings) -> int:
     """Run until SIGTERM/SIGINT, then stop accepting, finish what is in flight, and return 0."""
+    from service.allocator import keep_freed_memory
     from service.core import ServingCore
     from service.grpc_server import GrpcFrontEnd
     from service.http_app import create_app
@@ -116,6 +117,7 @@ async def serve(settings: ServiceSettings) -> int:
     for sig in (signal.SIGTERM, signal.SIGINT):
         loop.add_signal_handler(sig, stop.set)
 
+    log.info("allocator: %s", keep_freed_memory(settings.malloc_trim_threshold_mib))  # before any frame's buffers
     core = ServingCore(settings)
     http_server = http_task = grpc_front = None
     if settings.http_port:
