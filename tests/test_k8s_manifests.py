@@ -27,8 +27,8 @@ pytestmark = pytest.mark.skipif(kubectl() is None, reason=f"kubectl (with kustom
 
 # bench/bench_soak.py --runtime auto --mix 640x480:1 (README "Scaling out"): the default runtime's warm
 # idle RSS and the per-request footprint at 640x480.
-SOAK_IDLE_MIB = 737.2
-SOAK_FOOTPRINT_MIB = 16.83
+SOAK_IDLE_MIB = 783.1
+SOAK_FOOTPRINT_MIB = 16.5
 SETTINGS_OUTSIDE_SERVICE_SETTINGS = {"FISHDREAMER_CACHE"}  # read by model/predictor.py (ONNX export cache)
 
 

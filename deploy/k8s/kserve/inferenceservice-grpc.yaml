@@ -58,7 +58,7 @@ spec:
             exec:
               command: ["sleep", "10"]
         resources:
-          requests: {cpu: "2", memory: 1024Mi}
+          requests: {cpu: "2", memory: 1088Mi}
           limits: {cpu: "2", memory: 2816Mi}
         securityContext:
           allowPrivilegeEscalation: false

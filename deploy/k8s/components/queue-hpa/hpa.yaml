@@ -1,8 +1,8 @@
 # Scale on the queue, with CPU as a second signal. The queue metric comes from prometheus-adapter
 # (deploy/k8s/prometheus-adapter): fishdreamer_queue_depth, frames waiting for inference, 1-min average.
-# Target 4 per pod = two CPU batches (auto batch 2) waiting. bench/bench_soak.py measured 12.65 frames/s
+# Target 4 per pod = two CPU batches (auto batch 2) waiting. bench/bench_soak.py measured 14.28 frames/s
 # sustained with 4 requests in flight (at most 2 waiting while a batch of 2 runs), so more than 4 means
-# arrivals outrun the replica; 4 queued frames add about 4 / 12.65 = 0.32 s, and the HPA scales in proportion.
+# arrivals outrun the replica; 4 queued frames add about 4 / 14.28 = 0.28 s, and the HPA scales in proportion.
 apiVersion: autoscaling/v2
 kind: HorizontalPodAutoscaler
 metadata:
