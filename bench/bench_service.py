@@ -101,13 +101,15 @@ def bench_in_process(predictor: Any, images: list[bytes], outputs: dict[str, str
 
 
 # --- served ----------------------------------------------------------------------------------------
-def process_cpu_s(pid: int) -> float:
-    """CPU seconds (user + system, all threads) a process has used: frames per CPU second do not depend
-    on how much of a shared machine the process got."""
+def process_counters(pid: int) -> tuple[float, float, int]:
+    """(user CPU s, system CPU s, minor page faults) of a process, all threads, from /proc (proc(5)).
+
+    CPU per frame does not depend on how much of a shared machine the process got."""
     import os
 
     fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    tick = os.sysconf("SC_CLK_TCK")
+    return int(fields[11]) / tick, int(fields[12]) / tick, int(fields[7])
 
 
 async def closed_loop(send, images: list[bytes], concurrency: int, requests: int, pid: int) -> dict[str, float]:
@@ -124,12 +126,15 @@ async def closed_loop(send, images: list[bytes], concurrency: int, requests: int
     for image in images[: max(2, min(concurrency, len(images)))]:  # warm the connections
         await send(image)
     replies.clear()
-    started, cpu_started = time.perf_counter(), process_cpu_s(pid)
+    started, before = time.perf_counter(), process_counters(pid)
     await asyncio.gather(*(worker() for _ in range(concurrency)))
     wall = time.perf_counter() - started
+    after = process_counters(pid)
     row = {
         "throughput": requests / wall,
-        "cpu_ms": (process_cpu_s(pid) - cpu_started) * 1000.0 / requests,
+        "cpu_ms": (after[0] + after[1] - before[0] - before[1]) * 1000.0 / requests,
+        "sys_ms": (after[1] - before[1]) * 1000.0 / requests,
+        "faults": (after[2] - before[2]) / requests,
         "p50": percentile(latencies, 50) * 1000,
         "p99": percentile(latencies, 99) * 1000,
         "mean_batch": statistics.fmean(r["batch_size"] for r in replies),
@@ -251,6 +256,8 @@ def print_served_table(
         "around/model",
         "+ms@c1",
         "server CPU ms/frame",
+        "of it system ms",
+        "page faults/frame",
     ]
     if baseline:
         header += ["frames/s now/baseline", "CPU/frame baseline/now"]
@@ -274,6 +281,8 @@ def print_served_table(
             f"{around / r['inference']:.2f}" if r["inference"] else "",
             added,
             f"{r['cpu_ms']:.0f}",
+            f"{r['sys_ms']:.1f}",
+            f"{r['faults']:.0f}",
         ]
         if baseline:
             base = reference.get((name, transport, load))

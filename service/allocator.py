@@ -35,9 +35,15 @@ def keep_freed_memory(trim_threshold_mib: int) -> str:
     if platform.libc_ver()[0] != "glibc":
         return "left as it is (not glibc)"
     libc = ctypes.CDLL(ctypes.util.find_library("c"))
-    applied = libc.mallopt(M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES) == 1
-    applied = applied and libc.mallopt(M_TRIM_THRESHOLD, trim_threshold_mib * MIB) == 1
-    if not applied:  # mallopt returns 0 for a value it refuses; glibc's defaults stay for the rest
-        log.warning("glibc refused the allocator settings; frames may page-fault their buffers in again")
-        return "glibc's defaults (mallopt refused)"
+    refused = [
+        name
+        for name, option, value in (
+            ("M_MMAP_THRESHOLD", M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES),
+            ("M_TRIM_THRESHOLD", M_TRIM_THRESHOLD, trim_threshold_mib * MIB),
+        )
+        if libc.mallopt(option, value) != 1  # 1 = applied; a refused option keeps glibc's default
+    ]
+    if refused:
+        log.warning("glibc refused %s; frames may page-fault their buffers in again", ", ".join(refused))
+        return f"glibc's defaults for {', '.join(refused)} (mallopt refused)"
     return f"glibc arenas keep up to {trim_threshold_mib} MiB freed, buffers up to 32 MiB from them"
