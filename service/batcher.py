@@ -3,10 +3,9 @@
 HTTP and gRPC both call :meth:`Batcher.submit`. A batch closes when it holds ``max_batch_size``
 live frames or when its first frame has waited ``max_delay_s`` — or, with ``wait="arriving"``, as
 soon as no other frame is on its way (:meth:`Batcher.arriving`: being decoded), since waiting then
-only adds latency. Frames whose caller went away
-(the awaiting task was cancelled) or whose deadline passed are dropped before inference. A full
-queue rejects at once instead of growing memory. Everything except the model call runs on the
-event loop, so no locks are needed.
+only adds latency. Frames whose caller went away (the awaiting task was cancelled) or whose
+deadline passed are dropped before inference. A full queue rejects at once instead of growing
+memory. Everything except the model call runs on the event loop, so no locks are needed.
 """
 
 from __future__ import annotations
