@@ -18,6 +18,7 @@ from collections import deque
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 
@@ -106,7 +107,7 @@ class Batcher:
         max_queue: int,
         on_batch: BatchObserver | None = None,
         on_drop: DropObserver | None = None,
-        wait: str = "delay",
+        wait: Literal["arriving", "delay"] = "delay",
     ) -> None:
         if max_batch_size < 1 or max_queue < 1 or max_delay_s < 0:
             raise ValueError("max_batch_size and max_queue must be ≥ 1, max_delay_s ≥ 0")

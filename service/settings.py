@@ -39,14 +39,6 @@ class ServiceSettings(BaseSettings):
         "fp32",
         description="Inference precision; auto (with runtime auto) also tries bf16 where the CPU has hardware bf16.",
     )
-    malloc_trim_threshold_mib: int = Field(
-        128,
-        ge=0,
-        le=4096,
-        description="glibc: freed memory each allocator arena keeps for the next frames instead of returning it to "
-        "the OS (1280x960 frames: ~4,300 → ~100 page faults, 10-15 → 1-2 ms system CPU per frame); 0 = glibc's "
-        "defaults.",
-    )
     torch_threads: int = Field(
         0,
         ge=0,
@@ -168,6 +160,14 @@ class ServiceSettings(BaseSettings):
     # Operations
     log_level: Literal["debug", "info", "warning", "error"] = Field("info", description="Log level.")
     log_format: Literal["text", "json"] = Field("text", description="Log line format.")
+    malloc_trim_threshold_mib: int = Field(
+        128,
+        ge=0,
+        le=4096,
+        description="glibc: freed memory each allocator arena keeps for the next frames instead of returning it to "
+        "the OS (1280x960 frames: ~4,300 → ~100 page faults, 10-15 → 1-2 ms system CPU per frame); 0 = glibc's "
+        "defaults.",
+    )
 
     @model_validator(mode="after")
     def _one_transport(self) -> ServiceSettings:
