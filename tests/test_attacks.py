@@ -272,10 +272,11 @@ def test_grpc_calls_without_a_key_are_refused_before_their_message_is_received(k
     growth = rss_mib(pid, "VmHWM") - before
     assert set(outcomes) <= {grpc.StatusCode.UNAUTHENTICATED, grpc.StatusCode.RESOURCE_EXHAUSTED}, outcomes
     assert grpc.StatusCode.UNAUTHENTICATED in outcomes
-    # Received, the flood would be FLOOD_CALLS × 12 MiB = 288 MiB in the server at once. Refused before its
-    # message, each call still lands what its HTTP/2 window let through in grpc's buffers: measured 40-64 MiB
-    # over 4 runs (38-50 with glibc's default allocator, which hands freed buffers back sooner).
-    assert growth < 96, f"server RSS grew {growth:.0f} MiB under {FLOOD_CALLS} unauthenticated 12 MiB calls"
+    # Received, the flood would be FLOOD_CALLS × 12 MiB = 288 MiB in the server at once (twice that once
+    # copied out of grpc). Refused before its message, each call still lands what its HTTP/2 window let
+    # through in grpc's buffers: 40-120 MiB over 8 runs with the server's allocator keeping freed buffers
+    # (malloc_trim_threshold_mib), 38-50 over 3 with glibc's defaults, which hand them back sooner.
+    assert growth < 192, f"server RSS grew {growth:.0f} MiB under {FLOOD_CALLS} unauthenticated 12 MiB calls"
     assert http_status == 200 and health == health_pb2.HealthCheckResponse.SERVING
 
 
