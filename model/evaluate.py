@@ -243,8 +243,10 @@ def evaluate_predictor(
     progress: bool = True,
     predictor=None,
     outputs: Path | None = None,
+    blend: str | None = None,
 ) -> dict[str, object]:
-    """Evaluate ``weights`` (None: the embedded default) or an already loaded ``predictor``."""
+    """Evaluate ``weights`` (None: the embedded default) or an already loaded ``predictor``; ``blend``
+    overrides the weights' blend mode (``model.blend``: blend, model, fill)."""
     from PIL import Image
 
     from model.predictor import Predictor
@@ -254,6 +256,8 @@ def evaluate_predictor(
     samples = _samples(data, split, limit)
     if predictor is None:
         predictor = Predictor.load(weights, runtime=runtime, device=device, precision=precision)
+    if blend is not None:
+        predictor.set_blend_mode(blend)
     circles = recorded_circles(Path(data))
     fid = _fid(fid_weights, device)
     recorded = RecordedCircle(Path(data))
@@ -283,9 +287,10 @@ def evaluate_predictor(
     details = {
         "variant": spec.variant, "input_size": spec.input_size, "runtime": spec.runtime, "device": spec.device,
         "precision": spec.precision, "weights": spec.weights_path, "weights_sha256": spec.weights_sha256,
-        "fov_circle": recorded.source,
+        "fov_circle": recorded.source, "blend": predictor.blend.mode,
     }  # fmt: skip
-    return _result("model", spec.variant, Path(data), split, meter, fid, started, details)
+    name = spec.variant if predictor.blend.mode == "blend" else f"{spec.variant} ({predictor.blend.mode} only)"
+    return _result("model", name, Path(data), split, meter, fid, started, details)
 
 
 # --- presentation --------------------------------------------------------------------------------

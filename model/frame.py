@@ -61,6 +61,7 @@ class Completion:
     fov_circle: FovCircle
     fov_source: FovSource = "given"  # "fallback": no dark border found, the inscribed circle was assumed
     extras: dict[str, float] = field(default_factory=dict)
+    source_map: np.ndarray | None = None  # uint8 [H, W]: 0 observed, 1 model, 2 classical fill (model.blend)
     _label_color: np.ndarray | None = field(default=None, repr=False)
 
     @property

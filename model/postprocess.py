@@ -11,9 +11,11 @@ Decisions:
 - A fill variant's image is a residual on a classical fill (``model.fill``): the ring is that fill
   computed again at the input's resolution plus the resampled residual (prediction − model-size
   fill), so an untrained residual gives the full-resolution classical fill, not its 256 px blur.
-- Input pixels outside the canvas (beyond the circle's bounding square: the dark side bands of a
-  non-square fisheye frame) have no model output: they keep the input pixel, label 255 (void) and
-  confidence 0, and are blind. ``summarize`` counts them apart as "uncovered".
+- Every blind pixel gets content (``model.blend``): the model's ring mixed with a classical fill
+  inside the canvas by the weights' calibrated blend table, the fill alone beyond it (the side
+  bands of a non-square camera frame, clipped circles). Pixels outside the canvas have no model
+  output: label 255 (void) and confidence 0. ``Completion.source_map`` says per pixel what the
+  completed image holds (observed, model, fill); ``summarize`` reports the fractions.
 """
 
 from __future__ import annotations
@@ -21,6 +23,17 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from model.blend import (
+    SOURCE_FILL,
+    SOURCE_MODEL,
+    SOURCE_OBSERVED,
+    BlendPolicy,
+    compose,
+    deblock,
+    model_weight,
+    normalised_radius,
+    source_map,
+)
 from model.fov import inside_circle_mask
 from model.frame import Completion, FrameGeometry, PreparedFrame
 from model.labels import CLASS_NAMES, MODEL_VOID_INDEX, NUM_CLASSES, VOID
@@ -189,26 +202,6 @@ def _warp_to_region(array: np.ndarray, geometry: FrameGeometry, region: tuple[in
     )
 
 
-def _composite_blind_ring(
-    input_rgb: np.ndarray,
-    ring: np.ndarray,
-    region: tuple[int, int, int, int],
-    blind_mask: np.ndarray,
-) -> np.ndarray:
-    """The input with its blind pixels inside the canvas replaced by ``ring`` (uint8, the region's size).
-
-    Observed pixels are copied, never resampled. The ring image covers the canvas' whole overlap and
-    is copied through the blind mask: with OpenCV's SIMD that measured 1.2 ms at 1280×960, against
-    8.8 ms for resampling only the ring's pixels through numpy index arrays.
-    """
-    completed = input_rgb.copy()
-    x0, y0, x1, y1 = region
-    completed[y0:y1, x0:x1] = cv2.copyTo(  # ~10× faster than a masked numpy copy
-        ring, blind_mask[y0:y1, x0:x1], np.ascontiguousarray(completed[y0:y1, x0:x1])
-    )
-    return completed
-
-
 def _fill_plus_residual(
     prepared: PreparedFrame, predicted_image: np.ndarray, region: tuple[int, int, int, int], blind_mask: np.ndarray
 ) -> np.ndarray:
@@ -242,8 +235,15 @@ def input_blind_mask(prepared: PreparedFrame) -> np.ndarray:
     return (~inside_circle_mask(geometry.fov_circle, width, height)).astype(np.uint8)
 
 
-def finish_frame(prepared: PreparedFrame, predicted_image: np.ndarray, logits: np.ndarray) -> Completion:
-    """Raw outputs (image [3, S, S], logits [K, S, S]) → ``Completion`` at the input's geometry."""
+def finish_frame(
+    prepared: PreparedFrame, predicted_image: np.ndarray, logits: np.ndarray, policy: BlendPolicy | None = None
+) -> Completion:
+    """Raw outputs (image [3, S, S], logits [K, S, S]) → ``Completion`` at the input's geometry.
+
+    ``policy`` (``model.blend``) says how the model's image and the classical fill make the completed
+    image; None keeps the model alone inside the canvas and fills the frame beyond it.
+    """
+    policy = policy if policy is not None else BlendPolicy()
     geometry = prepared.geometry
     size = geometry.model_size
     if predicted_image.shape != (3, size, size):
@@ -277,21 +277,29 @@ def finish_frame(prepared: PreparedFrame, predicted_image: np.ndarray, logits: n
     confidence[y0:y1, x0:x1] = np.clip(_warp_to_region(confidence_model, geometry, region), 0.0, 1.0)
 
     blind_mask = input_blind_mask(prepared)
+    circle = geometry.fov_circle
+    rho = normalised_radius((height, width), circle.cx, circle.cy, circle.r, region)
+    weight = model_weight(policy, confidence[y0:y1, x0:x1], rho)
     completed = None
     if input_rgb is not None:
         if prepared.fill != "none":
             ring = _fill_plus_residual(prepared, predicted_image, region, blind_mask)
         else:
-            image_model = np.rint(np.clip(predicted_image, 0.0, 1.0).transpose(1, 2, 0) * 255.0).astype(np.uint8)
+            image_hwc = np.ascontiguousarray(predicted_image.transpose(1, 2, 0))
+            image_hwc = deblock(image_hwc) if policy.deblock else image_hwc
+            image_model = np.rint(np.clip(image_hwc, 0.0, 1.0) * 255.0).astype(np.uint8)
             ring = _warp_to_region(np.ascontiguousarray(image_model), geometry, region)
-        completed = _composite_blind_ring(input_rgb, ring, region, blind_mask)
+        completed = compose(input_rgb, blind_mask, region, ring, weight, policy.fill_long_side)
 
-    blind_pixels = int(np.count_nonzero(blind_mask))
-    completed_pixels = int(np.count_nonzero(blind_mask[y0:y1, x0:x1]))
+    sources = source_map(blind_mask, region, weight)
+    counts = np.bincount(sources.ravel(), minlength=3) / sources.size
     extras = {
-        "blind_fraction": blind_pixels / blind_mask.size,
-        "completed_fraction": completed_pixels / blind_mask.size,
-        "uncovered_fraction": (blind_pixels - completed_pixels) / blind_mask.size,
+        "blind_fraction": float(counts[SOURCE_MODEL] + counts[SOURCE_FILL]),
+        "completed_fraction": float(counts[SOURCE_MODEL] + counts[SOURCE_FILL]),  # every blind pixel gets content
+        "uncovered_fraction": 0.0,
+        "observed_fraction": float(counts[SOURCE_OBSERVED]),
+        "model_fraction": float(counts[SOURCE_MODEL]),
+        "fill_fraction": float(counts[SOURCE_FILL]),
         "canvas_left": float(left),
         "canvas_top": float(top),
         "canvas_side": float(right - left),
@@ -304,6 +312,7 @@ def finish_frame(prepared: PreparedFrame, predicted_image: np.ndarray, logits: n
         fov_circle=geometry.fov_circle,
         fov_source=geometry.fov_source,
         extras=extras,
+        source_map=sources,
     )
 
 
@@ -358,12 +367,21 @@ def summarize(completion: Completion) -> dict[str, object]:
         return float(cv2.mean(confidence, mask)[0]) if pixels else None
 
     circle = completion.fov_circle
+    blind_fraction = (beyond_pixels + uncovered_pixels) / total
+    extras = completion.extras
+    # with a classical fill (model.blend) every blind pixel has content; the source fractions say whose
+    completed_fraction = extras.get("completed_fraction", beyond_pixels / total)
     return {
         "fov_circle": {"cx": float(circle.cx), "cy": float(circle.cy), "r": float(circle.r)},
         "fov_source": completion.fov_source,
-        "blind_fraction": (beyond_pixels + uncovered_pixels) / total,
-        "completed_fraction": beyond_pixels / total,
-        "uncovered_fraction": uncovered_pixels / total,
+        "blind_fraction": blind_fraction,
+        "completed_fraction": completed_fraction,
+        "uncovered_fraction": extras.get("uncovered_fraction", uncovered_pixels / total),
+        "source_fractions": {
+            "observed": extras.get("observed_fraction", in_fov_pixels / total),
+            "model": extras.get("model_fraction", beyond_pixels / total),
+            "fill": extras.get("fill_fraction", 0.0),
+        },
         "class_fractions_in_fov": _class_fractions(histogram(in_fov)),
         "class_fractions_beyond_fov": _class_fractions(histogram(beyond)),
         "mean_confidence_in_fov": mean_or_none(in_fov, in_fov_pixels),

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
+from model.blend import load_policy
 from model.errors import FishDreamerError
 from model.fov_cache import FovCircleCache
 from model.frame import Completion, FovCircle, PreparedFrame
@@ -140,6 +141,7 @@ class Predictor:
         self.runtime = runtime
         self.info = info
         self.fov_cache = FovCircleCache()  # circles per camera / stream, for prepare(camera=...)
+        self.blend = load_policy(info.path)  # how the model's image and the classical fill are mixed
         rt = runtime.info
         self.spec = ModelSpec(
             variant=info.variant,
@@ -234,7 +236,11 @@ class Predictor:
     def finish(self, prepared: PreparedFrame, image: np.ndarray, logits: np.ndarray) -> Completion:
         from model.postprocess import finish_frame
 
-        return finish_frame(prepared, image, logits)
+        return finish_frame(prepared, image, logits, self.blend)
+
+    def set_blend_mode(self, mode: str) -> None:
+        """``blend`` (the calibrated table), ``model`` (the model alone in the canvas) or ``fill`` (no model)."""
+        self.blend = self.blend.with_mode(mode)
 
     def complete(self, frames: list[PreparedFrame]) -> list[Completion]:
         if not frames:

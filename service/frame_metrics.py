@@ -37,6 +37,16 @@ class RegionConfidence(BaseModel):
     beyond_fov: float | None = Field(description="Mean confidence beyond the FoV; null when the region is empty.")
 
 
+class SourceFractions(BaseModel):
+    """What the completed image holds, as fractions of the frame (they sum to 1)."""
+
+    observed: float = Field(description="Input pixels inside the FoV circle, returned as they are.")
+    model: float = Field(description="Blind pixels where the model's image dominates the calibrated blend.")
+    fill: float = Field(
+        description="Blind pixels from the classical fill: beyond the model's canvas, or where the blend trusts it."
+    )
+
+
 class Quality(BaseModel):
     """Quality against the ground truth sent with the request (PSNR in dB, mIoU in %); null = not computable."""
 
@@ -62,9 +72,10 @@ class FrameMetrics(BaseModel):
     precision: str
     blind_fraction: float = Field(description="Fraction of the image outside the FoV circle.")
     completed_fraction: float = Field(
-        description="Fraction of the image the model completed (blind and in its canvas)."
+        description="Fraction of the image blind and given content (by the model or the classical fill)."
     )
-    uncovered_fraction: float = Field(description="Fraction of the image blind but outside the model's canvas.")
+    uncovered_fraction: float = Field(description="Fraction of the image blind and left without content.")
+    source_fractions: SourceFractions
     fov_source: Literal["given", "detected", "fallback"] = Field(
         description="How the FoV circle was obtained: given in the request, detected from the dark border, or "
         "fallback — no border was found and the inscribed circle was assumed (a plain photo, a blank frame)."

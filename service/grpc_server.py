@@ -51,6 +51,7 @@ def to_output_options(message: pb.CompleteRequest) -> OutputOptions:
     return OutputOptions(
         include_label=not message.omit_label,
         include_confidence=message.include_confidence,
+        include_source=message.include_source,
         include_completed=not message.omit_completed,
         image_format=(message.image_format or "png").lower(),
         image_quality=message.image_quality or None,
@@ -95,6 +96,7 @@ def to_completion_metrics(metrics: FrameMetrics) -> pb.CompletionMetrics:
         completed_fraction=metrics.completed_fraction,
         uncovered_fraction=metrics.uncovered_fraction,
         fov_source=metrics.fov_source,
+        source_fractions=pb.SourceFractions(**metrics.source_fractions.model_dump()),
         class_fractions=pb.RegionValues(
             in_fov=metrics.class_fractions.in_fov, beyond_fov=metrics.class_fractions.beyond_fov
         ),
@@ -117,6 +119,7 @@ def to_complete_response(result: CompletionResult) -> pb.CompleteResponse:
         label_png=outputs.label_png or b"",
         label_color_png=outputs.label_color_png or b"",
         confidence_png=outputs.confidence_png or b"",
+        source_png=outputs.source_png or b"",
         metrics=to_completion_metrics(result.metrics),
     )
 

@@ -75,6 +75,9 @@ class CompletionResponse(BaseModel):
     )
     label_color_png: str | None = Field(description="Base64 PNG, Cityscapes palette rendering (RGB).")
     confidence_png: str | None = Field(None, description="Base64 PNG, uint8 confidence × 255 (when asked).")
+    source_png: str | None = Field(
+        None, description="Base64 PNG, uint8 per pixel: 0 observed, 1 model, 2 classical fill (when asked)."
+    )
     metrics: FrameMetrics
 
 
@@ -90,6 +93,7 @@ class CompleteOptions(BaseModel):
     cy: float | None = Field(None, description="FoV circle centre y (input px).")
     r: float | None = Field(None, description="FoV circle radius (input px).")
     include_confidence: bool = Field(False, description="Add confidence_png.")
+    include_source: bool = Field(False, description="Add source_png (what each pixel of the completed image is).")
     include_label: bool = Field(True, description="Add label_png and label_color_png (false = label_format none).")
     include_completed: bool = Field(True, description="Add the completed image (false: labels and metrics only).")
     image_format: str = Field(
@@ -129,6 +133,7 @@ class CompleteOptions(BaseModel):
         return OutputOptions(
             include_label=self.include_label and accepted_format is None,
             include_confidence=self.include_confidence and accepted_format is None,
+            include_source=self.include_source and accepted_format is None,
             include_completed=self.include_completed or accepted_format is not None,
             image_format=self.image_format.lower() if explicit or accepted_format is None else accepted_format,
             image_quality=self.image_quality,
@@ -392,6 +397,7 @@ def completion_response(result: CompletionResult) -> CompletionResponse:
         label_png=_b64(result.outputs.label_png),
         label_color_png=_b64(result.outputs.label_color_png),
         confidence_png=_b64(result.outputs.confidence_png),
+        source_png=_b64(result.outputs.source_png),
         metrics=result.metrics,
     )
 

@@ -46,6 +46,7 @@ class OutputOptions:
 
     include_label: bool = True  # False = label_format "none" (the older switch)
     include_confidence: bool = False
+    include_source: bool = False  # the source map: 0 observed, 1 model, 2 classical fill (model.blend)
     include_completed: bool = True
     include_label_color: bool = True  # with include_label: lets a caller take the label map without its rendering
     raw: frozenset[str] = frozenset()  # of OUTPUT_NAMES: returned as uint8 arrays instead of encoded
@@ -75,7 +76,7 @@ class OutputOptions:
         return self.label_format if self.include_label else "none"
 
 
-OUTPUT_NAMES = ("completed_image", "label", "label_color", "confidence")
+OUTPUT_NAMES = ("completed_image", "label", "label_color", "confidence", "source")
 
 
 @dataclass
@@ -110,6 +111,7 @@ class EncodedOutputs:
     label_color_png: bytes | None
     confidence_png: bytes | None
     completed_image_format: str = "png"
+    source_png: bytes | None = None
     arrays: dict[str, np.ndarray] = field(default_factory=dict)  # the outputs asked for raw, by OUTPUT_NAMES
 
 
@@ -189,6 +191,7 @@ def summarize_stage(predictor: Any, completion: Completion, decoded: DecodedRequ
         "blind_fraction": summary["blind_fraction"],
         "completed_fraction": summary["completed_fraction"],
         "uncovered_fraction": summary["uncovered_fraction"],
+        "source_fractions": summary["source_fractions"],
         "class_fractions": {
             "in_fov": summary["class_fractions_in_fov"],
             "beyond_fov": summary["class_fractions_beyond_fov"],
@@ -244,6 +247,7 @@ def encode_stage(completion: Completion, options: OutputOptions) -> EncodedOutpu
         "label": labels in ("png", "gray", "palette"),
         "label_color": labels in ("png", "color") and options.include_label_color,
         "confidence": options.include_confidence,
+        "source": options.include_source and completion.source_map is not None,
     }
     encoded: dict[str, bytes] = {}
     arrays: dict[str, np.ndarray] = {}
@@ -268,6 +272,7 @@ def encode_stage(completion: Completion, options: OutputOptions) -> EncodedOutpu
         confidence_png=encoded.get("confidence"),
         completed_image_format=options.image_format,
         arrays=arrays,
+        source_png=encoded.get("source"),
     )
 
 
@@ -278,6 +283,8 @@ def _output_array(completion: Completion, name: str) -> np.ndarray:
         return completion.label_map
     if name == "label_color":
         return completion.label_color
+    if name == "source":
+        return completion.source_map
     return np.clip(np.rint(completion.confidence * 255.0), 0, 255).astype(np.uint8)
 
 

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import torch
 
+from model.blend import BlendPolicy, frame_fill
 from model.fov import inside_circle_mask
 from model.frame import FovCircle
 from model.labels import CLASS_NAMES, MODEL_NUM_CLASSES, PALETTE, VOID
@@ -67,27 +68,32 @@ def test_observed_pixels_are_kept_exactly_and_shapes_match_the_input(width, heig
 
 
 @pytest.mark.parametrize(("width", "height", "circle"), GEOMETRIES[:3])
-def test_blind_pixels_get_the_clipped_model_image_and_uncovered_pixels_stay_input(width, height, circle):
+def test_blind_pixels_get_the_clipped_model_image_in_the_canvas_and_the_fill_beyond_it(width, height, circle):
     rgb = random_rgb(width, height, seed=3)
     prepared = prepare_array(rgb, 64, circle)
     image = np.full((3, 64, 64), 0.5, dtype=np.float32)
     image[1] = 2.0  # clipped to 1
     image[2] = -1.0  # clipped to 0
-    completion = finish_frame(prepared, image, smooth_logits(64))
+    completion = finish_frame(prepared, image, smooth_logits(64))  # no policy: the model alone in the canvas
     x0, y0, x1, y1 = canvas_overlap(prepared)
     in_canvas = np.zeros((height, width), dtype=bool)
     in_canvas[y0:y1, x0:x1] = True
-    completed_area = completion.blind_mask.astype(bool) & in_canvas
+    blind = completion.blind_mask.astype(bool)
+    completed_area = blind & in_canvas
     assert completed_area.any()
     assert np.all(completion.completed_image[completed_area] == (128, 255, 0))
-    uncovered = ~in_canvas
-    assert np.array_equal(completion.completed_image[uncovered], rgb[uncovered])
-    assert np.all(completion.label_map[uncovered] == VOID)
-    assert np.all(completion.confidence[uncovered] == 0.0)
+    beyond = ~in_canvas
+    expected_fill = frame_fill(rgb, completion.blind_mask, BlendPolicy().fill_long_side)
+    assert np.array_equal(completion.completed_image[beyond], expected_fill[beyond])
+    assert np.all(completion.label_map[beyond] == VOID)
+    assert np.all(completion.confidence[beyond] == 0.0)
+    assert np.array_equal(completion.source_map, np.where(blind, np.where(in_canvas, 1, 2), 0))
     extras = completion.extras
     assert extras["blind_fraction"] == pytest.approx(completion.blind_mask.mean())
-    assert extras["completed_fraction"] == pytest.approx(completed_area.mean())
-    assert extras["uncovered_fraction"] == pytest.approx(uncovered.mean())
+    assert extras["completed_fraction"] == pytest.approx(blind.mean())
+    assert extras["uncovered_fraction"] == 0.0
+    assert extras["model_fraction"] == pytest.approx(completed_area.mean())
+    assert extras["fill_fraction"] == pytest.approx((blind & beyond).mean())
 
 
 @pytest.mark.parametrize("model_class", [0, 13, 18, 19])
@@ -149,8 +155,11 @@ def test_summarize_reports_fractions_and_confidences_by_region():
     summary = summarize(completion)
     assert summary["fov_circle"] == {"cx": 60.0, "cy": 40.0, "r": 36.0}
     assert summary["blind_fraction"] == pytest.approx(completion.blind_mask.mean())
-    assert summary["completed_fraction"] + summary["uncovered_fraction"] == pytest.approx(summary["blind_fraction"])
-    assert summary["uncovered_fraction"] > 0  # the dark side bands beyond the canvas
+    assert summary["completed_fraction"] == pytest.approx(summary["blind_fraction"])  # every blind pixel filled
+    assert summary["uncovered_fraction"] == 0.0
+    sources = summary["source_fractions"]
+    assert sources["fill"] > 0  # the dark side bands beyond the canvas
+    assert sources["observed"] + sources["model"] + sources["fill"] == pytest.approx(1.0)
     for region in ("class_fractions_in_fov", "class_fractions_beyond_fov"):
         fractions = summary[region]
         assert set(fractions) == {*CLASS_NAMES, "void"}

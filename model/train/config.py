@@ -32,6 +32,9 @@ class ModelSection:
     overrides: dict[str, Any] = field(default_factory=dict)  # passed to create_model(variant, **overrides)
     init_from: str = ""  # a weights directory to warm-start from (model/train/warm_start.py); "" = from scratch
     init_reset: tuple[str, ...] = ()  # parameter-name prefixes that keep their fresh initialisation
+    # parameter-name prefixes that train; () = all. The rest is frozen (no gradient, BatchNorm statistics
+    # kept), e.g. the image head alone, so the segmentation of the warm start stays exactly as it was.
+    trainable: tuple[str, ...] = ()
 
 
 @dataclass
@@ -63,6 +66,9 @@ class LossSection:
     r1_interval: int = 1  # lazy R1 (StyleGAN2): every k-th D step, weight scaled by k
     # The release trains void as class 19 (label 255 → 19); false ignores void pixels instead.
     void_as_class: bool = True
+    # Pixels without ground truth (black and void in the target: e.g. beyond a lens' image circle) count
+    # in no loss, so no model learns to paint black where a scene continues.
+    ignore_no_truth: bool = False
     # HRF-PL feature network φ: empty = the documented default, a seeded RANDOM (not pretrained)
     # dilated ResNet-style net (model/train/perceptual.py); else a .safetensors / torch state_dict file.
     hrf_weights: str = ""

@@ -56,6 +56,25 @@ class TrainResult:
     validation: dict[str, float] = field(default_factory=dict)  # the last validation's metrics
 
 
+def freeze_except(generator: nn.Module, trainable: tuple[str, ...]) -> list[nn.Module]:
+    """Freeze every parameter not under a ``trainable`` prefix; returns the modules to keep in eval mode."""
+    if not trainable:
+        return []
+    names = [name for name, _ in generator.named_parameters()]
+    unknown = [prefix for prefix in trainable if not any(n.startswith(prefix) for n in names)]
+    if unknown:
+        raise TrainConfigError(f"model.trainable prefixes match no parameter: {', '.join(unknown)}")
+    for name, parameter in generator.named_parameters():
+        parameter.requires_grad_(any(name.startswith(prefix) for prefix in trainable))
+    leaves = [(name, module) for name, module in generator.named_modules() if not any(module.children())]
+    return [module for name, module in leaves if not any((name + ".").startswith(p) for p in trainable)]
+
+
+def has_truth(image: Tensor, label: Tensor) -> Tensor:
+    """bool [B, H, W]: the target has ground truth here (not black-and-void, as beyond a lens' image circle)."""
+    return (image.amax(1) > 0) | (label != VOID)
+
+
 def resolve_device(name: str) -> torch.device:
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
@@ -213,6 +232,7 @@ class Trainer:
 
                 warm_start(generator, config.model.init_from, config.model.init_reset)
         self.generator = generator.to(self.device)
+        self.frozen = freeze_except(self.generator, config.model.trainable)
         self.fill = getattr(getattr(generator, "config", None), "fill", "none")  # what the generator is fed
 
         loss, disc = config.loss, config.discriminator
@@ -226,7 +246,8 @@ class Trainer:
             self.feature_net = phi.to(self.device)
 
         optim = config.optim
-        self.opt_g = _adamw(self.generator.parameters(), optim.lr, optim.betas, optim.weight_decay)
+        trainable = [p for p in self.generator.parameters() if p.requires_grad]
+        self.opt_g = _adamw(iter(trainable), optim.lr, optim.betas, optim.weight_decay)
         self.sched_g = torch.optim.lr_scheduler.LambdaLR(self.opt_g, _lr_factor(config))
         self.opt_d = self.sched_d = None
         if self.discriminator is not None:
@@ -255,7 +276,9 @@ class Trainer:
             return nullcontext()
         return torch.autocast(self.device.type, dtype=self.amp_dtype)
 
-    def _prepare(self, batch: dict[str, Any]) -> tuple[Tensor, Tensor, Tensor]:
+    def _prepare(self, batch: dict[str, Any]) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """(image, label, blind mask, truth) after augmentation; with ``loss.ignore_no_truth`` the label is
+        255 where the target has no ground truth (``has_truth``)."""
         image = batch["image"].to(self.device, torch.float32)
         label = batch["label"].to(self.device, torch.int64)
         mask = batch["mask"].to(self.device, torch.float32)
@@ -266,9 +289,12 @@ class Trainer:
                 image = torch.where(flip.view(-1, 1, 1, 1), image.flip(-1), image)
                 label = torch.where(flip.view(-1, 1, 1), label.flip(-1), label)
                 mask = torch.where(flip.view(-1, 1, 1, 1), mask.flip(-1), mask)
+        truth = has_truth(image, label)
         if self.config.loss.void_as_class:
             label = torch.where(label == VOID, torch.full_like(label, MODEL_VOID_INDEX), label)
-        return image, label, mask
+        if self.config.loss.ignore_no_truth:
+            label = torch.where(truth, label, torch.full_like(label, VOID))
+        return image, label, mask, truth
 
     def _step_optimizer(self, loss: Tensor, optimizer: torch.optim.Optimizer, params: Iterator[Tensor]) -> None:
         optimizer.zero_grad(set_to_none=True)
@@ -284,17 +310,23 @@ class Trainer:
         ``unlabelled`` (image-only frames) joins the image losses and the discriminator only.
         """
         cfg = self.config.loss
-        image, label, mask = self._prepare(batch)
+        image, label, mask, truth = self._prepare(batch)
         labelled = image.shape[0]
         if unlabelled is not None:
-            extra_image, _, extra_mask = self._prepare(unlabelled)
+            extra_image, _, extra_mask, extra_truth = self._prepare(unlabelled)
             image, mask = torch.cat([image, extra_image]), torch.cat([mask, extra_mask])
+            truth = torch.cat([truth, extra_truth])
+        truth = truth if cfg.ignore_no_truth else None
         visible_input = image * (1.0 - mask)
         self.generator.train()
+        for module in self.frozen:  # frozen parts keep their BatchNorm statistics and skip dropout
+            module.eval()
 
         terms: dict[str, Tensor] = {}
         with self._autocast():
             predicted_image, seg_logits = self.generator(model_input_for(self.fill, visible_input, mask))
+            if truth is not None:  # the target itself where it has no truth: no loss sees those pixels
+                predicted_image = torch.where(truth[:, None], predicted_image, image.to(predicted_image.dtype))
             seg_logits = seg_logits[:labelled]  # segmentation losses only where labels exist
             if cfg.lambda_rec > 0:
                 terms["rec"] = losses.reconstruction_l1(predicted_image, image)

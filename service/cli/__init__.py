@@ -14,6 +14,7 @@ from model.errors import FishDreamerError
 COMMAND_MODULES = (
     "service.cli.model_commands",
     "service.cli.data_commands",
+    "service.cli.real_data_commands",
     "service.cli.train_commands",
     "service.cli.serve_commands",
 )

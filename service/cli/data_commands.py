@@ -281,6 +281,10 @@ def _register_evaluate(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--device", default="auto", help="auto | cpu | cuda | cuda:N")
     parser.add_argument("--runtime", default="torch", choices=("torch", "onnxruntime"))
     parser.add_argument("--precision", default="fp32", choices=("fp32", "bf16", "fp16"))
+    parser.add_argument(
+        "--blend", default=None, choices=("blend", "model", "fill"),
+        help="how the completed image mixes model and classical fill (model.blend); default: as served",
+    )  # fmt: skip
     parser.set_defaults(handler=_evaluate)
 
 
@@ -298,7 +302,7 @@ def _evaluate(args: argparse.Namespace) -> int:
         result = evaluate_predictor(
             args.data, weights=None if args.default_weights else args.weights, split=args.split, limit=args.limit,
             batch_size=args.batch_size, device=args.device, runtime=args.runtime, precision=args.precision,
-            fid_weights=args.fid_weights, outputs=args.outputs,
+            fid_weights=args.fid_weights, outputs=args.outputs, blend=args.blend,
         )  # fmt: skip
     print(format_table([result]))
     if args.json:

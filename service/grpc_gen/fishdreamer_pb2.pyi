@@ -17,7 +17,7 @@ class FovCircle(_message.Message):
     def __init__(self, cx: _Optional[float] = ..., cy: _Optional[float] = ..., r: _Optional[float] = ...) -> None: ...
 
 class CompleteRequest(_message.Message):
-    __slots__ = ("image", "fov_circle", "gt_image", "gt_label", "include_confidence", "omit_label", "request_id", "image_format", "image_quality", "label_format", "omit_completed", "camera_id", "reset_camera")
+    __slots__ = ("image", "fov_circle", "gt_image", "gt_label", "include_confidence", "omit_label", "request_id", "image_format", "image_quality", "label_format", "omit_completed", "camera_id", "reset_camera", "include_source")
     IMAGE_FIELD_NUMBER: _ClassVar[int]
     FOV_CIRCLE_FIELD_NUMBER: _ClassVar[int]
     GT_IMAGE_FIELD_NUMBER: _ClassVar[int]
@@ -31,6 +31,7 @@ class CompleteRequest(_message.Message):
     OMIT_COMPLETED_FIELD_NUMBER: _ClassVar[int]
     CAMERA_ID_FIELD_NUMBER: _ClassVar[int]
     RESET_CAMERA_FIELD_NUMBER: _ClassVar[int]
+    INCLUDE_SOURCE_FIELD_NUMBER: _ClassVar[int]
     image: bytes
     fov_circle: FovCircle
     gt_image: bytes
@@ -44,7 +45,8 @@ class CompleteRequest(_message.Message):
     omit_completed: bool
     camera_id: str
     reset_camera: bool
-    def __init__(self, image: _Optional[bytes] = ..., fov_circle: _Optional[_Union[FovCircle, _Mapping]] = ..., gt_image: _Optional[bytes] = ..., gt_label: _Optional[bytes] = ..., include_confidence: _Optional[bool] = ..., omit_label: _Optional[bool] = ..., request_id: _Optional[str] = ..., image_format: _Optional[str] = ..., image_quality: _Optional[int] = ..., label_format: _Optional[str] = ..., omit_completed: _Optional[bool] = ..., camera_id: _Optional[str] = ..., reset_camera: _Optional[bool] = ...) -> None: ...
+    include_source: bool
+    def __init__(self, image: _Optional[bytes] = ..., fov_circle: _Optional[_Union[FovCircle, _Mapping]] = ..., gt_image: _Optional[bytes] = ..., gt_label: _Optional[bytes] = ..., include_confidence: _Optional[bool] = ..., omit_label: _Optional[bool] = ..., request_id: _Optional[str] = ..., image_format: _Optional[str] = ..., image_quality: _Optional[int] = ..., label_format: _Optional[str] = ..., omit_completed: _Optional[bool] = ..., camera_id: _Optional[str] = ..., reset_camera: _Optional[bool] = ..., include_source: _Optional[bool] = ...) -> None: ...
 
 class Timings(_message.Message):
     __slots__ = ("decode", "prepare", "queue_wait", "inference", "postprocess", "encode", "total")
@@ -87,7 +89,7 @@ class RegionValues(_message.Message):
     def __init__(self, in_fov: _Optional[_Mapping[str, float]] = ..., beyond_fov: _Optional[_Mapping[str, float]] = ...) -> None: ...
 
 class CompletionMetrics(_message.Message):
-    __slots__ = ("timings_ms", "batch_size", "runtime", "device", "precision", "blind_fraction", "class_fractions", "mean_confidence_in_fov", "mean_confidence_beyond_fov", "quality", "completed_fraction", "uncovered_fraction", "fov_source")
+    __slots__ = ("timings_ms", "batch_size", "runtime", "device", "precision", "blind_fraction", "class_fractions", "mean_confidence_in_fov", "mean_confidence_beyond_fov", "quality", "completed_fraction", "uncovered_fraction", "fov_source", "source_fractions")
     class QualityEntry(_message.Message):
         __slots__ = ("key", "value")
         KEY_FIELD_NUMBER: _ClassVar[int]
@@ -108,6 +110,7 @@ class CompletionMetrics(_message.Message):
     COMPLETED_FRACTION_FIELD_NUMBER: _ClassVar[int]
     UNCOVERED_FRACTION_FIELD_NUMBER: _ClassVar[int]
     FOV_SOURCE_FIELD_NUMBER: _ClassVar[int]
+    SOURCE_FRACTIONS_FIELD_NUMBER: _ClassVar[int]
     timings_ms: Timings
     batch_size: int
     runtime: str
@@ -121,10 +124,21 @@ class CompletionMetrics(_message.Message):
     completed_fraction: float
     uncovered_fraction: float
     fov_source: str
-    def __init__(self, timings_ms: _Optional[_Union[Timings, _Mapping]] = ..., batch_size: _Optional[int] = ..., runtime: _Optional[str] = ..., device: _Optional[str] = ..., precision: _Optional[str] = ..., blind_fraction: _Optional[float] = ..., class_fractions: _Optional[_Union[RegionValues, _Mapping]] = ..., mean_confidence_in_fov: _Optional[float] = ..., mean_confidence_beyond_fov: _Optional[float] = ..., quality: _Optional[_Mapping[str, float]] = ..., completed_fraction: _Optional[float] = ..., uncovered_fraction: _Optional[float] = ..., fov_source: _Optional[str] = ...) -> None: ...
+    source_fractions: SourceFractions
+    def __init__(self, timings_ms: _Optional[_Union[Timings, _Mapping]] = ..., batch_size: _Optional[int] = ..., runtime: _Optional[str] = ..., device: _Optional[str] = ..., precision: _Optional[str] = ..., blind_fraction: _Optional[float] = ..., class_fractions: _Optional[_Union[RegionValues, _Mapping]] = ..., mean_confidence_in_fov: _Optional[float] = ..., mean_confidence_beyond_fov: _Optional[float] = ..., quality: _Optional[_Mapping[str, float]] = ..., completed_fraction: _Optional[float] = ..., uncovered_fraction: _Optional[float] = ..., fov_source: _Optional[str] = ..., source_fractions: _Optional[_Union[SourceFractions, _Mapping]] = ...) -> None: ...
+
+class SourceFractions(_message.Message):
+    __slots__ = ("observed", "model", "fill")
+    OBSERVED_FIELD_NUMBER: _ClassVar[int]
+    MODEL_FIELD_NUMBER: _ClassVar[int]
+    FILL_FIELD_NUMBER: _ClassVar[int]
+    observed: float
+    model: float
+    fill: float
+    def __init__(self, observed: _Optional[float] = ..., model: _Optional[float] = ..., fill: _Optional[float] = ...) -> None: ...
 
 class CompleteResponse(_message.Message):
-    __slots__ = ("request_id", "width", "height", "fov_circle", "completed_image_png", "label_png", "label_color_png", "confidence_png", "metrics", "completed_image_format", "completed_image")
+    __slots__ = ("request_id", "width", "height", "fov_circle", "completed_image_png", "label_png", "label_color_png", "confidence_png", "metrics", "completed_image_format", "completed_image", "source_png")
     REQUEST_ID_FIELD_NUMBER: _ClassVar[int]
     WIDTH_FIELD_NUMBER: _ClassVar[int]
     HEIGHT_FIELD_NUMBER: _ClassVar[int]
@@ -136,6 +150,7 @@ class CompleteResponse(_message.Message):
     METRICS_FIELD_NUMBER: _ClassVar[int]
     COMPLETED_IMAGE_FORMAT_FIELD_NUMBER: _ClassVar[int]
     COMPLETED_IMAGE_FIELD_NUMBER: _ClassVar[int]
+    SOURCE_PNG_FIELD_NUMBER: _ClassVar[int]
     request_id: str
     width: int
     height: int
@@ -147,7 +162,8 @@ class CompleteResponse(_message.Message):
     metrics: CompletionMetrics
     completed_image_format: str
     completed_image: bytes
-    def __init__(self, request_id: _Optional[str] = ..., width: _Optional[int] = ..., height: _Optional[int] = ..., fov_circle: _Optional[_Union[FovCircle, _Mapping]] = ..., completed_image_png: _Optional[bytes] = ..., label_png: _Optional[bytes] = ..., label_color_png: _Optional[bytes] = ..., confidence_png: _Optional[bytes] = ..., metrics: _Optional[_Union[CompletionMetrics, _Mapping]] = ..., completed_image_format: _Optional[str] = ..., completed_image: _Optional[bytes] = ...) -> None: ...
+    source_png: bytes
+    def __init__(self, request_id: _Optional[str] = ..., width: _Optional[int] = ..., height: _Optional[int] = ..., fov_circle: _Optional[_Union[FovCircle, _Mapping]] = ..., completed_image_png: _Optional[bytes] = ..., label_png: _Optional[bytes] = ..., label_color_png: _Optional[bytes] = ..., confidence_png: _Optional[bytes] = ..., metrics: _Optional[_Union[CompletionMetrics, _Mapping]] = ..., completed_image_format: _Optional[str] = ..., completed_image: _Optional[bytes] = ..., source_png: _Optional[bytes] = ...) -> None: ...
 
 class StreamFrame(_message.Message):
     __slots__ = ("frame_id", "request")

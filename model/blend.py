@@ -1,0 +1,189 @@
+"""How the served completion combines the model with a classical fill: every blind pixel of the frame.
+
+The model sees the FoV circle's bounding square only, and on scenes unlike its training data its
+image is worse than a classical fill. So the completed image is, per blind pixel,
+
+    completed = fill + w · (model − fill)
+
+- ``fill``: OpenCV's Navier-Stokes inpainting of the whole frame's blind area, computed at reduced
+  resolution (long side ``fill_long_side``) and upsampled: it covers the frame beyond the square
+  (the side bands of a 4:3 / 16:9 camera frame, clipped circles) and is the floor the model must beat.
+- ``w``: the model's share, read from a table indexed by the model's own confidence (softmax max)
+  and the pixel's normalised radius ρ = distance / r_FoV; 0 beyond the canvas. The table is
+  calibrated (``fishdreamer calibrate-blend``) as the per-cell least-squares weight
+  Σ(g − f)(m − f) / Σ(m − f)² on frames disjoint from every evaluation set, so a cell where the model
+  does not beat the fill gets w ≈ 0 and the completion falls back to the fill there.
+
+Modes: ``blend`` (the table), ``model`` (w = 1 in the canvas: the model alone, fill beyond it), and
+``fill`` (w = 0: the classical floor) — evaluation reports all three. ``source_map`` says per pixel
+what the completed image holds: observed, model (w ≥ ½) or fill.
+
+The table lives beside the weights in ``blend.json``; weights without one get mode ``model``.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from model.errors import FishDreamerError
+
+BLEND_FILE = "blend.json"
+BLEND_FORMAT = "fishdreamer-blend/1"
+MODES = ("blend", "model", "fill")
+SOURCE_OBSERVED, SOURCE_MODEL, SOURCE_FILL = 0, 1, 2
+SOURCE_NAMES = ("observed", "model", "fill")
+DEFAULT_FILL_LONG_SIDE = 480
+INPAINT_RADIUS = 3  # px at the reduced resolution
+CONFIDENCE_EDGES = (0.0, 0.4, 0.55, 0.7, 0.85, 1.0)
+RADIUS_EDGES = (1.0, 1.1, 1.25, 1.45, 1.75)  # the last cell reaches every ρ beyond
+
+
+class BlendError(FishDreamerError, ValueError):
+    """An unusable blend table or mode."""
+
+
+@dataclass(frozen=True)
+class BlendPolicy:
+    mode: str = "model"
+    fill_long_side: int = DEFAULT_FILL_LONG_SIDE
+    confidence_edges: tuple[float, ...] = CONFIDENCE_EDGES
+    radius_edges: tuple[float, ...] = RADIUS_EDGES
+    weights: tuple[tuple[float, ...], ...] = field(default=())  # [confidence cell][radius cell]
+    # a [1 2 1]/4 low-pass of the model's image at model size: it zeroes the period-2 checkerboard
+    # that the transposed convolutions of the outpainting head leave (a binomial filter's gain at Nyquist is 0)
+    deblock: bool = False
+    provenance: dict = field(default_factory=dict, compare=False)
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise BlendError(f"blend mode {self.mode!r} is unknown; use one of {', '.join(MODES)}")
+        if self.fill_long_side < 16:
+            raise BlendError(f"fill_long_side must be at least 16 px, got {self.fill_long_side}")
+        if self.mode == "blend":
+            shape = np.asarray(self.weights, dtype=np.float64).shape
+            expected = (len(self.confidence_edges) - 1, len(self.radius_edges))
+            if shape != expected:
+                raise BlendError(f"blend weights are {shape}, the edges need {expected}")
+
+    def with_mode(self, mode: str) -> BlendPolicy:
+        if mode == "blend" and not self.weights:
+            raise BlendError("these weights have no calibrated blend table (blend.json); use mode model or fill")
+        return replace(self, mode=mode)
+
+    def to_dict(self) -> dict:
+        return {
+            "format": BLEND_FORMAT, "mode": self.mode, "fill": "navier-stokes", "fill_long_side": self.fill_long_side,
+            "confidence_edges": list(self.confidence_edges), "radius_edges": list(self.radius_edges),
+            "weights": [list(row) for row in self.weights], "deblock": self.deblock, "provenance": self.provenance,
+        }  # fmt: skip
+
+    @classmethod
+    def from_dict(cls, data: dict) -> BlendPolicy:
+        if data.get("format") != BLEND_FORMAT:
+            raise BlendError(f"blend table format {data.get('format')!r} is not {BLEND_FORMAT}")
+        try:
+            return cls(
+                mode=data.get("mode", "blend"), fill_long_side=int(data["fill_long_side"]),
+                confidence_edges=tuple(float(v) for v in data["confidence_edges"]),
+                radius_edges=tuple(float(v) for v in data["radius_edges"]),
+                weights=tuple(tuple(float(v) for v in row) for row in data["weights"]),
+                deblock=bool(data.get("deblock", False)), provenance=dict(data.get("provenance", {})),
+            )  # fmt: skip
+        except (KeyError, TypeError, ValueError) as exc:
+            raise BlendError(f"blend table is malformed: {exc}") from None
+
+
+def load_policy(weights_dir: Path | None) -> BlendPolicy:
+    """The weights' calibrated table (mode blend), or mode model when they ship none."""
+    path = Path(weights_dir) / BLEND_FILE if weights_dir is not None else None
+    if path is None or not path.is_file():
+        return BlendPolicy()
+    try:
+        return BlendPolicy.from_dict(json.loads(path.read_text()))
+    except (OSError, json.JSONDecodeError) as exc:
+        raise BlendError(f"{path} is unreadable: {exc}") from None
+
+
+_BINOMIAL = np.array([0.25, 0.5, 0.25], dtype=np.float32)
+
+
+def deblock(image_hwc: np.ndarray) -> np.ndarray:
+    """float32 [S, S, C] → the same after a separable [1 2 1]/4 filter (edges reflected)."""
+    return cv2.sepFilter2D(image_hwc, -1, _BINOMIAL, _BINOMIAL, borderType=cv2.BORDER_REFLECT)
+
+
+def frame_fill(input_rgb: np.ndarray, blind_mask: np.ndarray, long_side: int) -> np.ndarray:
+    """uint8 [H, W, 3]: observed pixels kept, every blind pixel Navier-Stokes-filled at reduced resolution."""
+    height, width = blind_mask.shape
+    blind = blind_mask.astype(bool)
+    if not blind.any():
+        return input_rgb.copy()
+    scale = min(1.0, long_side / max(height, width))
+    small_size = (max(1, round(width * scale)), max(1, round(height * scale)))
+    observed = (~blind).astype(np.float32)
+    # mask-normalised area averages: rim pixels are not darkened by the zeroed blind area
+    weight = cv2.resize(observed, small_size, interpolation=cv2.INTER_AREA)
+    colour = cv2.resize(input_rgb.astype(np.float32) * observed[..., None], small_size, interpolation=cv2.INTER_AREA)
+    small = np.clip(colour / np.maximum(weight, 1e-6)[..., None], 0, 255).astype(np.uint8)
+    small_blind = (weight < 0.5).astype(np.uint8) * 255
+    filled = cv2.inpaint(small, small_blind, INPAINT_RADIUS, cv2.INPAINT_NS)
+    up = cv2.resize(filled, (width, height), interpolation=cv2.INTER_LINEAR) if scale < 1 else filled
+    return cv2.copyTo(input_rgb, (~blind).astype(np.uint8), up)
+
+
+def normalised_radius(shape: tuple[int, int], cx: float, cy: float, r: float, region: tuple[int, ...]) -> np.ndarray:
+    """float32 ρ = distance / r over ``region`` (x0, y0, x1, y1) of a frame."""
+    x0, y0, x1, y1 = region
+    xs = (np.arange(x0, x1, dtype=np.float32) + 0.5 - cx) / r
+    ys = (np.arange(y0, y1, dtype=np.float32) + 0.5 - cy) / r
+    return np.sqrt(xs[None, :] ** 2 + ys[:, None] ** 2)
+
+
+def cell_index(policy: BlendPolicy, confidence: np.ndarray, rho: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(confidence cell, radius cell) of each pixel, as the table indexes them."""
+    conf_cells = len(policy.confidence_edges) - 1
+    radius_cells = len(policy.radius_edges)
+    conf = np.clip(np.searchsorted(np.asarray(policy.confidence_edges[1:-1]), confidence, "right"), 0, conf_cells - 1)
+    radius = np.clip(np.searchsorted(np.asarray(policy.radius_edges[1:]), rho, "right"), 0, radius_cells - 1)
+    return conf, radius
+
+
+def model_weight(policy: BlendPolicy, confidence: np.ndarray, rho: np.ndarray) -> np.ndarray:
+    """float32 w per pixel of the canvas region (see the module docstring)."""
+    if policy.mode == "model":
+        return np.ones(confidence.shape, np.float32)
+    if policy.mode == "fill":
+        return np.zeros(confidence.shape, np.float32)
+    conf, radius = cell_index(policy, confidence, rho)
+    return np.asarray(policy.weights, dtype=np.float32)[conf, radius]
+
+
+def compose(
+    input_rgb: np.ndarray, blind_mask: np.ndarray, region: tuple[int, int, int, int], ring: np.ndarray,
+    weight: np.ndarray, fill_long_side: int,
+) -> np.ndarray:  # fmt: skip
+    """The completed frame: observed pixels as they are, blind ones fill + w · (model ring − fill)."""
+    completed = frame_fill(input_rgb, blind_mask, fill_long_side)
+    x0, y0, x1, y1 = region
+    if x1 <= x0 or y1 <= y0 or not weight.any():
+        return completed
+    fill_region = completed[y0:y1, x0:x1].astype(np.float32)
+    mixed = fill_region + weight[..., None] * (ring.astype(np.float32) - fill_region)
+    mixed = np.clip(np.rint(mixed), 0, 255).astype(np.uint8)
+    completed[y0:y1, x0:x1] = cv2.copyTo(mixed, blind_mask[y0:y1, x0:x1], np.ascontiguousarray(completed[y0:y1, x0:x1]))
+    return completed
+
+
+def source_map(blind_mask: np.ndarray, region: tuple[int, int, int, int], weight: np.ndarray) -> np.ndarray:
+    """uint8 [H, W]: 0 observed, 1 model (w ≥ ½), 2 classical fill."""
+    sources = np.where(blind_mask.astype(bool), np.uint8(SOURCE_FILL), np.uint8(SOURCE_OBSERVED))
+    x0, y0, x1, y1 = region
+    if x1 > x0 and y1 > y0:
+        inside = sources[y0:y1, x0:x1]
+        inside[(inside == SOURCE_FILL) & (weight >= 0.5)] = SOURCE_MODEL
+    return sources

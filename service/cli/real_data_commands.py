@@ -1,0 +1,93 @@
+"""Real-image commands: ``photo-set`` (training photographs), ``panorama-set`` (true-fisheye benchmark)
+and ``calibrate-blend`` (the served mix of model and classical fill)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+from service.cli import CommandError
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    from model.data import debian_photos, panorama
+
+    photos = subparsers.add_parser(
+        "photo-set",
+        help="derive the training photographs (Debian wallpapers and opencv-doc) as fisheye frames",
+        description="Real photographs from Debian packages (plasma-workspace-wallpapers, lomiri-wallpapers-16.04, "
+        f"opencv-doc) derived image-only into OUT/{debian_photos.SPLIT}, for training and blend calibration.",
+    )
+    photos.add_argument("out", type=Path)
+    photos.add_argument("--variants", type=int, default=debian_photos.DEFAULT_VARIANTS, help="lens draws per photo")
+    photos.add_argument("--seed", type=int, default=debian_photos.DEFAULT_SEED)
+    photos.add_argument("--size", type=int, default=512)
+    photos.add_argument("--workers", type=int, default=1)
+    photos.set_defaults(handler=_photo_set)
+
+    panoramas = subparsers.add_parser(
+        "panorama-set",
+        help="render the true-fisheye benchmark from 360° panoramas (ground truth for every frame pixel)",
+        description="Equidistant fisheye frames (square, 4:3, 16:9, clipped circles) rendered from every *.exr "
+        f"in --worlds into OUT/{panorama.SPLIT}; evaluate with `fishdreamer evaluate --data OUT --split "
+        f"{panorama.SPLIT}`. An evaluation set: never train or tune on it.",
+    )
+    panoramas.add_argument("out", type=Path)
+    panoramas.add_argument("--worlds", type=Path, default=panorama.BLENDER_WORLDS, help="folder of EXR panoramas")
+    panoramas.add_argument("--views", type=int, default=panorama.DEFAULT_VIEWS, help="frames per panorama")
+    panoramas.add_argument("--seed", type=int, default=panorama.DEFAULT_SEED)
+    panoramas.set_defaults(handler=_panorama_set)
+
+    blend = subparsers.add_parser(
+        "calibrate-blend",
+        help="fit the model's share of the completed image per confidence × radius cell (blend.json)",
+        description="Least-squares weight of the model against the classical fill per cell, on derived sets "
+        "given as DATA:SPLIT (never an evaluation set); writes WEIGHTS/blend.json unless --out is given.",
+    )
+    blend.add_argument("sets", nargs="+", help="derived sets as DIR:SPLIT, e.g. data/photo-bf:train")
+    blend.add_argument("--weights", type=Path, default=None, help="weights directory (default: embedded)")
+    blend.add_argument("--out", type=Path, default=None, help="where to write the table (default WEIGHTS/blend.json)")
+    blend.add_argument("--limit", type=int, default=None, help="frames per set")
+    blend.set_defaults(handler=_calibrate_blend)
+
+
+def _photo_set(args: argparse.Namespace) -> int:
+    from model.data.debian_photos import build_photo_set
+
+    started = time.perf_counter()
+    manifest = build_photo_set(args.out, args.variants, args.seed, args.size, args.workers)
+    print(f"photo-set: {manifest['count']} frames → {args.out} ({time.perf_counter() - started:.1f} s)")
+    return 0
+
+
+def _panorama_set(args: argparse.Namespace) -> int:
+    from model.data.panorama import build_panorama_set
+
+    started = time.perf_counter()
+    manifest = build_panorama_set(args.out, args.worlds, args.views, args.seed)
+    print(f"panorama-set: {manifest['count']} frames → {args.out} ({time.perf_counter() - started:.1f} s)")
+    return 0
+
+
+def _calibrate_blend(args: argparse.Namespace) -> int:
+    from model.blend import BLEND_FILE
+    from model.blend_calibration import calibrate
+    from model.predictor import Predictor
+    from model.weights import EMBEDDED_DEFAULT
+
+    sets = []
+    for item in args.sets:
+        data, _, split = item.rpartition(":")
+        if not data or not split:
+            raise CommandError(f"{item!r}: give each set as DIR:SPLIT (e.g. data/photo-bf:train)")
+        sets.append((Path(data), split))
+    predictor = Predictor.load(args.weights)
+    policy = calibrate(predictor, sets, limit=args.limit)
+    out = args.out or Path(args.weights or EMBEDDED_DEFAULT) / BLEND_FILE
+    out.write_text(json.dumps(policy.to_dict(), indent=1) + "\n")
+    print(f"calibrate-blend: {sum(map(len, policy.weights))} cells → {out}")
+    for row, edge in zip(policy.weights, policy.confidence_edges, strict=False):
+        print(f"  confidence ≥ {edge:.2f}: " + " ".join(f"{w:.2f}" for w in row))
+    return 0
