@@ -10,6 +10,8 @@ data:
   FISHDREAMER_GRPC_PORT: "50051"
   # Admission bound: peak memory <= idle + MAX_QUEUE x per-request footprint (bench/bench_soak.py).
   FISHDREAMER_MAX_QUEUE: "16"
+  # One CompleteStream may hold the whole queue, no more (the default 32 > 16 is clamped, with a warning).
+  FISHDREAMER_STREAM_MAX_IN_FLIGHT: "16"
   # Frames up to 2 MP (1920x1080 fits); the memory limit below is sized for this cap.
   FISHDREAMER_MAX_PIXELS: "2097152"
   # terminationGracePeriodSeconds in deployment.yaml must exceed preStop + drain + model grace.

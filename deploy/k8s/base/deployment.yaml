@@ -3,7 +3,8 @@ kind: Deployment
 metadata:
   name: fishdreamer
 spec:
-  replicas: 2  # the HorizontalPodAutoscaler / ScaledObject owns this once applied
+  # No replicas: the HorizontalPodAutoscaler / ScaledObject owns the count, and a replicas field here
+  # would reset a scaled-out Deployment on every `kubectl apply` (a new Deployment starts at 1).
   revisionHistoryLimit: 5
   strategy:
     type: RollingUpdate
@@ -66,14 +67,16 @@ spec:
               containerPort: 50051
               protocol: TCP
           # Liveness = the process answers (/healthz); it never depends on the model, so a slow
-          # batch cannot get the pod killed. The startup probe holds liveness off while it boots.
+          # batch cannot get the pod killed. /healthz answers as soon as the listeners are up, before
+          # the model loads (that runs in the background), so the startup probe covers only the
+          # process start (imports, binding); readiness (/readyz) is what waits for load and warm-up.
           startupProbe:
             httpGet:
               path: /healthz
               port: http
             periodSeconds: 5
             timeoutSeconds: 3
-            failureThreshold: 24  # 120 s, the image HEALTHCHECK's start period
+            failureThreshold: 24  # 120 s to start and listen (the image HEALTHCHECK's start period)
           livenessProbe:
             httpGet:
               path: /healthz

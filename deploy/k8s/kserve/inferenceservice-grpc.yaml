@@ -25,11 +25,15 @@ spec:
         image: fishdreamer-serving:cpu
         args: ["serve", "--http-port", "0"]
         env:
+          # KServe reads a custom predictor's protocol from PROTOCOL (v1 when absent): v2 makes its
+          # InferenceGraph / TrainedModel endpoints /v2/models/<name>/infer, which this server answers.
+          - {name: PROTOCOL, value: v2}
           - {name: FISHDREAMER_GRPC_HOST, value: "0.0.0.0"}
           - {name: FISHDREAMER_GRPC_PORT, value: "50051"}
           - {name: FISHDREAMER_DEVICE, value: cpu}
           - {name: FISHDREAMER_TORCH_THREADS, value: "1"}
           - {name: FISHDREAMER_MAX_QUEUE, value: "16"}
+          - {name: FISHDREAMER_STREAM_MAX_IN_FLIGHT, value: "16"}  # one stream may hold the whole queue
           - {name: FISHDREAMER_MAX_PIXELS, value: "2097152"}
           - {name: FISHDREAMER_DRAIN_TIMEOUT_S, value: "30"}
           - {name: FISHDREAMER_LOG_FORMAT, value: json}

@@ -3,7 +3,11 @@
 # instead; to use this ConfigMap, point the adapter at it (--config=/etc/adapter/config.yaml).
 apiVersion: kustomize.config.k8s.io/v1beta1
 kind: Kustomization
-namespace: monitoring
+namespace: monitoring  # where prometheus-adapter runs (it must exist already: the adapter's own)
+labels:
+  - pairs:
+      app.kubernetes.io/name: fishdreamer
+      app.kubernetes.io/part-of: fishdreamer-serving
 generatorOptions:
   disableNameSuffixHash: true
 configMapGenerator:
