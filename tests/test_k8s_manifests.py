@@ -20,7 +20,8 @@ from prometheus_client.parser import text_string_to_metric_families
 
 from service.cli.serve_commands import longest_shutdown_s
 from service.settings import ENV_PREFIX, ServiceSettings
-from tests.k8s_support import INSTALL_HINT, K8S, RENDERED, kubectl, problems, render
+from tests import k8s_checks as checks
+from tests.k8s_support import INSTALL_HINT, K8S, NAMESPACES, RENDERED, REQUIRED_CRDS, kubectl, problems, render
 from tests.service_support import REPO, start_server
 
 pytestmark = pytest.mark.skipif(kubectl() is None, reason=f"kubectl (with kustomize) not found; {INSTALL_HINT}")
@@ -30,6 +31,7 @@ pytestmark = pytest.mark.skipif(kubectl() is None, reason=f"kubectl (with kustom
 SOAK_IDLE_MIB = 783.1
 SOAK_FOOTPRINT_MIB = 16.5
 SETTINGS_OUTSIDE_SERVICE_SETTINGS = {"FISHDREAMER_CACHE"}  # read by model/predictor.py (ONNX export cache)
+READ_BY_KSERVE = {"PROTOCOL"}  # the predictor's protocol, read by KServe's controller, not by the service
 
 
 @pytest.fixture(scope="module")
@@ -62,7 +64,7 @@ def container_env(objects: list[dict], container: dict) -> dict[str, str]:
     for source in container.get("envFrom", []):
         env.update(find(objects, "ConfigMap", source["configMapRef"]["name"])["data"])
     env.update({e["name"]: e["value"] for e in container.get("env", []) if "value" in e})
-    return env
+    return {k: v for k, v in env.items() if k not in READ_BY_KSERVE}
 
 
 def settings_of(env: dict[str, str]) -> ServiceSettings:
@@ -82,6 +84,145 @@ def test_every_object_validates(rendered, directory):
     assert objects, f"{directory} rendered nothing"
     found = [problem for obj in objects for problem in problems(obj)]
     assert not found, f"{directory}:\n" + "\n".join(found)
+
+
+# --- applies as it is: namespaces, references, ownership, protocol, CRDs ------------------------------
+@pytest.mark.parametrize("directory", RENDERED)
+def test_every_object_lands_in_its_namespace_with_the_common_labels(rendered, directory):
+    namespace, shipped = NAMESPACES[directory]
+    found = checks.namespace_problems(rendered[directory], namespace, shipped)
+    assert not found, f"{directory}:\n" + "\n".join(found)
+
+
+@pytest.mark.parametrize("directory", RENDERED)
+def test_every_reference_resolves_within_the_render(rendered, directory):
+    found = checks.reference_problems(rendered[directory])
+    assert not found, f"{directory}:\n" + "\n".join(found)
+
+
+@pytest.mark.parametrize("directory", RENDERED)
+def test_no_field_an_autoscaler_owns_is_set(rendered, directory):
+    found = checks.autoscaler_owned_problems(rendered[directory])
+    assert not found, f"{directory}:\n" + "\n".join(found)
+
+
+@pytest.mark.parametrize("directory", RENDERED)
+def test_kserve_reads_protocol_v2(rendered, directory):
+    found = checks.kserve_problems(rendered[directory])
+    assert not found, f"{directory}:\n" + "\n".join(found)
+
+
+def test_kserve_protocol_is_read_as_kserve_reads_it():
+    service = yaml.safe_load((K8S / "kserve" / "inferenceservice.yaml").read_text())
+    assert checks.kserve_protocol(service) == "v2"
+    container = service["spec"]["predictor"]["containers"][0]
+    container["env"] = [e for e in container["env"] if e["name"] != "PROTOCOL"]
+    assert checks.kserve_protocol(service) == "v1"  # KServe's default
+    assert "KServe reads protocol 'v1'" in checks.kserve_problems([service])[0]
+    container["env"].append({"name": "PROTOCOL", "value": "grpc-v2"})  # the validating webhook refuses it
+    assert len(checks.kserve_problems([service])) == 2
+
+
+@pytest.mark.parametrize("directory", RENDERED)
+def test_each_directory_needs_only_the_crds_it_names(rendered, directory):
+    assert checks.needed_crds(rendered[directory]) == REQUIRED_CRDS[directory]
+
+
+def test_the_bare_overlay_needs_no_crd_and_still_autoscales(rendered):
+    objects = rendered["overlays/bare"]
+    assert checks.needed_crds(objects) == set()
+    hpa = find(objects, "HorizontalPodAutoscaler")
+    assert [m["type"] for m in hpa["spec"]["metrics"]] == ["Resource"]  # metrics-server's CPU, no adapter
+    assert "ServiceMonitor" not in {o["kind"] for o in objects}
+
+
+def test_no_pod_clamps_its_stream_window(rendered):
+    for directory in ("overlays/cpu", "overlays/gpu", "overlays/keda", "overlays/bare", "kserve"):
+        for where, _, container in containers(rendered[directory]):
+            settings = settings_of(container_env(rendered[directory], container))
+            assert settings.stream_max_in_flight <= settings.max_queue, f"{directory} {where}: warns at start"
+
+
+def test_the_service_monitor_carries_the_release_label(rendered):
+    for directory in ("overlays/cpu", "overlays/gpu", "overlays/keda"):
+        labels = find(rendered[directory], "ServiceMonitor")["metadata"]["labels"]
+        assert labels.get("release"), f"{directory}: kube-prometheus-stack selects ServiceMonitors by release"
+
+
+def test_queue_queries_take_one_value_per_pod(rendered):
+    adapter = yaml.safe_load(find(rendered["prometheus-adapter"], "ConfigMap")["data"]["config.yaml"])
+    for rule in adapter["rules"]:
+        assert re.match(r"^\w+ by \(<<\.GroupBy>>\) \(", rule["metricsQuery"]), rule["metricsQuery"]
+    for trigger in find(rendered["overlays/keda"], "ScaledObject")["spec"]["triggers"]:
+        if trigger["type"] == "prometheus":
+            assert re.match(r"^sum\(\w+ by \(pod\) \(", trigger["metadata"]["query"]), trigger["metadata"]["query"]
+
+
+def _overlay_copy(tmp_path, kustomization: dict) -> list[dict]:
+    """A copy of deploy/k8s with one more overlay, rendered (the checks below must catch what it breaks)."""
+    tree = tmp_path / "k8s"
+    shutil.copytree(K8S, tree)
+    overlay = tree / "overlays" / "broken"
+    overlay.mkdir()
+    overlay.joinpath("kustomization.yaml").write_text(
+        yaml.safe_dump({"apiVersion": "kustomize.config.k8s.io/v1beta1", "kind": "Kustomization", **kustomization})
+    )
+    return render(overlay)
+
+
+def test_the_checks_catch_an_overlay_that_leaves_namespace_and_labels_to_base(tmp_path):
+    components = ["queue-hpa", "servicemonitor", "cpu"]  # overlays/cpu as it was: namespace only in base
+    objects = _overlay_copy(
+        tmp_path, {"resources": ["../../base"], "components": [f"../../components/{c}" for c in components]}
+    )
+    found = checks.namespace_problems(objects, "fishdreamer", shipped=True)
+    assert any(p.startswith("HorizontalPodAutoscaler fishdreamer: in namespace None") for p in found), found
+    assert any(p.startswith("ServiceMonitor fishdreamer: without the common labels") for p in found), found
+    refs = checks.reference_problems(objects)
+    assert any("scaleTargetRef Deployment fishdreamer is not in namespace None" in p for p in refs), refs
+    assert any(p.startswith("ServiceMonitor fishdreamer: selector") for p in refs), refs
+
+
+def test_the_checks_catch_replicas_a_secret_and_a_selector_that_resolve_nowhere(tmp_path):
+    patch = (
+        "- {op: add, path: /spec/replicas, value: 2}\n"
+        "- {op: replace, path: /spec/template/spec/containers/0/env/0/valueFrom/secretKeyRef/name, value: other}\n"
+    )
+    objects = _overlay_copy(
+        tmp_path,
+        {
+            "namespace": "fishdreamer",
+            "resources": ["../../base"],
+            "components": ["../../components/queue-hpa", "../../components/cpu"],
+            "patches": [
+                {"target": {"kind": "Deployment", "name": "fishdreamer"}, "patch": patch},
+                {
+                    "target": {"kind": "Service", "name": "fishdreamer-http"},
+                    "patch": "- {op: add, path: /spec/selector/app.kubernetes.io~1component, value: nothing}\n",
+                },
+            ],
+        },
+    )
+    assert checks.autoscaler_owned_problems(objects) == [
+        "Deployment fishdreamer: spec.replicas 2 is owned by HorizontalPodAutoscaler fishdreamer; "
+        "each `kubectl apply` would reset the scaled count"
+    ]
+    refs = checks.reference_problems(objects)
+    assert any("env FISHDREAMER_API_KEY names Secret other" in p for p in refs), refs
+    assert any(p.startswith("Service fishdreamer-http: selector") for p in refs), refs
+
+
+def test_the_checks_catch_a_kserve_directory_without_its_namespace(rendered):
+    objects = [o for o in rendered["kserve"] if o["kind"] != "Namespace"]
+    found = checks.namespace_problems(objects, "fishdreamer", shipped=True)
+    assert found == ["Namespace fishdreamer: the render creates [], so a fresh cluster has no 'fishdreamer'"]
+
+
+def test_a_crd_kind_is_named_as_needed(rendered):
+    assert checks.needed_crds(rendered["overlays/cpu"] + rendered["kserve"]) == {
+        "monitoring.coreos.com/ServiceMonitor",
+        "serving.kserve.io/InferenceService",
+    }
 
 
 def test_the_overlays_hold_what_they_promise(rendered):
