@@ -19,6 +19,7 @@ from fastapi import APIRouter, Request
 from fastapi.responses import JSONResponse, Response
 from pydantic import BaseModel, Field, ValidationError
 
+from service import content_encoding
 from service import v2_contract as v2
 from service.core import NotReadyError, ServingCore, classify
 from service.errors import ErrorCode, ServiceError
@@ -81,7 +82,8 @@ V2_ERRORS: dict[int | str, dict[str, Any]] = {
         400: "Bad request: a tensor, parameter or image that breaks the model contract (the message says which).",
         401: "Missing or wrong API key (only when the server is configured with one).",
         404: "Unknown model or version (the model is 'fishdreamer', version '1').",
-        413: "Body larger than the byte limit.",
+        413: "Body larger than the byte limit (a gzip / deflate body: once inflated).",
+        415: "Content-Encoding other than gzip, deflate or identity (Accept-Encoding names those accepted).",
         429: "Queue full (a batch of N elements needs N free slots); retry after Retry-After seconds.",
         503: "Not ready (warming up, inference stalled, or shutting down).",
         504: "The request's deadline passed before inference.",
@@ -282,9 +284,14 @@ def create_router(core: ServingCore) -> APIRouter:
         try:
             with handling(request, core, path, status_of=v2_status_of) as handled:
                 v2.check_model(name, version)  # before the body is read
+                encoding = request.headers.get("content-encoding")
+                content_encoding.check_codings(encoding)  # 415 naming what is accepted, before the body too
                 charge = BodyCharge(core.body_buffer)  # a slow upload costs buffer, not a slot, while it arrives
                 try:
                     body = await read_body_in_time(request, core, charge)
+                    if content_encoding.codings(encoding):  # the limits apply to what it inflates to
+                        body = content_encoding.inflate(body, encoding, core.settings.max_body_bytes)
+                        charge.add(len(body))
                     infer_request = parse_infer_body(body, request.headers.get(HEADER_LENGTH), name, version)
                     plan = v2.plan_request(infer_request, core.max_batch_size)
                     handled.admit_frames(len(plan.frames))  # N elements take N of the max_queue slots
@@ -300,6 +307,8 @@ def create_router(core: ServingCore) -> APIRouter:
             response = v2_error(error, error.request_id)
             if getattr(request.state, "close_connection", False):  # refused before its body was all read
                 response.headers["Connection"] = "close"
+            if error.code is ErrorCode.UNSUPPORTED_MEDIA_TYPE:
+                response.headers["Accept-Encoding"] = content_encoding.ACCEPT_ENCODING  # RFC 7694
             return response
 
     for prefix, versioned in (("/models/{name}", False), ("/models/{name}/versions/{version}", True)):
