@@ -11,6 +11,7 @@ from prometheus_client import (
     Counter,
     Gauge,
     Histogram,
+    ProcessCollector,
     disable_created_metrics,
     generate_latest,
 )
@@ -28,6 +29,7 @@ class ServiceMetrics:
 
     def __init__(self, max_batch_size: int) -> None:
         self.registry = CollectorRegistry(auto_describe=True)
+        ProcessCollector(registry=self.registry)  # process_* (RSS, CPU seconds, open fds) from /proc, per pod
         self.requests = Counter(
             "fishdreamer_requests",
             "Requests answered, by route (HTTP path or gRPC method) and status (HTTP code or gRPC code).",

@@ -436,6 +436,15 @@ def _exported(server) -> set[str]:
     return {sample.name for family in text_string_to_metric_families(text) for sample in family.samples}
 
 
+def test_the_pod_exports_its_process_metrics(configured_server):
+    text = httpx.get(configured_server.url + "/metrics", timeout=5).text
+    samples = {s.name: s.value for family in text_string_to_metric_families(text) for s in family.samples}
+    for name in ("process_resident_memory_bytes", "process_cpu_seconds_total", "process_open_fds"):
+        assert name in samples, f"/metrics lacks {name}"
+    assert samples["process_resident_memory_bytes"] > 50 * 2**20  # the server's own RSS, model loaded
+    assert samples["process_open_fds"] > 0
+
+
 def test_the_autoscalers_read_a_metric_the_server_exports(rendered, configured_server):
     exported = _exported(configured_server)
     adapter = yaml.safe_load(find(rendered["prometheus-adapter"], "ConfigMap")["data"]["config.yaml"])
