@@ -218,3 +218,70 @@ def needed_crds(objects: list[dict[str, Any]]) -> set[str]:
         except kubernetes_validate.ValidationError:
             pass  # built in (its schema exists); test_every_object_validates reports the field
     return needed - shipped
+
+
+# --- Knative (KServe Serverless) ------------------------------------------------------------------
+# What Knative Serving's field masks keep (knative/serving pkg/apis/serving/fieldmask.go) with its default
+# config-features: a field outside these is refused by its webhook.
+KNATIVE_POD_FIELDS = {"serviceAccountName", "containers", "volumes", "imagePullSecrets", "enableServiceLinks"}
+KNATIVE_CONTAINER_FIELDS = {
+    "name",
+    "args",
+    "command",
+    "env",
+    "workingDir",
+    "envFrom",
+    "image",
+    "imagePullPolicy",
+    "livenessProbe",
+    "ports",
+    "readinessProbe",
+    "resources",
+    "securityContext",
+    "startupProbe",
+    "terminationMessagePath",
+    "terminationMessagePolicy",
+    "volumeMounts",
+}
+KNATIVE_SECURITY_FIELDS = {
+    "capabilities",
+    "readOnlyRootFilesystem",
+    "runAsUser",
+    "runAsGroup",
+    "runAsNonRoot",
+    "allowPrivilegeEscalation",
+    "seccompProfile",
+}
+KNATIVE_VOLUME_SOURCES = {"secret", "configMap", "projected", "emptyDir"}  # emptyDir: on by default
+
+
+def serverless(service: dict[str, Any]) -> bool:
+    """KServe's mode for this InferenceService: Serverless (Knative) unless the annotation says otherwise."""
+    mode = (_meta(service).get("annotations") or {}).get("serving.kserve.io/deploymentMode", "Serverless")
+    return mode == "Serverless"
+
+
+def knative_problems(objects: list[dict[str, Any]], kserve_fields: set[str]) -> list[str]:
+    """Fields of each Serverless InferenceService's predictor that Knative's field masks refuse."""
+    found = []
+    for service in (o for o in objects if o.get("kind") == "InferenceService" and serverless(o)):
+        predictor = service["spec"]["predictor"]
+        where = object_name(service)
+        if "automountServiceAccountToken" in predictor and predictor["automountServiceAccountToken"] is not False:
+            found.append(f"{where}: automountServiceAccountToken may only be false")
+        for field in sorted(set(predictor) - KNATIVE_POD_FIELDS - kserve_fields - {"automountServiceAccountToken"}):
+            found.append(f"{where}: spec.predictor.{field} is refused by Knative")
+        for container in predictor.get("containers", []):
+            for field in sorted(set(container) - KNATIVE_CONTAINER_FIELDS):
+                found.append(f"{where}: container {container.get('name')}: {field} is refused by Knative")
+            security = container.get("securityContext", {})
+            for field in sorted(set(security) - KNATIVE_SECURITY_FIELDS):
+                found.append(f"{where}: container {container.get('name')}: securityContext.{field} is refused")
+            if security.get("capabilities", {}).get("add"):
+                found.append(f"{where}: container {container.get('name')}: capabilities.add is refused")
+            if len(container.get("ports", [])) > 1:
+                found.append(f"{where}: container {container.get('name')}: Knative routes one port only")
+        for volume in predictor.get("volumes", []):
+            for source in sorted(set(volume) - {"name"} - KNATIVE_VOLUME_SOURCES):
+                found.append(f"{where}: volume {volume['name']}: {source} is refused by Knative")
+    return found

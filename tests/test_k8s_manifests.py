@@ -21,7 +21,17 @@ from prometheus_client.parser import text_string_to_metric_families
 from service.cli.serve_commands import longest_shutdown_s
 from service.settings import ENV_PREFIX, ServiceSettings
 from tests import k8s_checks as checks
-from tests.k8s_support import INSTALL_HINT, K8S, NAMESPACES, RENDERED, REQUIRED_CRDS, kubectl, problems, render
+from tests.k8s_support import (
+    INSTALL_HINT,
+    K8S,
+    KSERVE_PREDICTOR_FIELDS,
+    NAMESPACES,
+    RENDERED,
+    REQUIRED_CRDS,
+    kubectl,
+    problems,
+    render,
+)
 from tests.service_support import REPO, start_server
 
 pytestmark = pytest.mark.skipif(kubectl() is None, reason=f"kubectl (with kustomize) not found; {INSTALL_HINT}")
@@ -124,6 +134,24 @@ def test_kserve_protocol_is_read_as_kserve_reads_it():
 
 
 @pytest.mark.parametrize("directory", RENDERED)
+def test_knative_accepts_every_serverless_predictor(rendered, directory):
+    found = checks.knative_problems(rendered[directory], KSERVE_PREDICTOR_FIELDS)
+    assert not found, f"{directory}:\n" + "\n".join(found)
+
+
+def test_the_raw_predictors_with_the_annotation_dropped_are_what_knative_refuses(rendered):
+    services = [o for o in rendered["kserve"] if o["kind"] == "InferenceService"]
+    assert services and not any(checks.serverless(s) for s in services)
+    for service in services:  # what the README used to suggest: drop the annotation for Knative
+        del service["metadata"]["annotations"]["serving.kserve.io/deploymentMode"]
+    found = checks.knative_problems(services, KSERVE_PREDICTOR_FIELDS)
+    for field in ("spec.predictor.securityContext", "spec.predictor.terminationGracePeriodSeconds", "lifecycle"):
+        assert any(field in p for p in found), (field, found)
+    serverless = [o for o in rendered["kserve-serverless"] if o["kind"] == "InferenceService"]
+    assert len(serverless) == 2 and all(checks.serverless(s) for s in serverless)
+
+
+@pytest.mark.parametrize("directory", RENDERED)
 def test_each_directory_needs_only_the_crds_it_names(rendered, directory):
     assert checks.needed_crds(rendered[directory]) == REQUIRED_CRDS[directory]
 
@@ -137,7 +165,7 @@ def test_the_bare_overlay_needs_no_crd_and_still_autoscales(rendered):
 
 
 def test_no_pod_clamps_its_stream_window(rendered):
-    for directory in ("overlays/cpu", "overlays/gpu", "overlays/keda", "overlays/bare", "kserve"):
+    for directory in ("overlays/cpu", "overlays/gpu", "overlays/keda", "overlays/bare", "kserve", "kserve-serverless"):
         for where, _, container in containers(rendered[directory]):
             settings = settings_of(container_env(rendered[directory], container))
             assert settings.stream_max_in_flight <= settings.max_queue, f"{directory} {where}: warns at start"
@@ -311,7 +339,7 @@ def test_the_pod_runs_as_the_image_user_on_the_image_ports(rendered):
     uid, gid = map(int, re.search(r"^USER (\d+):(\d+)$", dockerfile, re.MULTILINE).groups())
     exposed = {int(p) for p in re.search(r"^EXPOSE (.+)$", dockerfile, re.MULTILINE).group(1).split()}
     assert re.search(r'^ENTRYPOINT \["fishdreamer"\]$', dockerfile, re.MULTILINE)
-    for directory in ("overlays/cpu", "overlays/gpu", "overlays/keda", "kserve"):
+    for directory in ("overlays/cpu", "overlays/gpu", "overlays/keda", "overlays/bare", "kserve", "kserve-serverless"):
         for where, pod, container in containers(rendered[directory]):
             security = {**pod.get("securityContext", {}), **container.get("securityContext", {})}
             assert (security["runAsUser"], security["runAsGroup"]) == (uid, gid), f"{directory} {where}"
@@ -326,7 +354,7 @@ def test_the_pod_runs_as_the_image_user_on_the_image_ports(rendered):
 
 def test_every_configured_variable_is_a_setting_the_service_knows(rendered):
     known = {ENV_PREFIX + name.upper() for name in ServiceSettings.model_fields} | SETTINGS_OUTSIDE_SERVICE_SETTINGS
-    for directory in ("overlays/cpu", "overlays/gpu", "overlays/keda", "kserve"):
+    for directory in ("overlays/cpu", "overlays/gpu", "overlays/keda", "overlays/bare", "kserve", "kserve-serverless"):
         for where, _, container in containers(rendered[directory]):
             env = container_env(rendered[directory], container)
             assert set(env) <= known, f"{directory} {where}: unknown variables {set(env) - known}"
@@ -334,7 +362,7 @@ def test_every_configured_variable_is_a_setting_the_service_knows(rendered):
 
 
 def test_the_grace_period_outlasts_the_longest_shutdown(rendered):
-    for directory in ("overlays/cpu", "overlays/gpu", "overlays/keda", "kserve"):
+    for directory in ("overlays/cpu", "overlays/gpu", "overlays/keda", "overlays/bare", "kserve"):
         for where, pod, container in containers(rendered[directory]):
             settings = settings_of(container_env(rendered[directory], container))
             command = container["lifecycle"]["preStop"]["exec"]["command"]
@@ -344,6 +372,16 @@ def test_the_grace_period_outlasts_the_longest_shutdown(rendered):
                 f"{directory} {where}: terminationGracePeriodSeconds {pod['terminationGracePeriodSeconds']} must "
                 f"exceed preStop {command[1]} s + drain {settings.drain_timeout_s} s + model grace = {budget} s"
             )
+
+
+KNATIVE_REVISION_TIMEOUT_S = 300  # Knative's default revision timeout, which it makes the pods' grace period
+
+
+def test_knatives_grace_period_outlasts_the_longest_shutdown(rendered):
+    for where, pod, container in containers(rendered["kserve-serverless"]):
+        assert "terminationGracePeriodSeconds" not in pod and "lifecycle" not in container, where
+        settings = settings_of(container_env(rendered["kserve-serverless"], container))
+        assert longest_shutdown_s(settings) < KNATIVE_REVISION_TIMEOUT_S, where
 
 
 def test_cpu_memory_covers_the_soak_bound_for_the_configured_queue(rendered):

@@ -6,7 +6,7 @@ kind: InferenceService
 metadata:
   name: fishdreamer
   annotations:
-    serving.kserve.io/deploymentMode: RawDeployment  # plain Deployment + HPA; drop for Knative (serverless)
+    serving.kserve.io/deploymentMode: RawDeployment  # plain Deployment + HPA; Knative: deploy/k8s/kserve-serverless
     prometheus.io/scrape: "true"
     prometheus.io/port: "8000"
     prometheus.io/path: /metrics
