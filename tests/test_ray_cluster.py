@@ -14,6 +14,7 @@ import os
 import select
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -30,15 +31,16 @@ FRAMES = 4
 class TwoNodes:
     """tests/ray_two_nodes.py: the cluster in a process of its own, asked where the last job ran."""
 
-    def __init__(self) -> None:
+    def __init__(self, log: Path) -> None:
         env = {**os.environ, **LOOPBACK_ONLY}
+        self.log = log
         self.process = subprocess.Popen(
             [sys.executable, "-m", "tests.ray_two_nodes"],
             cwd=REPO,
             env=env,
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
-            stderr=subprocess.DEVNULL,
+            stderr=log.open("w"),  # Ray's own start-up chatter, shown when something fails
             text=True,
         )
         started = self._answer(timeout_s=120)
@@ -46,10 +48,13 @@ class TwoNodes:
 
     def _answer(self, timeout_s: float) -> dict:
         ready, _, _ = select.select([self.process.stdout], [], [], timeout_s)
-        assert ready, f"tests/ray_two_nodes.py said nothing in {timeout_s} s"
+        assert ready, f"tests/ray_two_nodes.py said nothing in {timeout_s} s:\n{self.log_tail()}"
         line = self.process.stdout.readline()
-        assert line, f"tests/ray_two_nodes.py exited with {self.process.wait(timeout=30)}"
+        assert line, f"tests/ray_two_nodes.py exited with {self.process.wait(timeout=30)}:\n{self.log_tail()}"
         return json.loads(line)
+
+    def log_tail(self) -> str:
+        return self.log.read_text(errors="replace")[-3000:]
 
     def where_the_last_job_ran(self) -> dict:
         self.process.stdin.write("report\n")
@@ -66,8 +71,8 @@ class TwoNodes:
 
 
 @pytest.fixture(scope="module")
-def cluster():
-    nodes = TwoNodes()
+def cluster(tmp_path_factory):
+    nodes = TwoNodes(tmp_path_factory.mktemp("ray") / "two_nodes.log")
     yield nodes
     nodes.stop()
 
