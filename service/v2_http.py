@@ -3,11 +3,14 @@
 JSON tensors and the binary tensor data extension (``Inference-Header-Content-Length``,
 ``binary_data_size``, ``binary_data`` / ``binary_data_output``). A JSON BYTES element is text, so
 ``IMAGE`` in JSON is the base64 text of the encoded image, and PNG outputs in JSON come back as
-base64 text too. Errors are ``{"error": "..."}``.
+base64 text too. Errors are ``{"error": "..."}``. A body sent with ``Content-Encoding: gzip`` or ``deflate``
+(tritonclient's ``request_compression_algorithm``) is inflated first, within the body limit
+(:mod:`service.content_encoding`).
 """
 
 from __future__ import annotations
 
+import asyncio
 import base64
 import binascii
 import functools
@@ -290,7 +293,8 @@ def create_router(core: ServingCore) -> APIRouter:
                 try:
                     body = await read_body_in_time(request, core, charge)
                     if content_encoding.codings(encoding):  # the limits apply to what it inflates to
-                        body = content_encoding.inflate(body, encoding, core.settings.max_body_bytes)
+                        limit = core.settings.max_body_bytes  # inflating up to 32 MiB: off the event loop
+                        body = await asyncio.to_thread(content_encoding.inflate, body, encoding, limit)
                         charge.add(len(body))
                     infer_request = parse_infer_body(body, request.headers.get(HEADER_LENGTH), name, version)
                     plan = v2.plan_request(infer_request, core.max_batch_size)
