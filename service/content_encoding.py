@@ -41,22 +41,32 @@ def inflate(body: bytes, header: str | None, limit: int) -> bytes:
     return body
 
 
+CHUNK = 1 << 20  # inflate 1 MiB at a time: a refused bomb holds at most limit + 1 MiB
+
+
 def _inflate_one(data: bytes, coding: str, limit: int) -> bytes:
-    out = bytearray()
-    while True:  # gzip allows several members one after another
-        inflater = zlib.decompressobj(_WBITS[coding])
+    pieces: list[bytes] = []
+    size = 0
+    inflater = zlib.decompressobj(_WBITS[coding])
+    while True:
         try:
-            out += inflater.decompress(data, limit + 1 - len(out))
+            piece = inflater.decompress(data, CHUNK)
         except zlib.error as exc:
             raise ServiceError(ErrorCode.BAD_REQUEST, f"the {coding} body does not inflate: {exc}") from None
-        if len(out) > limit:
+        pieces.append(piece)
+        size += len(piece)
+        if size > limit:
             raise ServiceError(
                 ErrorCode.BODY_TOO_LARGE, f"the {coding} body inflates to over {limit} bytes (the limit)"
             )
-        if not inflater.eof:
+        if inflater.eof:  # checked first: at the end, what follows shows in unconsumed_tail too
+            if inflater.unused_data and coding == "gzip":  # gzip allows several members one after another
+                data, inflater = inflater.unused_data, zlib.decompressobj(_WBITS[coding])
+                continue
+            if inflater.unused_data:
+                trailing = len(inflater.unused_data)
+                raise ServiceError(ErrorCode.BAD_REQUEST, f"{trailing} bytes follow the {coding} stream")
+            return b"".join(pieces)
+        if not inflater.unconsumed_tail and len(piece) < CHUNK:  # all input read, no output pending, no end
             raise ServiceError(ErrorCode.BAD_REQUEST, f"the {coding} body is truncated")
-        data = inflater.unused_data
-        if not data or coding != "gzip":
-            if data:
-                raise ServiceError(ErrorCode.BAD_REQUEST, f"{len(data)} bytes follow the {coding} stream")
-            return bytes(out)
+        data = inflater.unconsumed_tail

@@ -78,6 +78,17 @@ def test_inflate_undoes_each_coding_last_applied_first():
     assert content_encoding.inflate(body, "identity", 10_000) == body
 
 
+@pytest.mark.parametrize("chunks", [1, 3])
+@pytest.mark.parametrize("extra", [-1, 0, 7])
+def test_inflate_across_its_chunk_boundaries(chunks, extra):
+    size = chunks * content_encoding.CHUNK + extra  # outputs ending just before, on and past a chunk
+    body = (bytes(range(256)) * (size // 256 + 1))[:size]
+    limit = 8 * content_encoding.CHUNK
+    assert content_encoding.inflate(gzip.compress(body), "gzip", limit) == body
+    assert content_encoding.inflate(zlib.compress(body), "deflate", limit) == body
+    assert content_encoding.inflate(gzip.compress(body) * 2, "gzip", limit) == body * 2  # members past a chunk
+
+
 def test_inflate_stops_one_byte_past_the_limit():
     body = b"x" * 5000
     assert content_encoding.inflate(gzip.compress(body), "gzip", 5000) == body
