@@ -186,6 +186,14 @@ def test_queue_queries_take_one_value_per_pod(rendered):
             assert re.match(r"^sum\(\w+ by \(pod\) \(", trigger["metadata"]["query"]), trigger["metadata"]["query"]
 
 
+def test_the_keda_query_reads_the_scaled_objects_own_namespace(rendered):
+    scaled = find(rendered["overlays/keda"], "ScaledObject")
+    for trigger in scaled["spec"]["triggers"]:
+        if trigger["type"] == "prometheus":
+            namespaces = set(re.findall(r'namespace="([^"]+)"', trigger["metadata"]["query"]))
+            assert namespaces == {scaled["metadata"]["namespace"]}, trigger["metadata"]["query"]
+
+
 def _overlay_copy(tmp_path, kustomization: dict) -> list[dict]:
     """A copy of deploy/k8s with one more overlay, rendered (the checks below must catch what it breaks)."""
     tree = tmp_path / "k8s"

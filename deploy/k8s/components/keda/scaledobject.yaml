@@ -23,7 +23,8 @@ spec:
       metadata:
         # where your Prometheus answers; prometheus-operator's default service name
         serverAddress: http://prometheus-operated.monitoring.svc:9090
-        # one value per pod before the sum: a pod scraped twice (ServiceMonitor and annotations) counts once
+        # one value per pod before the sum: a pod scraped twice (ServiceMonitor and annotations) counts once;
+        # the namespace is the overlay's (change both together)
         query: sum(max by (pod) (avg_over_time(fishdreamer_queue_depth{namespace="fishdreamer"}[1m])))
         threshold: "4"
     - type: cpu
