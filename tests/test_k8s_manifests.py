@@ -20,7 +20,18 @@ from prometheus_client.parser import text_string_to_metric_families
 
 from service.cli.serve_commands import longest_shutdown_s
 from service.settings import ENV_PREFIX, ServiceSettings
-from tests.k8s_support import INSTALL_HINT, K8S, RENDERED, kubectl, problems, render
+from tests import k8s_checks as checks
+from tests.k8s_support import (
+    INSTALL_HINT,
+    K8S,
+    KSERVE_PREDICTOR_FIELDS,
+    NAMESPACES,
+    RENDERED,
+    REQUIRED_CRDS,
+    kubectl,
+    problems,
+    render,
+)
 from tests.service_support import REPO, start_server
 
 pytestmark = pytest.mark.skipif(kubectl() is None, reason=f"kubectl (with kustomize) not found; {INSTALL_HINT}")
@@ -30,6 +41,7 @@ pytestmark = pytest.mark.skipif(kubectl() is None, reason=f"kubectl (with kustom
 SOAK_IDLE_MIB = 783.1
 SOAK_FOOTPRINT_MIB = 16.5
 SETTINGS_OUTSIDE_SERVICE_SETTINGS = {"FISHDREAMER_CACHE"}  # read by model/predictor.py (ONNX export cache)
+READ_BY_KSERVE = {"PROTOCOL"}  # the predictor's protocol, read by KServe's controller, not by the service
 
 
 @pytest.fixture(scope="module")
@@ -62,7 +74,7 @@ def container_env(objects: list[dict], container: dict) -> dict[str, str]:
     for source in container.get("envFrom", []):
         env.update(find(objects, "ConfigMap", source["configMapRef"]["name"])["data"])
     env.update({e["name"]: e["value"] for e in container.get("env", []) if "value" in e})
-    return env
+    return {k: v for k, v in env.items() if k not in READ_BY_KSERVE}
 
 
 def settings_of(env: dict[str, str]) -> ServiceSettings:
@@ -82,6 +94,171 @@ def test_every_object_validates(rendered, directory):
     assert objects, f"{directory} rendered nothing"
     found = [problem for obj in objects for problem in problems(obj)]
     assert not found, f"{directory}:\n" + "\n".join(found)
+
+
+# --- applies as it is: namespaces, references, ownership, protocol, CRDs ------------------------------
+@pytest.mark.parametrize("directory", RENDERED)
+def test_every_object_lands_in_its_namespace_with_the_common_labels(rendered, directory):
+    namespace, shipped = NAMESPACES[directory]
+    found = checks.namespace_problems(rendered[directory], namespace, shipped)
+    assert not found, f"{directory}:\n" + "\n".join(found)
+
+
+@pytest.mark.parametrize("directory", RENDERED)
+def test_every_reference_resolves_within_the_render(rendered, directory):
+    found = checks.reference_problems(rendered[directory])
+    assert not found, f"{directory}:\n" + "\n".join(found)
+
+
+@pytest.mark.parametrize("directory", RENDERED)
+def test_no_field_an_autoscaler_owns_is_set(rendered, directory):
+    found = checks.autoscaler_owned_problems(rendered[directory])
+    assert not found, f"{directory}:\n" + "\n".join(found)
+
+
+@pytest.mark.parametrize("directory", RENDERED)
+def test_kserve_reads_protocol_v2(rendered, directory):
+    found = checks.kserve_problems(rendered[directory])
+    assert not found, f"{directory}:\n" + "\n".join(found)
+
+
+def test_kserve_protocol_is_read_as_kserve_reads_it():
+    service = yaml.safe_load((K8S / "kserve" / "inferenceservice.yaml").read_text())
+    assert checks.kserve_protocol(service) == "v2"
+    container = service["spec"]["predictor"]["containers"][0]
+    container["env"] = [e for e in container["env"] if e["name"] != "PROTOCOL"]
+    assert checks.kserve_protocol(service) == "v1"  # KServe's default
+    assert "KServe reads protocol 'v1'" in checks.kserve_problems([service])[0]
+    container["env"].append({"name": "PROTOCOL", "value": "grpc-v2"})  # the validating webhook refuses it
+    assert len(checks.kserve_problems([service])) == 2
+
+
+@pytest.mark.parametrize("directory", RENDERED)
+def test_knative_accepts_every_serverless_predictor(rendered, directory):
+    found = checks.knative_problems(rendered[directory], KSERVE_PREDICTOR_FIELDS)
+    assert not found, f"{directory}:\n" + "\n".join(found)
+
+
+def test_the_raw_predictors_with_the_annotation_dropped_are_what_knative_refuses(rendered):
+    services = [o for o in rendered["kserve"] if o["kind"] == "InferenceService"]
+    assert services and not any(checks.serverless(s) for s in services)
+    for service in services:  # what the README used to suggest: drop the annotation for Knative
+        del service["metadata"]["annotations"]["serving.kserve.io/deploymentMode"]
+    found = checks.knative_problems(services, KSERVE_PREDICTOR_FIELDS)
+    for field in ("spec.predictor.securityContext", "spec.predictor.terminationGracePeriodSeconds", "lifecycle"):
+        assert any(field in p for p in found), (field, found)
+    serverless = [o for o in rendered["kserve-serverless"] if o["kind"] == "InferenceService"]
+    assert len(serverless) == 2 and all(checks.serverless(s) for s in serverless)
+
+
+@pytest.mark.parametrize("directory", RENDERED)
+def test_each_directory_needs_only_the_crds_it_names(rendered, directory):
+    assert checks.needed_crds(rendered[directory]) == REQUIRED_CRDS[directory]
+
+
+def test_the_bare_overlay_needs_no_crd_and_still_autoscales(rendered):
+    objects = rendered["overlays/bare"]
+    assert checks.needed_crds(objects) == set()
+    hpa = find(objects, "HorizontalPodAutoscaler")
+    assert [m["type"] for m in hpa["spec"]["metrics"]] == ["Resource"]  # metrics-server's CPU, no adapter
+    assert "ServiceMonitor" not in {o["kind"] for o in objects}
+
+
+def test_no_pod_clamps_its_stream_window(rendered):
+    for directory in ("overlays/cpu", "overlays/gpu", "overlays/keda", "overlays/bare", "kserve", "kserve-serverless"):
+        for where, _, container in containers(rendered[directory]):
+            settings = settings_of(container_env(rendered[directory], container))
+            assert settings.stream_max_in_flight <= settings.max_queue, f"{directory} {where}: warns at start"
+
+
+def test_the_service_monitor_carries_the_release_label(rendered):
+    for directory in ("overlays/cpu", "overlays/gpu", "overlays/keda"):
+        labels = find(rendered[directory], "ServiceMonitor")["metadata"]["labels"]
+        assert labels.get("release"), f"{directory}: kube-prometheus-stack selects ServiceMonitors by release"
+
+
+def test_queue_queries_take_one_value_per_pod(rendered):
+    adapter = yaml.safe_load(find(rendered["prometheus-adapter"], "ConfigMap")["data"]["config.yaml"])
+    for rule in adapter["rules"]:
+        assert re.match(r"^\w+ by \(<<\.GroupBy>>\) \(", rule["metricsQuery"]), rule["metricsQuery"]
+    for trigger in find(rendered["overlays/keda"], "ScaledObject")["spec"]["triggers"]:
+        if trigger["type"] == "prometheus":
+            assert re.match(r"^sum\(\w+ by \(pod\) \(", trigger["metadata"]["query"]), trigger["metadata"]["query"]
+
+
+def test_the_keda_query_reads_the_scaled_objects_own_namespace(rendered):
+    scaled = find(rendered["overlays/keda"], "ScaledObject")
+    for trigger in scaled["spec"]["triggers"]:
+        if trigger["type"] == "prometheus":
+            namespaces = set(re.findall(r'namespace="([^"]+)"', trigger["metadata"]["query"]))
+            assert namespaces == {scaled["metadata"]["namespace"]}, trigger["metadata"]["query"]
+
+
+def _overlay_copy(tmp_path, kustomization: dict) -> list[dict]:
+    """A copy of deploy/k8s with one more overlay, rendered (the checks below must catch what it breaks)."""
+    tree = tmp_path / "k8s"
+    shutil.copytree(K8S, tree)
+    overlay = tree / "overlays" / "broken"
+    overlay.mkdir()
+    overlay.joinpath("kustomization.yaml").write_text(
+        yaml.safe_dump({"apiVersion": "kustomize.config.k8s.io/v1beta1", "kind": "Kustomization", **kustomization})
+    )
+    return render(overlay)
+
+
+def test_the_checks_catch_an_overlay_that_leaves_namespace_and_labels_to_base(tmp_path):
+    components = ["queue-hpa", "servicemonitor", "cpu"]  # overlays/cpu as it was: namespace only in base
+    objects = _overlay_copy(
+        tmp_path, {"resources": ["../../base"], "components": [f"../../components/{c}" for c in components]}
+    )
+    found = checks.namespace_problems(objects, "fishdreamer", shipped=True)
+    assert any(p.startswith("HorizontalPodAutoscaler fishdreamer: in namespace None") for p in found), found
+    assert any(p.startswith("ServiceMonitor fishdreamer: without the common labels") for p in found), found
+    refs = checks.reference_problems(objects)
+    assert any("scaleTargetRef Deployment fishdreamer is not in namespace None" in p for p in refs), refs
+    assert any(p.startswith("ServiceMonitor fishdreamer: selector") for p in refs), refs
+
+
+def test_the_checks_catch_replicas_a_secret_and_a_selector_that_resolve_nowhere(tmp_path):
+    patch = (
+        "- {op: add, path: /spec/replicas, value: 2}\n"
+        "- {op: replace, path: /spec/template/spec/containers/0/env/0/valueFrom/secretKeyRef/name, value: other}\n"
+    )
+    objects = _overlay_copy(
+        tmp_path,
+        {
+            "namespace": "fishdreamer",
+            "resources": ["../../base"],
+            "components": ["../../components/queue-hpa", "../../components/cpu"],
+            "patches": [
+                {"target": {"kind": "Deployment", "name": "fishdreamer"}, "patch": patch},
+                {
+                    "target": {"kind": "Service", "name": "fishdreamer-http"},
+                    "patch": "- {op: add, path: /spec/selector/app.kubernetes.io~1component, value: nothing}\n",
+                },
+            ],
+        },
+    )
+    assert checks.autoscaler_owned_problems(objects) == [
+        "Deployment fishdreamer: spec.replicas 2 is owned by HorizontalPodAutoscaler fishdreamer; "
+        "each `kubectl apply` would reset the scaled count"
+    ]
+    refs = checks.reference_problems(objects)
+    assert any("env FISHDREAMER_API_KEY names Secret other" in p for p in refs), refs
+    assert any(p.startswith("Service fishdreamer-http: selector") for p in refs), refs
+
+
+def test_the_checks_catch_a_kserve_directory_without_its_namespace(rendered):
+    objects = [o for o in rendered["kserve"] if o["kind"] != "Namespace"]
+    found = checks.namespace_problems(objects, "fishdreamer", shipped=True)
+    assert found == ["Namespace fishdreamer: the render creates [], so a fresh cluster has no 'fishdreamer'"]
+
+
+def test_a_crd_kind_is_named_as_needed(rendered):
+    assert checks.needed_crds(rendered["overlays/cpu"] + rendered["kserve"]) == {
+        "monitoring.coreos.com/ServiceMonitor",
+        "serving.kserve.io/InferenceService",
+    }
 
 
 def test_the_overlays_hold_what_they_promise(rendered):
@@ -170,7 +347,7 @@ def test_the_pod_runs_as_the_image_user_on_the_image_ports(rendered):
     uid, gid = map(int, re.search(r"^USER (\d+):(\d+)$", dockerfile, re.MULTILINE).groups())
     exposed = {int(p) for p in re.search(r"^EXPOSE (.+)$", dockerfile, re.MULTILINE).group(1).split()}
     assert re.search(r'^ENTRYPOINT \["fishdreamer"\]$', dockerfile, re.MULTILINE)
-    for directory in ("overlays/cpu", "overlays/gpu", "overlays/keda", "kserve"):
+    for directory in ("overlays/cpu", "overlays/gpu", "overlays/keda", "overlays/bare", "kserve", "kserve-serverless"):
         for where, pod, container in containers(rendered[directory]):
             security = {**pod.get("securityContext", {}), **container.get("securityContext", {})}
             assert (security["runAsUser"], security["runAsGroup"]) == (uid, gid), f"{directory} {where}"
@@ -185,7 +362,7 @@ def test_the_pod_runs_as_the_image_user_on_the_image_ports(rendered):
 
 def test_every_configured_variable_is_a_setting_the_service_knows(rendered):
     known = {ENV_PREFIX + name.upper() for name in ServiceSettings.model_fields} | SETTINGS_OUTSIDE_SERVICE_SETTINGS
-    for directory in ("overlays/cpu", "overlays/gpu", "overlays/keda", "kserve"):
+    for directory in ("overlays/cpu", "overlays/gpu", "overlays/keda", "overlays/bare", "kserve", "kserve-serverless"):
         for where, _, container in containers(rendered[directory]):
             env = container_env(rendered[directory], container)
             assert set(env) <= known, f"{directory} {where}: unknown variables {set(env) - known}"
@@ -193,7 +370,7 @@ def test_every_configured_variable_is_a_setting_the_service_knows(rendered):
 
 
 def test_the_grace_period_outlasts_the_longest_shutdown(rendered):
-    for directory in ("overlays/cpu", "overlays/gpu", "overlays/keda", "kserve"):
+    for directory in ("overlays/cpu", "overlays/gpu", "overlays/keda", "overlays/bare", "kserve"):
         for where, pod, container in containers(rendered[directory]):
             settings = settings_of(container_env(rendered[directory], container))
             command = container["lifecycle"]["preStop"]["exec"]["command"]
@@ -203,6 +380,16 @@ def test_the_grace_period_outlasts_the_longest_shutdown(rendered):
                 f"{directory} {where}: terminationGracePeriodSeconds {pod['terminationGracePeriodSeconds']} must "
                 f"exceed preStop {command[1]} s + drain {settings.drain_timeout_s} s + model grace = {budget} s"
             )
+
+
+KNATIVE_REVISION_TIMEOUT_S = 300  # Knative's default revision timeout, which it makes the pods' grace period
+
+
+def test_knatives_grace_period_outlasts_the_longest_shutdown(rendered):
+    for where, pod, container in containers(rendered["kserve-serverless"]):
+        assert "terminationGracePeriodSeconds" not in pod and "lifecycle" not in container, where
+        settings = settings_of(container_env(rendered["kserve-serverless"], container))
+        assert longest_shutdown_s(settings) < KNATIVE_REVISION_TIMEOUT_S, where
 
 
 def test_cpu_memory_covers_the_soak_bound_for_the_configured_queue(rendered):
@@ -293,6 +480,15 @@ def test_the_readiness_probe_is_the_one_that_leaves_rotation(rendered):
 def _exported(server) -> set[str]:
     text = httpx.get(server.url + "/metrics", timeout=5).text
     return {sample.name for family in text_string_to_metric_families(text) for sample in family.samples}
+
+
+def test_the_pod_exports_its_process_metrics(configured_server):
+    text = httpx.get(configured_server.url + "/metrics", timeout=5).text
+    samples = {s.name: s.value for family in text_string_to_metric_families(text) for s in family.samples}
+    for name in ("process_resident_memory_bytes", "process_cpu_seconds_total", "process_open_fds"):
+        assert name in samples, f"/metrics lacks {name}"
+    assert samples["process_resident_memory_bytes"] > 50 * 2**20  # the server's own RSS, model loaded
+    assert samples["process_open_fds"] > 0
 
 
 def test_the_autoscalers_read_a_metric_the_server_exports(rendered, configured_server):
