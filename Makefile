@@ -3,22 +3,33 @@
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
+# torch==2.13.0+cpu is on PyTorch's CPU index, not PyPI; scripts/install_locked takes it from a local wheel when pip
+# has one, else from here (short timeout), and everything else from PyPI.
+TORCH_INDEX ?= https://download.pytorch.org/whl/cpu
+INSTALL := TORCH_INDEX=$(TORCH_INDEX) PYTHON=$(PYTHON) bash scripts/install_locked $(VENV)
+RUN_STAMP := $(VENV)/.installed-runtime
 STAMP := $(VENV)/.installed
-PIP_LOCKED := $(BIN)/pip install --quiet --require-hashes --no-deps --only-binary :all:
 
-.PHONY: run test lint proto lock clean venv
+.PHONY: run test lint proto lock clean venv runtime-venv
 
-$(STAMP): pyproject.toml requirements/dev.lock requirements/build.lock
-	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(PIP_LOCKED) -r requirements/build.lock -r requirements/dev.lock
+# `make run` needs only the runtime (requirements/cpu.lock, ~1 GB less than the dev lock's test tools).
+$(RUN_STAMP): pyproject.toml requirements/cpu.lock requirements/build.lock
+	$(INSTALL) requirements/build.lock requirements/cpu.lock
 	# The project itself: no dependency resolution, no build environment fetched from the index.
 	$(BIN)/pip install --quiet --no-deps --no-build-isolation -e .
 	$(BIN)/pip check
+	touch $(RUN_STAMP)
+
+$(STAMP): $(RUN_STAMP) requirements/dev.lock
+	$(INSTALL) requirements/build.lock requirements/dev.lock
+	$(BIN)/pip check
 	touch $(STAMP)
+
+runtime-venv: $(RUN_STAMP)
 
 venv: $(STAMP)
 
-run: $(STAMP)
+run: $(RUN_STAMP)
 	$(BIN)/fishdreamer serve
 
 test: $(STAMP)

@@ -86,6 +86,12 @@ def bind_socket(host: str, port: int, what: str) -> socket.socket:
     return sock
 
 
+def http_base_url(host: str, port: int, tls: bool) -> str:
+    """The URL a person on this machine opens: a wildcard bind address is reached through loopback."""
+    shown = {"0.0.0.0": "127.0.0.1", "::": "[::1]", "": "127.0.0.1"}.get(host, f"[{host}]" if ":" in host else host)
+    return f"{'https' if tls else 'http'}://{shown}:{port}"
+
+
 class _UvicornServer(uvicorn.Server):
     """uvicorn without its own signal handling: ``serve`` decides when to stop both transports."""
 
@@ -137,6 +143,9 @@ async def serve(settings: ServiceSettings) -> int:
         )
         http_server = _UvicornServer(config)
         http_task = asyncio.create_task(http_server.serve(sockets=[http_socket]), name="http")
+        base = http_base_url(settings.http_host, http_socket.getsockname()[1], settings.http_tls_cert is not None)
+        # uvicorn's own start-up lines are off (log_config=None): without this nothing says where the page is
+        log.info("HTTP listening on %s; demo page %s/ ; API docs %s/docs", base, base, base)
     if settings.grpc_port:
         try:
             grpc_front = GrpcFrontEnd(core)
