@@ -14,6 +14,7 @@ from typing import Any
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, Response
+from fastapi_offline import FastAPIOffline
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from starlette.datastructures import UploadFile
 from starlette.exceptions import HTTPException as StarletteHTTPException
@@ -107,6 +108,12 @@ class CompleteOptions(BaseModel):
         None, max_length=128, description="Frames with one camera_id reuse one detected FoV circle (per frame size)."
     )
     reset_camera: bool = Field(False, description="Forget camera_id's cached circle first (400 when none is cached).")
+    require_fov: bool | None = Field(
+        None,
+        description="Refuse (422 fov_not_found) a frame whose FoV border cannot be found, e.g. a plain photo, "
+        "instead of assuming the inscribed circle (metrics.fov_source 'fallback'); default: the server's "
+        "require_fov setting (off).",
+    )
 
     def fov_circle(self) -> FovCircle | None:
         """All three of cx, cy, r, or none; impossible circles refused before the image is decoded."""
@@ -209,7 +216,7 @@ ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
         401: "Missing or wrong API key (only when the server is configured with one).",
         413: "Body larger than the byte limit, or an image header claiming more pixels than the pixel limit.",
         415: "Content type is neither multipart/form-data nor an image.",
-        422: "Invalid parameters (e.g. the FoV circle).",
+        422: "Invalid parameters (e.g. the FoV circle), or fov_not_found: require_fov and no fisheye border found.",
         408: "The request body did not arrive within the body timeout (the connection is closed).",
         429: "Queue, request memory or body buffer full; retry after the Retry-After header's seconds.",
         503: "Not ready (warming up, inference stalled, or shutting down).",
@@ -337,6 +344,7 @@ async def parse_complete_request(
         outputs=options.outputs(accepted_image_format(request)),
         camera_id=options.camera_id or None,
         reset_camera=options.reset_camera,
+        require_fov=options.require_fov,
         request_id=request_id,
     )
 
@@ -420,6 +428,7 @@ HTTP_STATUS: dict[ErrorCode, int] = {
     ErrorCode.INVALID_IMAGE: 400,
     ErrorCode.IMAGE_TOO_LARGE: 413,
     ErrorCode.INVALID_FOV_CIRCLE: 422,
+    ErrorCode.FOV_NOT_FOUND: 422,
     ErrorCode.INVALID_REQUEST: 422,
     ErrorCode.BAD_REQUEST: 400,
     ErrorCode.EMPTY_BODY: 400,
@@ -540,7 +549,11 @@ _HTTP_CODES = {400: "bad_request", 404: "not_found", 405: "method_not_allowed", 
 
 
 def create_app(core: ServingCore) -> FastAPI:
-    app = FastAPI(
+    # FastAPIOffline serves /docs and /redoc with Swagger UI and ReDoc from its package, not a CDN: a site without
+    # internet (a fleet depot) still gets the docs; under /static/ they are open like the demo page's assets.
+    app = FastAPIOffline(
+        static_url="/static/api-docs",
+        favicon_url="/static/favicon.svg",
         title="FishDreamer Serving",
         description="Fisheye semantic completion: texture outpainting and segmentation beyond the FoV.",
         version="1.0",

@@ -253,3 +253,131 @@ def test_a_server_with_an_api_key_asks_for_it_and_completes_with_it(tmp_path: Pa
         assert legend_colors and all(legend_colors), legend_colors  # /v1/model was read with the key
         assert not page.foreign_requests, page.foreign_requests
         assert {entry.split()[0] for entry in page.failed_responses} == {"401"}, page.failed_responses
+
+
+# ---- what a new user meets (issue 23) ---------------------------------------------------------------------------
+def _complete_a_sample(page, server: RunningServer) -> None:
+    page.goto(server.base_url + "/")
+    page.wait_for_function("document.querySelectorAll('#sample-select option').length > 1")
+    page.select_option("#sample-select", index=1)
+    page.click("#complete-button")
+    page.wait_for_function(RESULT_OR_ERROR_SHOWN, timeout=RESULT_TIMEOUT_MS)
+    assert page.is_hidden("#error"), page.inner_text("#error")
+
+
+def _sideways_overflow(page) -> int:
+    return page.evaluate("document.documentElement.scrollWidth - document.documentElement.clientWidth")
+
+
+def test_the_server_log_says_where_the_demo_page_is(server: RunningServer) -> None:
+    log = server.log_path.read_text()
+    assert f"demo page {server.base_url}/" in log, log[-3000:]
+    assert f"API docs {server.base_url}/docs" in log
+
+
+def test_a_server_without_a_key_shows_no_key_field(page, server: RunningServer) -> None:
+    page.goto(server.base_url + "/")
+    page.wait_for_function("document.getElementById('model-info').textContent.startsWith('Serving')")
+    assert page.is_hidden("#api-key-field"), "the page asks for a key the server does not want"
+    assert "requires an API key" not in page.inner_text("body")
+
+
+def test_an_error_clears_the_previous_result(page, server: RunningServer) -> None:
+    _complete_a_sample(page, server)
+    assert page.is_visible("#completed-image")
+    page.set_input_files("#image-file", files=[{"name": "notimg.txt", "mimeType": "text/plain", "buffer": b"no"}])
+    page.click("#complete-button")
+    page.wait_for_selector("#error:not([hidden])", timeout=RESULT_TIMEOUT_MS)
+    assert page.is_hidden("#results"), "the previous frame's result still shows under the error"
+    assert page.get_attribute("#completed-image", "src") is None
+
+
+def test_a_phone_wide_page_does_not_scroll_sideways(page, server: RunningServer) -> None:
+    page.set_viewport_size({"width": 390, "height": 844})
+    page.goto(server.base_url + "/")
+    page.wait_for_function("document.querySelectorAll('#sample-select option').length > 1")
+    assert _sideways_overflow(page) <= 0, "before a result"
+    _complete_a_sample(page, server)
+    assert _sideways_overflow(page) <= 0, "with a result"
+
+
+def test_results_are_large_and_can_be_downloaded(page, server: RunningServer) -> None:
+    _complete_a_sample(page, server)
+    width = page.eval_on_selector("#completed-image", "img => img.getBoundingClientRect().width")
+    assert width >= 400, f"the completed image is shown {width:.0f} px wide in a 1280 px window"
+    stem = page.eval_on_selector("#sample-select", "s => s.selectedOptions[0].dataset.name").rsplit(".", 1)[0]
+    for link, name in (
+        ("#download-completed", f"{stem}_completed.png"),
+        ("#download-label-color", f"{stem}_label_color.png"),
+        ("#download-label", f"{stem}_label.png"),
+        ("#download-confidence", f"{stem}_confidence.png"),
+    ):
+        assert page.is_visible(link), link
+        assert page.get_attribute(link, "download") == name, link
+        assert page.get_attribute(link, "href").startswith("data:image/png;base64,"), link
+    with page.expect_download() as download:
+        page.click("#download-completed")
+    assert download.value.suggested_filename == f"{stem}_completed.png"
+
+
+COUNT_PIXELS = """img => {
+  const canvas = document.createElement('canvas');
+  canvas.width = img.naturalWidth; canvas.height = img.naturalHeight;
+  const context = canvas.getContext('2d');
+  context.drawImage(img, 0, 0);
+  const data = context.getImageData(0, 0, canvas.width, canvas.height).data;
+  let black = 0, magenta = 0;
+  for (let i = 0; i < data.length; i += 4) {
+    if (data[i] === 0 && data[i + 1] === 0 && data[i + 2] === 0) black++;
+    if (data[i] === 255 && data[i + 1] === 0 && data[i + 2] === 255) magenta++;
+  }
+  return [black, magenta];
+}"""
+
+
+def test_void_is_not_drawn_black_like_the_border(page, server: RunningServer) -> None:
+    _complete_a_sample(page, server)
+    black_served, _ = page.eval_on_selector(
+        "#download-label-color",
+        "a => new Promise(ok => { const img = new Image(); img.onload = () => ok(img); img.src = a.href; })"
+        ".then(img => (" + COUNT_PIXELS + ")(img))",
+    )
+    assert black_served > 0, "precondition: the service's segmentation has void (black) pixels"
+    black, magenta = page.eval_on_selector("#label-image", COUNT_PIXELS)
+    assert black == 0 and magenta == black_served, (black, magenta, black_served)
+    legend = dict(
+        page.eval_on_selector_all(
+            "#legend tbody tr",
+            "rows => rows.map(r => [r.cells[1].textContent, r.cells[0].firstChild.style.background])",
+        )
+    )
+    assert legend.get("void") == "rgb(255, 0, 255)", legend
+
+
+def test_a_plain_photo_is_said_to_have_no_fisheye_border(page, server: RunningServer) -> None:
+    import io
+
+    import numpy as np
+    from PIL import Image
+
+    pixels = np.random.default_rng(0).integers(60, 255, size=(240, 320, 3), dtype=np.uint8)  # bright to the edges
+    photo = io.BytesIO()
+    Image.fromarray(pixels).save(photo, format="PNG")
+    page.goto(server.base_url + "/")
+    page.set_input_files(
+        "#image-file", files=[{"name": "photo.png", "mimeType": "image/png", "buffer": photo.getvalue()}]
+    )
+    page.click("#complete-button")
+    page.wait_for_function(RESULT_OR_ERROR_SHOWN, timeout=RESULT_TIMEOUT_MS)
+    assert page.is_hidden("#error"), page.inner_text("#error")
+    assert "no fisheye border found" in page.inner_text("#status")
+    assert page.is_visible("#warning") and "fov_source: fallback" in page.inner_text("#warning")
+
+
+def test_the_api_docs_load_without_a_cdn(page, server: RunningServer) -> None:
+    page.goto(server.base_url + "/docs")
+    page.wait_for_selector(".swagger-ui .info .title", timeout=30_000)
+    assert "FishDreamer Serving" in page.inner_text(".swagger-ui .info .title")
+    assert page.locator(".opblock-summary-path", has_text="/complete").count() >= 1
+    assert not page.foreign_requests, f"/docs reached outside the service: {page.foreign_requests}"
+    assert not page.failed_responses, page.failed_responses

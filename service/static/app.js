@@ -18,6 +18,7 @@
     button: $("complete-button"),
     status: $("status"),
     error: $("error"),
+    warning: $("warning"),
     modelInfo: $("model-info"),
     results: $("results"),
     inputImage: $("input-image"),
@@ -33,7 +34,14 @@
     metrics: $("metrics"),
     apiKeyField: $("api-key-field"),
     apiKey: $("api-key"),
+    downloadCompleted: $("download-completed"),
+    downloadLabelColor: $("download-label-color"),
+    downloadLabel: $("download-label"),
+    downloadConfidence: $("download-confidence"),
   };
+  // Void (trainId 255) is black in the Cityscapes palette, like a fisheye's dark border: the page shows it magenta,
+  // a colour no class has, so "no class" cannot be mistaken for "untouched".
+  const VOID_DISPLAY = [255, 0, 255];
   const API_KEY_STORAGE = "fishdreamer-api-key";
 
   // The chosen frame: {kind: "file" | "sample", name, file?, url?, truthImageUrl?, truthLabelUrl?};
@@ -51,6 +59,7 @@
   }
 
   function showError(text) {
+    clearResults();
     els.error.textContent = text;
     els.error.hidden = false;
     setStatus("");
@@ -59,6 +68,25 @@
   function clearError() {
     els.error.hidden = true;
     els.error.textContent = "";
+  }
+
+  function showWarning(text) {
+    els.warning.textContent = text;
+    els.warning.hidden = !text;
+  }
+
+  // After a failure nothing of the previous frame may stay on screen as if it were this one's result.
+  function clearResults() {
+    els.results.hidden = true;
+    showWarning("");
+    for (const img of [els.inputImage, els.completedImage, els.overlayBase, els.labelImage, els.confidenceImage]) {
+      img.removeAttribute("src");
+    }
+    for (const link of [els.downloadCompleted, els.downloadLabelColor, els.downloadLabel, els.downloadConfidence]) {
+      link.removeAttribute("href");
+    }
+    els.legendBody.replaceChildren();
+    els.metrics.replaceChildren();
   }
 
   // ---- API key (only when the server is started with one) --------------------------------
@@ -125,6 +153,7 @@
       classOrder.push(name);
       classColors.set(name, color);
     });
+    classColors.set("void", `rgb(${VOID_DISPLAY.join(", ")})`);
   }
 
   async function loadModelInfo() {
@@ -255,6 +284,7 @@
   async function complete(event) {
     event.preventDefault();
     clearError();
+    showWarning("");
     if (!source) {
       showError("Choose a frame first: upload an image or pick one of the bundled samples.");
       (els.file.disabled ? els.sample : els.file).focus();
@@ -299,7 +329,11 @@
       const result = await response.json();
       await render(result, blob);
       const roundTrip = performance.now() - started;
-      setStatus(`Done: ${source.name} completed in ${roundTrip.toFixed(0)} ms (round trip).`);
+      const fallback = result.metrics && result.metrics.fov_source === "fallback";
+      setStatus(
+        `Done${fallback ? " (no fisheye border found)" : ""}: ${source.name} completed in ${roundTrip.toFixed(0)} ms (round trip).`,
+      );
+      showWarning(fallback ? FALLBACK_WARNING : "");
     } catch (err) {
       showError(err.message);
     } finally {
@@ -312,8 +346,46 @@
 
   // ---- rendering --------------------------------------------------------------------------
 
-  function pngDataUrl(base64) {
-    return `data:image/png;base64,${base64}`;
+  const FALLBACK_WARNING =
+    "No fisheye border was found in this image (fov_source: fallback): the service assumed the largest circle " +
+    "that fits and painted over everything outside it. For a plain photo that replaces real pixels; give the " +
+    "field-of-view circle, or send require_fov=true to have such frames refused.";
+
+  function pngDataUrl(base64, type = "png") {
+    return `data:image/${type};base64,${base64}`;
+  }
+
+  // The colour segmentation with void pixels (pure black: no class has that colour) repainted VOID_DISPLAY.
+  async function voidShown(dataUrl) {
+    const img = new Image();
+    await setImage(img, dataUrl, "segmentation");
+    const canvas = document.createElement("canvas");
+    canvas.width = img.naturalWidth;
+    canvas.height = img.naturalHeight;
+    const context = canvas.getContext("2d");
+    context.drawImage(img, 0, 0);
+    const pixels = context.getImageData(0, 0, canvas.width, canvas.height);
+    const data = pixels.data;
+    for (let i = 0; i < data.length; i += 4) {
+      if (data[i] === 0 && data[i + 1] === 0 && data[i + 2] === 0) {
+        data[i] = VOID_DISPLAY[0];
+        data[i + 1] = VOID_DISPLAY[1];
+        data[i + 2] = VOID_DISPLAY[2];
+      }
+    }
+    context.putImageData(pixels, 0, 0);
+    return canvas.toDataURL("image/png");
+  }
+
+  function offerDownload(link, dataUrl, fileName) {
+    if (dataUrl) {
+      link.href = dataUrl;
+      link.download = fileName;
+      link.hidden = false;
+    } else {
+      link.removeAttribute("href");
+      link.hidden = true;
+    }
   }
 
   // Resolves once the image has decoded, so callers (and tests) see a rendered result.
@@ -440,7 +512,15 @@
   async function render(result, inputBlob) {
     if (inputObjectUrl) URL.revokeObjectURL(inputObjectUrl);
     inputObjectUrl = URL.createObjectURL(inputBlob);
-    const completed = pngDataUrl(result.completed_image_png);
+    // completed_image_png (png) or completed_image (jpeg / webp), as completed_image_format says
+    const format = result.completed_image_format || "png";
+    const completed = pngDataUrl(format === "png" ? result.completed_image_png : result.completed_image, format);
+    const labelColor = pngDataUrl(result.label_color_png);
+    const stem = source.name.replace(/\.[^.]+$/, "");
+    offerDownload(els.downloadCompleted, completed, `${stem}_completed.${format === "jpeg" ? "jpg" : format}`);
+    offerDownload(els.downloadLabelColor, result.label_color_png && labelColor, `${stem}_label_color.png`);
+    offerDownload(els.downloadLabel, result.label_png && pngDataUrl(result.label_png), `${stem}_label.png`);
+    offerDownload(els.downloadConfidence, result.confidence_png && pngDataUrl(result.confidence_png), `${stem}_confidence.png`);
     els.results.hidden = false;
     drawFovCircles(result);
     renderLegend(result.metrics && result.metrics.class_fractions);
@@ -448,7 +528,7 @@
     const loads = [
       setImage(els.completedImage, completed, "completed image"),
       setImage(els.overlayBase, completed, "completed image"),
-      setImage(els.labelImage, pngDataUrl(result.label_color_png), "segmentation"),
+      voidShown(labelColor).then((shown) => setImage(els.labelImage, shown, "segmentation")),
     ];
     if (result.confidence_png) {
       els.confidenceFigure.hidden = false;
