@@ -17,6 +17,10 @@ class FovError(FishDreamerError, ValueError):
     """The field-of-view circle is invalid for this image."""
 
 
+class FovNotFoundError(FovError):
+    """No FoV border was found (a plain photo, a blank frame) and the caller asked for frames with one."""
+
+
 class WeightsError(FishDreamerError):
     """A weights file is missing, truncated or incompatible with the model."""
 

@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from model.errors import FishDreamerError, FovError, ImageError, ImageTooLargeError, WeightsError
+from model.errors import FishDreamerError, FovError, FovNotFoundError, ImageError, ImageTooLargeError, WeightsError
 from service import faults
 from service.batcher import (
     Batcher,
@@ -63,6 +63,8 @@ def classify(exc: BaseException) -> ServiceError:
     """Map any exception from the core onto the one error vocabulary of the service."""
     if isinstance(exc, ServiceError):
         return exc
+    if isinstance(exc, FovNotFoundError):
+        return ServiceError(ErrorCode.FOV_NOT_FOUND, str(exc))
     if isinstance(exc, FovError):
         return ServiceError(ErrorCode.INVALID_FOV_CIRCLE, str(exc))
     if isinstance(exc, ImageTooLargeError):
@@ -385,6 +387,8 @@ class ServingCore:
         # the transports stop taking new ones.
         if self.pipeline is None or self.state not in (CoreState.READY, CoreState.DRAINING):
             raise NotReadyError(self.state)
+        if request.require_fov is None:  # the request did not say: the server's setting decides
+            request.require_fov = self.settings.require_fov
         result = await self.pipeline.run(request)
         self.metrics.queue_wait.observe(result.metrics.timings_ms.queue_wait / 1000.0)
         self.metrics.fov_circles.labels(source=result.metrics.fov_source).inc()

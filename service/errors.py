@@ -15,6 +15,7 @@ class ErrorCode(str, Enum):
     INVALID_IMAGE = "invalid_image"  # empty, undecodable, truncated, too small, unsupported mode
     IMAGE_TOO_LARGE = "image_too_large"  # the header claims more pixels than the pixel limit
     INVALID_FOV_CIRCLE = "invalid_fov_circle"
+    FOV_NOT_FOUND = "fov_not_found"  # require_fov: no fisheye border found (a plain photo); nothing was painted
     INVALID_REQUEST = "invalid_request"  # a parameter that does not parse or is out of range
     BAD_REQUEST = "bad_request"  # a malformed request: wrong field kinds, tensors that break the model contract
     EMPTY_BODY = "empty_body"

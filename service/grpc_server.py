@@ -77,6 +77,7 @@ def to_completion_request(message: pb.CompleteRequest, deadline: float) -> Compl
         outputs=to_output_options(message),
         camera_id=message.camera_id or None,
         reset_camera=message.reset_camera,
+        require_fov=message.require_fov if message.HasField("require_fov") else None,
         deadline=deadline,
     )
 

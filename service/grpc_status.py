@@ -10,6 +10,7 @@ GRPC_STATUS: dict[ErrorCode, grpc.StatusCode] = {
     ErrorCode.INVALID_IMAGE: grpc.StatusCode.INVALID_ARGUMENT,
     ErrorCode.IMAGE_TOO_LARGE: grpc.StatusCode.INVALID_ARGUMENT,  # the caller's argument, not a server limit
     ErrorCode.INVALID_FOV_CIRCLE: grpc.StatusCode.INVALID_ARGUMENT,
+    ErrorCode.FOV_NOT_FOUND: grpc.StatusCode.FAILED_PRECONDITION,  # the frame is fine, just not a fisheye one
     ErrorCode.INVALID_REQUEST: grpc.StatusCode.INVALID_ARGUMENT,
     ErrorCode.BAD_REQUEST: grpc.StatusCode.INVALID_ARGUMENT,
     ErrorCode.EMPTY_BODY: grpc.StatusCode.INVALID_ARGUMENT,

@@ -20,7 +20,7 @@ import cv2
 import numpy as np
 
 from model.encode import check_format, encode_grey_png, encode_image, encode_palette_png
-from model.errors import FishDreamerError, FovError, ImageError
+from model.errors import FishDreamerError, FovError, FovNotFoundError, ImageError
 from model.frame import Completion, FovCircle, PreparedFrame
 from model.frame_decode import DecodedFrame, decode_frame
 from model.imageio import decode_image, decode_label_png
@@ -89,6 +89,7 @@ class CompletionRequest:
     outputs: OutputOptions = field(default_factory=OutputOptions)
     camera_id: str | None = None  # frames of one camera (or stream) share one detected FoV circle
     reset_camera: bool = False  # forget camera_id's circle first (the lens moved); unknown id = error
+    require_fov: bool | None = None  # refuse a frame with no FoV border (fallback); None = the server's setting
     request_id: str = field(default_factory=lambda: uuid.uuid4().hex)
     deadline: float | None = None  # ``loop.time()`` seconds
     # Given a stage still running on a pool thread after the caller stopped waiting (deadline, cancel):
@@ -168,10 +169,21 @@ def decode_stage(request: CompletionRequest, max_pixels: int, model_size: int | 
 
 
 def prepare_stage(
-    predictor: Any, decoded: DecodedRequest, fov_circle: FovCircle | None, camera_id: str | None = None
+    predictor: Any,
+    decoded: DecodedRequest,
+    fov_circle: FovCircle | None,
+    camera_id: str | None = None,
+    require_fov: bool | None = False,
 ) -> PreparedFrame:
     """Frame → model canvas (FoV circle given, cached for the camera, or found; blind area zeroed)."""
-    return predictor.prepare(decoded.frame, fov_circle, camera=camera_id)
+    prepared = predictor.prepare(decoded.frame, fov_circle, camera=camera_id)
+    if require_fov and prepared.geometry.fov_source == "fallback":
+        raise FovNotFoundError(
+            "no fisheye border was found in this image (a plain photo or a blank frame?) and require_fov is set; "
+            "send a fisheye camera's frame, give its FoV circle (cx, cy, r), or leave require_fov off to have the "
+            "inscribed circle assumed"
+        )
+    return prepared
 
 
 def finish_stage(predictor: Any, prepared: PreparedFrame, inference: InferenceResult) -> Completion:
@@ -315,7 +327,7 @@ def complete_batch_now(
             reset_camera_stage(predictor, request)
             decoded = decode_stage(request, max_pixels, predictor.spec.input_size)
             t1 = time.perf_counter()
-            prepared = prepare_stage(predictor, decoded, request.fov_circle, request.camera_id)
+            prepared = prepare_stage(predictor, decoded, request.fov_circle, request.camera_id, request.require_fov)
         except FishDreamerError as exc:
             results[index] = exc
             continue
@@ -435,7 +447,7 @@ class CompletionPipeline:
         reset_camera_stage(self.predictor, request)
         decoded = decode_stage(request, self.max_pixels, self.predictor.spec.input_size)
         t1 = time.perf_counter()
-        prepared = prepare_stage(self.predictor, decoded, request.fov_circle, request.camera_id)
+        prepared = prepare_stage(self.predictor, decoded, request.fov_circle, request.camera_id, request.require_fov)
         timings["decode"] = t1 - t0
         timings["prepare"] = time.perf_counter() - t1
         return decoded, prepared

@@ -146,6 +146,13 @@ class ServiceSettings(BaseSettings):
         "so calls in flight hold at most this × max_body_bytes.",
     )
 
+    require_fov: bool = Field(
+        False,
+        description="Refuse frames whose FoV border cannot be found (a plain photo: fov_source 'fallback') with "
+        "fov_not_found (HTTP 422, gRPC FAILED_PRECONDITION) instead of assuming the inscribed circle and painting "
+        "over the rest; a request's require_fov overrides it.",
+    )
+
     # Security (all off by default)
     api_key: SecretStr | None = Field(
         None,

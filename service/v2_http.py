@@ -37,6 +37,7 @@ HEADER_LENGTH = "inference-header-content-length"
 V2_HTTP_STATUS: dict[ErrorCode, int] = {
     **HTTP_STATUS,
     ErrorCode.INVALID_FOV_CIRCLE: 400,
+    ErrorCode.FOV_NOT_FOUND: 422,
     ErrorCode.INVALID_REQUEST: 400,
     ErrorCode.IMAGE_TOO_LARGE: 400,
 }

@@ -187,3 +187,13 @@ def test_a_fov_fallback_is_in_the_metrics_and_the_trailing_metadata(stub):
     reply, call = stub.Complete.with_call(pb.CompleteRequest(image=fisheye_png(seed=20)), timeout=60)
     assert reply.metrics.fov_source == "detected"
     assert ("fishdreamer-fov-source", "detected") in tuple(call.trailing_metadata())
+
+
+def test_require_fov_refuses_a_plain_photo_with_failed_precondition(stub):
+    photo = png_bytes(np.random.default_rng(21).integers(30, 220, (80, 96, 3), dtype=np.uint8))  # no dark border
+    with pytest.raises(grpc.RpcError) as failure:
+        stub.Complete(pb.CompleteRequest(image=photo, require_fov=True), timeout=60)
+    assert failure.value.code() == grpc.StatusCode.FAILED_PRECONDITION
+    assert "no fisheye border was found" in failure.value.details()
+    reply = stub.Complete(pb.CompleteRequest(image=fisheye_png(seed=22), require_fov=True), timeout=60)
+    assert reply.metrics.fov_source == "detected"  # a fisheye frame passes

@@ -176,6 +176,7 @@ def test_the_openapi_schema_documents_every_option_from_the_model(http):
         "label_format",
         "camera_id",
         "reset_camera",
+        "require_fov",
     }
     assert {p["name"] for p in operation["parameters"] if p["in"] == "query"} == options
     form = operation["requestBody"]["content"]["multipart/form-data"]["schema"]

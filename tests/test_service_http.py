@@ -308,3 +308,14 @@ def test_a_lone_request_does_not_wait_out_the_batch_delay(compact_weights):
         assert info.batch_wait == "arriving" and info.max_batch_delay_ms == 5000
     finally:
         assert server.terminate() == 0, server.log()
+
+
+def test_require_fov_refuses_a_plain_photo_and_the_default_says_fallback(client):
+    photo = png_bytes(np.random.default_rng(23).integers(30, 220, (80, 96, 3), dtype=np.uint8))  # no dark border
+    refused = client.post("/complete", params={"require_fov": "true"}, files={"image": ("p.png", photo, "image/png")})
+    assert refused.status_code == 422, refused.text
+    assert refused.json()["error"] == "fov_not_found"
+    assert "require_fov" in refused.json()["detail"]
+    served = client.post("/complete", files={"image": ("p.png", photo, "image/png")})  # default: served, flagged
+    assert served.status_code == 200 and served.json()["metrics"]["fov_source"] == "fallback"
+    assert served.headers["x-fov-source"] == "fallback"

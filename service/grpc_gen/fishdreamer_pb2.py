@@ -24,7 +24,7 @@ _sym_db = _symbol_database.Default()
 
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n fishdreamer/v1/fishdreamer.proto\x12\x0e\x66ishdreamer.v1\".\n\tFovCircle\x12\n\n\x02\x63x\x18\x01 \x01(\x01\x12\n\n\x02\x63y\x18\x02 \x01(\x01\x12\t\n\x01r\x18\x03 \x01(\x01\"\xcf\x02\n\x0f\x43ompleteRequest\x12\r\n\x05image\x18\x01 \x01(\x0c\x12\x32\n\nfov_circle\x18\x02 \x01(\x0b\x32\x19.fishdreamer.v1.FovCircleH\x00\x88\x01\x01\x12\x10\n\x08gt_image\x18\x03 \x01(\x0c\x12\x10\n\x08gt_label\x18\x04 \x01(\x0c\x12\x1a\n\x12include_confidence\x18\x05 \x01(\x08\x12\x12\n\nomit_label\x18\x06 \x01(\x08\x12\x12\n\nrequest_id\x18\x07 \x01(\t\x12\x14\n\x0cimage_format\x18\x08 \x01(\t\x12\x15\n\rimage_quality\x18\t \x01(\x05\x12\x14\n\x0clabel_format\x18\n \x01(\t\x12\x16\n\x0eomit_completed\x18\x0b \x01(\x08\x12\x11\n\tcamera_id\x18\x0c \x01(\t\x12\x14\n\x0creset_camera\x18\r \x01(\x08\x42\r\n\x0b_fov_circle\"\x85\x01\n\x07Timings\x12\x0e\n\x06\x64\x65\x63ode\x18\x01 \x01(\x01\x12\x0f\n\x07prepare\x18\x02 \x01(\x01\x12\x12\n\nqueue_wait\x18\x03 \x01(\x01\x12\x11\n\tinference\x18\x04 \x01(\x01\x12\x13\n\x0bpostprocess\x18\x05 \x01(\x01\x12\x0e\n\x06\x65ncode\x18\x06 \x01(\x01\x12\r\n\x05total\x18\x07 \x01(\x01\"\xe8\x01\n\x0cRegionValues\x12\x37\n\x06in_fov\x18\x01 \x03(\x0b\x32\'.fishdreamer.v1.RegionValues.InFovEntry\x12?\n\nbeyond_fov\x18\x02 \x03(\x0b\x32+.fishdreamer.v1.RegionValues.BeyondFovEntry\x1a,\n\nInFovEntry\x12\x0b\n\x03key\x18\x01 \x01(\t\x12\r\n\x05value\x18\x02 \x01(\x01:\x02\x38\x01\x1a\x30\n\x0e\x42\x65yondFovEntry\x12\x0b\n\x03key\x18\x01 \x01(\t\x12\r\n\x05value\x18\x02 \x01(\x01:\x02\x38\x01\"\x9c\x04\n\x11\x43ompletionMetrics\x12+\n\ntimings_ms\x18\x01 \x01(\x0b\x32\x17.fishdreamer.v1.Timings\x12\x12\n\nbatch_size\x18\x02 \x01(\x05\x12\x0f\n\x07runtime\x18\x03 \x01(\t\x12\x0e\n\x06\x64\x65vice\x18\x04 \x01(\t\x12\x11\n\tprecision\x18\x05 \x01(\t\x12\x16\n\x0e\x62lind_fraction\x18\x06 \x01(\x01\x12\x35\n\x0f\x63lass_fractions\x18\x07 \x01(\x0b\x32\x1c.fishdreamer.v1.RegionValues\x12#\n\x16mean_confidence_in_fov\x18\x08 \x01(\x01H\x00\x88\x01\x01\x12\'\n\x1amean_confidence_beyond_fov\x18\t \x01(\x01H\x01\x88\x01\x01\x12?\n\x07quality\x18\n \x03(\x0b\x32..fishdreamer.v1.CompletionMetrics.QualityEntry\x12\x1a\n\x12\x63ompleted_fraction\x18\x0b \x01(\x01\x12\x1a\n\x12uncovered_fraction\x18\x0c \x01(\x01\x12\x12\n\nfov_source\x18\r \x01(\t\x1a.\n\x0cQualityEntry\x12\x0b\n\x03key\x18\x01 \x01(\t\x12\r\n\x05value\x18\x02 \x01(\x01:\x02\x38\x01\x42\x19\n\x17_mean_confidence_in_fovB\x1d\n\x1b_mean_confidence_beyond_fov\"\xc2\x02\n\x10\x43ompleteResponse\x12\x12\n\nrequest_id\x18\x01 \x01(\t\x12\r\n\x05width\x18\x02 \x01(\x05\x12\x0e\n\x06height\x18\x03 \x01(\x05\x12-\n\nfov_circle\x18\x04 \x01(\x0b\x32\x19.fishdreamer.v1.FovCircle\x12\x1b\n\x13\x63ompleted_image_png\x18\x05 \x01(\x0c\x12\x11\n\tlabel_png\x18\x06 \x01(\x0c\x12\x17\n\x0flabel_color_png\x18\x07 \x01(\x0c\x12\x16\n\x0e\x63onfidence_png\x18\x08 \x01(\x0c\x12\x32\n\x07metrics\x18\t \x01(\x0b\x32!.fishdreamer.v1.CompletionMetrics\x12\x1e\n\x16\x63ompleted_image_format\x18\n \x01(\t\x12\x17\n\x0f\x63ompleted_image\x18\x0b \x01(\x0c\"Q\n\x0bStreamFrame\x12\x10\n\x08\x66rame_id\x18\x01 \x01(\t\x12\x30\n\x07request\x18\x02 \x01(\x0b\x32\x1f.fishdreamer.v1.CompleteRequest\"c\n\nFrameError\x12\x0c\n\x04\x63ode\x18\x01 \x01(\x05\x12\x11\n\tcode_name\x18\x02 \x01(\t\x12\r\n\x05\x65rror\x18\x03 \x01(\t\x12\x0e\n\x06\x64\x65tail\x18\x04 \x01(\t\x12\x15\n\rretry_after_s\x18\x05 \x01(\x01\"\x8c\x01\n\x0cStreamResult\x12\x10\n\x08\x66rame_id\x18\x01 \x01(\t\x12\x32\n\x06result\x18\x02 \x01(\x0b\x32 .fishdreamer.v1.CompleteResponseH\x00\x12+\n\x05\x65rror\x18\x03 \x01(\x0b\x32\x1a.fishdreamer.v1.FrameErrorH\x00\x42\t\n\x07outcome\"\x15\n\x13GetModelInfoRequest\":\n\tClassInfo\x12\x10\n\x08train_id\x18\x01 \x01(\x05\x12\x0c\n\x04name\x18\x02 \x01(\t\x12\r\n\x05\x63olor\x18\x03 \x03(\x05\"\xa5\x03\n\tModelInfo\x12\x0f\n\x07variant\x18\x01 \x01(\t\x12\x12\n\ninput_size\x18\x02 \x01(\x05\x12\x13\n\x0bnum_classes\x18\x03 \x01(\x05\x12*\n\x07\x63lasses\x18\x04 \x03(\x0b\x32\x19.fishdreamer.v1.ClassInfo\x12\x0f\n\x07runtime\x18\x05 \x01(\t\x12\x0e\n\x06\x64\x65vice\x18\x06 \x01(\t\x12\x11\n\tprecision\x18\x07 \x01(\t\x12=\n\nprovenance\x18\x08 \x03(\x0b\x32).fishdreamer.v1.ModelInfo.ProvenanceEntry\x12\x16\n\x0emax_batch_size\x18\t \x01(\x05\x12\x1a\n\x12max_batch_delay_ms\x18\n \x01(\x01\x12\x11\n\tmax_queue\x18\x0b \x01(\x05\x12\x16\n\x0eruntime_detail\x18\x0c \x01(\t\x12\x19\n\x11runtime_selection\x18\r \x01(\t\x12\x12\n\nbatch_wait\x18\x0e \x01(\t\x1a\x31\n\x0fProvenanceEntry\x12\x0b\n\x03key\x18\x01 \x01(\t\x12\r\n\x05value\x18\x02 \x01(\t:\x02\x38\x01\x32\xfd\x01\n\x0b\x46ishDreamer\x12M\n\x08\x43omplete\x12\x1f.fishdreamer.v1.CompleteRequest\x1a .fishdreamer.v1.CompleteResponse\x12O\n\x0e\x43ompleteStream\x12\x1b.fishdreamer.v1.StreamFrame\x1a\x1c.fishdreamer.v1.StreamResult(\x01\x30\x01\x12N\n\x0cGetModelInfo\x12#.fishdreamer.v1.GetModelInfoRequest\x1a\x19.fishdreamer.v1.ModelInfob\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n fishdreamer/v1/fishdreamer.proto\x12\x0e\x66ishdreamer.v1\".\n\tFovCircle\x12\n\n\x02\x63x\x18\x01 \x01(\x01\x12\n\n\x02\x63y\x18\x02 \x01(\x01\x12\t\n\x01r\x18\x03 \x01(\x01\"\xf9\x02\n\x0f\x43ompleteRequest\x12\r\n\x05image\x18\x01 \x01(\x0c\x12\x32\n\nfov_circle\x18\x02 \x01(\x0b\x32\x19.fishdreamer.v1.FovCircleH\x00\x88\x01\x01\x12\x10\n\x08gt_image\x18\x03 \x01(\x0c\x12\x10\n\x08gt_label\x18\x04 \x01(\x0c\x12\x1a\n\x12include_confidence\x18\x05 \x01(\x08\x12\x12\n\nomit_label\x18\x06 \x01(\x08\x12\x12\n\nrequest_id\x18\x07 \x01(\t\x12\x14\n\x0cimage_format\x18\x08 \x01(\t\x12\x15\n\rimage_quality\x18\t \x01(\x05\x12\x14\n\x0clabel_format\x18\n \x01(\t\x12\x16\n\x0eomit_completed\x18\x0b \x01(\x08\x12\x11\n\tcamera_id\x18\x0c \x01(\t\x12\x14\n\x0creset_camera\x18\r \x01(\x08\x12\x18\n\x0brequire_fov\x18\x0e \x01(\x08H\x01\x88\x01\x01\x42\r\n\x0b_fov_circleB\x0e\n\x0c_require_fov\"\x85\x01\n\x07Timings\x12\x0e\n\x06\x64\x65\x63ode\x18\x01 \x01(\x01\x12\x0f\n\x07prepare\x18\x02 \x01(\x01\x12\x12\n\nqueue_wait\x18\x03 \x01(\x01\x12\x11\n\tinference\x18\x04 \x01(\x01\x12\x13\n\x0bpostprocess\x18\x05 \x01(\x01\x12\x0e\n\x06\x65ncode\x18\x06 \x01(\x01\x12\r\n\x05total\x18\x07 \x01(\x01\"\xe8\x01\n\x0cRegionValues\x12\x37\n\x06in_fov\x18\x01 \x03(\x0b\x32\'.fishdreamer.v1.RegionValues.InFovEntry\x12?\n\nbeyond_fov\x18\x02 \x03(\x0b\x32+.fishdreamer.v1.RegionValues.BeyondFovEntry\x1a,\n\nInFovEntry\x12\x0b\n\x03key\x18\x01 \x01(\t\x12\r\n\x05value\x18\x02 \x01(\x01:\x02\x38\x01\x1a\x30\n\x0e\x42\x65yondFovEntry\x12\x0b\n\x03key\x18\x01 \x01(\t\x12\r\n\x05value\x18\x02 \x01(\x01:\x02\x38\x01\"\x9c\x04\n\x11\x43ompletionMetrics\x12+\n\ntimings_ms\x18\x01 \x01(\x0b\x32\x17.fishdreamer.v1.Timings\x12\x12\n\nbatch_size\x18\x02 \x01(\x05\x12\x0f\n\x07runtime\x18\x03 \x01(\t\x12\x0e\n\x06\x64\x65vice\x18\x04 \x01(\t\x12\x11\n\tprecision\x18\x05 \x01(\t\x12\x16\n\x0e\x62lind_fraction\x18\x06 \x01(\x01\x12\x35\n\x0f\x63lass_fractions\x18\x07 \x01(\x0b\x32\x1c.fishdreamer.v1.RegionValues\x12#\n\x16mean_confidence_in_fov\x18\x08 \x01(\x01H\x00\x88\x01\x01\x12\'\n\x1amean_confidence_beyond_fov\x18\t \x01(\x01H\x01\x88\x01\x01\x12?\n\x07quality\x18\n \x03(\x0b\x32..fishdreamer.v1.CompletionMetrics.QualityEntry\x12\x1a\n\x12\x63ompleted_fraction\x18\x0b \x01(\x01\x12\x1a\n\x12uncovered_fraction\x18\x0c \x01(\x01\x12\x12\n\nfov_source\x18\r \x01(\t\x1a.\n\x0cQualityEntry\x12\x0b\n\x03key\x18\x01 \x01(\t\x12\r\n\x05value\x18\x02 \x01(\x01:\x02\x38\x01\x42\x19\n\x17_mean_confidence_in_fovB\x1d\n\x1b_mean_confidence_beyond_fov\"\xc2\x02\n\x10\x43ompleteResponse\x12\x12\n\nrequest_id\x18\x01 \x01(\t\x12\r\n\x05width\x18\x02 \x01(\x05\x12\x0e\n\x06height\x18\x03 \x01(\x05\x12-\n\nfov_circle\x18\x04 \x01(\x0b\x32\x19.fishdreamer.v1.FovCircle\x12\x1b\n\x13\x63ompleted_image_png\x18\x05 \x01(\x0c\x12\x11\n\tlabel_png\x18\x06 \x01(\x0c\x12\x17\n\x0flabel_color_png\x18\x07 \x01(\x0c\x12\x16\n\x0e\x63onfidence_png\x18\x08 \x01(\x0c\x12\x32\n\x07metrics\x18\t \x01(\x0b\x32!.fishdreamer.v1.CompletionMetrics\x12\x1e\n\x16\x63ompleted_image_format\x18\n \x01(\t\x12\x17\n\x0f\x63ompleted_image\x18\x0b \x01(\x0c\"Q\n\x0bStreamFrame\x12\x10\n\x08\x66rame_id\x18\x01 \x01(\t\x12\x30\n\x07request\x18\x02 \x01(\x0b\x32\x1f.fishdreamer.v1.CompleteRequest\"c\n\nFrameError\x12\x0c\n\x04\x63ode\x18\x01 \x01(\x05\x12\x11\n\tcode_name\x18\x02 \x01(\t\x12\r\n\x05\x65rror\x18\x03 \x01(\t\x12\x0e\n\x06\x64\x65tail\x18\x04 \x01(\t\x12\x15\n\rretry_after_s\x18\x05 \x01(\x01\"\x8c\x01\n\x0cStreamResult\x12\x10\n\x08\x66rame_id\x18\x01 \x01(\t\x12\x32\n\x06result\x18\x02 \x01(\x0b\x32 .fishdreamer.v1.CompleteResponseH\x00\x12+\n\x05\x65rror\x18\x03 \x01(\x0b\x32\x1a.fishdreamer.v1.FrameErrorH\x00\x42\t\n\x07outcome\"\x15\n\x13GetModelInfoRequest\":\n\tClassInfo\x12\x10\n\x08train_id\x18\x01 \x01(\x05\x12\x0c\n\x04name\x18\x02 \x01(\t\x12\r\n\x05\x63olor\x18\x03 \x03(\x05\"\xa5\x03\n\tModelInfo\x12\x0f\n\x07variant\x18\x01 \x01(\t\x12\x12\n\ninput_size\x18\x02 \x01(\x05\x12\x13\n\x0bnum_classes\x18\x03 \x01(\x05\x12*\n\x07\x63lasses\x18\x04 \x03(\x0b\x32\x19.fishdreamer.v1.ClassInfo\x12\x0f\n\x07runtime\x18\x05 \x01(\t\x12\x0e\n\x06\x64\x65vice\x18\x06 \x01(\t\x12\x11\n\tprecision\x18\x07 \x01(\t\x12=\n\nprovenance\x18\x08 \x03(\x0b\x32).fishdreamer.v1.ModelInfo.ProvenanceEntry\x12\x16\n\x0emax_batch_size\x18\t \x01(\x05\x12\x1a\n\x12max_batch_delay_ms\x18\n \x01(\x01\x12\x11\n\tmax_queue\x18\x0b \x01(\x05\x12\x16\n\x0eruntime_detail\x18\x0c \x01(\t\x12\x19\n\x11runtime_selection\x18\r \x01(\t\x12\x12\n\nbatch_wait\x18\x0e \x01(\t\x1a\x31\n\x0fProvenanceEntry\x12\x0b\n\x03key\x18\x01 \x01(\t\x12\r\n\x05value\x18\x02 \x01(\t:\x02\x38\x01\x32\xfd\x01\n\x0b\x46ishDreamer\x12M\n\x08\x43omplete\x12\x1f.fishdreamer.v1.CompleteRequest\x1a .fishdreamer.v1.CompleteResponse\x12O\n\x0e\x43ompleteStream\x12\x1b.fishdreamer.v1.StreamFrame\x1a\x1c.fishdreamer.v1.StreamResult(\x01\x30\x01\x12N\n\x0cGetModelInfo\x12#.fishdreamer.v1.GetModelInfoRequest\x1a\x19.fishdreamer.v1.ModelInfob\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
@@ -42,35 +42,35 @@ if not _descriptor._USE_C_DESCRIPTORS:
   _globals['_FOVCIRCLE']._serialized_start=52
   _globals['_FOVCIRCLE']._serialized_end=98
   _globals['_COMPLETEREQUEST']._serialized_start=101
-  _globals['_COMPLETEREQUEST']._serialized_end=436
-  _globals['_TIMINGS']._serialized_start=439
-  _globals['_TIMINGS']._serialized_end=572
-  _globals['_REGIONVALUES']._serialized_start=575
-  _globals['_REGIONVALUES']._serialized_end=807
-  _globals['_REGIONVALUES_INFOVENTRY']._serialized_start=713
-  _globals['_REGIONVALUES_INFOVENTRY']._serialized_end=757
-  _globals['_REGIONVALUES_BEYONDFOVENTRY']._serialized_start=759
-  _globals['_REGIONVALUES_BEYONDFOVENTRY']._serialized_end=807
-  _globals['_COMPLETIONMETRICS']._serialized_start=810
-  _globals['_COMPLETIONMETRICS']._serialized_end=1350
-  _globals['_COMPLETIONMETRICS_QUALITYENTRY']._serialized_start=1246
-  _globals['_COMPLETIONMETRICS_QUALITYENTRY']._serialized_end=1292
-  _globals['_COMPLETERESPONSE']._serialized_start=1353
-  _globals['_COMPLETERESPONSE']._serialized_end=1675
-  _globals['_STREAMFRAME']._serialized_start=1677
-  _globals['_STREAMFRAME']._serialized_end=1758
-  _globals['_FRAMEERROR']._serialized_start=1760
-  _globals['_FRAMEERROR']._serialized_end=1859
-  _globals['_STREAMRESULT']._serialized_start=1862
-  _globals['_STREAMRESULT']._serialized_end=2002
-  _globals['_GETMODELINFOREQUEST']._serialized_start=2004
-  _globals['_GETMODELINFOREQUEST']._serialized_end=2025
-  _globals['_CLASSINFO']._serialized_start=2027
-  _globals['_CLASSINFO']._serialized_end=2085
-  _globals['_MODELINFO']._serialized_start=2088
-  _globals['_MODELINFO']._serialized_end=2509
-  _globals['_MODELINFO_PROVENANCEENTRY']._serialized_start=2460
-  _globals['_MODELINFO_PROVENANCEENTRY']._serialized_end=2509
-  _globals['_FISHDREAMER']._serialized_start=2512
-  _globals['_FISHDREAMER']._serialized_end=2765
+  _globals['_COMPLETEREQUEST']._serialized_end=478
+  _globals['_TIMINGS']._serialized_start=481
+  _globals['_TIMINGS']._serialized_end=614
+  _globals['_REGIONVALUES']._serialized_start=617
+  _globals['_REGIONVALUES']._serialized_end=849
+  _globals['_REGIONVALUES_INFOVENTRY']._serialized_start=755
+  _globals['_REGIONVALUES_INFOVENTRY']._serialized_end=799
+  _globals['_REGIONVALUES_BEYONDFOVENTRY']._serialized_start=801
+  _globals['_REGIONVALUES_BEYONDFOVENTRY']._serialized_end=849
+  _globals['_COMPLETIONMETRICS']._serialized_start=852
+  _globals['_COMPLETIONMETRICS']._serialized_end=1392
+  _globals['_COMPLETIONMETRICS_QUALITYENTRY']._serialized_start=1288
+  _globals['_COMPLETIONMETRICS_QUALITYENTRY']._serialized_end=1334
+  _globals['_COMPLETERESPONSE']._serialized_start=1395
+  _globals['_COMPLETERESPONSE']._serialized_end=1717
+  _globals['_STREAMFRAME']._serialized_start=1719
+  _globals['_STREAMFRAME']._serialized_end=1800
+  _globals['_FRAMEERROR']._serialized_start=1802
+  _globals['_FRAMEERROR']._serialized_end=1901
+  _globals['_STREAMRESULT']._serialized_start=1904
+  _globals['_STREAMRESULT']._serialized_end=2044
+  _globals['_GETMODELINFOREQUEST']._serialized_start=2046
+  _globals['_GETMODELINFOREQUEST']._serialized_end=2067
+  _globals['_CLASSINFO']._serialized_start=2069
+  _globals['_CLASSINFO']._serialized_end=2127
+  _globals['_MODELINFO']._serialized_start=2130
+  _globals['_MODELINFO']._serialized_end=2551
+  _globals['_MODELINFO_PROVENANCEENTRY']._serialized_start=2502
+  _globals['_MODELINFO_PROVENANCEENTRY']._serialized_end=2551
+  _globals['_FISHDREAMER']._serialized_start=2554
+  _globals['_FISHDREAMER']._serialized_end=2807
 # @@protoc_insertion_point(module_scope)

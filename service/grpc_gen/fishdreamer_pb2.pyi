@@ -17,7 +17,7 @@ class FovCircle(_message.Message):
     def __init__(self, cx: _Optional[float] = ..., cy: _Optional[float] = ..., r: _Optional[float] = ...) -> None: ...
 
 class CompleteRequest(_message.Message):
-    __slots__ = ("image", "fov_circle", "gt_image", "gt_label", "include_confidence", "omit_label", "request_id", "image_format", "image_quality", "label_format", "omit_completed", "camera_id", "reset_camera")
+    __slots__ = ("image", "fov_circle", "gt_image", "gt_label", "include_confidence", "omit_label", "request_id", "image_format", "image_quality", "label_format", "omit_completed", "camera_id", "reset_camera", "require_fov")
     IMAGE_FIELD_NUMBER: _ClassVar[int]
     FOV_CIRCLE_FIELD_NUMBER: _ClassVar[int]
     GT_IMAGE_FIELD_NUMBER: _ClassVar[int]
@@ -31,6 +31,7 @@ class CompleteRequest(_message.Message):
     OMIT_COMPLETED_FIELD_NUMBER: _ClassVar[int]
     CAMERA_ID_FIELD_NUMBER: _ClassVar[int]
     RESET_CAMERA_FIELD_NUMBER: _ClassVar[int]
+    REQUIRE_FOV_FIELD_NUMBER: _ClassVar[int]
     image: bytes
     fov_circle: FovCircle
     gt_image: bytes
@@ -44,7 +45,8 @@ class CompleteRequest(_message.Message):
     omit_completed: bool
     camera_id: str
     reset_camera: bool
-    def __init__(self, image: _Optional[bytes] = ..., fov_circle: _Optional[_Union[FovCircle, _Mapping]] = ..., gt_image: _Optional[bytes] = ..., gt_label: _Optional[bytes] = ..., include_confidence: _Optional[bool] = ..., omit_label: _Optional[bool] = ..., request_id: _Optional[str] = ..., image_format: _Optional[str] = ..., image_quality: _Optional[int] = ..., label_format: _Optional[str] = ..., omit_completed: _Optional[bool] = ..., camera_id: _Optional[str] = ..., reset_camera: _Optional[bool] = ...) -> None: ...
+    require_fov: bool
+    def __init__(self, image: _Optional[bytes] = ..., fov_circle: _Optional[_Union[FovCircle, _Mapping]] = ..., gt_image: _Optional[bytes] = ..., gt_label: _Optional[bytes] = ..., include_confidence: _Optional[bool] = ..., omit_label: _Optional[bool] = ..., request_id: _Optional[str] = ..., image_format: _Optional[str] = ..., image_quality: _Optional[int] = ..., label_format: _Optional[str] = ..., omit_completed: _Optional[bool] = ..., camera_id: _Optional[str] = ..., reset_camera: _Optional[bool] = ..., require_fov: _Optional[bool] = ...) -> None: ...
 
 class Timings(_message.Message):
     __slots__ = ("decode", "prepare", "queue_wait", "inference", "postprocess", "encode", "total")
