@@ -12,7 +12,7 @@ import logging
 import math
 import os
 import socket
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any
 
@@ -85,7 +85,7 @@ class FrameCompleter:
         }
 
 
-def connect(address: str | None, num_cpus: int | None = None) -> None:
+def connect(address: str | None, num_cpus: int | None = None, announce: Callable[[str], None] | None = None) -> None:
     """Join the cluster at ``address`` (checked first: Ray itself retries an unreachable one for minutes),
     or start a local Ray when there is none; a Ray already initialised in this process is used as is."""
     if address is None:
@@ -98,6 +98,8 @@ def connect(address: str | None, num_cpus: int | None = None) -> None:
         raise RayUnavailableError(RAY_MISSING) from None
     if ray.is_initialized():
         return
+    if address is None and announce is not None:  # a local Ray takes ~20 s and writes ~/.ray: say so first
+        announce("starting a local Ray on this machine (no --ray-address given); it takes a while")
     if address not in (None, "auto"):
         _check_reachable(address)
     try:

@@ -143,7 +143,7 @@ def test_the_grpc_engine_resumes_from_the_same_outputs(tmp_path, local_ray, fram
     assert main(["batch", str(good), "--grpc", nobody, "--out", str(out)]) == 0
     assert "2/2 frames completed (2 done in an earlier run)" in capsys.readouterr().out
     assert main(["batch", str(good), "--grpc", nobody, "--out", str(out), "--overwrite", "--retries", "0"]) == 2
-    assert f"{nobody} kept failing (UNAVAILABLE" in capsys.readouterr().err
+    assert f"cannot reach a gRPC server at {nobody} within" in capsys.readouterr().err  # bounded, not retried
 
 
 def test_a_listing_of_paths_and_uris(tmp_path, local_ray, frames, compact_weights):

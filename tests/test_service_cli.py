@@ -196,3 +196,80 @@ def test_json_log_lines_carry_the_extra_fields():
     line = json.loads(JsonFormatter().format(record))
     assert line["message"] == "POST /complete 200" and line["level"] == "info"
     assert line["status"] == 200 and line["route"] == "/complete" and line["ts"].endswith("Z")
+
+
+def _plain_photo_png() -> bytes:
+    import io
+
+    from PIL import Image
+
+    pixels = np.random.default_rng(31).integers(40, 220, (64, 80, 3), dtype=np.uint8)  # bright to the edges
+    buffer = io.BytesIO()
+    Image.fromarray(pixels).save(buffer, format="PNG")
+    return buffer.getvalue()
+
+
+def test_complete_says_when_no_fisheye_border_was_found_and_can_refuse(tmp_path, compact_weights):
+    photo = tmp_path / "photo.png"
+    photo.write_bytes(_plain_photo_png())
+    weights = ("--weights", str(compact_weights), "--device", "cpu")
+    served = fishdreamer("complete", str(photo), *weights)
+    assert served.returncode == 0, served.stderr
+    assert "FoV circle fallback" in served.stdout and "no fisheye border was found" in served.stdout
+    refused = fishdreamer("complete", str(photo), *weights, "--require-fov", "--out-dir", str(tmp_path / "no"))
+    assert refused.returncode == 2
+    assert "no fisheye border was found" in refused.stderr and "require_fov" in refused.stderr
+    assert not (tmp_path / "no").exists()
+
+
+def test_batch_writes_fov_source_and_names_the_fallback_frames(tmp_path, server):
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    (frames / "fisheye.png").write_bytes(fisheye_png((64, 64), seed=32))
+    (frames / "photo.png").write_bytes(_plain_photo_png())
+    result = fishdreamer("batch", str(frames), "--grpc", server.grpc_address, "--out", str(tmp_path / "out"))
+    assert result.returncode == 0, result.stderr
+    rows = {row["frame"]: row for row in csv.DictReader((tmp_path / "out" / "metrics.csv").open())}
+    assert {name: row["fov_source"] for name, row in rows.items()} == {
+        "fisheye.png": "detected",
+        "photo.png": "fallback",
+    }
+    assert "1 frame(s) had no fisheye border" in result.stdout and "photo.png" in result.stdout
+    refused = fishdreamer(
+        "batch", str(frames), "--grpc", server.grpc_address, "--out", str(tmp_path / "strict"), "--require-fov"
+    )
+    assert refused.returncode == 1
+    strict = {row["frame"]: row for row in csv.DictReader((tmp_path / "strict" / "metrics.csv").open())}
+    assert strict["photo.png"]["status"] == "failed" and "fov_not_found" in strict["photo.png"]["error"]
+    assert strict["fisheye.png"]["status"] == "ok"
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        ([], "say where to complete the frames: --grpc HOST:PORT"),
+        (["--url", "http://127.0.0.1:8000"], "give the server's --grpc HOST:PORT, not --url"),
+    ],
+)
+def test_batch_asks_for_an_engine_instead_of_starting_ray(tmp_path, args, message):
+    (tmp_path / "f.png").write_bytes(fisheye_png((64, 64), seed=33))
+    result = fishdreamer("batch", str(tmp_path), *args)
+    assert result.returncode == 2
+    assert message in result.stderr, result.stderr
+    assert "Ray" not in result.stdout and not (tmp_path / "completed").exists()
+
+
+def test_batch_against_a_dead_grpc_port_gives_up_within_the_connect_timeout(tmp_path):
+    import socket
+    import time
+
+    with socket.socket() as probe:  # a port nothing listens on
+        probe.bind(("127.0.0.1", 0))
+        dead = f"127.0.0.1:{probe.getsockname()[1]}"
+    (tmp_path / "f.png").write_bytes(fisheye_png((64, 64), seed=34))
+    started = time.monotonic()
+    result = fishdreamer("batch", str(tmp_path), "--grpc", dead, "--connect-timeout", "2")
+    elapsed = time.monotonic() - started
+    assert result.returncode == 2
+    assert f"cannot reach a gRPC server at {dead} within 2 s" in result.stderr, result.stderr
+    assert elapsed < 15, f"took {elapsed:.1f} s"

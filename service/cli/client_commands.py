@@ -9,6 +9,7 @@ import csv
 import json
 import os
 import random
+import sys
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -27,6 +28,10 @@ OUTPUT_SUFFIXES = {
     "confidence_png": "_confidence.png",
 }
 RETRYABLE = ("UNAVAILABLE", "RESOURCE_EXHAUSTED")
+FALLBACK_NOTE = (
+    "no fisheye border was found (fov_source fallback): the inscribed circle was assumed and everything outside it "
+    "painted over; give --cx/--cy/--r, or --require-fov to refuse such frames"
+)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -53,7 +58,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     batch = subparsers.add_parser(
         "batch",
         help="complete a folder of images: through a server's CompleteStream, or on a Ray cluster",
-        description="--engine grpc (the default when --grpc is given): send every image of DIR over one gRPC "
+        description="Say where frames are completed: --grpc ADDR (a running server) or --engine ray. "
+        "--engine grpc (the default when --grpc is given): send every image of DIR over one gRPC "
         "CompleteStream with a bounded number of frames in flight, retrying UNAVAILABLE / RESOURCE_EXHAUSTED "
         "with backoff. --engine ray: run the service's stages as a Ray Data job, the model loaded once per "
         "actor; DIR (or a .txt list of frames) may then also name URIs Ray Data reads (s3://bucket/frames/). "
@@ -69,7 +75,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     batch.add_argument(
         "--engine",
         choices=("grpc", "ray"),
-        help="where frames are completed (default: grpc when --grpc is given, else ray)",
+        help="where frames are completed: grpc (implied by --grpc) or ray (a Ray cluster, or a local Ray "
+        "started on this machine without --ray-address); one of them must be given",
     )
     batch.add_argument("--out", type=Path, help="output folder (default DIR/completed)")
     batch.add_argument("--overwrite", action="store_true", help="complete every frame again, even those done")
@@ -78,6 +85,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     grpc_engine.add_argument("--max-in-flight", type=int, default=8, help="frames sent but not answered (default 8)")
     grpc_engine.add_argument("--retries", type=int, default=6, help="retries per frame before giving up (default 6)")
     grpc_engine.add_argument("--backoff", type=float, default=0.25, help="first retry delay in seconds (doubles)")
+    grpc_engine.add_argument(
+        "--connect-timeout",
+        type=float,
+        default=10.0,
+        help="seconds to wait for the server to accept the connection before giving up (default 10)",
+    )
+    # batch streams over gRPC only; --url (complete's HTTP option) gets a one-line pointer, not argparse's "unknown"
+    batch.add_argument("--url", help=argparse.SUPPRESS)
     ray_engine = batch.add_argument_group("--engine ray")
     ray_engine.add_argument(
         "--ray-address",
@@ -95,11 +110,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     ray_engine.add_argument("--precision", choices=("fp32", "bf16", "fp16"))
     ray_engine.add_argument("--torch-threads", type=int, help="inference threads per actor (default: library's)")
     _add_frame_options(batch)
-    _add_access_options(batch)
+    _add_access_options(batch, tls_help="TLS for --grpc: the server certificate or its CA to trust")
     batch.set_defaults(handler=run_batch)
 
 
-def _add_access_options(parser: argparse.ArgumentParser) -> None:
+def _add_access_options(
+    parser: argparse.ArgumentParser,
+    tls_help: str = "TLS (gRPC, or HTTPS with an https:// --url): the server certificate or its CA to trust",
+) -> None:
     parser.add_argument(
         "--api-key",
         default=os.environ.get("FISHDREAMER_API_KEY") or None,
@@ -109,7 +127,7 @@ def _add_access_options(parser: argparse.ArgumentParser) -> None:
         "--tls-ca",
         type=Path,
         metavar="PEM",
-        help="TLS (gRPC, or HTTPS with an https:// --url): the server certificate or its CA to trust",
+        help=tls_help,
     )
 
 
@@ -168,6 +186,11 @@ def _add_frame_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--cy", type=float, help="FoV circle centre y (px)")
     parser.add_argument("--r", type=float, help="FoV circle radius (px)")
     parser.add_argument("--include-confidence", action="store_true", help="also write the confidence map")
+    parser.add_argument(
+        "--require-fov",
+        action="store_true",
+        help="refuse a frame with no fisheye border (a plain photo) instead of assuming the inscribed circle",
+    )
 
 
 def _fov_from_args(args: argparse.Namespace) -> tuple[float, float, float] | None:
@@ -203,14 +226,25 @@ def run_complete(args: argparse.Namespace) -> int:
     fov = _fov_from_args(args)
     access = Access.from_args(args)
     if args.grpc:
-        files, metrics = _complete_grpc(args.grpc, image, fov, args.include_confidence, args.timeout, access)
+        files, metrics = _complete_grpc(
+            args.grpc, image, fov, args.include_confidence, args.timeout, access, args.require_fov
+        )
     elif args.url:
-        files, metrics = _complete_http(args.url, image, fov, args.include_confidence, args.timeout, access)
+        files, metrics = _complete_http(
+            args.url, image, fov, args.include_confidence, args.timeout, access, args.require_fov
+        )
     else:
         files, metrics = _complete_in_process(args, image, fov)
     written = write_outputs(args.image, args.out_dir or args.image.parent, files, metrics)
-    timings = metrics.get("metrics", {}).get("timings_ms", {})
-    print(f"{args.image}: {metrics.get('width')}×{metrics.get('height')} px, {timings.get('total', 0):.0f} ms")
+    frame_metrics = metrics.get("metrics", {})
+    timings = frame_metrics.get("timings_ms", {})
+    source = frame_metrics.get("fov_source", "")
+    print(
+        f"{args.image}: {metrics.get('width')}×{metrics.get('height')} px, {timings.get('total', 0):.0f} ms, "
+        f"FoV circle {source or 'unknown'}"
+    )
+    if source == "fallback":
+        print(f"  note: {FALLBACK_NOTE}")
     for path in written:
         print(f"  wrote {path}")
     return 0
@@ -230,6 +264,7 @@ def _complete_in_process(
         image=image,
         fov_circle=checked_fov_circle(*fov) if fov else None,
         outputs=OutputOptions(include_confidence=args.include_confidence),
+        require_fov=args.require_fov,
     )
     result = complete_now(predictor, request, settings.max_pixels)
     files = {k: getattr(result.outputs, k) for k in OUTPUT_SUFFIXES}
@@ -250,6 +285,7 @@ def _complete_http(
     include_confidence: bool,
     timeout: float,
     access: Access = Access(),
+    require_fov: bool = False,
 ) -> tuple[dict[str, bytes], dict[str, Any]]:
     import httpx
 
@@ -257,6 +293,8 @@ def _complete_http(
     if not endpoint.endswith("/complete"):
         endpoint += "/complete"
     params: dict[str, Any] = {"include_confidence": str(include_confidence).lower()}
+    if require_fov:
+        params["require_fov"] = "true"
     if fov:
         params.update(cx=fov[0], cy=fov[1], r=fov[2])
     try:
@@ -283,10 +321,14 @@ def _complete_http(
     return files, summary
 
 
-def grpc_request(image: bytes, fov: tuple[float, float, float] | None, include_confidence: bool) -> Any:
+def grpc_request(
+    image: bytes, fov: tuple[float, float, float] | None, include_confidence: bool, require_fov: bool = False
+) -> Any:
     from service.grpc_gen import fishdreamer_pb2 as pb
 
     request = pb.CompleteRequest(image=image, include_confidence=include_confidence)
+    if require_fov:
+        request.require_fov = True
     if fov:
         request.fov_circle.CopyFrom(pb.FovCircle(cx=fov[0], cy=fov[1], r=fov[2]))
     return request
@@ -310,6 +352,7 @@ def _complete_grpc(
     include_confidence: bool,
     timeout: float,
     access: Access = Access(),
+    require_fov: bool = False,
 ) -> tuple[dict[str, bytes], dict[str, Any]]:
     import grpc
 
@@ -319,7 +362,9 @@ def _complete_grpc(
         stub = pb_grpc.FishDreamerStub(channel)
         try:
             response = stub.Complete(
-                grpc_request(image, fov, include_confidence), timeout=timeout, metadata=access.grpc_metadata()
+                grpc_request(image, fov, include_confidence, require_fov),
+                timeout=timeout,
+                metadata=access.grpc_metadata(),
             )
         except grpc.RpcError as exc:
             raise CommandError(f"{address} answered {exc.code().name}: {exc.details()}") from None
@@ -348,6 +393,7 @@ CSV_COLUMNS = (
     "total_ms",
     "queue_wait_ms",
     "inference_ms",
+    "fov_source",
     "blind_fraction",
     "mean_confidence_in_fov",
     "mean_confidence_beyond_fov",
@@ -355,7 +401,19 @@ CSV_COLUMNS = (
 
 
 def run_batch(args: argparse.Namespace) -> int:
-    engine = args.engine or ("grpc" if args.grpc else "ray")
+    if args.url:
+        raise CommandError(
+            "batch streams frames over gRPC (CompleteStream): give the server's --grpc HOST:PORT, not --url "
+            "(--url is for `fishdreamer complete`)"
+        )
+    if args.engine is None and not args.grpc:
+        raise CommandError(
+            "say where to complete the frames: --grpc HOST:PORT (a running `fishdreamer serve`), or --engine ray "
+            "(a Ray cluster with --ray-address; without it a local Ray is started on this machine)"
+        )
+    if args.require_fov and (args.engine or "grpc") == "ray":
+        raise CommandError("--require-fov is for --grpc (the server refuses such frames); --engine ray lacks it")
+    engine = args.engine or "grpc"
     if engine == "grpc" and not args.grpc:
         raise CommandError("--engine grpc needs --grpc ADDR (a running server's gRPC address)")
     if engine == "ray" and args.grpc:
@@ -390,6 +448,8 @@ def run_batch(args: argparse.Namespace) -> int:
             _fov_from_args(args),
             args.include_confidence,
             Access.from_args(args),
+            require_fov=args.require_fov,
+            connect_timeout_s=args.connect_timeout,
         )
         jobs = asyncio.run(runner.run()) if todo else []
         rows = [job.outcome or {"frame": job.path.name, "status": "not_sent"} for job in jobs]
@@ -405,6 +465,13 @@ def run_batch(args: argparse.Namespace) -> int:
     )
     for row in failed[:10]:
         print(f"  failed {row['frame']}: {row.get('error')}")
+    fallbacks = [row["frame"] for row in all_rows if row.get("fov_source") == "fallback"]
+    if fallbacks:
+        print(
+            f"  {len(fallbacks)} frame(s) had no fisheye border (fov_source fallback in metrics.csv): the inscribed "
+            "circle was assumed and the rest painted over (--require-fov refuses such frames): "
+            + ", ".join(fallbacks[:5])
+        )
     return 1 if failed else 0
 
 
@@ -490,6 +557,7 @@ def write_frame(name: str, out_dir: Path, response: Any, attempts: int, client_m
         "total_ms": metrics.timings_ms.total,
         "queue_wait_ms": metrics.timings_ms.queue_wait,
         "inference_ms": metrics.timings_ms.inference,
+        "fov_source": metrics.fov_source,  # "fallback": no fisheye border found, the inscribed circle assumed
         "blind_fraction": round(metrics.blind_fraction, 6),
         "mean_confidence_in_fov": round(metrics.mean_confidence_in_fov, 6),
         "mean_confidence_beyond_fov": round(metrics.mean_confidence_beyond_fov, 6),
@@ -520,7 +588,7 @@ def _run_ray_batch(args: argparse.Namespace, todo: list[str], out_dir: Path) -> 
     if not todo:
         return []
     try:
-        connect(args.ray_address)
+        connect(args.ray_address, announce=lambda note: print(note, file=sys.stderr, flush=True))
     except RayUnavailableError as exc:
         raise CommandError(str(exc)) from None
     # On a cluster, read local files on this (the driver's) node; workers need not see the folder.
@@ -566,8 +634,12 @@ class BatchRunner:
         fov: tuple[float, float, float] | None,
         include_confidence: bool,
         access: Access = Access(),
+        require_fov: bool = False,
+        connect_timeout_s: float = 10.0,
     ) -> None:
         self.address = address
+        self.require_fov = require_fov
+        self.connect_timeout_s = connect_timeout_s
         self.access = access
         self.jobs = [FrameJob(path, f"{index:06d}:{path.name}") for index, path in enumerate(images)]
         self.out_dir = out_dir
@@ -592,6 +664,7 @@ class BatchRunner:
         self.wake = asyncio.Event()
         self.progress = tqdm(total=len(self.jobs), unit="frame", desc="completing")
         async with self.access.channel(self.address, aio=True) as channel:
+            await self._connected(channel)
             stub = pb_grpc.FishDreamerStub(channel)
             stream_failures = 0
             while self.outstanding > 0:
@@ -609,9 +682,26 @@ class BatchRunner:
                         raise CommandError(
                             f"{self.address} kept failing ({exc.code().name}: {exc.details()}); gave up"
                         ) from None
-                    await asyncio.sleep(self._delay(stream_failures))
+                    delay = self._delay(stream_failures)
+                    print(
+                        f"{self.address}: {exc.code().name} ({exc.details()}); retry {stream_failures} of "
+                        f"{self.retries} in {delay:.1f} s",
+                        file=sys.stderr,
+                    )
+                    await asyncio.sleep(delay)
         self.progress.close()
         return self.jobs
+
+    async def _connected(self, channel: Any) -> None:
+        """Wait (bounded) for the server to accept the connection: a dead port is one clear error, not retries."""
+        try:
+            await asyncio.wait_for(channel.channel_ready(), self.connect_timeout_s)
+        except asyncio.TimeoutError:
+            self.progress.close()
+            raise CommandError(
+                f"cannot reach a gRPC server at {self.address} within {self.connect_timeout_s:g} s "
+                "(--connect-timeout); is `fishdreamer serve` running there, and is that its --grpc-port?"
+            ) from None
 
     async def _one_stream(self, stub: Any, in_flight: dict[str, FrameJob]) -> None:
         from service.grpc_gen import fishdreamer_pb2 as pb
@@ -633,7 +723,8 @@ class BatchRunner:
                 job.attempts += 1
                 job.sent_at = time.perf_counter()
                 in_flight[job.frame_id] = job
-                request = grpc_request(await asyncio.to_thread(job.path.read_bytes), self.fov, self.include_confidence)
+                image = await asyncio.to_thread(job.path.read_bytes)
+                request = grpc_request(image, self.fov, self.include_confidence, self.require_fov)
                 await call.write(pb.StreamFrame(frame_id=job.frame_id, request=request))
             await call.done_writing()
 
