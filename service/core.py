@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from model.errors import FishDreamerError, FovError, FovNotFoundError, ImageError, ImageTooLargeError, WeightsError
+from model.labels import NUM_CLASSES, VOID, VOID_COLOR
 from service import faults
 from service.batcher import (
     Batcher,
@@ -471,14 +472,21 @@ class ServingCore:
             raise NotReadyError(self.state)
         spec = self.predictor.spec
         palette = [list(map(int, color)) for color in spec.palette]
+        classes = [
+            {
+                # void is the model's channel 19 but 255 in every label PNG: give the value a client reads
+                "train_id": VOID if index >= NUM_CLASSES else index,
+                "name": name,
+                "color": palette[index] if index < len(palette) else list(VOID_COLOR),
+            }
+            for index, name in enumerate(spec.class_names)
+        ]
         return {
             "variant": spec.variant,
             "input_size": int(spec.input_size),
             "num_classes": int(spec.num_classes),
-            "classes": [
-                {"train_id": index, "name": name, "color": palette[index] if index < len(palette) else [0, 0, 0]}
-                for index, name in enumerate(spec.class_names)
-            ],
+            "classes": classes,
+            "palette": [entry["color"] for entry in classes],  # palette[i] is classes[i]'s colour
             "runtime": spec.runtime,
             "device": spec.device,
             "precision": spec.precision,

@@ -200,7 +200,8 @@ class ModelInfoResponse(BaseModel):
     variant: str
     input_size: int
     num_classes: int
-    classes: list[ClassInfo]
+    classes: list[ClassInfo] = Field(description="Cityscapes trainIds 0-18 and void (train_id 255, as in label_png).")
+    palette: list[list[int]] = Field(description="RGB colour of each class, in the order of classes.")
     runtime: str
     device: str
     precision: str

@@ -28,8 +28,15 @@ from service.batcher import Batcher, DeadlineExceededError, InferenceError, Infe
 from service.frame_metrics import TIMING_KEYS, FrameMetrics
 
 COMPLETED_FORMATS = ("png", "jpeg", "webp", "raw")  # raw: the uint8 RGB bytes, row-major [H, W, 3]
-# png: trainId label PNG + colour PNG (default) | palette: one palette PNG that is both | gray | color | none
-LABEL_FORMATS = ("png", "palette", "gray", "color", "none")
+# What each label_format returns: the error for an unknown one lists them, so a caller need not look them up.
+LABEL_FORMAT_MEANINGS = {
+    "png": "trainId label_png + RGB label_color_png (the default)",
+    "palette": "one 8-bit palette PNG in label_png that is both",
+    "gray": "label_png only",
+    "color": "label_color_png only",
+    "none": "no labels",
+}
+LABEL_FORMATS = tuple(LABEL_FORMAT_MEANINGS)
 
 
 class UnknownCameraError(FishDreamerError):
@@ -67,7 +74,8 @@ class OutputOptions:
             )
         if self.label_format not in LABEL_FORMATS:
             raise OutputFormatError(
-                f"label format {self.label_format!r} is not supported; use one of {', '.join(LABEL_FORMATS)}"
+                f"label format {self.label_format!r} is not supported; use "
+                + "; ".join(f"{name} ({meaning})" for name, meaning in LABEL_FORMAT_MEANINGS.items())
             )
 
     @property

@@ -319,3 +319,13 @@ def test_require_fov_refuses_a_plain_photo_and_the_default_says_fallback(client)
     served = client.post("/complete", files={"image": ("p.png", photo, "image/png")})  # default: served, flagged
     assert served.status_code == 200 and served.json()["metrics"]["fov_source"] == "fallback"
     assert served.headers["x-fov-source"] == "fallback"
+
+
+def test_model_info_has_a_palette_and_void_is_the_label_value(client):
+    info = client.get("/v1/model").json()
+    assert info["palette"] == [entry["color"] for entry in info["classes"]]
+    by_name = {entry["name"]: entry for entry in info["classes"]}
+    assert by_name["void"]["train_id"] == 255, "label PNGs mark void 255: the class table must say the same"
+    body = client.post("/complete", content=fisheye_png(seed=24), headers={"content-type": "image/png"}).json()
+    labels = decode_png(base64.b64decode(body["label_png"]))
+    assert set(np.unique(labels)) <= {entry["train_id"] for entry in info["classes"]}

@@ -97,7 +97,11 @@ def test_accept_header_answers_with_the_image_alone(client, accept: str, media_t
     [
         ({"image_format": "gif"}, None, "use png, jpeg or webp"),
         ({"image_format": "raw"}, None, "raw uint8 pixels are a gRPC option"),
-        ({"label_format": "rainbow"}, None, "use one of png, palette, gray, color, none"),
+        (
+            {"label_format": "rainbow"},
+            None,
+            "palette (one 8-bit palette PNG in label_png that is both); gray (label_png only)",
+        ),
         ({"image_format": "png", "image_quality": 50}, None, "applies to jpeg and webp only"),
         ({}, "image/gif", "names no image type this service produces"),
         ({"camera_id": "never-seen-camera", "reset_camera": "true"}, None, "has no cached FoV circle to reset"),
@@ -185,7 +189,7 @@ def test_grpc_palette_and_jpeg(stub):
     ("fields", "message"),
     [
         ({"image_format": "bmp"}, "use one of png, jpeg, webp, raw"),
-        ({"label_format": "rgb"}, "use one of png, palette, gray, color, none"),
+        ({"label_format": "rgb"}, "use png (trainId label_png + RGB label_color_png (the default)); palette ("),
         ({"camera_id": "unknown-grpc-camera", "reset_camera": True}, "has no cached FoV circle to reset"),
         ({"camera_id": "x" * 200}, "at most 128"),
     ],
