@@ -9,7 +9,9 @@ Contract: input ``IMAGE`` (BYTES, one encoded image per batch element, shape ``[
 optional ``FOV_CIRCLE`` (FP32 ``[3]`` for every element, or ``[N, 3]``: cx, cy, r in input pixels);
 request parameters ``include_confidence`` / ``include_label`` (bool, as ``POST /complete``);
 outputs ``COMPLETED_IMAGE``, ``LABEL``, ``LABEL_COLOR``, ``CONFIDENCE``: BYTES ``[N]`` of PNGs, or
-with the output parameter ``format: "raw"`` UINT8 ``[N, H, W(, 3)]``; the response parameter
+with the output parameter ``format: "raw"`` UINT8 ``[N, H, W(, 3)]`` (or the request parameter ``format``, the
+default of every output: tritonclient's ``InferRequestedOutput`` cannot carry output parameters); request parameter
+``require_fov`` (bool) refuses frames with no fisheye border, as ``POST /complete``; the response parameter
 ``frames`` is JSON: per element its size, FoV circle and metrics (:class:`FrameMetrics`' shape).
 """
 
@@ -273,7 +275,13 @@ def plan_request(request: InferRequest, max_batch_size: int) -> InferPlan:
     circles = _fov_circles(by_name.get(FOV_CIRCLE), len(images))
     include_confidence = _bool_parameter(request.parameters, "include_confidence", False)
     include_label = _bool_parameter(request.parameters, "include_label", True)
-    outputs = _requested_outputs(request.outputs, include_confidence, include_label)
+    default_format = request.parameters.get("format", "png")  # for clients that cannot set output parameters
+    if default_format not in FORMATS:
+        raise bad_request(f"request parameter format={default_format!r}; use 'png' or 'raw' (UINT8)")
+    require_fov = request.parameters.get("require_fov")
+    if require_fov is not None:
+        require_fov = _bool_parameter(request.parameters, "require_fov", False)
+    outputs = _requested_outputs(request.outputs, include_confidence, include_label, default_format)
     names = {OUTPUTS[name] for name, _ in outputs}
     options = OutputOptions(
         include_completed="completed_image" in names,
@@ -285,7 +293,7 @@ def plan_request(request: InferRequest, max_batch_size: int) -> InferPlan:
     timeout = request.parameters.get("timeout")  # Triton's: microseconds
     timeout_s = float(timeout) / 1e6 if isinstance(timeout, int | float) and timeout > 0 else None
     frames = [
-        CompletionRequest(image=image, fov_circle=circle, outputs=options)
+        CompletionRequest(image=image, fov_circle=circle, outputs=options, require_fov=require_fov)
         for image, circle in zip(images, circles, strict=True)
     ]
     return InferPlan(frames, outputs, timeout_s)
@@ -327,7 +335,7 @@ def _fov_circles(tensor: Tensor | None, count: int) -> list[Any]:
 
 
 def _requested_outputs(
-    requested: list[RequestedOutput], include_confidence: bool, include_label: bool
+    requested: list[RequestedOutput], include_confidence: bool, include_label: bool, default_format: str = "png"
 ) -> list[tuple[str, bool]]:
     if not requested:
         defaults = [
@@ -335,12 +343,12 @@ def _requested_outputs(
             for name in OUTPUTS
             if (include_label or name not in ("LABEL", "LABEL_COLOR")) and (include_confidence or name != "CONFIDENCE")
         ]
-        return [(name, False) for name in defaults]
+        return [(name, default_format == "raw") for name in defaults]
     outputs = []
     for output in requested:
         if output.name not in OUTPUTS:
             raise bad_request(f"unknown output {output.name!r}; the outputs are {', '.join(OUTPUTS)}")
-        form = output.parameters.get("format", "png")
+        form = output.parameters.get("format", default_format)
         if form not in FORMATS:
             raise bad_request(f"output {output.name}: parameter format={form!r}; use 'png' or 'raw' (UINT8)")
         if any(name == output.name for name, _ in outputs):

@@ -470,3 +470,34 @@ def test_grpc_typed_contents_work_like_raw_contents(server, http):
     served = decode_png(reply.raw_output_contents[0][4 : 4 + length])
     expected = complete(http, image, cx=32, cy=32, r=27)
     np.testing.assert_array_equal(served, decode_png(base64.b64decode(expected["completed_image_png"])))
+
+
+def test_raw_as_a_request_parameter_for_clients_without_output_parameters(http, server):
+    """tritonclient's InferRequestedOutput takes no parameters: the request parameter format=raw reaches it."""
+    import tritonclient.http as httpclient
+
+    image = fisheye_png((64, 56), seed=1475)
+    client = httpclient.InferenceServerClient(server.url.split("://", 1)[1])
+    image_input = httpclient.InferInput("IMAGE", [1], "BYTES")
+    image_input.set_data_from_numpy(np.array([image], dtype=np.object_))
+    result = client.infer(
+        MODEL,
+        [image_input],
+        outputs=[httpclient.InferRequestedOutput("LABEL", binary_data=True)],
+        parameters={"format": "raw"},
+    )
+    label = result.as_numpy("LABEL")
+    assert label.dtype == np.uint8 and label.shape == (1, 56, 64)
+    np.testing.assert_array_equal(label[0], decode_png(base64.b64decode(complete(http, image)["label_png"])))
+    refused = http.post(
+        f"/v2/models/{MODEL}/infer",
+        content=json.dumps(
+            {
+                "inputs": [
+                    {"name": "IMAGE", "datatype": "BYTES", "shape": [1], "data": [base64.b64encode(image).decode()]}
+                ],
+                "parameters": {"format": "jpeg"},
+            }
+        ),
+    )
+    assert refused.status_code == 400 and "request parameter format='jpeg'" in refused.text
