@@ -91,3 +91,13 @@ def test_info_command_error_is_one_line(tmp_path: Path) -> None:
     )
     assert result.returncode == 2
     assert "no weights at" in result.stderr and "Traceback" not in result.stderr
+
+
+def test_info_text_starts_with_a_one_line_summary() -> None:
+    result = subprocess.run(
+        [sys.executable, "-m", "service.cli", "info"], capture_output=True, text=True, timeout=120
+    )  # the embedded default, whose provenance is the long training record
+    assert result.returncode == 0, result.stderr
+    first = result.stdout.splitlines()[0]
+    assert first.startswith("summary ") and "M parameters" in first and "px input" in first, first
+    assert "validation mIoU" in first, first

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
+from typing import Any
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -58,6 +59,7 @@ def cmd_info(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(summary, indent=2))
         return 0
+    print(f"summary     {one_line_summary(info)}")  # the answer first; the full provenance follows
     print(f"weights     {summary['path']}")
     print(f"variant     {info.variant}  ({info.config.description})")
     print(f"parameters  {info.parameters:,} in {info.tensors} tensors")
@@ -65,6 +67,25 @@ def cmd_info(args: argparse.Namespace) -> int:
     print(f"sha256      {info.sha256}")
     print("provenance  " + json.dumps(info.provenance, indent=2).replace("\n", "\n            "))
     return 0
+
+
+def one_line_summary(info: Any) -> str:
+    """Variant, size, input and, when the provenance has them, training and validation in one line."""
+    provenance = info.provenance if isinstance(info.provenance, dict) else {}
+    parts = [info.variant, f"{info.parameters / 1e6:.1f} M parameters", f"{info.input_size} px input"]
+    steps, data = provenance.get("steps"), provenance.get("data")
+    if steps:
+        samples = data.get("train_samples") if isinstance(data, dict) else None
+        parts.append(f"trained {steps} steps" + (f" on {samples} frames" if samples else ""))
+    elif provenance.get("source"):
+        parts.append(f"from {provenance['source']}")
+    validation = provenance.get("validation")
+    if isinstance(validation, dict) and "miou" in validation:
+        scores = f"validation mIoU {validation['miou']:.1f} %"
+        if "psnr" in validation:
+            scores += f", PSNR {validation['psnr']:.2f} dB"
+        parts.append(scores + (f" ({validation['count']:.0f} frames)" if "count" in validation else ""))
+    return "; ".join(parts)
 
 
 def cmd_import_official(args: argparse.Namespace) -> int:
