@@ -59,8 +59,10 @@ LABEL org.opencontainers.image.title="fishdreamer-serving" \
       org.opencontainers.image.description="FishDreamer fisheye semantic completion over HTTP and gRPC" \
       org.opencontainers.image.licenses="Apache-2.0" \
       io.fishdreamer.variant="${VARIANT}"
+# /out: the fleet client's output folder; a named volume mounted there takes this owner, so the user can write it.
 RUN groupadd --system --gid 10001 fishdreamer \
- && useradd --system --uid 10001 --gid fishdreamer --create-home --home-dir /home/fishdreamer fishdreamer
+ && useradd --system --uid 10001 --gid fishdreamer --create-home --home-dir /home/fishdreamer fishdreamer \
+ && install -d -o fishdreamer -g fishdreamer /out
 COPY --from=builder /opt/venv /opt/venv
 # The fleet-client demo streams these over gRPC; writable so `fishdreamer batch` can put outputs beside them.
 COPY --chown=fishdreamer:fishdreamer service/static/samples /samples

@@ -55,11 +55,18 @@ services:
       - prometheus
     restart: unless-stopped
 
-  # Streams the bundled sample frames over gRPC CompleteStream once the service reports ready.
+  # Streams the bundled sample frames over gRPC CompleteStream once the service reports ready. Its outputs go to
+  # the named volume fleet-out, which outlives the container (`docker compose down` keeps it; `down -v` drops it):
+  #   docker compose -f docker/docker-compose.yml cp fleet-client:/out ./fleet-out
   fleet-client:
     <<: *fishdreamer-image
-    command: ["batch", "/samples", "--grpc", "service:50051"]
+    command: ["batch", "/samples", "--grpc", "service:50051", "--out", "/out"]
+    volumes:
+      - fleet-out:/out
     depends_on:
       service:
         condition: service_healthy
     restart: "no"
+
+volumes:
+  fleet-out: {}

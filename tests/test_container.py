@@ -200,8 +200,13 @@ def test_compose_has_the_demo_stack(compose_config: dict) -> None:
 def test_fleet_client_streams_the_samples_over_grpc_once_ready(compose_config: dict) -> None:
     fleet = compose_config["services"]["fleet-client"]
     assert fleet["image"] == compose_config["services"]["service"]["image"]
-    assert fleet["command"] == ["batch", "/samples", "--grpc", f"service:{DEFAULTS['grpc_port']}"]
+    assert fleet["command"] == ["batch", "/samples", "--grpc", f"service:{DEFAULTS['grpc_port']}", "--out", "/out"]
     assert fleet["depends_on"]["service"]["condition"] == "service_healthy"
+    # The outputs outlive the container: /out is a named volume, and the image makes /out the user's.
+    mounts = [v.split(":")[:2] if isinstance(v, str) else [v["source"], v["target"]] for v in fleet["volumes"]]
+    assert mounts == [["fleet-out", "/out"]]  # docker-compose v1 prints the short form, v2 the long one
+    assert "fleet-out" in compose_config["volumes"]
+    assert any("install -d -o fishdreamer -g fishdreamer /out" in run for run in dockerfile_stages()[-1].all("RUN"))
     # /samples in the image holds the page's bundled frames (the Dockerfile copies them there).
     assert any(
         args.split()[-2:] == ["service/static/samples", "/samples"] for args in dockerfile_stages()[-1].all("COPY")
@@ -305,6 +310,7 @@ def test_entry_command_serves_and_the_healthcheck_follows_readiness(tmp_path: Pa
         fleet_command = _compose_fleet_command()
         fleet_command[fleet_command.index("/samples")] = str(samples)
         fleet_command[fleet_command.index("--grpc") + 1] = f"127.0.0.1:{server.grpc_port}"
+        fleet_command[fleet_command.index("--out") + 1] = str(samples / "completed")
         fleet = subprocess.run(
             [venv_executable(SERVE_COMMAND[0]), *fleet_command],
             capture_output=True,
