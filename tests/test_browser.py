@@ -354,7 +354,7 @@ def test_void_is_not_drawn_black_like_the_border(page, server: RunningServer) ->
     assert legend.get("void") == "rgb(255, 0, 255)", legend
 
 
-def test_a_plain_photo_is_said_to_have_no_fisheye_border(page, server: RunningServer) -> None:
+def _plain_photo() -> dict:
     import io
 
     import numpy as np
@@ -363,10 +363,23 @@ def test_a_plain_photo_is_said_to_have_no_fisheye_border(page, server: RunningSe
     pixels = np.random.default_rng(0).integers(60, 255, size=(240, 320, 3), dtype=np.uint8)  # bright to the edges
     photo = io.BytesIO()
     Image.fromarray(pixels).save(photo, format="PNG")
+    return {"name": "photo.png", "mimeType": "image/png", "buffer": photo.getvalue()}
+
+
+def test_a_plain_photo_is_refused_when_the_page_asks_for_a_fisheye_border(page, server: RunningServer) -> None:
     page.goto(server.base_url + "/")
-    page.set_input_files(
-        "#image-file", files=[{"name": "photo.png", "mimeType": "image/png", "buffer": photo.getvalue()}]
-    )
+    page.set_input_files("#image-file", files=[_plain_photo()])
+    page.check("#require-fov")
+    page.click("#complete-button")
+    page.wait_for_selector("#error:not([hidden])", timeout=RESULT_TIMEOUT_MS)
+    message = page.inner_text("#error")
+    assert "HTTP 422, fov_not_found" in message and "no fisheye border was found" in message, message
+    assert page.is_hidden("#results")
+
+
+def test_a_plain_photo_is_said_to_have_no_fisheye_border(page, server: RunningServer) -> None:
+    page.goto(server.base_url + "/")
+    page.set_input_files("#image-file", files=[_plain_photo()])
     page.click("#complete-button")
     page.wait_for_function(RESULT_OR_ERROR_SHOWN, timeout=RESULT_TIMEOUT_MS)
     assert page.is_hidden("#error"), page.inner_text("#error")

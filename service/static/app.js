@@ -14,6 +14,7 @@
     cy: $("fov-cy"),
     r: $("fov-r"),
     includeConfidence: $("include-confidence"),
+    requireFov: $("require-fov"),
     sendTruth: $("send-truth"),
     button: $("complete-button"),
     status: $("status"),
@@ -313,6 +314,7 @@
         form.append("r", String(circle.r));
       }
       form.append("include_confidence", els.includeConfidence.checked ? "true" : "false");
+      if (els.requireFov.checked) form.append("require_fov", "true"); // unchecked: the server's setting decides
       await appendTruth(form);
 
       let response;
