@@ -326,12 +326,13 @@ COUNT_PIXELS = """img => {
   const context = canvas.getContext('2d');
   context.drawImage(img, 0, 0);
   const data = context.getImageData(0, 0, canvas.width, canvas.height).data;
-  let black = 0, magenta = 0;
+  let black = 0, checker = 0;
   for (let i = 0; i < data.length; i += 4) {
-    if (data[i] === 0 && data[i + 1] === 0 && data[i + 2] === 0) black++;
-    if (data[i] === 255 && data[i + 1] === 0 && data[i + 2] === 255) magenta++;
+    const grey = data[i] === data[i + 1] && data[i + 1] === data[i + 2];
+    if (grey && data[i] === 0) black++;
+    if (grey && (data[i] === 255 || data[i] === 190)) checker++;  // the page's void checkerboard
   }
-  return [black, magenta];
+  return [black, checker];
 }"""
 
 
@@ -343,15 +344,15 @@ def test_void_is_not_drawn_black_like_the_border(page, server: RunningServer) ->
         ".then(img => (" + COUNT_PIXELS + ")(img))",
     )
     assert black_served > 0, "precondition: the service's segmentation has void (black) pixels"
-    black, magenta = page.eval_on_selector("#label-image", COUNT_PIXELS)
-    assert black == 0 and magenta == black_served, (black, magenta, black_served)
+    black, checker = page.eval_on_selector("#label-image", COUNT_PIXELS)
+    assert black == 0 and checker == black_served, (black, checker, black_served)
     legend = dict(
         page.eval_on_selector_all(
             "#legend tbody tr",
             "rows => rows.map(r => [r.cells[1].textContent, r.cells[0].firstChild.style.background])",
         )
     )
-    assert legend.get("void") == "rgb(255, 0, 255)", legend
+    assert "conic-gradient" in legend.get("void", ""), legend
 
 
 def _plain_photo() -> dict:

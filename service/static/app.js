@@ -40,9 +40,12 @@
     downloadLabel: $("download-label"),
     downloadConfidence: $("download-confidence"),
   };
-  // Void (trainId 255) is black in the Cityscapes palette, like a fisheye's dark border: the page shows it magenta,
-  // a colour no class has, so "no class" cannot be mistaken for "untouched".
-  const VOID_DISPLAY = [255, 0, 255];
+  // Void (trainId 255) is black in the Cityscapes palette, like a fisheye's dark border: the page shows it as a
+  // white / grey checkerboard (neither grey is a class colour; magenta would be, nearly: sidewalk), so "no class"
+  // cannot be mistaken for "untouched".
+  const VOID_LEVELS = [255, 190];
+  const VOID_CELL_PX = 8;
+  const VOID_SWATCH = "repeating-conic-gradient(#ffffff 0 25%, #bebebe 0 50%) 0 0 / 0.6rem 0.6rem";
   const API_KEY_STORAGE = "fishdreamer-api-key";
 
   // The chosen frame: {kind: "file" | "sample", name, file?, url?, truthImageUrl?, truthLabelUrl?};
@@ -154,7 +157,7 @@
       classOrder.push(name);
       classColors.set(name, color);
     });
-    classColors.set("void", `rgb(${VOID_DISPLAY.join(", ")})`);
+    classColors.set("void", VOID_SWATCH);
   }
 
   async function loadModelInfo() {
@@ -357,7 +360,7 @@
     return `data:image/${type};base64,${base64}`;
   }
 
-  // The colour segmentation with void pixels (pure black: no class has that colour) repainted VOID_DISPLAY.
+  // The colour segmentation with void pixels (pure black: no class has that colour) repainted as a checkerboard.
   async function voidShown(dataUrl) {
     const img = new Image();
     await setImage(img, dataUrl, "segmentation");
@@ -370,9 +373,10 @@
     const data = pixels.data;
     for (let i = 0; i < data.length; i += 4) {
       if (data[i] === 0 && data[i + 1] === 0 && data[i + 2] === 0) {
-        data[i] = VOID_DISPLAY[0];
-        data[i + 1] = VOID_DISPLAY[1];
-        data[i + 2] = VOID_DISPLAY[2];
+        const x = (i / 4) % canvas.width;
+        const y = Math.floor(i / 4 / canvas.width);
+        const level = VOID_LEVELS[(Math.floor(x / VOID_CELL_PX) + Math.floor(y / VOID_CELL_PX)) % 2];
+        data[i] = data[i + 1] = data[i + 2] = level;
       }
     }
     context.putImageData(pixels, 0, 0);
