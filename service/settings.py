@@ -195,7 +195,7 @@ class ServiceSettings(BaseSettings):
         """These settings with timeouts that a full batch of ``batch_s`` seconds fits, and what was changed.
 
         A model that takes tens of seconds per batch on a CPU (the release's ``fishdreamer-s``: 38.7 s
-        of model time per 512×512 frame, README "Release checkpoint") would time out every request at
+        of model time per 512×512 frame, docs/model.md "Release checkpoint") would time out every request at
         the default 30 s and mark the server stalled at every batch of 2. A default request timeout is
         raised to 3 batches (one ahead, its own, the stages), a default stall timeout to 5; a timeout
         the operator set is kept, with a warning when one batch does not fit in it.

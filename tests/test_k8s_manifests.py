@@ -25,7 +25,7 @@ from tests.service_support import REPO, start_server
 
 pytestmark = pytest.mark.skipif(kubectl() is None, reason=f"kubectl (with kustomize) not found; {INSTALL_HINT}")
 
-# bench/bench_soak.py --runtime auto --mix 640x480:1 (README "Scaling out"): the default runtime's warm
+# bench/bench_soak.py --runtime auto --mix 640x480:1 (docs/deployment.md "Scaling out"): the default runtime's warm
 # idle RSS and the per-request footprint at 640x480.
 SOAK_IDLE_MIB = 783.1
 SOAK_FOOTPRINT_MIB = 16.5

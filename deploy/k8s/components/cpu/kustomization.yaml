@@ -1,4 +1,4 @@
-# CPU replicas, sized from bench/bench_soak.py --mix 640x480:1 (README "Scaling out"): one replica on 2
+# CPU replicas, sized from bench/bench_soak.py --mix 640x480:1 (docs/deployment.md "Scaling out"): one replica on 2
 # cores, default runtime (auto: OpenVINO), one inference thread, sustained 14.28 frames/s; warm idle RSS
 # 783.1 MiB, 16.5 MiB per request held at 640x480.
 apiVersion: kustomize.config.k8s.io/v1alpha1
