@@ -110,3 +110,19 @@ def test_bundled_samples_are_what_make_samples_generates(tmp_path) -> None:
         # JPEG decoders may differ by a level or two across libjpeg builds; labels must match exactly.
         tolerance = 0 if relative.endswith(".png") else 2.0
         assert np.abs(fresh - bundled).mean() <= tolerance, f"{relative} is stale: run scripts/make_samples"
+
+
+@pytest.mark.parametrize("path", ["/docs", "/redoc"])
+def test_api_docs_load_their_assets_from_the_service_not_a_cdn(path: str) -> None:
+    from service.core import ServingCore
+    from service.http_app import create_app
+    from service.settings import ServiceSettings
+
+    app_client = TestClient(create_app(ServingCore(ServiceSettings())))  # the model is never started
+    page = app_client.get(path)
+    assert page.status_code == 200
+    assert not re.findall(r"https?://[^\s\"'<>]+", page.text), f"{path} loads from other hosts"
+    assets = re.findall(r'(?:src|href)="(/static/[^"]+)"', page.text)
+    assert any(asset.endswith(".js") for asset in assets), assets
+    for asset in assets:
+        assert app_client.get(asset).status_code == 200, asset
