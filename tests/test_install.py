@@ -137,7 +137,7 @@ def test_make_runtime_venv_in_a_fresh_venv_with_a_hanging_torch_index(tmp_path: 
             timeout=1200,
         )
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-4000:]
-    assert "torch from a local wheel" in done.stdout, done.stdout
+    assert "or from a local wheel (pip's find-links); no index asked" in done.stdout, done.stdout
     assert not accepted, "pip asked the torch index although the wheel was local"
     help_text = subprocess.run(
         [str(venv / "bin" / "fishdreamer"), "serve", "--help"], capture_output=True, text=True, check=True
