@@ -20,7 +20,8 @@ from typing import Any
 
 import numpy as np
 
-from model.errors import FishDreamerError, FovError, ImageError, ImageTooLargeError, WeightsError
+from model.errors import FishDreamerError, FovError, FovNotFoundError, ImageError, ImageTooLargeError, WeightsError
+from model.labels import NUM_CLASSES, VOID, VOID_COLOR
 from service import faults
 from service.batcher import (
     Batcher,
@@ -63,6 +64,8 @@ def classify(exc: BaseException) -> ServiceError:
     """Map any exception from the core onto the one error vocabulary of the service."""
     if isinstance(exc, ServiceError):
         return exc
+    if isinstance(exc, FovNotFoundError):
+        return ServiceError(ErrorCode.FOV_NOT_FOUND, str(exc))
     if isinstance(exc, FovError):
         return ServiceError(ErrorCode.INVALID_FOV_CIRCLE, str(exc))
     if isinstance(exc, ImageTooLargeError):
@@ -385,6 +388,8 @@ class ServingCore:
         # the transports stop taking new ones.
         if self.pipeline is None or self.state not in (CoreState.READY, CoreState.DRAINING):
             raise NotReadyError(self.state)
+        if request.require_fov is None:  # the request did not say: the server's setting decides
+            request.require_fov = self.settings.require_fov
         result = await self.pipeline.run(request)
         self.metrics.queue_wait.observe(result.metrics.timings_ms.queue_wait / 1000.0)
         self.metrics.fov_circles.labels(source=result.metrics.fov_source).inc()
@@ -467,14 +472,21 @@ class ServingCore:
             raise NotReadyError(self.state)
         spec = self.predictor.spec
         palette = [list(map(int, color)) for color in spec.palette]
+        classes = [
+            {
+                # void is the model's channel 19 but 255 in every label PNG: give the value a client reads
+                "train_id": VOID if index >= NUM_CLASSES else index,
+                "name": name,
+                "color": palette[index] if index < len(palette) else list(VOID_COLOR),
+            }
+            for index, name in enumerate(spec.class_names)
+        ]
         return {
             "variant": spec.variant,
             "input_size": int(spec.input_size),
             "num_classes": int(spec.num_classes),
-            "classes": [
-                {"train_id": index, "name": name, "color": palette[index] if index < len(palette) else [0, 0, 0]}
-                for index, name in enumerate(spec.class_names)
-            ],
+            "classes": classes,
+            "palette": [entry["color"] for entry in classes],  # palette[i] is classes[i]'s colour
             "runtime": spec.runtime,
             "device": spec.device,
             "precision": spec.precision,

@@ -146,6 +146,13 @@ class ServiceSettings(BaseSettings):
         "so calls in flight hold at most this × max_body_bytes.",
     )
 
+    require_fov: bool = Field(
+        False,
+        description="Refuse frames whose FoV border cannot be found (a plain photo: fov_source 'fallback') with "
+        "fov_not_found (HTTP 422, gRPC FAILED_PRECONDITION) instead of assuming the inscribed circle and painting "
+        "over the rest; a request's require_fov overrides it.",
+    )
+
     # Security (all off by default)
     api_key: SecretStr | None = Field(
         None,
@@ -188,7 +195,7 @@ class ServiceSettings(BaseSettings):
         """These settings with timeouts that a full batch of ``batch_s`` seconds fits, and what was changed.
 
         A model that takes tens of seconds per batch on a CPU (the release's ``fishdreamer-s``: 38.7 s
-        of model time per 512×512 frame, README "Release checkpoint") would time out every request at
+        of model time per 512×512 frame, docs/model.md "Release checkpoint") would time out every request at
         the default 30 s and mark the server stalled at every batch of 2. A default request timeout is
         raised to 3 batches (one ahead, its own, the stages), a default stall timeout to 5; a timeout
         the operator set is kept, with a warning when one batch does not fit in it.

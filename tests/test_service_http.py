@@ -308,3 +308,24 @@ def test_a_lone_request_does_not_wait_out_the_batch_delay(compact_weights):
         assert info.batch_wait == "arriving" and info.max_batch_delay_ms == 5000
     finally:
         assert server.terminate() == 0, server.log()
+
+
+def test_require_fov_refuses_a_plain_photo_and_the_default_says_fallback(client):
+    photo = png_bytes(np.random.default_rng(23).integers(30, 220, (80, 96, 3), dtype=np.uint8))  # no dark border
+    refused = client.post("/complete", params={"require_fov": "true"}, files={"image": ("p.png", photo, "image/png")})
+    assert refused.status_code == 422, refused.text
+    assert refused.json()["error"] == "fov_not_found"
+    assert "require_fov" in refused.json()["detail"]
+    served = client.post("/complete", files={"image": ("p.png", photo, "image/png")})  # default: served, flagged
+    assert served.status_code == 200 and served.json()["metrics"]["fov_source"] == "fallback"
+    assert served.headers["x-fov-source"] == "fallback"
+
+
+def test_model_info_has_a_palette_and_void_is_the_label_value(client):
+    info = client.get("/v1/model").json()
+    assert info["palette"] == [entry["color"] for entry in info["classes"]]
+    by_name = {entry["name"]: entry for entry in info["classes"]}
+    assert by_name["void"]["train_id"] == 255, "label PNGs mark void 255: the class table must say the same"
+    body = client.post("/complete", content=fisheye_png(seed=24), headers={"content-type": "image/png"}).json()
+    labels = decode_png(base64.b64decode(body["label_png"]))
+    assert set(np.unique(labels)) <= {entry["train_id"] for entry in info["classes"]}
