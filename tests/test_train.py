@@ -291,3 +291,89 @@ def test_cli_reports_a_missing_config_in_one_line(tmp_path: Path, capsys: pytest
 
     assert main(["train", str(tmp_path / "nope.toml")]) == 2
     assert "does not exist" in capsys.readouterr().err
+
+
+# --- real-frame training (issue 21): no loss on pixels without ground truth, a frozen segmentation --------
+REAL_CONFIG = REPO / "configs" / "train_default_compact_fill_real.toml"
+GPU_CONFIG = REPO / "configs" / "train_gpu_compact_real.toml"
+IMAGE_HEAD = ("bi_decoder.conv8_2.", "bi_decoder.atten2.", "bi_decoder.conv7.", "bi_decoder.conv3.",
+              "bi_decoder.conv4.", "bi_decoder.conv5.")  # fmt: skip
+
+
+def _batch_with_void_corners(trainer: Trainer) -> dict:
+    batch = next(iter(torch.utils.data.DataLoader(trainer.train_set, batch_size=2)))
+    size = batch["image"].shape[-1]
+    yy, xx = torch.meshgrid(torch.arange(size), torch.arange(size), indexing="ij")
+    corners = torch.hypot(yy - size / 2 + 0.5, xx - size / 2 + 0.5) > 0.48 * size
+    batch["image"][:, :, corners] = 0.0  # as beyond a lens' image circle: black and void
+    batch["label"][:, corners] = 255
+    return batch
+
+
+@pytest.mark.parametrize("ignore", [True, False])
+def test_pixels_without_ground_truth_count_in_no_image_loss(tiny_set: Path, tmp_path: Path, ignore: bool) -> None:
+    import copy
+
+    from model.train.trainer import has_truth
+
+    config = _smoke_config(tiny_set, tmp_path / "run")
+    config.data.hflip = False
+    config.loss.lambda_adv = config.loss.lambda_fm = config.loss.lambda_hp = 0.0
+    config.loss.ignore_no_truth = ignore
+    trainer = Trainer(config)
+    batch = _batch_with_void_corners(trainer)
+    before = copy.deepcopy(trainer.generator).train()
+    torch.manual_seed(0)
+    logged = trainer.train_step(batch)
+    torch.manual_seed(0)
+    image, mask = batch["image"], batch["mask"]
+    predicted, _ = before(image * (1.0 - mask))
+    truth = has_truth(image, batch["label"])[:, None]
+    assert not truth.all() and truth.any()
+    masked = torch.where(truth, predicted, image) if ignore else predicted
+    assert logged["rec"] == pytest.approx(float((masked - image).abs().mean().detach()), rel=1e-4)
+
+
+def test_a_frozen_backbone_and_segmentation_head_keep_the_segmentation_exactly(tiny_set: Path, tmp_path: Path) -> None:
+    config = _smoke_config(tiny_set, tmp_path / "run")
+    config.model.trainable = IMAGE_HEAD
+    config.loss.lambda_adv = config.loss.lambda_fm = config.loss.lambda_ce = config.loss.lambda_lovasz = 0.0
+    trainer = Trainer(config)
+    probe = torch.rand(1, 3, trainer.generator.config.img_size, trainer.generator.config.img_size)
+    trainer.generator.eval()
+    with torch.no_grad():
+        image_before, seg_before = trainer.generator(probe)
+    for batch in itertools.islice(trainer._loader(), 3):
+        trainer.train_step(batch)
+    trainer.generator.eval()
+    with torch.no_grad():
+        image_after, seg_after = trainer.generator(probe)
+    assert torch.equal(seg_before, seg_after)  # weights and BatchNorm statistics untouched
+    assert not torch.equal(image_before, image_after)
+    frozen = [n for n, p in trainer.generator.named_parameters() if not p.requires_grad]
+    assert frozen and all(not n.startswith(IMAGE_HEAD) for n in frozen)
+    config.model.trainable = ("bi_decoder.no_such_layer.",)
+    with pytest.raises(TrainConfigError, match="no_such_layer"):
+        Trainer(config)
+
+
+@pytest.mark.parametrize("path", [REAL_CONFIG, GPU_CONFIG])
+def test_the_real_frame_configs_run_on_a_cpu_unchanged_but_for_data_and_device(
+    path: Path, tiny_set: Path, tmp_path: Path
+) -> None:
+    """The GPU configuration is dry-run here: one step, one checkpoint, an exact resume (no GPU is lent)."""
+    config = load_config(path)
+    assert config.loss.ignore_no_truth and config.model.trainable and config.run.amp == "auto"
+    config.data.root = config.data.unlabelled_root = str(tiny_set)
+    config.data.num_workers = 0
+    config.data.image_size = 64
+    config.model.overrides = {"img_size": 64}
+    config.model.init_from = ""
+    config.optim.batch_size, config.data.unlabelled_batch_size = 2, 1
+    config.run.device, config.run.out_dir, config.run.progress = "cpu", str(tmp_path / "run"), False
+    config.run.checkpoint_interval, config.run.val_interval, config.run.val_samples = 1, 1, 2
+    trainer = Trainer(config)
+    trainer.fit(max_steps=1)
+    resumed = Trainer(config)
+    resumed.load_checkpoint(Path(config.run.out_dir) / "checkpoints" / "last.pt")
+    assert resumed.step == 1 and _state_equal(resumed.generator.state_dict(), trainer.generator.state_dict())

@@ -182,6 +182,30 @@ def render_panorama_views(panorama: np.ndarray, name: str, views: int, seed: int
     return rendered
 
 
+def write_panorama_views(out: Path, name: str, panorama: np.ndarray, views: int, seed: int) -> list[dict]:
+    """Render one tone-mapped panorama's views into ``out/test/<name>``; returns their manifest records."""
+    records = []
+    for index, (view, frame, mask) in enumerate(render_panorama_views(panorama, name, views, seed)):
+        stem = f"{name}-v{index}"
+        folder = Path(out) / SPLIT / name
+        write_atomic(folder / f"{stem}{IMAGE_SUFFIX}", encode_png(frame, rgb=True))
+        write_atomic(folder / f"{stem}{MASK_SUFFIX}", encode_png(mask))
+        records.append({
+            "split": SPLIT, "city": name, "stem": stem, "view": asdict(view), "fov_circle": asdict(view.fov_circle),
+        })  # fmt: skip
+    return records
+
+
+def write_manifest(out: Path, files: list[dict], source: dict, views: int, seed: int) -> dict[str, object]:
+    manifest = {
+        "format": MANIFEST_FORMAT, "source": source, "seed": seed, "views_per_panorama": views,
+        "frame_shapes": [list(s) for s in FRAME_SHAPES], "projection": "equidistant",
+        "splits": {SPLIT: len(files)}, "count": len(files), "files": files,
+    }  # fmt: skip
+    write_atomic(Path(out) / MANIFEST_NAME, (json.dumps(manifest, indent=1) + "\n").encode())
+    return manifest
+
+
 def build_panorama_set(
     out: Path, worlds: Path = BLENDER_WORLDS, views: int = DEFAULT_VIEWS, seed: int = DEFAULT_SEED
 ) -> dict[str, object]:
@@ -189,27 +213,11 @@ def build_panorama_set(
     paths = sorted(Path(worlds).glob("*.exr"))
     if not paths:
         raise DatasetError(f"no *.exr panoramas in {worlds}; install Debian's blender-data or pass another folder")
-    out = Path(out)
     files = []
     for path in paths:
-        panorama = tone_map(read_exr(path))
-        for index, (view, frame, mask) in enumerate(render_panorama_views(panorama, path.stem, views, seed)):
-            stem = f"{path.stem}-v{index}"
-            folder = out / SPLIT / path.stem
-            write_atomic(folder / f"{stem}{IMAGE_SUFFIX}", encode_png(frame, rgb=True))
-            write_atomic(folder / f"{stem}{MASK_SUFFIX}", encode_png(mask))
-            files.append({
-                "split": SPLIT, "city": path.stem, "stem": stem, "view": asdict(view),
-                "fov_circle": asdict(view.fov_circle), "source": path.name,
-            })  # fmt: skip
-    manifest = {
-        "format": MANIFEST_FORMAT,
-        "source": {"path": str(worlds), "panoramas": [p.name for p in paths], "licence": _licence(worlds)},
-        "seed": seed, "views_per_panorama": views, "frame_shapes": [list(s) for s in FRAME_SHAPES],
-        "projection": "equidistant", "splits": {SPLIT: len(files)}, "count": len(files), "files": files,
-    }  # fmt: skip
-    write_atomic(out / MANIFEST_NAME, (json.dumps(manifest, indent=1) + "\n").encode())
-    return manifest
+        files += write_panorama_views(out, path.stem, tone_map(read_exr(path)), views, seed)
+    source = {"path": str(worlds), "panoramas": [p.name for p in paths], "licence": _licence(worlds)}
+    return write_manifest(out, files, source, views, seed)
 
 
 def _licence(worlds: Path) -> str:

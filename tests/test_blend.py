@@ -1,0 +1,147 @@
+"""The served completion covers the whole frame: geometry on generated true-fisheye panorama frames,
+the source map and its fractions, the calibrated blend and the de-blocking filter."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from model.blend import (
+    SOURCE_FILL,
+    SOURCE_MODEL,
+    SOURCE_OBSERVED,
+    BlendError,
+    BlendPolicy,
+    deblock,
+    frame_fill,
+)
+from model.data.panorama import FisheyeView, blind_mask, render_fisheye, write_manifest, write_panorama_views
+from model.predictor import Predictor
+
+
+def generated_panorama(width: int = 512, height: int = 256, seed: int = 0) -> np.ndarray:
+    """An equirectangular street-like scene with no dark pixel: sky gradient, facades, textured ground."""
+    rng = np.random.default_rng(seed)
+    ys, xs = np.mgrid[0:height, 0:width].astype(np.float64)
+    latitude = 0.5 - (ys + 0.5) / height  # +0.5 up … −0.5 down
+    sky = np.stack([120 + 60 * latitude * 2, 160 + 40 * latitude * 2, np.full_like(xs, 215)], -1)
+    facade_top = 0.12 + 0.06 * np.sin(xs / width * 2 * math.pi * 5)
+    facades = np.stack([170 + 30 * np.sin(xs / 9.0), 140 + 20 * np.cos(ys / 7.0), np.full_like(xs, 110)], -1)
+    ground = np.stack([110 + 20 * np.sin(xs / 5.0 + ys / 3.0), np.full_like(xs, 100), np.full_like(xs, 90)], -1)
+    image = np.where((latitude > facade_top)[..., None], sky, np.where((latitude > -0.02)[..., None], facades, ground))
+    image += rng.normal(0, 3, image.shape)
+    return np.clip(np.rint(image), 60, 230).astype(np.uint8)
+
+
+@pytest.fixture(scope="module")
+def predictor() -> Predictor:
+    return Predictor.load(None)  # the embedded default, as served
+
+
+def _view(width: int, height: int, cx: float | None = None, r: float | None = None) -> FisheyeView:
+    return FisheyeView(
+        shape="test", width=width, height=height, cx=width / 2 if cx is None else cx, cy=height / 2,
+        r=height / 2 if r is None else r, half_angle_deg=80.0, yaw_deg=30.0, pitch_deg=5.0, roll_deg=0.0,
+    )  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("width", "height", "cx", "r"),
+    [(1280, 960, None, None), (1920, 1080, None, None), (1280, 960, 500.0, 560.0)],  # last: off-centre, clipped
+)
+def test_every_pixel_of_a_camera_frame_is_completed_with_exact_source_fractions(
+    predictor: Predictor, width: int, height: int, cx: float | None, r: float | None
+) -> None:
+    view = _view(width, height, cx, r)
+    truth = render_fisheye(generated_panorama(), view)
+    blind = blind_mask(view) > 0
+    observed = np.where(blind[..., None], 0, truth).astype(np.uint8)
+    frame = predictor.prepare(Image.fromarray(observed), view.fov_circle)
+    completion = predictor.complete([frame])[0]
+    completed = completion.completed_image
+    assert completed.shape == truth.shape
+    assert np.array_equal(completed[~blind], truth[~blind])  # observed pixels byte for byte
+    sources = completion.source_map
+    assert sources.shape == blind.shape
+    assert np.array_equal(sources == SOURCE_OBSERVED, ~blind)
+    assert np.all(np.isin(sources[blind], (SOURCE_MODEL, SOURCE_FILL)))  # no blind pixel left without content
+    counts = np.bincount(sources.ravel(), minlength=3) / sources.size
+    extras = completion.extras
+    assert (extras["observed_fraction"], extras["model_fraction"], extras["fill_fraction"]) == tuple(counts)
+    assert extras["uncovered_fraction"] == 0.0 and extras["completed_fraction"] == pytest.approx(blind.mean())
+    beyond_square = np.ones(blind.shape, bool)
+    x0, y0 = max(int(extras["canvas_left"]), 0), max(int(extras["canvas_top"]), 0)
+    side = int(extras["canvas_side"])
+    beyond_square[y0 : y0 + side, x0 : x0 + side] = False
+    assert beyond_square.any() and np.all(sources[beyond_square] == SOURCE_FILL)
+    # the ground truth has no pixel darker than 60: a completion that continues the scene has none either
+    assert completed[blind].max(axis=1).min() >= 40
+    error = completed[blind].astype(np.float64) - truth[blind]
+    assert 10 * math.log10(255**2 / np.mean(error**2)) > 18.0  # smooth scene: the fill alone reaches ~25 dB
+
+
+def test_fill_mode_uses_no_model_pixel_and_model_mode_fills_only_beyond_the_canvas(predictor: Predictor) -> None:
+    view = _view(854, 480)
+    truth = render_fisheye(generated_panorama(), view)
+    blind = blind_mask(view) > 0
+    observed = np.where(blind[..., None], 0, truth).astype(np.uint8)
+    saved = predictor.blend
+    try:
+        results = {}
+        for mode in ("fill", "model"):
+            predictor.blend = saved.with_mode(mode) if mode != "blend" else saved
+            results[mode] = predictor.complete([predictor.prepare(Image.fromarray(observed), view.fov_circle)])[0]
+    finally:
+        predictor.blend = saved
+    fill = results["fill"]
+    assert not np.any(fill.source_map == SOURCE_MODEL)
+    assert np.array_equal(fill.completed_image, frame_fill(observed, blind.astype(np.uint8), saved.fill_long_side))
+    model = results["model"]
+    assert np.any(model.source_map == SOURCE_MODEL) and np.any(model.source_map == SOURCE_FILL)
+
+
+def test_the_calibrated_blend_is_no_worse_than_either_the_fill_or_the_model_on_its_own_data(tmp_path) -> None:
+    from model.blend_calibration import calibrate
+    from model.evaluate import evaluate_predictor
+
+    files = write_panorama_views(tmp_path, "generated", generated_panorama(seed=3), 3, seed=5)
+    write_manifest(tmp_path, files, {"generated": True}, 3, 5)
+    predictor = Predictor.load(None)
+    policy = calibrate(predictor, [(tmp_path, "test")], progress=False)
+    assert policy.mode == "blend" and all(0.0 <= w <= 1.0 for row in policy.weights for w in row)
+    assert policy.provenance["calibrated_on"][0]["pixels"] > 0
+    errors = {}
+    for mode in ("blend", "model", "fill"):
+        predictor.blend = policy.with_mode(mode)
+        result = evaluate_predictor(tmp_path, split="test", predictor=predictor, progress=False)
+        errors[mode] = 10 ** (-result["psnr_blind"] / 10)  # per-frame MSE / 255², averaged through PSNR
+    # per cell the least-squares weight is at least as good as w = 0 and w = 1 on the data it was fit on
+    assert errors["blend"] <= min(errors["fill"], errors["model"]) * 1.05
+    roundtrip = BlendPolicy.from_dict(json.loads(json.dumps(policy.to_dict())))
+    assert roundtrip == policy
+
+
+def test_a_blend_table_of_the_wrong_shape_or_format_is_refused() -> None:
+    with pytest.raises(BlendError, match="weights are"):
+        BlendPolicy(mode="blend", weights=((0.5,),))
+    with pytest.raises(BlendError, match="format"):
+        BlendPolicy.from_dict({"format": "other"})
+    with pytest.raises(BlendError, match="no calibrated blend table"):
+        BlendPolicy().with_mode("blend")
+    with pytest.raises(BlendError, match="unknown"):
+        BlendPolicy(mode="average")
+
+
+def test_deblocking_removes_a_transposed_convolution_checkerboard_and_keeps_smooth_content() -> None:
+    ys, xs = np.mgrid[0:64, 0:64]
+    smooth = (0.5 + 0.3 * np.sin(xs / 10.0) * np.cos(ys / 13.0)).astype(np.float32)
+    checker = (0.1 * (-1.0) ** (xs + ys)).astype(np.float32)
+    image = np.repeat((smooth + checker)[..., None], 3, axis=2)
+    filtered = deblock(image)
+    inner = (slice(2, -2), slice(2, -2))
+    assert np.abs(filtered[inner][..., 0] - smooth[inner]).max() < 0.01  # the checkerboard is gone
+    assert np.abs(image[inner][..., 0] - smooth[inner]).max() > 0.09
