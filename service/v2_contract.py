@@ -109,18 +109,34 @@ def bad_request(detail: str) -> ServiceError:
 
 
 # --- the raw tensor format (HTTP binary data extension, gRPC raw_*_contents) --------------------
-def element_count(shape: Sequence[int]) -> int:
+# Bounds checked before a shape is multiplied or printed: its length and its product are the caller's to choose.
+MAX_DIMS = 8  # this model's tensors have one or two; Triton's have at most a handful
+MAX_DIM = 2**63 - 1  # a dimension is an int64 on the wire (gRPC), so in JSON too
+MAX_ELEMENTS = 2**40  # far beyond any body: a product past it is refused without being finished
+
+
+def check_shape(name: str, shape: Sequence[int]) -> None:
+    """Refuse a shape whose length or dimensions no tensor of this server can have (before any work on it)."""
+    if len(shape) > MAX_DIMS:
+        raise bad_request(f"input {name}: shape has {len(shape)} dimensions; a tensor has at most {MAX_DIMS}")
+    for index, dim in enumerate(shape):
+        if not 0 <= dim <= MAX_DIM:
+            raise bad_request(f"input {name}: shape dimension {index} is not in 0 .. 2^63-1 (int64, not negative)")
+
+
+def element_count(shape: Sequence[int], name: str = "") -> int:
+    check_shape(name, shape)
     count = 1
     for dim in shape:
-        if dim < 0:
-            raise bad_request(f"shape {list(shape)} has a negative dimension")
         count *= dim
+        if count > MAX_ELEMENTS:  # stop before a product of huge dimensions grows (and is printed)
+            raise bad_request(f"input {name}: shape {list(shape)} describes more than 2^40 elements")
     return count
 
 
 def tensor_from_raw(name: str, datatype: str, shape: list[int], raw: bytes) -> Tensor:
     """One tensor from its raw bytes: little-endian, row major; a BYTES element is a uint32 length + bytes."""
-    count = element_count(shape)
+    count = element_count(shape, name)
     if datatype == "BYTES":
         elements: list[bytes] = []
         offset = 0
@@ -148,7 +164,7 @@ def tensor_from_raw(name: str, datatype: str, shape: list[int], raw: bytes) -> T
 
 def tensor_from_list(name: str, datatype: str, shape: list[int], values: Sequence[Any]) -> Tensor:
     """One tensor from a flat (or nested, for JSON) list of values; BYTES values must already be bytes."""
-    count = element_count(shape)
+    count = element_count(shape, name)
     if datatype == "BYTES":
         if len(values) != count or not all(isinstance(v, bytes) for v in values):
             raise bad_request(f"input {name}: shape {shape} needs {count} BYTES elements, got {len(values)}")
@@ -282,13 +298,24 @@ def plan_request(request: InferRequest, max_batch_size: int) -> InferPlan:
         include_confidence="confidence" in names,
         raw=frozenset(OUTPUTS[name] for name, raw in outputs if raw),
     )
-    timeout = request.parameters.get("timeout")  # Triton's: microseconds
-    timeout_s = float(timeout) / 1e6 if isinstance(timeout, int | float) and timeout > 0 else None
+    timeout_s = _timeout_s(request.parameters.get("timeout"))
     frames = [
         CompletionRequest(image=image, fov_circle=circle, outputs=options)
         for image, circle in zip(images, circles, strict=True)
     ]
     return InferPlan(frames, outputs, timeout_s)
+
+
+MAX_TIMEOUT_US = 10**15  # ~32 years: anything longer means "no deadline but the server's"
+
+
+def _timeout_s(timeout: Any) -> float | None:
+    """Triton's ``timeout`` parameter (microseconds) in seconds; None for none, a non-positive or absurd one."""
+    if isinstance(timeout, bool) or not isinstance(timeout, int | float):
+        return None
+    if not 0 < timeout < MAX_TIMEOUT_US:  # compared before float(): a 400-digit int overflows it; NaN fails too
+        return None
+    return float(timeout) / 1e6
 
 
 def _image_elements(tensor: Tensor, max_batch_size: int) -> list[bytes]:
