@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 from typing import Any
 
 import grpc
@@ -157,8 +158,8 @@ class InferenceServicer(pb_grpc.GRPCInferenceServiceServicer):
                 transport="grpc", route=METHOD_INFER, request_id=request.id or None, status_of=grpc_status_of
             ) as handled:
                 v2.check_model(request.model_name, request.model_version)
-                infer_request = to_infer_request(request)
-                plan = v2.plan_request(infer_request, self.core.max_batch_size)
+                # proportional to the message (up to max_body_bytes of values): off the event loop
+                infer_request, plan = await asyncio.to_thread(_request_and_plan, request, self.core.max_batch_size)
                 handled.admit_frames(len(plan.frames))
                 deadline = self.core.deadline_after(_shorter(context.time_remaining(), plan.timeout_s))
                 for frame in plan.frames:
@@ -167,6 +168,11 @@ class InferenceServicer(pb_grpc.GRPCInferenceServiceServicer):
                 return to_infer_response(v2.build_response(infer_request, plan, results))
         except ServiceError as error:
             await abort_with(context, error, error.request_id)
+
+
+def _request_and_plan(message: pb.ModelInferRequest, max_batch_size: int) -> tuple[v2.InferRequest, v2.InferPlan]:
+    infer_request = to_infer_request(message)
+    return infer_request, v2.plan_request(infer_request, max_batch_size)
 
 
 def _shorter(a: float | None, b: float | None) -> float | None:

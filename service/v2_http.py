@@ -8,10 +8,12 @@ base64 text too. Errors are ``{"error": "..."}``.
 
 from __future__ import annotations
 
+import asyncio
 import base64
 import binascii
 import functools
 import json
+import re
 from typing import Any
 
 import numpy as np
@@ -32,6 +34,7 @@ from service.http_app import (
 )
 
 HEADER_LENGTH = "inference-header-content-length"
+HEADER_LENGTH_PATTERN = re.compile(r"[0-9]{1,12}")
 
 # The protocol answers a caller's mistake with 400 (our /complete distinguishes 413 / 422).
 V2_HTTP_STATUS: dict[ErrorCode, int] = {
@@ -135,16 +138,38 @@ def _json_bytes_element(name: str, index: int, value: Any) -> bytes:
         ) from None
 
 
+# A request to this model holds a few values per image (its base64 text, FOV_CIRCLE's 3 numbers) and a few
+# parameters: past this many, JSON would expand ~30x in memory while parsed, so it is refused unparsed.
+MAX_JSON_VALUES = 16384
+# What parsing holds beside the body, charged to the body buffer meanwhile: the base64 text and its decoded bytes.
+JSON_EXPANSION = 2
+
+
+def check_json_size(document: bytes) -> None:
+    """400 before parsing when the JSON holds more values than any request to this model (a C-speed count)."""
+    values = document.count(b",") + document.count(b"[") + document.count(b"{")  # an upper bound on values
+    if values > MAX_JSON_VALUES:
+        raise v2.bad_request(
+            f"the inference request JSON holds up to {values} values; at most {MAX_JSON_VALUES} are accepted "
+            "(images as base64 text, FOV_CIRCLE as 3 numbers each): send large tensors as binary data"
+        )
+
+
 def parse_infer_body(body: bytes, header_length: str | None, model_name: str, model_version: str) -> v2.InferRequest:
-    """The JSON header (and binary tensor data after it) → an :class:`~service.v2_contract.InferRequest`."""
+    """The JSON header (and binary tensor data after it) → an :class:`~service.v2_contract.InferRequest`.
+
+    Work proportional to the body: callers run it on a thread, never on the event loop.
+    """
     json_size = len(body)
     if header_length is not None:
-        if not header_length.isdigit() or int(header_length) > len(body):
+        # ASCII digits only: str.isdigit() also passes "²", which int() then refuses
+        if not HEADER_LENGTH_PATTERN.fullmatch(header_length) or int(header_length) > len(body):
             raise v2.bad_request(
                 f"Inference-Header-Content-Length {header_length!r} is not a byte count within the "
                 f"{len(body)}-byte body"
             )
         json_size = int(header_length)
+    check_json_size(body[:json_size])
     try:
         document = InferRequestJson.model_validate_json(body[:json_size])
     except ValidationError as exc:
@@ -185,6 +210,13 @@ def parse_infer_body(body: bytes, header_length: str | None, model_name: str, mo
         inputs=inputs,
         outputs=[v2.RequestedOutput(o.name, o.parameters) for o in document.outputs],
     )
+
+
+def _parse_and_plan(
+    body: bytes, header_length: str | None, name: str, version: str, max_batch_size: int
+) -> tuple[v2.InferRequest, v2.InferPlan]:
+    infer_request = parse_infer_body(body, header_length, name, version)
+    return infer_request, v2.plan_request(infer_request, max_batch_size)
 
 
 def infer_response(response: v2.InferResponse, request: v2.InferRequest) -> Response:
@@ -285,8 +317,10 @@ def create_router(core: ServingCore) -> APIRouter:
                 charge = BodyCharge(core.body_buffer)  # a slow upload costs buffer, not a slot, while it arrives
                 try:
                     body = await read_body_in_time(request, core, charge)
-                    infer_request = parse_infer_body(body, request.headers.get(HEADER_LENGTH), name, version)
-                    plan = v2.plan_request(infer_request, core.max_batch_size)
+                    charge.add(JSON_EXPANSION * len(body))  # parsed, it is held twice more until admitted
+                    infer_request, plan = await asyncio.to_thread(
+                        _parse_and_plan, body, request.headers.get(HEADER_LENGTH), name, version, core.max_batch_size
+                    )
                     handled.admit_frames(len(plan.frames))  # N elements take N of the max_queue slots
                     deadline = core.deadline_after(plan.timeout_s)
                     for frame in plan.frames:
