@@ -17,6 +17,7 @@ from fastapi.responses import JSONResponse, Response
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from starlette.datastructures import UploadFile
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.requests import ClientDisconnect
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from model.encode import MEDIA_TYPES
@@ -249,14 +250,17 @@ async def read_limited_body(request: Request, limit: int, charge: BodyCharge | N
         raise ServiceError(ErrorCode.BODY_TOO_LARGE, f"body is {int(declared)} bytes, the limit is {limit} bytes")
     chunks: list[bytes] = []
     size = 0
-    async for chunk in request.stream():
-        size += len(chunk)
-        if size <= limit:
-            if charge is not None:
-                charge.add(len(chunk))
-            chunks.append(chunk)
-        elif size > limit * DISCARD_FACTOR:
-            break
+    try:
+        async for chunk in request.stream():
+            size += len(chunk)
+            if size <= limit:
+                if charge is not None:
+                    charge.add(len(chunk))
+                chunks.append(chunk)
+            elif size > limit * DISCARD_FACTOR:
+                break
+    except ClientDisconnect:  # the client's doing, not a server fault: 499, no traceback
+        raise ServiceError(ErrorCode.CLIENT_DISCONNECTED, f"the client went away after {size} body bytes") from None
     if size > limit:
         raise ServiceError(ErrorCode.BODY_TOO_LARGE, f"body is over {limit} bytes (the limit); downscale or recompress")
     return b"".join(chunks)
