@@ -16,6 +16,8 @@ Decisions (documented here because every caller inherits them):
   embedded ICC profile is not applied), CIELAB through LittleCMS (D50 LAB → sRGB), YCbCr and HSV
   by their standard formulas.
 - Multi-frame files (GIF, APNG, TIFF) use their first frame. EXIF orientation is applied.
+- A JPEG with more than ``MAX_JPEG_SCANS`` scans is refused before decoding (a progressive "scan bomb"
+  costs a full pass over the image per ~36 bytes of file).
 """
 
 from __future__ import annotations
@@ -30,6 +32,9 @@ from PIL import Image, ImageOps, UnidentifiedImageError
 from model.errors import ImageError, ImageTooLargeError
 
 MIN_SIDE = 16  # below this a fisheye frame carries no usable content
+# libjpeg decodes a progressive JPEG's every block once per scan (~3 ms per scan at 4096², ~36 bytes of file
+# each): libjpeg-turbo's documented guard is a scan limit, which Pillow does not set, so it is checked here.
+MAX_JPEG_SCANS = 100
 DEFAULT_PNG_COMPRESS_LEVEL = 1  # zlib level 0-9; with the RLE strategy higher levels gain little
 
 _SUPPORTED_MODES = "RGB, RGBA, RGBX, L, LA, 1, P, PA, CMYK, LAB, YCbCr, HSV, I;16 (all byte orders), I, F"
@@ -118,11 +123,23 @@ def _bomb_error(exc: Exception, max_pixels: int | None) -> ImageTooLargeError:
     return ImageTooLargeError(f"image header claims {size}(a decompression bomb){limit}; refused before decoding")
 
 
+def _check_jpeg_scans(data: bytes) -> None:
+    """Refuse a JPEG with more scans than any encoder writes, before libjpeg walks every block once per scan."""
+    # Entropy-coded data stuffs every 0xFF with 0x00, so FF DA is an SOS marker (or inside an APP segment,
+    # e.g. an EXIF thumbnail's own): the count is an upper bound on the scans, at C speed.
+    scans = data.count(b"\xff\xda")
+    if scans > MAX_JPEG_SCANS:
+        raise ImageError(
+            f"JPEG has {scans} scans; at most {MAX_JPEG_SCANS} are decoded (encoders write 1-20, progressive "
+            "ones ~10): re-encode it as baseline or standard progressive"
+        )
+
+
 def _open_lazily(data: bytes, max_pixels: int | None) -> Image.Image:
     if not data:
         raise ImageError("image is empty (0 bytes); send the file's contents")
     try:
-        return Image.open(io.BytesIO(data))  # reads the header only
+        image = Image.open(io.BytesIO(data))  # reads the header only
     except UnidentifiedImageError:
         raise ImageError(
             f"data is not a recognised image ({len(data)} bytes); send a PNG, JPEG, WebP, BMP or TIFF file"
@@ -131,6 +148,9 @@ def _open_lazily(data: bytes, max_pixels: int | None) -> Image.Image:
         raise _bomb_error(exc, max_pixels) from None
     except _ERRORS_WHILE_DECODING as exc:
         raise ImageError(f"image header is corrupt: {exc}") from None
+    if image.format == "JPEG":
+        _check_jpeg_scans(data)
+    return image
 
 
 def _load_pixels(image: Image.Image) -> None:
