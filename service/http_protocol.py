@@ -10,6 +10,9 @@ where the bytes arrive:
   part of a head had arrived (a slow sender), silently when nothing had (an idle socket).
 - ``max_connections``: a connection beyond the cap is answered 503 and closed at accept, so an
   idle flood cannot hold file descriptors beyond it.
+- ``body_timeout_s``: a route answered without reading its body (a probe, 401, 404, 405) leaves the
+  rest of that body to arrive within this long of the answer, else the connection is closed (uvicorn
+  discards such bytes, and each one would restart its keep-alive timer: a trickle held it forever).
 """
 
 from __future__ import annotations
@@ -41,11 +44,15 @@ OVER_CAPACITY = _raw_response(
 )
 
 
-def guarded_h11_protocol(header_timeout_s: float, max_connections: int) -> type[H11Protocol]:
+def guarded_h11_protocol(
+    header_timeout_s: float, max_connections: int, body_timeout_s: float | None = None
+) -> type[H11Protocol]:
     """The protocol class to give ``uvicorn.Config(http=...)``."""
+    unread_body_timeout_s = header_timeout_s if body_timeout_s is None else body_timeout_s
 
     class GuardedH11Protocol(H11Protocol):
         _header_timer: asyncio.TimerHandle | None = None
+        _unread_body_timer: asyncio.TimerHandle | None = None
 
         def connection_made(self, transport: asyncio.Transport) -> None:  # type: ignore[override]
             super().connection_made(transport)
@@ -65,7 +72,28 @@ def guarded_h11_protocol(header_timeout_s: float, max_connections: int) -> type[
 
         def connection_lost(self, exc: Exception | None) -> None:
             self._disarm_header_timer()
+            self._disarm_unread_body_timer()
             super().connection_lost(exc)
+
+        def on_response_complete(self) -> None:
+            super().on_response_complete()
+            if self.conn.their_state is h11.SEND_BODY and not self.transport.is_closing():
+                self._disarm_unread_body_timer()  # answered before its body was read: the rest has a deadline
+                self._unread_body_timer = self.loop.call_later(
+                    unread_body_timeout_s, self._unread_body_timed_out, self.cycle
+                )
+
+        def _disarm_unread_body_timer(self) -> None:
+            if self._unread_body_timer is not None:
+                self._unread_body_timer.cancel()
+                self._unread_body_timer = None
+
+        def _unread_body_timed_out(self, cycle: object) -> None:
+            self._unread_body_timer = None
+            # still that request's body (a later request's body has its own timer)
+            if not self.transport.is_closing() and self.cycle is cycle and self.conn.their_state is h11.SEND_BODY:
+                log.info("closed a connection whose unread request body did not end in %g s", unread_body_timeout_s)
+                self.transport.close()
 
         def _arm_header_timer(self) -> None:
             self._header_timer = self.loop.call_later(header_timeout_s, self._header_timed_out)
