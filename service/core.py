@@ -318,19 +318,23 @@ class ServingCore:
     async def close(self, timeout_s: float | None = None) -> bool:
         """After the transports finished their in-flight requests: finish the queue, stop threads.
 
-        False when the model thread did not finish within ``timeout_s`` (a stuck device): the
-        caller should exit without waiting for it.
+        False when the model thread or a stage thread did not finish within ``timeout_s`` (a stuck
+        device, a stuck decode): the caller should exit without waiting for it.
         """
         self.begin_drain()
         if self._watchdog is not None:
             self._watchdog.cancel()
-        if self.batcher is not None:
-            try:
+        loop = asyncio.get_running_loop()
+        deadline = None if timeout_s is None else loop.time() + timeout_s
+        try:
+            if self.batcher is not None:
                 await asyncio.wait_for(self.batcher.close(), timeout_s)
-            except asyncio.TimeoutError:  # TimeoutError itself only from 3.11; we support 3.10
-                return False
-        if self.pipeline is not None:
-            self.pipeline.close()
+            if self.pipeline is not None:
+                # a stage stuck on a pool thread (a slow decode) is bounded by the same grace as the model
+                left = None if deadline is None else max(0.0, deadline - loop.time())
+                await asyncio.wait_for(asyncio.to_thread(self.pipeline.close), left)
+        except asyncio.TimeoutError:  # TimeoutError itself only from 3.11; we support 3.10
+            return False
         return True
 
     @property

@@ -383,7 +383,8 @@ class CompletionPipeline:
         cv2.setNumThreads(1)
 
     def close(self) -> None:
-        self._pool.shutdown(wait=True)
+        """Drop the stages not started, wait for the running ones (callers bound the wait: core.close)."""
+        self._pool.shutdown(wait=True, cancel_futures=True)
 
     async def run(self, request: CompletionRequest) -> CompletionResult:
         started = time.perf_counter()

@@ -131,7 +131,9 @@ async def serve(settings: ServiceSettings) -> int:
             timeout_keep_alive=settings.http_keep_alive_timeout_s,  # type: ignore[arg-type]  # uvicorn takes a float
             # uvicorn's own check 503s a request once connections reach its limit; ours closes the (N+1)th at accept
             limit_concurrency=settings.http_limit_concurrency + 1,
-            http=guarded_h11_protocol(settings.http_header_timeout_s, settings.http_limit_concurrency),
+            http=guarded_h11_protocol(
+                settings.http_header_timeout_s, settings.http_limit_concurrency, settings.http_body_timeout_s
+            ),
             ssl_certfile=str(settings.http_tls_cert) if settings.http_tls_cert else None,
             ssl_keyfile=str(settings.http_tls_key) if settings.http_tls_key else None,
         )
@@ -177,7 +179,9 @@ async def serve(settings: ServiceSettings) -> int:
     if not await core.close(timeout_s=model_grace_s):
         # A stuck device: its thread would block interpreter exit forever; exit so the orchestrator restarts us.
         log.error(
-            "a batch is still stuck in the model %.0f s after the transports stopped; exiting without it", model_grace_s
+            "a batch in the model or a stage on a pool thread is still stuck %.0f s after the transports stopped; "
+            "exiting without it",
+            model_grace_s,
         )
         logging.shutdown()
         os._exit(1)
