@@ -13,6 +13,8 @@ counted, so probes are answered while the cap is reached), bounding the bytes in
 
 from __future__ import annotations
 
+import asyncio
+import inspect
 import logging
 from collections.abc import AsyncIterator, Awaitable, Callable
 from typing import Any
@@ -52,13 +54,28 @@ def guarded_before_receiving(
     handler: grpc.RpcMethodHandler,
     enter: Callable[[grpc.aio.ServicerContext], Awaitable[None]],
     leave: Callable[[], None],
+    message_timeout_s: float | None = None,
 ) -> grpc.RpcMethodHandler:
     """The same method, running ``enter(context)`` before the request message is read.
 
     ``enter`` refuses a call by aborting it (``context.abort`` raises); once it returned, ``leave()``
-    runs when the call ends, however it ends. Unary requests are read here, then handed on.
+    runs when the call ends, however it ends. Unary requests are read here (within ``message_timeout_s``
+    when given), then handed on.
     """
     serializers = (handler.request_deserializer, handler.response_serializer)
+
+    async def first_message(requests: AsyncIterator[Any], context: grpc.aio.ServicerContext) -> Any:
+        try:
+            request = await asyncio.wait_for(anext(aiter(requests), _NO_MESSAGE), message_timeout_s)
+        except asyncio.TimeoutError:  # a message stalled before its end holds its bytes: not for long
+            await context.abort(
+                grpc.StatusCode.DEADLINE_EXCEEDED,
+                f"the request message did not arrive within {message_timeout_s:g} s; send it at once",
+            )
+        if request is _NO_MESSAGE:  # a unary call carries exactly one
+            await context.abort(grpc.StatusCode.INVALID_ARGUMENT, "the call carried no request message")
+        return request
+
     if handler.request_streaming and handler.response_streaming:
         inner_stream = handler.stream_stream
 
@@ -77,14 +94,27 @@ def guarded_before_receiving(
         async def unary(requests: AsyncIterator[Any], context: grpc.aio.ServicerContext) -> Any:
             await enter(context)
             try:
-                request = await anext(aiter(requests), _NO_MESSAGE)  # a unary call carries exactly one
-                if request is _NO_MESSAGE:
-                    await context.abort(grpc.StatusCode.INVALID_ARGUMENT, "the call carried no request message")
-                return await inner_unary(request, context)
+                return await inner_unary(await first_message(requests, context), context)
             finally:
                 leave()
 
         return grpc.stream_unary_rpc_method_handler(unary, *serializers)
+    if not handler.request_streaming:
+        inner_unary_stream = handler.unary_stream
+
+        async def unary_stream(requests: AsyncIterator[Any], context: grpc.aio.ServicerContext) -> None:
+            await enter(context)
+            try:
+                answers = inner_unary_stream(await first_message(requests, context), context)
+                if inspect.isasyncgen(answers):
+                    async for response in answers:
+                        await context.write(response)
+                else:  # a handler that writes through the context itself (grpc_health's Watch)
+                    await answers
+            finally:
+                leave()
+
+        return grpc.stream_stream_rpc_method_handler(unary_stream, *serializers)
     return handler  # no such methods in this service
 
 
@@ -109,6 +139,39 @@ class CallLimiter(grpc.aio.ServerInterceptor):
             await context.abort(
                 grpc.StatusCode.RESOURCE_EXHAUSTED,
                 f"the server has {self.open_calls} calls open, its limit; retry in 1 s",
+            )
+        self.open_calls += 1
+
+    def _leave(self) -> None:
+        self.open_calls -= 1
+
+
+class ProbeLimiter(grpc.aio.ServerInterceptor):
+    """Health and reflection (no key needed, so anyone's): RESOURCE_EXHAUSTED while ``max_calls`` are open,
+    before the message is read, and a unary request message must arrive within ``message_timeout_s``.
+
+    grpc reads a message being received whole (up to ``max_body_bytes``) whatever the method, so an
+    uncounted probe stalled before its message's end held its bytes: 24 of them held ~700 MiB.
+    """
+
+    def __init__(self, max_calls: int, prefixes: tuple[str, ...], message_timeout_s: float) -> None:
+        self.max_calls = max_calls
+        self.prefixes = prefixes
+        self.message_timeout_s = message_timeout_s
+        self.open_calls = 0
+
+    async def intercept_service(self, continuation: Any, handler_call_details: grpc.HandlerCallDetails) -> Any:
+        handler = await continuation(handler_call_details)
+        if handler is None or not handler_call_details.method.startswith(self.prefixes):
+            return handler
+        return guarded_before_receiving(handler, self._enter, self._leave, self.message_timeout_s)
+
+    async def _enter(self, context: grpc.aio.ServicerContext) -> None:
+        if self.open_calls >= self.max_calls:
+            context.set_trailing_metadata((("fishdreamer-error", "too_many_probe_calls"), ("retry-after-s", "1")))
+            await context.abort(
+                grpc.StatusCode.RESOURCE_EXHAUSTED,
+                f"the server has {self.open_calls} health / reflection calls open, its limit; retry in 1 s",
             )
         self.open_calls += 1
 

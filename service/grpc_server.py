@@ -24,7 +24,7 @@ from service.frame_metrics import FrameMetrics
 from service.grpc_gen import fishdreamer_pb2 as pb
 from service.grpc_gen import fishdreamer_pb2_grpc as pb_grpc
 from service.grpc_gen import grpc_service_pb2, grpc_service_pb2_grpc, model_config_pb2
-from service.grpc_limits import CallLimiter
+from service.grpc_limits import CallLimiter, ProbeLimiter
 from service.grpc_status import GRPC_STATUS, abort_with, grpc_status_of
 from service.pipeline import CompletionRequest, CompletionResult, OutputOptions, checked_fov_circle
 from service.v2_grpc import SERVICE_NAME as V2_SERVICE_NAME
@@ -269,6 +269,12 @@ class FishDreamerServicer(pb_grpc.FishDreamerServicer):
             raise
 
 
+def _retrieve(future: asyncio.Future[Any]) -> None:
+    """Mark the future's exception as seen: its caller (a reset or ended stream) no longer asks for it."""
+    if not future.cancelled():
+        future.exception()
+
+
 async def _until(frames: AsyncIterator[pb.StreamFrame], stop: asyncio.Event) -> AsyncIterator[pb.StreamFrame | None]:
     """The stream's frames until it ends, or one ``None`` as soon as ``stop`` is set (even mid-read)."""
     iterator = aiter(frames)
@@ -277,6 +283,7 @@ async def _until(frames: AsyncIterator[pb.StreamFrame], stop: asyncio.Event) -> 
     try:
         while True:
             frame = asyncio.ensure_future(anext(iterator))
+            frame.add_done_callback(_retrieve)  # a read that fails after we stopped waiting must not log an ERROR
             await asyncio.wait({frame, stopped}, return_when=asyncio.FIRST_COMPLETED)
             if not frame.done():  # a client idling between frames must not hold the shutdown
                 frame.cancel()
@@ -373,6 +380,17 @@ def reflection_pool() -> descriptor_pool.DescriptorPool:
 OPEN_GRPC_PREFIXES = ("/grpc.health.v1.Health/", f"/{reflection.SERVICE_NAME}/")
 
 
+def connection_options(settings: Any) -> list[tuple[str, int]]:
+    """grpc core's own guards against hostile connections (channel args; measured in README Reliability)."""
+    return [
+        # Per connection: every call our limiters could admit, no more. With grpc's default overload protection a
+        # reset stream still counts until its handler is done, which bounds an HTTP/2 rapid reset (CVE-2023-44487).
+        ("grpc.max_concurrent_streams", settings.grpc_max_concurrent_calls + settings.grpc_max_probe_calls),
+        ("grpc.max_allowed_incoming_connections", settings.grpc_max_connections),
+        ("grpc.max_connection_idle_ms", round(settings.grpc_connection_idle_s * 1000)),
+    ]
+
+
 class GrpcFrontEnd:
     """The grpc.aio server with the FishDreamer, KServe v2 inference, health and reflection services."""
 
@@ -389,7 +407,8 @@ class GrpcFrontEnd:
             )
         # Outermost: calls in flight are capped before anything else, then the key; neither reads the message.
         interceptors: list[grpc.aio.ServerInterceptor] = [
-            CallLimiter(settings.grpc_max_concurrent_calls, OPEN_GRPC_PREFIXES)
+            ProbeLimiter(settings.grpc_max_probe_calls, OPEN_GRPC_PREFIXES, settings.http_header_timeout_s),
+            CallLimiter(settings.grpc_max_concurrent_calls, OPEN_GRPC_PREFIXES),
         ]
         if settings.api_key is not None:  # an unauthenticated caller learns nothing else
             interceptors.append(GrpcApiKeyInterceptor(settings.api_key.get_secret_value(), OPEN_GRPC_PREFIXES))
@@ -400,6 +419,7 @@ class GrpcFrontEnd:
                 ("grpc.max_receive_message_length", settings.max_body_bytes),
                 ("grpc.max_send_message_length", MAX_SEND_MESSAGE_BYTES),
                 ("grpc.so_reuseport", 0),
+                *connection_options(settings),
             ],
         )
         pb_grpc.add_FishDreamerServicer_to_server(FishDreamerServicer(core), self.server)

@@ -145,6 +145,21 @@ class ServiceSettings(BaseSettings):
         "RESOURCE_EXHAUSTED before the request message is received (health and reflection are not counted), "
         "so calls in flight hold at most this × max_body_bytes.",
     )
+    grpc_max_probe_calls: int = Field(
+        16,
+        ge=1,
+        description="gRPC health and reflection calls open at once (no key needed); beyond, RESOURCE_EXHAUSTED "
+        "before the request message is received. A unary probe's message must arrive within "
+        "http_header_timeout_s. Calls in receipt hold at most (this + grpc_max_concurrent_calls) × max_body_bytes.",
+    )
+    grpc_max_connections: int = Field(
+        512, ge=1, description="gRPC (HTTP/2) connections held at once; beyond, a new one is closed at accept."
+    )
+    grpc_connection_idle_s: float = Field(
+        120.0,
+        gt=0,
+        description="A gRPC connection with no call open this long is closed (GOAWAY; clients reconnect).",
+    )
 
     # Security (all off by default)
     api_key: SecretStr | None = Field(
