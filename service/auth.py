@@ -4,6 +4,11 @@ HTTP: ``X-API-Key: KEY`` or ``Authorization: Bearer KEY`` on every route except 
 and v2's), the API docs and the demo page's static files. gRPC: metadata ``authorization: Bearer KEY``
 or ``x-api-key: KEY`` on every method of every service except health and reflection (load
 balancers and tooling probe them). Keys are compared in constant time.
+
+Decided: a key is presented once. Two ``X-API-Key`` (or two ``Authorization``) fields are refused
+401, whatever they hold, rather than one of them silently winning (a proxy that adds its own header
+would otherwise decide which key counts). Whitespace around a value is not part of it (RFC 9110
+§5.5; h11 strips it from HTTP fields already), so ``KEY `` is ``KEY`` on both transports.
 """
 
 from __future__ import annotations
@@ -39,6 +44,20 @@ def presented_key(authorization: str | None, api_key_header: str | None) -> str 
     return None
 
 
+TWICE = "the API key was sent more than once; send one 'X-API-Key' or one 'Authorization' field"
+
+
+def presented_once(fields: Iterable[tuple[str, str]]) -> tuple[str | None, bool]:
+    """(the presented key, whether it was presented once) from header fields / metadata as (name, value)."""
+    values: dict[str, list[str]] = {"authorization": [], "x-api-key": []}
+    for name, value in fields:
+        if name.lower() in values:
+            values[name.lower()].append(value)
+    once = all(len(found) <= 1 for found in values.values())
+    authorization, api_key = (values[name][0] if values[name] else None for name in ("authorization", "x-api-key"))
+    return presented_key(authorization, api_key), once
+
+
 def key_matches(presented: str | None, api_key: str) -> bool:
     return presented is not None and hmac.compare_digest(presented.encode(), api_key.encode())
 
@@ -61,14 +80,13 @@ class HttpApiKeyMiddleware:
         if scope["type"] != "http" or path in OPEN_HTTP_PATHS or path.startswith(OPEN_HTTP_PREFIXES):
             await self.app(scope, receive, send)
             return
-        headers = {k.decode("latin-1").lower(): v.decode("latin-1") for k, v in scope.get("headers", [])}
-        presented = presented_key(headers.get("authorization"), headers.get("x-api-key"))
-        if key_matches(presented, self.api_key):
+        fields = ((k.decode("latin-1"), v.decode("latin-1")) for k, v in scope.get("headers", []))
+        presented, once = presented_once(fields)
+        if once and key_matches(presented, self.api_key):
             await self.app(scope, receive, send)
             return
-        body = json.dumps(
-            {"error": ErrorCode.UNAUTHENTICATED.value, "detail": refusal(presented, HOW_TO_AUTHENTICATE)}
-        ).encode()
+        detail = refusal(presented, HOW_TO_AUTHENTICATE) if once else TWICE
+        body = json.dumps({"error": ErrorCode.UNAUTHENTICATED.value, "detail": detail}).encode()
         await send(
             {
                 "type": "http.response.start",
@@ -98,11 +116,10 @@ class GrpcApiKeyInterceptor(grpc.aio.ServerInterceptor):
         handler = await continuation(handler_call_details)
         if handler is None or handler_call_details.method.startswith(self.open_prefixes):
             return handler
-        metadata = {key.lower(): value for key, value in (handler_call_details.invocation_metadata or ())}
-        presented = presented_key(metadata.get("authorization"), metadata.get("x-api-key"))
-        if key_matches(presented, self.api_key):
+        presented, once = presented_once(handler_call_details.invocation_metadata or ())
+        if once and key_matches(presented, self.api_key):
             return handler
-        return _refusing(handler, refusal(presented, HOW_TO_AUTHENTICATE_GRPC))
+        return _refusing(handler, refusal(presented, HOW_TO_AUTHENTICATE_GRPC) if once else TWICE)
 
 
 def _refusing(handler: grpc.RpcMethodHandler, detail: str) -> grpc.RpcMethodHandler:
