@@ -147,33 +147,43 @@ class CallLimiter(grpc.aio.ServerInterceptor):
 
 
 class ProbeLimiter(grpc.aio.ServerInterceptor):
-    """Health and reflection (no key needed, so anyone's): RESOURCE_EXHAUSTED while ``max_calls`` are open,
-    before the message is read, and a unary request message must arrive within ``message_timeout_s``.
+    """Health and reflection (no key needed, so anyone's): at most ``max_calls`` open, a unary request message
+    within ``message_timeout_s``; a call beyond the cap ends the oldest open one instead of being refused.
 
-    grpc reads a message being received whole (up to ``max_body_bytes``) whatever the method, so an
-    uncounted probe stalled before its message's end held its bytes: 24 of them held ~700 MiB.
+    grpc takes in the whole message of a call being read (up to ``max_body_bytes``), so probes stalled
+    before their message's end held its bytes: 24 of them held ~700 MiB. Ending the oldest keeps a real
+    probe (answered in milliseconds) served through such a flood; a long ``Watch`` it ends is re-opened
+    by its client.
     """
 
     def __init__(self, max_calls: int, prefixes: tuple[str, ...], message_timeout_s: float) -> None:
         self.max_calls = max_calls
         self.prefixes = prefixes
         self.message_timeout_s = message_timeout_s
-        self.open_calls = 0
+        self.open: dict[asyncio.Task[Any], None] = {}  # insertion-ordered: the oldest first
+
+    @property
+    def open_calls(self) -> int:
+        return len(self.open)
 
     async def intercept_service(self, continuation: Any, handler_call_details: grpc.HandlerCallDetails) -> Any:
         handler = await continuation(handler_call_details)
         if handler is None or not handler_call_details.method.startswith(self.prefixes):
             return handler
-        return guarded_before_receiving(handler, self._enter, self._leave, self.message_timeout_s)
+        task = None
 
-    async def _enter(self, context: grpc.aio.ServicerContext) -> None:
-        if self.open_calls >= self.max_calls:
-            context.set_trailing_metadata((("fishdreamer-error", "too_many_probe_calls"), ("retry-after-s", "1")))
-            await context.abort(
-                grpc.StatusCode.RESOURCE_EXHAUSTED,
-                f"the server has {self.open_calls} health / reflection calls open, its limit; retry in 1 s",
-            )
-        self.open_calls += 1
+        async def enter(_: grpc.aio.ServicerContext) -> None:
+            nonlocal task
+            task = asyncio.current_task()
+            assert task is not None
+            while len(self.open) >= self.max_calls:
+                oldest = next(iter(self.open))
+                del self.open[oldest]
+                oldest.cancel()  # its call ends CANCELLED; its leave() below finds it gone
+                log.info("ended the oldest of %d open health / reflection calls for a new one", self.max_calls)
+            self.open[task] = None
 
-    def _leave(self) -> None:
-        self.open_calls -= 1
+        def leave() -> None:
+            self.open.pop(task, None)  # type: ignore[arg-type]
+
+        return guarded_before_receiving(handler, enter, leave, self.message_timeout_s)

@@ -148,8 +148,8 @@ class ServiceSettings(BaseSettings):
     grpc_max_probe_calls: int = Field(
         16,
         ge=1,
-        description="gRPC health and reflection calls open at once (no key needed); beyond, RESOURCE_EXHAUSTED "
-        "before the request message is received. A unary probe's message must arrive within "
+        description="gRPC health and reflection calls open at once (no key needed); one more ends the oldest "
+        "(CANCELLED), so a probe is always served. A unary probe's message must arrive within "
         "http_header_timeout_s. Calls in receipt hold at most (this + grpc_max_concurrent_calls) × max_body_bytes.",
     )
     grpc_max_connections: int = Field(

@@ -528,3 +528,116 @@ def test_a_stream_that_is_not_read_stops_taking_frames(compact_weights):
         good_request(server)
     finally:
         assert server.terminate() == 0, server.log()
+
+
+# --- Round two (issue 22): one small request must never freeze the server ----------------------------
+class HealthWatch:
+    """HTTP /healthz and gRPC Health/Check polled every 0.1 s on a thread while an attack runs; any answer
+    slower than ``bound_s`` (or not 200 / SERVING) is recorded."""
+
+    def __init__(self, server, bound_s: float = 1.0, grpc_health: bool = True) -> None:
+        import threading
+
+        self.server = server
+        self.bound_s = bound_s
+        self.grpc_health = grpc_health
+        self.slow: list[str] = []
+        self.checks = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._poll, daemon=True)
+
+    def _poll(self) -> None:
+        with httpx.Client(timeout=self.bound_s) as client, grpc.insecure_channel(self.server.grpc_address) as channel:
+            stub = health_pb2_grpc.HealthStub(channel)
+            while not self._stop.wait(0.1):
+                started = time.monotonic()
+                try:
+                    ok = client.get(self.server.url + "/healthz").status_code == 200
+                    if self.grpc_health:
+                        reply = stub.Check(health_pb2.HealthCheckRequest(service=""), timeout=self.bound_s)
+                        ok = ok and reply.status == health_pb2.HealthCheckResponse.SERVING
+                except (httpx.HTTPError, grpc.RpcError) as exc:
+                    ok = False
+                    self.slow.append(f"{type(exc).__name__}: {str(exc)[:80]}")
+                waited = time.monotonic() - started
+                self.checks += 1
+                if not ok or waited > self.bound_s * (2 if self.grpc_health else 1):
+                    self.slow.append(f"{waited:.2f} s ok={ok}")
+
+    def __enter__(self) -> HealthWatch:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join(timeout=10)
+
+    def assert_responsive(self) -> None:
+        assert self.checks >= 3, f"only {self.checks} health checks ran"
+        assert not self.slow, f"health slower than {self.bound_s} s or failing: {self.slow[:5]} of {self.checks}"
+
+
+# --- D1: v2 shape products -------------------------------------------------------------------------
+def test_v2_shapes_are_bounded_before_their_product_is_computed(http_server):
+    import json
+
+    from service.grpc_gen import grpc_service_pb2 as v2pb
+    from service.grpc_gen import grpc_service_pb2_grpc as v2pb_grpc
+
+    server = http_server
+    # 4000 dimensions of 10^300 (1.2 MB): the product alone took 10.7 s on the event loop before the fix.
+    rest = json.dumps({"inputs": [{"name": "IMAGE", "datatype": "BYTES", "shape": [10**300] * 4000, "data": []}]})
+    # 50,000 dimensions of 2^62 (450 KB) over gRPC.
+    grpc_request = v2pb.ModelInferRequest(model_name="fishdreamer")
+    grpc_request.inputs.add(name="IMAGE", datatype="BYTES", shape=[2**62] * 50_000)
+    with HealthWatch(server) as watch:
+        good = ThreadPoolExecutor(1).submit(good_request, server)
+        response = httpx.post(server.url + "/v2/models/fishdreamer/infer", content=rest, timeout=60)
+        with grpc.insecure_channel(server.grpc_address, options=CLIENT_OPTIONS) as channel:
+            with pytest.raises(grpc.RpcError) as refused:
+                v2pb_grpc.GRPCInferenceServiceStub(channel).ModelInfer(grpc_request, timeout=60)
+        good.result(timeout=60)
+        time.sleep(0.5)
+    assert response.status_code == 400, response.text[:300]
+    assert "4000 dimensions" in response.json()["error"]
+    assert refused.value.code() == grpc.StatusCode.INVALID_ARGUMENT
+    assert "50000 dimensions" in refused.value.details()
+    watch.assert_responsive()
+
+
+# --- D7: client faults are 4xx, never 500 ----------------------------------------------------------
+@pytest.mark.parametrize(
+    ("headers", "document", "expected"),
+    [
+        ({"Inference-Header-Content-Length": "²".encode("latin-1")}, {"inputs": []}, "Inference-Header-Content-Length"),
+        ({}, {"parameters": {"timeout": 10**400}, "inputs": []}, "missing input IMAGE"),
+        ({}, {"inputs": [{"name": "IMAGE", "datatype": "BYTES", "shape": [10**19] * 8, "data": []}]}, "int64"),
+        ({}, {"inputs": [{"name": "IMAGE", "datatype": "BYTES", "shape": [2**62] * 8, "data": []}]}, "2^40"),
+    ],
+)
+def test_v2_client_faults_are_400_not_500(http_server, headers, document, expected):
+    import json
+
+    body = json.dumps(document).encode()
+    response = httpx.post(
+        http_server.url + "/v2/models/fishdreamer/infer",
+        content=body,
+        headers={"content-type": "application/json", **headers},
+        timeout=30,
+    )
+    assert response.status_code == 400, response.text[:300]
+    assert expected in response.json()["error"]
+    assert "Traceback" not in http_server.log()
+
+
+def test_a_client_gone_mid_upload_is_499_not_500(http_server):
+    route = 'fishdreamer_requests_total{route="POST /complete",status="499"}'
+    before = metric(http_server.url, route)
+    with socket.create_connection(("127.0.0.1", http_server.http_port)) as sock:
+        sock.sendall(b"POST /complete HTTP/1.1\r\nHost: x\r\nContent-Type: image/png\r\nContent-Length: 100000\r\n\r\n")
+        sock.sendall(b"\x89PNG" + b"\0" * 1000)
+        time.sleep(0.3)
+    wait_until(lambda: metric(http_server.url, route) > before, timeout=10)
+    assert metric(http_server.url, route.replace("499", "500")) == 0
+    assert "ClientDisconnect" not in http_server.log()
+    good_request(http_server)
