@@ -593,9 +593,11 @@ def test_v2_shapes_are_bounded_before_their_product_is_computed(http_server):
     with HealthWatch(server) as watch:
         good = ThreadPoolExecutor(1).submit(good_request, server)
         response = httpx.post(server.url + "/v2/models/fishdreamer/infer", content=rest, timeout=60)
-        with grpc.insecure_channel(server.grpc_address, options=CLIENT_OPTIONS) as channel:
-            with pytest.raises(grpc.RpcError) as refused:
-                v2pb_grpc.GRPCInferenceServiceStub(channel).ModelInfer(grpc_request, timeout=60)
+        with (
+            grpc.insecure_channel(server.grpc_address, options=CLIENT_OPTIONS) as channel,
+            pytest.raises(grpc.RpcError) as refused,
+        ):
+            v2pb_grpc.GRPCInferenceServiceStub(channel).ModelInfer(grpc_request, timeout=60)
         good.result(timeout=60)
         time.sleep(0.5)
     assert response.status_code == 400, response.text[:300]
