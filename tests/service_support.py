@@ -133,7 +133,8 @@ class ServerProcess:
         raise RuntimeError(f"server not ready after {timeout} s:\n{self.log()}")
 
     def log(self) -> str:
-        self._log.flush()
+        if not self._log.closed:  # after terminate() the log is still there to read
+            self._log.flush()
         return self.log_path.read_text(errors="replace")[-5000:]
 
     def terminate(self, timeout: float = 60.0) -> int:

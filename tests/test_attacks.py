@@ -569,6 +569,9 @@ class HealthWatch:
         return self
 
     def __exit__(self, *exc: object) -> None:
+        deadline = time.monotonic() + 10
+        while self.checks < 3 and time.monotonic() < deadline:  # an attack refused at once still gets probed
+            time.sleep(0.05)
         self._stop.set()
         self._thread.join(timeout=10)
 
@@ -643,3 +646,119 @@ def test_a_client_gone_mid_upload_is_499_not_500(http_server):
     assert metric(http_server.url, route.replace("499", "500")) == 0
     assert "ClientDisconnect" not in http_server.log()
     good_request(http_server)
+
+
+# --- D2: progressive-JPEG scan bombs ---------------------------------------------------------------
+def _jpeg_segments(data: bytes) -> list[tuple[int, int, int]]:
+    """(marker, start, end) of each JPEG segment; a scan runs from its SOS to the next marker that is no RST."""
+    segments, at = [], 2
+    while at < len(data):
+        marker = data[at + 1]
+        if marker == 0xD9:
+            segments.append((marker, at, at + 2))
+            break
+        end = at + 2 + int.from_bytes(data[at + 2 : at + 4], "big")
+        if marker == 0xDA:
+            while data[(end := data.index(b"\xff", end)) + 1] == 0 or 0xD0 <= data[end + 1] <= 0xD7:
+                end += 2
+        segments.append((marker, at, end))
+        at = end
+    return segments
+
+
+def scan_bomb(side: int, scans: int) -> bytes:
+    """A flat progressive JPEG whose smallest AC scan (~16 bytes) is repeated: each copy is a pass over every block."""
+    import io
+
+    from PIL import Image
+
+    buffer = io.BytesIO()
+    Image.new("RGB", (side, side), (90, 90, 90)).save(buffer, "JPEG", progressive=True, quality=90)
+    data = buffer.getvalue()
+    segments = _jpeg_segments(data)
+    sos = [(start, end) for marker, start, end in segments if marker == 0xDA]
+    start, end = min(sos[1:], key=lambda span: span[1] - span[0])
+    eoi = segments[-1][1]
+    return data[:eoi] + data[start:end] * scans + data[eoi:]
+
+
+def test_progressive_jpeg_scan_bombs_are_refused_before_decoding(http_server):
+    server = http_server
+    bomb = scan_bomb(4096, 8000)  # 227 KB; decoded, 3.8 s per pass on this machine, two passes per request
+    jpeg = {"content-type": "image/jpeg"}
+
+    async def attack() -> tuple[list[httpx.Response], int]:
+        async with httpx.AsyncClient(timeout=120) as client:
+            bombs = [client.post(server.url + "/complete", content=bomb, headers=jpeg) for _ in range(2)]
+            responses = await asyncio.gather(*bombs)
+            return list(responses), await good_request_async(server)
+
+    with HealthWatch(server) as watch:
+        started = time.monotonic()
+        responses, good_status = asyncio.run(attack())
+        waited = time.monotonic() - started
+    assert [r.status_code for r in responses] == [400, 400], [r.text[:200] for r in responses]
+    assert responses[0].json()["error"] == "invalid_image" and "8010 scans" in responses[0].json()["detail"]
+    assert good_status == 200
+    assert waited < 30, f"bombs and a good request took {waited:.1f} s"
+    watch.assert_responsive()
+
+
+# --- D4: routes that never read their body -----------------------------------------------------------
+@pytest.mark.parametrize(
+    "head",
+    [
+        "GET /healthz HTTP/1.1",  # answered 200 without reading a declared body
+        "POST /healthz HTTP/1.1",  # 405
+        "POST /no-such-route HTTP/1.1",  # 404
+    ],
+)
+def test_an_unread_body_must_still_arrive_within_the_body_timeout(small_server, head):
+    server = small_server
+    with socket.create_connection(("127.0.0.1", server.http_port)) as sock:
+        sock.sendall(f"{head}\r\nHost: x\r\nContent-Length: 1000000\r\n\r\n".encode())
+        answer = b""
+        while b"\r\n\r\n" not in answer:
+            answer += sock.recv(4096)
+        assert answer.split(b" ")[1] in (b"200", b"404", b"405"), answer[:80]
+        started = time.monotonic()
+        closed = None
+        while closed is None and time.monotonic() - started < BODY_TIMEOUT_S + 4:  # a byte every 0.25 s
+            try:
+                sock.sendall(b"\0")
+            except OSError:
+                closed = b""
+                break
+            closed = closed_by_server(sock, 0.25)
+        held = time.monotonic() - started
+    assert closed is not None, f"the connection was still open {held:.1f} s after its answer"
+    assert held < BODY_TIMEOUT_S + 2
+    good_request(server)
+
+
+# --- D3: SIGTERM during a stuck stage -----------------------------------------------------------------
+def test_sigterm_exits_within_the_drain_bound_while_a_stage_is_stuck(compact_weights):
+    import signal
+
+    # The finish stage of the first frame sleeps 40 s; the caller gets its 504 at 3 s, the thread runs on.
+    server = start_server(
+        compact_weights,
+        max_batch_size=1,
+        max_batch_delay_ms=0,
+        request_timeout_s=3.0,
+        drain_timeout_s=1.0,
+        fault_injection="slowfinish@1:40",
+    )
+    try:
+        response = httpx.post(server.url + "/complete", content=GOOD_IMAGE, headers=PNG, timeout=60)
+        assert response.status_code == 504, response.text[:200]
+        started = time.monotonic()
+        server.process.send_signal(signal.SIGTERM)
+        code = server.process.wait(timeout=60)
+        waited = time.monotonic() - started
+    finally:
+        server.terminate()
+    # drain 1 s + the model's grace max(5, drain) s; before the fix, the 40 s stage held the exit
+    assert waited < 1 + 5 + 4, f"exited {waited:.1f} s after SIGTERM"
+    assert code == 1, server.log()
+    assert "a stage on a pool thread is still stuck" in server.log()
