@@ -55,14 +55,22 @@ def guarded_before_receiving(
     enter: Callable[[grpc.aio.ServicerContext], Awaitable[None]],
     leave: Callable[[], None],
     message_timeout_s: float | None = None,
+    ended: Callable[[], str | None] | None = None,
 ) -> grpc.RpcMethodHandler:
     """The same method, running ``enter(context)`` before the request message is read.
 
     ``enter`` refuses a call by aborting it (``context.abort`` raises); once it returned, ``leave()``
     runs when the call ends, however it ends. Unary requests are read here (within ``message_timeout_s``
-    when given), then handed on.
+    when given), then handed on. A call whose task is cancelled while ``ended()`` gives a reason ends
+    RESOURCE_EXHAUSTED with it (a status closes the stream; a bare cancel would leave grpc reading it).
     """
     serializers = (handler.request_deserializer, handler.response_serializer)
+
+    async def end_instead(context: grpc.aio.ServicerContext) -> None:
+        reason = ended() if ended is not None else None
+        if reason is None:
+            raise asyncio.CancelledError
+        await context.abort(grpc.StatusCode.RESOURCE_EXHAUSTED, reason)
 
     async def first_message(requests: AsyncIterator[Any], context: grpc.aio.ServicerContext) -> Any:
         try:
@@ -84,6 +92,8 @@ def guarded_before_receiving(
             try:
                 async for response in inner_stream(requests, context):
                     yield response
+            except asyncio.CancelledError:
+                await end_instead(context)
             finally:
                 leave()
 
@@ -95,6 +105,8 @@ def guarded_before_receiving(
             await enter(context)
             try:
                 return await inner_unary(await first_message(requests, context), context)
+            except asyncio.CancelledError:
+                await end_instead(context)
             finally:
                 leave()
 
@@ -111,6 +123,8 @@ def guarded_before_receiving(
                         await context.write(response)
                 else:  # a handler that writes through the context itself (grpc_health's Watch)
                     await answers
+            except asyncio.CancelledError:
+                await end_instead(context)
             finally:
                 leave()
 
@@ -161,6 +175,7 @@ class ProbeLimiter(grpc.aio.ServerInterceptor):
         self.prefixes = prefixes
         self.message_timeout_s = message_timeout_s
         self.open: dict[asyncio.Task[Any], None] = {}  # insertion-ordered: the oldest first
+        self.ended: set[asyncio.Task[Any]] = set()  # cancelled to make room, not by their client
 
     @property
     def open_calls(self) -> int:
@@ -179,11 +194,18 @@ class ProbeLimiter(grpc.aio.ServerInterceptor):
             while len(self.open) >= self.max_calls:
                 oldest = next(iter(self.open))
                 del self.open[oldest]
-                oldest.cancel()  # its call ends CANCELLED; its leave() below finds it gone
+                self.ended.add(oldest)
+                oldest.cancel()  # it ends RESOURCE_EXHAUSTED (see ended below)
                 log.info("ended the oldest of %d open health / reflection calls for a new one", self.max_calls)
             self.open[task] = None
 
         def leave() -> None:
             self.open.pop(task, None)  # type: ignore[arg-type]
+            self.ended.discard(task)  # type: ignore[arg-type]
 
-        return guarded_before_receiving(handler, enter, leave, self.message_timeout_s)
+        def ended() -> str | None:
+            if task not in self.ended:
+                return None
+            return f"ended for a newer call: at most {self.max_calls} health / reflection calls are open at once"
+
+        return guarded_before_receiving(handler, enter, leave, self.message_timeout_s, ended)

@@ -10,6 +10,7 @@ import asyncio
 import re
 import select
 import socket
+import struct
 import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -22,6 +23,7 @@ from grpc_health.v1 import health_pb2, health_pb2_grpc
 from service.grpc_gen import fishdreamer_pb2 as pb
 from service.grpc_gen import fishdreamer_pb2_grpc as pb_grpc
 from service.grpc_server import CLIENT_OPTIONS
+from tests.h2_raw import CANCEL, DATA, END_HEADERS, END_STREAM, HEADERS, RST_STREAM, RawH2, frame, grpc_request_headers
 from tests.service_support import assert_observed_pixels_kept, fisheye_png, metric, start_server, wait_until
 
 PNG = {"content-type": "image/png"}
@@ -762,3 +764,141 @@ def test_sigterm_exits_within_the_drain_bound_while_a_stage_is_stuck(compact_wei
     assert waited < 1 + 5 + 4, f"exited {waited:.1f} s after SIGTERM"
     assert code == 1, server.log()
     assert "a stage on a pool thread is still stuck" in server.log()
+
+
+# --- D5, D6, D9: hostile HTTP/2 against the gRPC port -------------------------------------------------
+PROBE_CALLS = 4
+GRPC_IDLE_S = 2.0
+GRPC_MAX_CONNECTIONS = 40
+HEALTH_CHECK = "/grpc.health.v1.Health/Check"
+
+
+@pytest.fixture(scope="module")
+def grpc_guarded_server(compact_weights):
+    server = start_server(
+        compact_weights,
+        max_batch_size=2,
+        max_batch_delay_ms=5,
+        grpc_max_probe_calls=PROBE_CALLS,
+        grpc_connection_idle_s=GRPC_IDLE_S,
+        grpc_max_connections=GRPC_MAX_CONNECTIONS,
+        http_header_timeout_s=HEADER_TIMEOUT_S,
+    )
+    yield server
+    assert server.terminate() == 0, server.log()
+
+
+def _raw(server) -> RawH2:
+    connection = RawH2("127.0.0.1", server.grpc_port)
+    connection.pump(0.2)  # the server's SETTINGS, acked
+    return connection
+
+
+def test_stalled_probe_messages_are_bounded_and_probes_still_answered(grpc_guarded_server):
+    import threading
+
+    server = grpc_guarded_server
+    pid = server.process.pid
+    calls, message = 24, 31 * 1024 * 1024  # each stops 1 KiB before the end of a 31 MiB Health/Check message
+    before = rss_mib(pid)
+    reset_peak_rss(pid)
+    connections = [_raw(server) for _ in range(calls)]
+    sent = [0] * calls
+
+    def stall(index: int) -> None:
+        connection = connections[index]
+        stream = connection.new_stream()
+        connection.send(frame(HEADERS, END_HEADERS, stream, grpc_request_headers(HEALTH_CHECK)))
+        sent[index] = connection.send_message_prefix(stream, message, seconds=HEADER_TIMEOUT_S + 2)
+
+    try:
+        with HealthWatch(server) as watch:
+            threads = [threading.Thread(target=stall, args=(index,)) for index in range(calls)]
+            for thread in threads:
+                thread.start()
+            good_request(server)
+            for thread in threads:
+                thread.join(timeout=60)
+        growth = rss_mib(pid, "VmHWM") - before
+    finally:
+        for connection in connections:
+            connection.close()
+    # Unbounded, 24 × 31 MiB (744 MiB) were taken in and held (+758 MiB measured); now at most PROBE_CALLS
+    # messages are in receipt at once, each for at most the header timeout.
+    assert growth < PROBE_CALLS * 32 + 96, f"server RSS grew {growth:.0f} MiB; {sum(sent) >> 20} MiB were sent"
+    watch.assert_responsive()
+    assert "the request message did not arrive within" in server.log() or any(c.resets for c in connections)
+
+
+def test_many_watch_streams_on_one_connection_are_refused_past_the_stream_limit(grpc_guarded_server):
+    server = grpc_guarded_server
+    pid = server.process.pid
+    connection = _raw(server)
+    before = rss_mib(pid)
+    try:
+        with HealthWatch(server) as watch:
+            head = grpc_request_headers("/grpc.health.v1.Health/Watch")
+            for _ in range(10):
+                batch = b""
+                for _ in range(500):
+                    stream = connection.new_stream()  # an empty HealthCheckRequest, then the stream stays open
+                    batch += frame(HEADERS, END_HEADERS, stream, head) + frame(DATA, END_STREAM, stream, bytes(5))
+                connection.send(batch)
+                connection.pump(0.05)
+            connection.pump(1.0)
+            good_request(server)
+        growth = rss_mib(pid) - before
+    finally:
+        connection.close()
+    assert len(connection.resets) > 4000, f"only {len(connection.resets)} of 5000 streams refused"
+    assert growth < 32, f"server RSS grew {growth:.0f} MiB under 5000 Watch streams on one connection"
+    watch.assert_responsive()
+
+
+def test_idle_grpc_connections_are_capped_and_closed(grpc_guarded_server):
+    server = grpc_guarded_server
+    fds_before = open_fds(server.process.pid)
+    connections = [RawH2("127.0.0.1", server.grpc_port) for _ in range(GRPC_MAX_CONNECTIONS + 20)]
+    try:
+        with HealthWatch(server, grpc_health=False) as watch:
+            deadline = time.monotonic() + GRPC_IDLE_S + 6
+            while time.monotonic() < deadline and not all(c.closed for c in connections):
+                for connection in connections:
+                    connection.pump(0.0)
+                time.sleep(0.1)
+        closed = sum(c.closed for c in connections)
+    finally:
+        for connection in connections:
+            connection.close()
+    assert closed == len(connections), f"{len(connections) - closed} idle gRPC connections still open"
+    assert open_fds(server.process.pid) <= fds_before + 5
+    watch.assert_responsive()
+    with grpc.insecure_channel(server.grpc_address) as channel:  # a real client is served again
+        reply = health_pb2_grpc.HealthStub(channel).Check(health_pb2.HealthCheckRequest(), timeout=10)
+    assert reply.status == health_pb2.HealthCheckResponse.SERVING
+
+
+def test_http2_rapid_reset_is_bounded(grpc_guarded_server):
+    server = grpc_guarded_server
+    pid = server.process.pid
+    before = rss_mib(pid)
+    head = grpc_request_headers(HEALTH_CHECK)
+    reset = struct.pack(">I", CANCEL)
+    with HealthWatch(server) as watch:
+        for _ in range(2):  # two bursts of 50,000 HEADERS + RST_STREAM on one connection each
+            connection = _raw(server)
+            for _ in range(50):
+                batch = b""
+                for _ in range(1000):
+                    stream = connection.new_stream()
+                    batch += frame(HEADERS, END_HEADERS, stream, head) + frame(RST_STREAM, 0, stream, reset)
+                if not connection.send(batch):
+                    break
+                connection.pump(0.0)
+            connection.close()
+        good_request(server)
+        time.sleep(1.0)
+    growth = rss_mib(pid) - before
+    # Before grpc.max_concurrent_streams was set: +541 then +196 MiB more, never given back, health timing out.
+    assert growth < 48, f"server RSS grew {growth:.0f} MiB under 100,000 rapid resets"
+    watch.assert_responsive()
