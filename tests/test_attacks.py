@@ -902,3 +902,94 @@ def test_http2_rapid_reset_is_bounded(grpc_guarded_server):
     # Before grpc.max_concurrent_streams was set: +541 then +196 MiB more, never given back, health timing out.
     assert growth < 48, f"server RSS grew {growth:.0f} MiB under 100,000 rapid resets"
     watch.assert_responsive()
+
+
+# --- D8: v2 JSON expansion ----------------------------------------------------------------------------
+def test_v2_json_with_more_values_than_any_request_is_refused_unparsed(http_server):
+    server = http_server
+    pid = server.process.pid
+    values = 1_100_000  # 8 MB of [[1.5],...]: parsed on the event loop, RSS +221 MiB and a 1.6 s stall
+    document = (
+        b'{"inputs":[{"name":"IMAGE","datatype":"BYTES","shape":[1],"data":["aGk="]},'
+        b'{"name":"FOV_CIRCLE","datatype":"FP32","shape":['
+        + str(values).encode()
+        + b',1],"data":['
+        + b",".join([b"[1.5]"] * values)
+        + b"]}]}"
+    )
+    before = rss_mib(pid)
+    reset_peak_rss(pid)
+    with HealthWatch(server) as watch:
+        good = ThreadPoolExecutor(1).submit(good_request, server)
+        responses = [
+            httpx.post(server.url + "/v2/models/fishdreamer/infer", content=document, timeout=60) for _ in range(3)
+        ]
+        good.result(timeout=60)
+    growth = rss_mib(pid, "VmHWM") - before
+    assert [r.status_code for r in responses] == [400] * 3, responses[0].text[:300]
+    assert "send large tensors as binary data" in responses[0].json()["error"]
+    assert growth < 64, f"server RSS grew {growth:.0f} MiB for an 8 MB JSON body"
+    watch.assert_responsive()
+
+
+# --- D9: a stream's read that fails after it was abandoned ---------------------------------------------
+def test_an_abandoned_stream_read_that_fails_logs_no_unretrieved_error():
+    from service.grpc_server import _until
+
+    class ResetWhileCancelled:
+        """A request iterator like grpc's when the stream is reset: cancelled mid-read, it raises instead."""
+
+        def __aiter__(self):
+            return self
+
+        async def __anext__(self):
+            try:
+                await asyncio.sleep(3600)
+            except asyncio.CancelledError:
+                raise RuntimeError("the stream was reset") from None
+
+    async def main() -> list[str]:
+        errors: list[str] = []
+        asyncio.get_running_loop().set_exception_handler(lambda _, context: errors.append(context["message"]))
+        for _ in range(20):
+            consumer = asyncio.ensure_future(_anext_of(_until(ResetWhileCancelled(), asyncio.Event())))
+            await asyncio.sleep(0)
+            consumer.cancel()  # the stream ends while a frame is being read
+            await asyncio.gather(consumer, return_exceptions=True)
+        await asyncio.sleep(0.05)
+        import gc
+
+        gc.collect()
+        await asyncio.sleep(0)
+        return errors
+
+    errors = asyncio.run(main())
+    assert not [e for e in errors if "never retrieved" in e], errors[:3]
+
+
+async def _anext_of(iterator):
+    return await anext(iterator)
+
+
+# --- API keys presented twice, or with spaces -----------------------------------------------------------
+def test_an_api_key_sent_twice_is_refused_and_surrounding_spaces_are_ignored(keyed_server):
+    server = keyed_server
+    twice = httpx.post(
+        server.url + "/complete",
+        content=GOOD_IMAGE,
+        headers=httpx.Headers([("content-type", "image/png"), ("x-api-key", API_KEY), ("x-api-key", API_KEY)]),
+        timeout=30,
+    )
+    assert twice.status_code == 401 and "more than once" in twice.json()["detail"]
+    mixed = httpx.get(
+        server.url + "/v1/model", headers={"x-api-key": "wrong", "authorization": f"Bearer {API_KEY}"}, timeout=30
+    )
+    assert mixed.status_code == 401  # X-API-Key is the one read when both forms are sent
+    with grpc.insecure_channel(server.grpc_address) as channel:
+        stub = pb_grpc.FishDreamerStub(channel)
+        with pytest.raises(grpc.RpcError) as refused:
+            stub.GetModelInfo(pb.GetModelInfoRequest(), metadata=(("x-api-key", API_KEY), ("x-api-key", API_KEY)))
+        assert refused.value.code() == grpc.StatusCode.UNAUTHENTICATED and "more than once" in refused.value.details()
+        spaced = stub.GetModelInfo(pb.GetModelInfoRequest(), metadata=(("x-api-key", f" {API_KEY}  "),), timeout=30)
+        assert spaced.variant
+    good_request(server, KEY)
