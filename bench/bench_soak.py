@@ -13,10 +13,12 @@
 4. Open loop at --factor × R (default 2) for --duration seconds over the mix, each answer classified
    (200 accepted / 429 rejected / other) and every accepted one checked (observed pixels preserved
    exactly), while hostile clients run beside it: slow bodies (1 byte/s, reopened when cut off),
-   idle connections (reopened when closed) and CompleteStreams that never read their answers.
+   idle connections (reopened when closed), CompleteStreams that never read their answers, an HTTP/2
+   rapid reset (HEADERS + RST_STREAM bursts on the gRPC port) and idle gRPC connections (reopened
+   when the server closes them).
 5. Memory bound, for the mix: idle RSS + what the server accounted at its peak (the body buffer and
    the admitted requests' memory, from its own gauges) + what is deliberately not accounted (the
-   open connections, and each unread stream's window of frames and answers). The accounting itself
+   open HTTP and gRPC connections, and each unread stream's window of frames and answers). The accounting itself
    is checked against a traced measurement: one request of each size through every stage under
    tracemalloc (plus Pillow's untraced decode buffer and the answer as HTTP holds it) must not
    exceed what ``service.memory.request_footprint`` charges for it.
@@ -185,6 +187,57 @@ async def unread_streams(address: str, count: int, frame: bytes, stop: asyncio.E
     await asyncio.gather(*(one(stream) for stream in range(count)))
 
 
+async def rapid_resets(port: int, per_second: int, stop: asyncio.Event, tally: Counter[str]) -> None:
+    """Every second, a fresh HTTP/2 connection sends ``per_second`` Health/Check HEADERS each reset at once."""
+    from tests.h2_raw import CANCEL, END_HEADERS, HEADERS, RST_STREAM, RawH2, frame, grpc_request_headers
+
+    head = grpc_request_headers("/grpc.health.v1.Health/Check")
+    reset = CANCEL.to_bytes(4, "big")
+
+    def burst() -> None:
+        connection = RawH2("127.0.0.1", port)
+        try:
+            connection.pump(0.2)
+            for _ in range(max(1, per_second // 500)):
+                batch = b""
+                for _ in range(min(500, per_second)):
+                    stream = connection.new_stream()
+                    batch += frame(HEADERS, END_HEADERS, stream, head) + frame(RST_STREAM, 0, stream, reset)
+                if not connection.send(batch):
+                    tally["connection closed by the server"] += 1
+                    return
+                tally["HEADERS + RST_STREAM sent"] += min(500, per_second)
+                connection.pump(0.0)
+            connection.pump(0.2)
+            tally["streams refused by the server"] += len(connection.resets)
+            tally["GOAWAY"] += connection.goaway
+        finally:
+            connection.close()
+
+    while per_second and not stop.is_set():
+        started = time.monotonic()
+        await asyncio.to_thread(burst)
+        await asyncio.sleep(max(0.0, 1.0 - (time.monotonic() - started)))
+
+
+async def idle_grpc_connections(port: int, count: int, stop: asyncio.Event, closed: Counter[str]) -> None:
+    """``count`` HTTP/2 connections that open (preface + SETTINGS) and start no call; reopened when closed."""
+    from tests.h2_raw import RawH2
+
+    def hold() -> None:
+        while not stop.is_set():
+            connection = RawH2("127.0.0.1", port)
+            try:
+                while not stop.is_set() and not connection.closed:
+                    connection.pump(1.0)
+                if connection.closed:
+                    closed["GOAWAY" if connection.goaway else "closed by the server"] += 1
+            finally:
+                connection.close()
+
+    await asyncio.gather(*(asyncio.to_thread(hold) for _ in range(count)))
+
+
 async def soak(
     url: str,
     images: list[bytes],
@@ -240,7 +293,10 @@ async def soak(
             "slow bodies": Counter(),
             "idle connections": Counter(),
             "unread streams": Counter(),
+            "rapid reset": Counter(),
+            "idle gRPC connections": Counter(),
         }
+        grpc_port = int(str(hostile["grpc_address"]).rsplit(":", 1)[1])
         adversaries = [
             asyncio.create_task(slow_bodies(port, int(hostile["slow_bodies"]), stop_hostile, tallies["slow bodies"])),
             asyncio.create_task(
@@ -253,6 +309,14 @@ async def soak(
                     images[0],
                     stop_hostile,
                     tallies["unread streams"],
+                )
+            ),
+            asyncio.create_task(
+                rapid_resets(grpc_port, int(hostile["rapid_resets"]), stop_hostile, tallies["rapid reset"])
+            ),
+            asyncio.create_task(
+                idle_grpc_connections(
+                    grpc_port, int(hostile["idle_grpc_connections"]), stop_hostile, tallies["idle gRPC connections"]
                 )
             ),
         ]
@@ -306,6 +370,21 @@ def idle_connection_cost_mib(port: int, pid: int, count: int = 200) -> float:
     return cost
 
 
+def idle_grpc_connection_cost_mib(port: int, pid: int, count: int = 200) -> float:
+    """RSS one idle HTTP/2 connection costs the server on the gRPC port (``count`` opened, measured, closed)."""
+    from tests.h2_raw import RawH2
+
+    before = rss_mib(pid)
+    connections = [RawH2("127.0.0.1", port) for _ in range(count)]
+    for connection in connections:
+        connection.pump(0.01)
+    time.sleep(1.0)
+    cost = max(0.0, rss_mib(pid) - before) / count
+    for connection in connections:
+        connection.close()
+    return cost
+
+
 def server_gauge(url: str, name: str, account: str) -> float:
     import re
 
@@ -338,6 +417,13 @@ def main() -> int:
     parser.add_argument("--idle-connections", type=int, default=100, help="connections sending nothing (default 100)")
     parser.add_argument("--unread-streams", type=int, default=2, help="CompleteStreams never read (default 2)")
     parser.add_argument("--stream-window", type=int, default=8, help="the server's stream_max_in_flight (default 8)")
+    parser.add_argument(
+        "--rapid-resets", type=int, default=5000, help="HTTP/2 HEADERS + RST_STREAM per second, gRPC port (5000)"
+    )
+    parser.add_argument(
+        "--idle-grpc-connections", type=int, default=50, help="HTTP/2 connections starting no call (default 50)"
+    )
+    parser.add_argument("--grpc-idle-s", type=float, default=5.0, help="the server's grpc_connection_idle_s (5)")
     args = parser.parse_args()
 
     mix = parse_mix(args.mix)
@@ -363,6 +449,7 @@ def main() -> int:
         http_header_timeout_s=5,
         http_body_timeout_s=10,
         stream_max_in_flight=args.stream_window,
+        grpc_connection_idle_s=args.grpc_idle_s,
     )
     with tempfile.TemporaryDirectory() as scratch:
         weights, source = weights_for_bench(args.weights, args.size, Path(scratch))
@@ -402,6 +489,7 @@ def main() -> int:
             # Measured first, while the heap is tight (after large frames, freed memory the allocator keeps
             # would absorb new connections and hide their cost).
             per_connection = idle_connection_cost_mib(int(served.url.rsplit(":", 1)[1]), pid)
+            per_grpc_connection = idle_grpc_connection_cost_mib(int(served.grpc_address.rsplit(":", 1)[1]), pid)
             warm = asyncio.run(checked_load(2, len(order), 600))
             if warm.failures:
                 raise SystemExit(f"warm-up answers wrong: {warm.failures[0]}")
@@ -428,13 +516,17 @@ def main() -> int:
             print(
                 f"warm idle RSS {idle:.1f} MiB; an idle connection costs {per_connection * 1024:.1f} KiB; offering "
                 f"{rate:.2f} requests/s ({args.factor:g}x) for {args.duration:.0f} s with {args.slow_bodies} slow "
-                f"bodies, {args.idle_connections} idle connections, {args.unread_streams} unread streams",
+                f"bodies, {args.idle_connections} idle connections, {args.unread_streams} unread streams, "
+                f"{args.rapid_resets} rapid resets/s, {args.idle_grpc_connections} idle gRPC connections (an idle "
+                f"gRPC connection costs {per_grpc_connection * 1024:.1f} KiB)",
                 flush=True,
             )
             hostile = {
                 "slow_bodies": args.slow_bodies,
                 "idle_connections": args.idle_connections,
                 "unread_streams": args.unread_streams,
+                "rapid_resets": args.rapid_resets,
+                "idle_grpc_connections": args.idle_grpc_connections,
                 "grpc_address": served.grpc_address,
             }
             result = asyncio.run(soak(served.url, images, order, checker, rate, args.duration, pid, hostile))
@@ -492,6 +584,7 @@ def main() -> int:
         print(f"| {width}×{height} | {measured / MIB:.1f} | {charged / MIB:.1f} |")
     streams_mib = args.unread_streams * args.stream_window * (len(images[0]) + answer_bytes[sizes[0]]) / MIB
     connections_mib = (args.idle_connections + args.slow_bodies) * per_connection
+    connections_mib += args.idle_grpc_connections * per_grpc_connection
     bound = idle + accounted["body_buffer"] + accounted["request_memory"] + streams_mib + connections_mib
     ceiling = idle + budgets["body_buffer"] + budgets["request_memory"] + streams_mib + connections_mib
     print()
@@ -499,7 +592,8 @@ def main() -> int:
         f"memory bound = idle RSS + accounted peak (body buffer + request memory) + unread streams' windows + "
         f"connections = {idle:.1f} + ({accounted['body_buffer']:.1f} + {accounted['request_memory']:.1f}) + "
         f"{args.unread_streams} × {args.stream_window} × {(len(images[0]) + answer_bytes[sizes[0]]) / MIB:.2f} + "
-        f"{args.idle_connections + args.slow_bodies} × {per_connection * 1024:.1f} KiB = {bound:.1f} MiB"
+        f"{args.idle_connections + args.slow_bodies} × {per_connection * 1024:.1f} KiB + "
+        f"{args.idle_grpc_connections} × {per_grpc_connection * 1024:.1f} KiB = {bound:.1f} MiB"
     )
     print(
         f"configured ceiling (the same with the budgets {budgets['body_buffer']:.0f} + "
