@@ -8,7 +8,8 @@ HTTP/2 flow-control window.
 
 :class:`CallLimiter` caps the FishDreamer calls open at once (health and reflection are never
 counted, so probes are answered while the cap is reached), bounding the bytes in flight to
-``max_calls × max_body_bytes`` before authentication and admission.
+``max_calls × max_body_bytes`` before authentication and admission. :class:`ProbeLimiter` bounds
+health and reflection the same way without ever refusing a probe: one more ends the oldest.
 """
 
 from __future__ import annotations
@@ -196,7 +197,7 @@ class ProbeLimiter(grpc.aio.ServerInterceptor):
                 del self.open[oldest]
                 self.ended.add(oldest)
                 oldest.cancel()  # it ends RESOURCE_EXHAUSTED (see ended below)
-                log.info("ended the oldest of %d open health / reflection calls for a new one", self.max_calls)
+                log.debug("ended the oldest of %d open health / reflection calls for a new one", self.max_calls)
             self.open[task] = None
 
         def leave() -> None:

@@ -617,7 +617,6 @@ def test_v2_shapes_are_bounded_before_their_product_is_computed(http_server):
     ("headers", "document", "expected"),
     [
         ({"Inference-Header-Content-Length": "²".encode("latin-1")}, {"inputs": []}, "Inference-Header-Content-Length"),
-        ({}, {"parameters": {"timeout": 10**400}, "inputs": []}, "missing input IMAGE"),
         ({}, {"inputs": [{"name": "IMAGE", "datatype": "BYTES", "shape": [10**19] * 8, "data": []}]}, "int64"),
         ({}, {"inputs": [{"name": "IMAGE", "datatype": "BYTES", "shape": [2**62] * 8, "data": []}]}, "2^40"),
     ],
@@ -635,6 +634,16 @@ def test_v2_client_faults_are_400_not_500(http_server, headers, document, expect
     assert response.status_code == 400, response.text[:300]
     assert expected in response.json()["error"]
     assert "Traceback" not in http_server.log()
+
+
+def test_a_timeout_too_large_for_a_float_is_the_servers_own(http_server):
+    import base64
+    import json
+
+    image = {"name": "IMAGE", "datatype": "BYTES", "shape": [1], "data": [base64.b64encode(GOOD_IMAGE).decode()]}
+    document = {"parameters": {"timeout": 10**400}, "inputs": [image]}  # float() of it overflowed: a 500
+    response = httpx.post(http_server.url + "/v2/models/fishdreamer/infer", content=json.dumps(document), timeout=60)
+    assert response.status_code == 200, response.text[:300]
 
 
 def test_a_client_gone_mid_upload_is_499_not_500(http_server):
