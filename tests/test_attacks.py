@@ -917,7 +917,7 @@ def test_http2_rapid_reset_is_bounded(grpc_guarded_server):
 def test_v2_json_with_more_values_than_any_request_is_refused_unparsed(http_server):
     server = http_server
     pid = server.process.pid
-    values = 1_100_000  # 8 MB of [[1.5],...]: parsed on the event loop, RSS +221 MiB and a 1.6 s stall
+    values = 1_100_000  # 6.6 MB of [[1.5],...]: parsed on the event loop, RSS +265 MiB and /healthz waiting 3 s
     document = (
         b'{"inputs":[{"name":"IMAGE","datatype":"BYTES","shape":[1],"data":["aGk="]},'
         b'{"name":"FOV_CIRCLE","datatype":"FP32","shape":['
