@@ -772,7 +772,7 @@ def test_sigterm_exits_within_the_drain_bound_while_a_stage_is_stuck(compact_wei
     # drain 1 s + the model's grace max(5, drain) s; before the fix, the 40 s stage held the exit
     assert waited < 1 + 5 + 4, f"exited {waited:.1f} s after SIGTERM"
     assert code == 1, server.log()
-    assert "a stage on a pool thread is still stuck" in server.log()
+    assert "a stage stuck on a pool thread" in server.log()
 
 
 # --- D5, D6, D9: hostile HTTP/2 against the gRPC port -------------------------------------------------
@@ -862,6 +862,10 @@ def test_many_watch_streams_on_one_connection_are_refused_past_the_stream_limit(
     assert len(connection.resets) > 4000, f"only {len(connection.resets)} of 5000 streams refused"
     assert growth < 32, f"server RSS grew {growth:.0f} MiB under 5000 Watch streams on one connection"
     watch.assert_responsive()
+    with grpc.insecure_channel(server.grpc_address) as channel:  # a real Watch is still answered
+        updates = health_pb2_grpc.HealthStub(channel).Watch(health_pb2.HealthCheckRequest(service=""), timeout=10)
+        assert next(updates).status == health_pb2.HealthCheckResponse.SERVING
+        updates.cancel()
 
 
 def test_idle_grpc_connections_are_capped_and_closed(grpc_guarded_server):

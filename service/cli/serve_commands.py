@@ -179,8 +179,8 @@ async def serve(settings: ServiceSettings) -> int:
     if not await core.close(timeout_s=model_grace_s):
         # A stuck device: its thread would block interpreter exit forever; exit so the orchestrator restarts us.
         log.error(
-            "a batch in the model or a stage on a pool thread is still stuck %.0f s after the transports stopped; "
-            "exiting without it",
+            "a batch still stuck in the model, or a stage stuck on a pool thread, %.0f s after the transports "
+            "stopped; exiting without it",
             model_grace_s,
         )
         logging.shutdown()
