@@ -34,9 +34,11 @@ import asyncio
 import io
 import sys
 import tempfile
+import threading
 import time
 import tracemalloc
 from collections import Counter
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -216,8 +218,23 @@ async def rapid_resets(port: int, per_second: int, stop: asyncio.Event, tally: C
 
     while per_second and not stop.is_set():
         started = time.monotonic()
-        await asyncio.to_thread(burst)
+        await on_own_thread(burst)
         await asyncio.sleep(max(0.0, 1.0 - (time.monotonic() - started)))
+
+
+async def on_own_thread(work: Callable[[], None]) -> None:
+    """``work()`` on a thread of its own: blocking raw-socket clients must not take the default executor's few
+    threads (the soak's answer checks run there)."""
+    done = asyncio.get_running_loop().create_future()
+
+    def run() -> None:
+        try:
+            work()
+        finally:
+            done.get_loop().call_soon_threadsafe(done.set_result, None)
+
+    threading.Thread(target=run, daemon=True).start()
+    await done
 
 
 async def idle_grpc_connections(port: int, count: int, stop: asyncio.Event, closed: Counter[str]) -> None:
@@ -235,7 +252,7 @@ async def idle_grpc_connections(port: int, count: int, stop: asyncio.Event, clos
             finally:
                 connection.close()
 
-    await asyncio.gather(*(asyncio.to_thread(hold) for _ in range(count)))
+    await asyncio.gather(*(on_own_thread(hold) for _ in range(count)))
 
 
 async def soak(
