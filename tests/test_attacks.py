@@ -854,7 +854,11 @@ def test_many_watch_streams_on_one_connection_are_refused_past_the_stream_limit(
                     batch += frame(HEADERS, END_HEADERS, stream, head) + frame(DATA, END_STREAM, stream, bytes(5))
                 connection.send(batch)
                 connection.pump(0.05)
-            connection.pump(1.0)
+            seen, stable_since = -1, time.monotonic()
+            while time.monotonic() - stable_since < 1.0 and not connection.closed:  # until the refusals stop coming
+                connection.pump(0.1)
+                if len(connection.resets) != seen:
+                    seen, stable_since = len(connection.resets), time.monotonic()
             good_request(server)
         growth = rss_mib(pid) - before
     finally:
