@@ -10,6 +10,7 @@ import asyncio
 import re
 import select
 import socket
+import struct
 import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -22,6 +23,7 @@ from grpc_health.v1 import health_pb2, health_pb2_grpc
 from service.grpc_gen import fishdreamer_pb2 as pb
 from service.grpc_gen import fishdreamer_pb2_grpc as pb_grpc
 from service.grpc_server import CLIENT_OPTIONS
+from tests.h2_raw import CANCEL, DATA, END_HEADERS, END_STREAM, HEADERS, RST_STREAM, RawH2, frame, grpc_request_headers
 from tests.service_support import assert_observed_pixels_kept, fisheye_png, metric, start_server, wait_until
 
 PNG = {"content-type": "image/png"}
@@ -528,3 +530,483 @@ def test_a_stream_that_is_not_read_stops_taking_frames(compact_weights):
         good_request(server)
     finally:
         assert server.terminate() == 0, server.log()
+
+
+# --- Round two (issue 22): one small request must never freeze the server ----------------------------
+class HealthWatch:
+    """HTTP /healthz and gRPC Health/Check polled every 0.1 s on a thread while an attack runs; any answer
+    slower than ``bound_s`` (or not 200 / SERVING) is recorded."""
+
+    def __init__(self, server, bound_s: float = 1.0, grpc_health: bool = True) -> None:
+        import threading
+
+        self.server = server
+        self.bound_s = bound_s
+        self.grpc_health = grpc_health
+        self.slow: list[str] = []
+        self.checks = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._poll, daemon=True)
+
+    def _poll(self) -> None:
+        with httpx.Client(timeout=self.bound_s) as client, grpc.insecure_channel(self.server.grpc_address) as channel:
+            stub = health_pb2_grpc.HealthStub(channel)
+            while not self._stop.wait(0.1):
+                started = time.monotonic()
+                try:
+                    ok = client.get(self.server.url + "/healthz").status_code == 200
+                    if self.grpc_health:
+                        reply = stub.Check(health_pb2.HealthCheckRequest(service=""), timeout=self.bound_s)
+                        ok = ok and reply.status == health_pb2.HealthCheckResponse.SERVING
+                except (httpx.HTTPError, grpc.RpcError) as exc:
+                    ok = False
+                    self.slow.append(f"{type(exc).__name__}: {str(exc)[:80]}")
+                waited = time.monotonic() - started
+                self.checks += 1
+                if not ok or waited > self.bound_s * (2 if self.grpc_health else 1):
+                    self.slow.append(f"{waited:.2f} s ok={ok}")
+
+    def __enter__(self) -> HealthWatch:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        deadline = time.monotonic() + 10
+        while self.checks < 3 and time.monotonic() < deadline:  # an attack refused at once still gets probed
+            time.sleep(0.05)
+        self._stop.set()
+        self._thread.join(timeout=10)
+
+    def assert_responsive(self) -> None:
+        assert self.checks >= 3, f"only {self.checks} health checks ran"
+        assert not self.slow, f"health slower than {self.bound_s} s or failing: {self.slow[:5]} of {self.checks}"
+
+
+# --- D1: v2 shape products -------------------------------------------------------------------------
+def test_v2_shapes_are_bounded_before_their_product_is_computed(http_server):
+    import json
+
+    from service.grpc_gen import grpc_service_pb2 as v2pb
+    from service.grpc_gen import grpc_service_pb2_grpc as v2pb_grpc
+
+    server = http_server
+    # 4000 dimensions of 10^300 (1.2 MB): the product alone took 10.7 s on the event loop before the fix.
+    rest = json.dumps({"inputs": [{"name": "IMAGE", "datatype": "BYTES", "shape": [10**300] * 4000, "data": []}]})
+    # 50,000 dimensions of 2^62 (450 KB) over gRPC.
+    grpc_request = v2pb.ModelInferRequest(model_name="fishdreamer")
+    grpc_request.inputs.add(name="IMAGE", datatype="BYTES", shape=[2**62] * 50_000)
+    with HealthWatch(server) as watch:
+        good = ThreadPoolExecutor(1).submit(good_request, server)
+        response = httpx.post(server.url + "/v2/models/fishdreamer/infer", content=rest, timeout=60)
+        with (
+            grpc.insecure_channel(server.grpc_address, options=CLIENT_OPTIONS) as channel,
+            pytest.raises(grpc.RpcError) as refused,
+        ):
+            v2pb_grpc.GRPCInferenceServiceStub(channel).ModelInfer(grpc_request, timeout=60)
+        good.result(timeout=60)
+        time.sleep(0.5)
+    assert response.status_code == 400, response.text[:300]
+    assert "4000 dimensions" in response.json()["error"]
+    assert refused.value.code() == grpc.StatusCode.INVALID_ARGUMENT
+    assert "50000 dimensions" in refused.value.details()
+    watch.assert_responsive()
+
+
+# --- D7: client faults are 4xx, never 500 ----------------------------------------------------------
+@pytest.mark.parametrize(
+    ("headers", "document", "expected"),
+    [
+        ({"Inference-Header-Content-Length": "²".encode("latin-1")}, {"inputs": []}, "Inference-Header-Content-Length"),
+        ({}, {"inputs": [{"name": "IMAGE", "datatype": "BYTES", "shape": [10**19] * 8, "data": []}]}, "int64"),
+        ({}, {"inputs": [{"name": "IMAGE", "datatype": "BYTES", "shape": [2**62] * 8, "data": []}]}, "2^40"),
+    ],
+)
+def test_v2_client_faults_are_400_not_500(http_server, headers, document, expected):
+    import json
+
+    body = json.dumps(document).encode()
+    response = httpx.post(
+        http_server.url + "/v2/models/fishdreamer/infer",
+        content=body,
+        headers={"content-type": "application/json", **headers},
+        timeout=30,
+    )
+    assert response.status_code == 400, response.text[:300]
+    assert expected in response.json()["error"]
+    assert "Traceback" not in http_server.log()
+
+
+def test_a_timeout_too_large_for_a_float_is_the_servers_own(http_server):
+    import base64
+    import json
+
+    image = {"name": "IMAGE", "datatype": "BYTES", "shape": [1], "data": [base64.b64encode(GOOD_IMAGE).decode()]}
+    document = {"parameters": {"timeout": 10**400}, "inputs": [image]}  # float() of it overflowed: a 500
+    response = httpx.post(http_server.url + "/v2/models/fishdreamer/infer", content=json.dumps(document), timeout=60)
+    assert response.status_code == 200, response.text[:300]
+
+
+def test_a_client_gone_mid_upload_is_499_not_500(http_server):
+    route = 'fishdreamer_requests_total{route="POST /complete",status="499"}'
+    before = metric(http_server.url, route)
+    with socket.create_connection(("127.0.0.1", http_server.http_port)) as sock:
+        sock.sendall(b"POST /complete HTTP/1.1\r\nHost: x\r\nContent-Type: image/png\r\nContent-Length: 100000\r\n\r\n")
+        sock.sendall(b"\x89PNG" + b"\0" * 1000)
+        time.sleep(0.3)
+    wait_until(lambda: metric(http_server.url, route) > before, timeout=10)
+    assert metric(http_server.url, route.replace("499", "500")) == 0
+    assert "ClientDisconnect" not in http_server.log()
+    good_request(http_server)
+
+
+# --- D2: progressive-JPEG scan bombs ---------------------------------------------------------------
+def _jpeg_segments(data: bytes) -> list[tuple[int, int, int]]:
+    """(marker, start, end) of each JPEG segment; a scan runs from its SOS to the next marker that is no RST."""
+    segments, at = [], 2
+    while at < len(data):
+        marker = data[at + 1]
+        if marker == 0xD9:
+            segments.append((marker, at, at + 2))
+            break
+        end = at + 2 + int.from_bytes(data[at + 2 : at + 4], "big")
+        if marker == 0xDA:
+            while data[(end := data.index(b"\xff", end)) + 1] == 0 or 0xD0 <= data[end + 1] <= 0xD7:
+                end += 2
+        segments.append((marker, at, end))
+        at = end
+    return segments
+
+
+def scan_bomb(side: int, scans: int) -> bytes:
+    """A flat progressive JPEG whose smallest AC scan (~16 bytes) is repeated: each copy is a pass over every block."""
+    import io
+
+    from PIL import Image
+
+    buffer = io.BytesIO()
+    Image.new("RGB", (side, side), (90, 90, 90)).save(buffer, "JPEG", progressive=True, quality=90)
+    data = buffer.getvalue()
+    segments = _jpeg_segments(data)
+    sos = [(start, end) for marker, start, end in segments if marker == 0xDA]
+    start, end = min(sos[1:], key=lambda span: span[1] - span[0])
+    eoi = segments[-1][1]
+    return data[:eoi] + data[start:end] * scans + data[eoi:]
+
+
+def test_progressive_jpeg_scan_bombs_are_refused_before_decoding(http_server):
+    server = http_server
+    bomb = scan_bomb(4096, 8000)  # 227 KB; decoded, 3.8 s per pass on this machine, two passes per request
+    jpeg = {"content-type": "image/jpeg"}
+
+    async def attack() -> tuple[list[httpx.Response], int]:
+        async with httpx.AsyncClient(timeout=120) as client:
+            bombs = [client.post(server.url + "/complete", content=bomb, headers=jpeg) for _ in range(2)]
+            responses = await asyncio.gather(*bombs)
+            return list(responses), await good_request_async(server)
+
+    with HealthWatch(server) as watch:
+        started = time.monotonic()
+        responses, good_status = asyncio.run(attack())
+        waited = time.monotonic() - started
+    assert [r.status_code for r in responses] == [400, 400], [r.text[:200] for r in responses]
+    assert responses[0].json()["error"] == "invalid_image" and "8010 scans" in responses[0].json()["detail"]
+    assert good_status == 200
+    assert waited < 30, f"bombs and a good request took {waited:.1f} s"
+    watch.assert_responsive()
+
+
+# --- D4: routes that never read their body -----------------------------------------------------------
+@pytest.mark.parametrize(
+    "head",
+    [
+        "GET /healthz HTTP/1.1",  # answered 200 without reading a declared body
+        "POST /healthz HTTP/1.1",  # 405
+        "POST /no-such-route HTTP/1.1",  # 404
+    ],
+)
+def test_an_unread_body_must_still_arrive_within_the_body_timeout(small_server, head):
+    server = small_server
+    with socket.create_connection(("127.0.0.1", server.http_port)) as sock:
+        sock.sendall(f"{head}\r\nHost: x\r\nContent-Length: 1000000\r\n\r\n".encode())
+        answer = b""
+        while b"\r\n\r\n" not in answer:
+            answer += sock.recv(4096)
+        assert answer.split(b" ")[1] in (b"200", b"404", b"405"), answer[:80]
+        started = time.monotonic()
+        closed = None
+        while closed is None and time.monotonic() - started < BODY_TIMEOUT_S + 4:  # a byte every 0.25 s
+            try:
+                sock.sendall(b"\0")
+            except OSError:
+                closed = b""
+                break
+            closed = closed_by_server(sock, 0.25)
+        held = time.monotonic() - started
+    assert closed is not None, f"the connection was still open {held:.1f} s after its answer"
+    assert held < BODY_TIMEOUT_S + 2
+    good_request(server)
+
+
+# --- D3: SIGTERM during a stuck stage -----------------------------------------------------------------
+def test_sigterm_exits_within_the_drain_bound_while_a_stage_is_stuck(compact_weights):
+    import signal
+
+    # The finish stage of the first frame sleeps 40 s; the caller gets its 504 at 3 s, the thread runs on.
+    server = start_server(
+        compact_weights,
+        max_batch_size=1,
+        max_batch_delay_ms=0,
+        request_timeout_s=3.0,
+        drain_timeout_s=1.0,
+        fault_injection="slowfinish@1:40",
+    )
+    try:
+        response = httpx.post(server.url + "/complete", content=GOOD_IMAGE, headers=PNG, timeout=60)
+        assert response.status_code == 504, response.text[:200]
+        started = time.monotonic()
+        server.process.send_signal(signal.SIGTERM)
+        code = server.process.wait(timeout=60)
+        waited = time.monotonic() - started
+    finally:
+        server.terminate()
+    # drain 1 s + the model's grace max(5, drain) s; before the fix, the 40 s stage held the exit
+    assert waited < 1 + 5 + 4, f"exited {waited:.1f} s after SIGTERM"
+    assert code == 1, server.log()
+    assert "a stage stuck on a pool thread" in server.log()
+
+
+# --- D5, D6, D9: hostile HTTP/2 against the gRPC port -------------------------------------------------
+PROBE_CALLS = 4
+GRPC_IDLE_S = 2.0
+GRPC_MAX_CONNECTIONS = 40
+HEALTH_CHECK = "/grpc.health.v1.Health/Check"
+
+
+@pytest.fixture(scope="module")
+def grpc_guarded_server(compact_weights):
+    server = start_server(
+        compact_weights,
+        max_batch_size=2,
+        max_batch_delay_ms=5,
+        grpc_max_probe_calls=PROBE_CALLS,
+        grpc_connection_idle_s=GRPC_IDLE_S,
+        grpc_max_connections=GRPC_MAX_CONNECTIONS,
+        http_header_timeout_s=HEADER_TIMEOUT_S,
+    )
+    yield server
+    assert server.terminate() == 0, server.log()
+
+
+def _raw(server) -> RawH2:
+    connection = RawH2("127.0.0.1", server.grpc_port)
+    connection.pump(0.2)  # the server's SETTINGS, acked
+    return connection
+
+
+def test_stalled_probe_messages_are_bounded_and_probes_still_answered(grpc_guarded_server):
+    import threading
+
+    server = grpc_guarded_server
+    pid = server.process.pid
+    calls, message = 24, 31 * 1024 * 1024  # each stops 1 KiB before the end of a 31 MiB Health/Check message
+    before = rss_mib(pid)
+    reset_peak_rss(pid)
+    connections = [_raw(server) for _ in range(calls)]
+    sent = [0] * calls
+
+    def stall(index: int) -> None:
+        connection = connections[index]
+        stream = connection.new_stream()
+        connection.send(frame(HEADERS, END_HEADERS, stream, grpc_request_headers(HEALTH_CHECK)))
+        sent[index] = connection.send_message_prefix(stream, message, seconds=HEADER_TIMEOUT_S + 2)
+
+    try:
+        with HealthWatch(server) as watch:
+            threads = [threading.Thread(target=stall, args=(index,)) for index in range(calls)]
+            for thread in threads:
+                thread.start()
+            good_request(server)
+            for thread in threads:
+                thread.join(timeout=60)
+        growth = rss_mib(pid, "VmHWM") - before
+    finally:
+        for connection in connections:
+            connection.close()
+    # Unbounded, 24 × 31 MiB (744 MiB) were taken in and held (+758 MiB measured); now at most PROBE_CALLS
+    # messages are in receipt at once, each for at most the header timeout.
+    assert growth < PROBE_CALLS * 32 + 96, f"server RSS grew {growth:.0f} MiB; {sum(sent) >> 20} MiB were sent"
+    watch.assert_responsive()
+    assert "the request message did not arrive within" in server.log() or any(c.resets for c in connections)
+
+
+def test_many_watch_streams_on_one_connection_are_refused_past_the_stream_limit(grpc_guarded_server):
+    server = grpc_guarded_server
+    pid = server.process.pid
+    connection = _raw(server)
+    before = rss_mib(pid)
+    try:
+        with HealthWatch(server) as watch:
+            head = grpc_request_headers("/grpc.health.v1.Health/Watch")
+            for _ in range(10):
+                batch = b""
+                for _ in range(500):
+                    stream = connection.new_stream()  # an empty HealthCheckRequest, then the stream stays open
+                    batch += frame(HEADERS, END_HEADERS, stream, head) + frame(DATA, END_STREAM, stream, bytes(5))
+                connection.send(batch)
+                connection.pump(0.05)
+            seen, stable_since = -1, time.monotonic()
+            while time.monotonic() - stable_since < 1.0 and not connection.closed:  # until the refusals stop coming
+                connection.pump(0.1)
+                if len(connection.resets) != seen:
+                    seen, stable_since = len(connection.resets), time.monotonic()
+            good_request(server)
+        growth = rss_mib(pid) - before
+    finally:
+        connection.close()
+    assert len(connection.resets) > 4000, f"only {len(connection.resets)} of 5000 streams refused"
+    assert growth < 32, f"server RSS grew {growth:.0f} MiB under 5000 Watch streams on one connection"
+    watch.assert_responsive()
+    with grpc.insecure_channel(server.grpc_address) as channel:  # a real Watch is still answered
+        updates = health_pb2_grpc.HealthStub(channel).Watch(health_pb2.HealthCheckRequest(service=""), timeout=10)
+        assert next(updates).status == health_pb2.HealthCheckResponse.SERVING
+        updates.cancel()
+
+
+def test_idle_grpc_connections_are_capped_and_closed(grpc_guarded_server):
+    server = grpc_guarded_server
+    fds_before = open_fds(server.process.pid)
+    connections = [RawH2("127.0.0.1", server.grpc_port) for _ in range(GRPC_MAX_CONNECTIONS + 20)]
+    try:
+        with HealthWatch(server, grpc_health=False) as watch:
+            deadline = time.monotonic() + GRPC_IDLE_S + 6
+            while time.monotonic() < deadline and not all(c.closed for c in connections):
+                for connection in connections:
+                    connection.pump(0.0)
+                time.sleep(0.1)
+        closed = sum(c.closed for c in connections)
+    finally:
+        for connection in connections:
+            connection.close()
+    assert closed == len(connections), f"{len(connections) - closed} idle gRPC connections still open"
+    assert open_fds(server.process.pid) <= fds_before + 5
+    watch.assert_responsive()
+    with grpc.insecure_channel(server.grpc_address) as channel:  # a real client is served again
+        reply = health_pb2_grpc.HealthStub(channel).Check(health_pb2.HealthCheckRequest(), timeout=10)
+    assert reply.status == health_pb2.HealthCheckResponse.SERVING
+
+
+def test_http2_rapid_reset_is_bounded(grpc_guarded_server):
+    server = grpc_guarded_server
+    pid = server.process.pid
+    before = rss_mib(pid)
+    head = grpc_request_headers(HEALTH_CHECK)
+    reset = struct.pack(">I", CANCEL)
+    with HealthWatch(server) as watch:
+        for _ in range(2):  # two bursts of 50,000 HEADERS + RST_STREAM on one connection each
+            connection = _raw(server)
+            for _ in range(50):
+                batch = b""
+                for _ in range(1000):
+                    stream = connection.new_stream()
+                    batch += frame(HEADERS, END_HEADERS, stream, head) + frame(RST_STREAM, 0, stream, reset)
+                if not connection.send(batch):
+                    break
+                connection.pump(0.0)
+            connection.close()
+        good_request(server)
+        time.sleep(1.0)
+    growth = rss_mib(pid) - before
+    # Before grpc.max_concurrent_streams was set: +541 then +196 MiB more, never given back, health timing out.
+    assert growth < 48, f"server RSS grew {growth:.0f} MiB under 100,000 rapid resets"
+    watch.assert_responsive()
+
+
+# --- D8: v2 JSON expansion ----------------------------------------------------------------------------
+def test_v2_json_with_more_values_than_any_request_is_refused_unparsed(http_server):
+    server = http_server
+    pid = server.process.pid
+    values = 1_100_000  # 6.6 MB of [[1.5],...]: parsed on the event loop, RSS +265 MiB and /healthz waiting 3 s
+    document = (
+        b'{"inputs":[{"name":"IMAGE","datatype":"BYTES","shape":[1],"data":["aGk="]},'
+        b'{"name":"FOV_CIRCLE","datatype":"FP32","shape":['
+        + str(values).encode()
+        + b',1],"data":['
+        + b",".join([b"[1.5]"] * values)
+        + b"]}]}"
+    )
+    before = rss_mib(pid)
+    reset_peak_rss(pid)
+    with HealthWatch(server) as watch:
+        good = ThreadPoolExecutor(1).submit(good_request, server)
+        responses = [
+            httpx.post(server.url + "/v2/models/fishdreamer/infer", content=document, timeout=60) for _ in range(3)
+        ]
+        good.result(timeout=60)
+    growth = rss_mib(pid, "VmHWM") - before
+    assert [r.status_code for r in responses] == [400] * 3, responses[0].text[:300]
+    assert "send large tensors as binary data" in responses[0].json()["error"]
+    assert growth < 64, f"server RSS grew {growth:.0f} MiB for an 8 MB JSON body"
+    watch.assert_responsive()
+
+
+# --- D9: a stream's read that fails after it was abandoned ---------------------------------------------
+def test_an_abandoned_stream_read_that_fails_logs_no_unretrieved_error():
+    from service.grpc_server import _until
+
+    class ResetWhileCancelled:
+        """A request iterator like grpc's when the stream is reset: cancelled mid-read, it raises instead."""
+
+        def __aiter__(self):
+            return self
+
+        async def __anext__(self):
+            try:
+                await asyncio.sleep(3600)
+            except asyncio.CancelledError:
+                raise RuntimeError("the stream was reset") from None
+
+    async def main() -> list[str]:
+        errors: list[str] = []
+        asyncio.get_running_loop().set_exception_handler(lambda _, context: errors.append(context["message"]))
+        for _ in range(20):
+            consumer = asyncio.ensure_future(_anext_of(_until(ResetWhileCancelled(), asyncio.Event())))
+            await asyncio.sleep(0)
+            consumer.cancel()  # the stream ends while a frame is being read
+            await asyncio.gather(consumer, return_exceptions=True)
+        await asyncio.sleep(0.05)
+        import gc
+
+        gc.collect()
+        await asyncio.sleep(0)
+        return errors
+
+    errors = asyncio.run(main())
+    assert not [e for e in errors if "never retrieved" in e], errors[:3]
+
+
+async def _anext_of(iterator):
+    return await anext(iterator)
+
+
+# --- API keys presented twice, or with spaces -----------------------------------------------------------
+def test_an_api_key_sent_twice_is_refused_and_surrounding_spaces_are_ignored(keyed_server):
+    server = keyed_server
+    twice = httpx.post(
+        server.url + "/complete",
+        content=GOOD_IMAGE,
+        headers=httpx.Headers([("content-type", "image/png"), ("x-api-key", API_KEY), ("x-api-key", API_KEY)]),
+        timeout=30,
+    )
+    assert twice.status_code == 401 and "more than once" in twice.json()["detail"]
+    mixed = httpx.get(
+        server.url + "/v1/model", headers={"x-api-key": "wrong", "authorization": f"Bearer {API_KEY}"}, timeout=30
+    )
+    assert mixed.status_code == 401  # X-API-Key is the one read when both forms are sent
+    with grpc.insecure_channel(server.grpc_address) as channel:
+        stub = pb_grpc.FishDreamerStub(channel)
+        with pytest.raises(grpc.RpcError) as refused:
+            stub.GetModelInfo(pb.GetModelInfoRequest(), metadata=(("x-api-key", API_KEY), ("x-api-key", API_KEY)))
+        assert refused.value.code() == grpc.StatusCode.UNAUTHENTICATED and "more than once" in refused.value.details()
+        spaced = stub.GetModelInfo(pb.GetModelInfoRequest(), metadata=(("x-api-key", f" {API_KEY}  "),), timeout=30)
+        assert spaced.variant
+    good_request(server, KEY)
