@@ -26,12 +26,15 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.loadgen import camera_frames
+from model.baselines import inpaint_opencv
+from model.blend import frame_fill, load_policy
 from model.encode import encode_grey_png, encode_image, encode_palette_png
 from model.fov import detect_fov_circle
 from model.frame_decode import decode_frame
 from model.labels import MODEL_NUM_CLASSES, colorize
-from model.postprocess import finish_frame, summarize
+from model.postprocess import finish_frame, input_blind_mask, summarize
 from model.preprocess import prepare_decoded, scaled_circle
+from model.weights import EMBEDDED_DEFAULT
 
 MAX_PIXELS = 4096 * 4096
 
@@ -144,6 +147,20 @@ def main() -> int:
         predicted = np.random.default_rng(3).uniform(0, 1, (3, size, size)).astype(np.float32)
         for kind, logits in (("street", street_logits(size)), ("noise", noise_logits(size))):
             add(f"finish S={size} ({kind} logits)", lambda p=prepared, x=predicted, lg=logits: finish_frame(p, x, lg))
+        served = load_policy(EMBEDDED_DEFAULT)  # the embedded weights' blend table, as served
+        add(
+            f"finish S={size} (street logits, served blend: {served.mode}, deblock {served.deblock})",
+            lambda p=prepared, x=predicted, lg=street_logits(size), b=served: finish_frame(p, x, lg, b),
+        )
+        blind = input_blind_mask(prepared)
+        add(
+            f"  of which the classical fill (long side {served.fill_long_side})",
+            lambda b=blind, n=served.fill_long_side: frame_fill(full.rgb, b, n),
+        )
+        add(
+            "  the same fill at full resolution (cv2.inpaint NS)",
+            lambda b=blind: inpaint_opencv(full.rgb, b, "navier-stokes"),
+        )
         completion = finish_frame(prepared, predicted, street_logits(size))
         add("summarize", lambda c=completion: summarize(c))
     add("encode completed PNG (level 1, up, RLE)", lambda: encode_image(completion.completed_image, "png"))

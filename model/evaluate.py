@@ -65,6 +65,13 @@ class RecordedCircle:
         return circle_from_mask(blind)  # no recorded circle (or a sample of another size): estimate
 
 
+def ground_truth_mask(image: np.ndarray, label: np.ndarray | None) -> np.ndarray | None:
+    """bool [H, W]: pixels with ground truth — all of an image-only sample; not black-and-void in a labelled one."""
+    if label is None:
+        return None
+    return (image.max(axis=2) > 0) | (label != 255)
+
+
 def _is_inscribed(circle: FovCircle, side: int) -> bool:
     half = side / 2.0
     return abs(circle.cx - half) < 1.0 and abs(circle.cy - half) < 1.0 and abs(circle.r - half) < 1.5
@@ -218,7 +225,7 @@ def evaluate_baseline(
         observed = np.where(blind[..., None], 0, image).astype(np.uint8)  # the baseline never sees the blind area
         completed = complete_image(spec.image, observed, blind, circle)
         predicted = table.predict(image.shape[0], image.shape[1], circle) if table is not None else None
-        meter.update(image, completed, label, predicted, blind)
+        meter.update(image, completed, label, predicted, blind, ground_truth_mask(image, label))
         _save_outputs(outputs, sample, completed, predicted)
         if fid is not None:
             fid.update(image[None], completed[None])
@@ -277,7 +284,9 @@ def evaluate_predictor(
                 frames.append(predictor.prepare(Image.fromarray(observed), circle))
         completions = predictor.complete(frames)
         for sample, (image, label, blind), completion in zip(chunk, batch, completions, strict=True):
-            meter.update(image, completion.completed_image, label, completion.label_map, blind)
+            meter.update(
+                image, completion.completed_image, label, completion.label_map, blind, ground_truth_mask(image, label)
+            )
             _save_outputs(outputs, sample, completion.completed_image, completion.label_map)
             if fid is not None:
                 fid.update(image[None], completion.completed_image[None])

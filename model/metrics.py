@@ -254,8 +254,17 @@ class CompletionMeter:
         label: np.ndarray | None,
         predicted_label: np.ndarray | None,
         blind_mask: np.ndarray,
+        truth: np.ndarray | None = None,
     ) -> None:
-        """``label`` None (an image-only sample, e.g. a real photograph): image metrics only."""
+        """``label`` None (an image-only sample, e.g. a real photograph): image metrics only.
+
+        ``truth`` (bool [H, W]) marks the pixels that have ground truth: elsewhere (black and void in the
+        reference, as beyond a lens' image circle) a completion is neither right nor wrong, so those pixels
+        leave the blind area and take the reference's value in the whole-frame scores.
+        """
+        if truth is not None and not truth.all():
+            blind_mask = np.asarray(blind_mask, dtype=bool) & truth
+            completed_image = np.where(truth[..., None], completed_image, reference_image)
         for name, value in image_scores(reference_image, completed_image, blind_mask).items():
             if value is not None:
                 self.image_scores[name].append(value)
