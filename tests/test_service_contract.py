@@ -177,6 +177,7 @@ def test_the_openapi_schema_documents_every_option_from_the_model(http):
         "camera_id",
         "reset_camera",
         "require_fov",
+        "include_source",
     }
     assert {p["name"] for p in operation["parameters"] if p["in"] == "query"} == options
     form = operation["requestBody"]["content"]["multipart/form-data"]["schema"]
@@ -184,3 +185,24 @@ def test_the_openapi_schema_documents_every_option_from_the_model(http):
     assert form["required"] == ["image"]
     label = next(p for p in operation["parameters"] if p["name"] == "include_label")
     assert label["schema"]["default"] is True and label["description"]
+
+
+def test_the_source_map_says_what_every_pixel_is_with_the_metrics_fractions_on_both_transports(http, stub):
+    import io
+
+    import numpy as np
+    from PIL import Image
+
+    image = fisheye_png((320, 240), radius_frac=0.42)  # a 4:3 frame: side bands beyond the model's canvas
+    reply = http.post("/complete", content=image, headers=PNG, params={"include_source": "true"}).json()
+    sources = np.asarray(Image.open(io.BytesIO(base64.b64decode(reply["source_png"]))))
+    assert sources.shape == (240, 320) and set(np.unique(sources)) <= {0, 1, 2}
+    fractions = reply["metrics"]["source_fractions"]
+    for code, name in enumerate(("observed", "model", "fill")):
+        assert fractions[name] == pytest.approx(float(np.mean(sources == code)))
+    assert fractions["fill"] > 0 and reply["metrics"]["uncovered_fraction"] == 0.0
+    assert reply["metrics"]["completed_fraction"] == pytest.approx(reply["metrics"]["blind_fraction"])
+    assert http.post("/complete", content=image, headers=PNG).json()["source_png"] is None  # only when asked
+    grpc_reply = stub.Complete(pb.CompleteRequest(image=image, include_source=True), timeout=60)
+    assert np.array_equal(np.asarray(Image.open(io.BytesIO(grpc_reply.source_png))), sources)
+    assert grpc_reply.metrics.source_fractions.fill == pytest.approx(fractions["fill"])

@@ -148,6 +148,7 @@ def _register_synthstreet_bf(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("out", type=Path)
     parser.add_argument("--train", type=int, default=4000, help="train samples")
     parser.add_argument("--val", type=int, default=VAL_COUNT, help="val samples")
+    parser.add_argument("--calib", type=int, default=0, help="calib samples (seeds 2000000+k), for calibrate-blend")
     parser.add_argument("--workers", type=int, default=None)
     parser.add_argument("--keep-source", action="store_true", help="keep the perspective scenes in OUT/source")
     parser.add_argument(
@@ -162,14 +163,13 @@ def _register_synthstreet_bf(subparsers: argparse._SubParsersAction) -> None:
 def _synthstreet_bf(args: argparse.Namespace) -> int:
     from model.data.derive import derive
     from model.data.synthesize import source_record, synthesize, synthesize_derived
-    from model.data.synthstreet import DEFAULT_HEIGHT, DEFAULT_WIDTH, TRAIN_SEED, VAL_SEED
+    from model.data.synthstreet import CALIB_SEED, DEFAULT_HEIGHT, DEFAULT_WIDTH, TRAIN_SEED, VAL_SEED
 
-    if args.train < 0 or args.val < 0 or args.train + args.val == 0:
-        raise CommandError("--train and --val must be non-negative and not both 0")
+    if min(args.train, args.val, args.calib) < 0 or args.train + args.val + args.calib == 0:
+        raise CommandError("--train, --val and --calib must be non-negative and not all 0")
     workers = args.workers or _workers_default()
-    runs = [
-        (split, n, seed) for split, n, seed in (("train", args.train, TRAIN_SEED), ("val", args.val, VAL_SEED)) if n
-    ]
+    splits = (("train", args.train, TRAIN_SEED), ("val", args.val, VAL_SEED), ("calib", args.calib, CALIB_SEED))
+    runs = [(split, n, seed) for split, n, seed in splits if n]
     distortion = _distortion_from(args)
     started = time.perf_counter()
     randomisation = lens = None

@@ -13,7 +13,8 @@ blur and sensor noise. Painting is far to near, and each polygon is painted into
 label map by the same call.
 
 Fixed splits of SynthStreet-BF (``fishdreamer synthstreet-bf``): train = seeds ``TRAIN_SEED + k``,
-val = seeds ``VAL_SEED + k`` (500 samples); the streams cannot overlap below a million samples.
+val = seeds ``VAL_SEED + k`` (500 samples), calib = seeds ``CALIB_SEED + k`` (frames neither trained
+nor evaluated on, for calibrating the served blend); the streams cannot overlap below a million samples.
 """
 
 from __future__ import annotations
@@ -54,6 +55,7 @@ __all__ = [
     "BICYCLE",
     "BUILDING",
     "BUS",
+    "CALIB_SEED",
     "CAR",
     "DEFAULT_HEIGHT",
     "DEFAULT_WIDTH",
@@ -82,6 +84,7 @@ __all__ = [
 
 TRAIN_SEED = 0
 VAL_SEED = 1_000_000
+CALIB_SEED = 2_000_000
 VAL_COUNT = 500
 DEFAULT_WIDTH = 1024
 DEFAULT_HEIGHT = 512
