@@ -5,7 +5,8 @@ model's image and f the classical fill (all three channels), each cell accumulat
 Σ(g − f)(m − f) and Σ(m − f)²; the cell's weight is their ratio clipped to [0, 1] — the w that
 minimises the squared error of f + w·(m − f) over the cell's pixels. Each calibration set's sums are
 normalised by its own pixel count before they are added, so a large synthetic set does not outvote a
-small set of photographs. Cells with fewer than ``MIN_PIXELS`` pixels get w = 0 (the fill).
+small set of photographs. Cells with fewer than ``MIN_PIXELS`` pixels get w = 0 (the fill), and the
+whole table is shrunk by the factor that predicts held-out source images best (``calibrate``).
 
 Calibrate only on data no evaluation uses (``fishdreamer photo-set`` and SynthStreet-BF *train*);
 ``fishdreamer calibrate-blend`` writes ``blend.json`` beside the weights.
@@ -24,22 +25,30 @@ from model.blend import BlendPolicy, cell_index, frame_fill, normalised_radius
 from model.evaluate import RecordedCircle, _circle, _is_inscribed, _samples, recorded_circles
 
 MIN_PIXELS = 2000
+SHRINKS = (0.0, 0.25, 0.5, 0.75, 1.0)  # candidate factors on the least-squares table, picked by held-out groups
 
 
-def _sums(predictor, data: Path, split: str, limit: int | None, progress: bool) -> tuple[np.ndarray, ...]:
+def group_of(name: str) -> str:
+    """Frames derived from one source image (``<source>-v<k>``) form one group: held out together."""
+    stem, _, variant = name.rpartition("-v")
+    return stem if stem and variant.isdigit() else name
+
+
+def _sums(predictor, data: Path, split: str, limit: int | None, progress: bool) -> dict[str, np.ndarray]:
+    """Per group: [4, cells] sums of (g−f)(m−f), (m−f)², (g−f)² and pixel counts over its blind canvas pixels."""
     from PIL import Image
 
+    from model.data.dataset import load_sample
+
     policy = predictor.blend.with_mode("model")
-    shape = (len(policy.confidence_edges) - 1, len(policy.radius_edges))
-    numerator, denominator, pixels = np.zeros(shape), np.zeros(shape), np.zeros(shape)
+    cells = (len(policy.confidence_edges) - 1) * len(policy.radius_edges)
+    groups: dict[str, np.ndarray] = {}
     samples = _samples(data, split, limit)
     circles, recorded = recorded_circles(Path(data)), RecordedCircle(Path(data))
     saved = predictor.blend
     predictor.blend = policy
     try:
         for sample in tqdm(samples, desc=f"calibrate {Path(data).name}", unit="sample", disable=not progress):
-            from model.data.dataset import load_sample
-
             image, _, blind = load_sample(sample)
             observed = np.where(blind[..., None], 0, image).astype(np.uint8)
             circle = _circle(circles, split, sample, blind, recorded)
@@ -54,46 +63,75 @@ def _sums(predictor, data: Path, split: str, limit: int | None, progress: bool) 
             c = frame.geometry.fov_circle
             rho = normalised_radius(blind.shape, c.cx, c.cy, c.r, (0, 0, blind.shape[1], blind.shape[0]))[ys, xs]
             conf_cell, radius_cell = cell_index(policy, completion.confidence[ys, xs], rho)
-            g, m, f = (
-                image[ys, xs].astype(np.float64),
-                completion.completed_image[ys, xs].astype(np.float64),
-                fill[ys, xs],
-            )
-            flat = conf_cell * shape[1] + radius_cell
-            numerator += np.bincount(flat, ((g - f) * (m - f)).sum(1), shape[0] * shape[1]).reshape(shape)
-            denominator += np.bincount(flat, ((m - f) ** 2).sum(1), shape[0] * shape[1]).reshape(shape)
-            pixels += np.bincount(flat, minlength=shape[0] * shape[1]).reshape(shape)
+            g = image[ys, xs].astype(np.float64)
+            m = completion.completed_image[ys, xs].astype(np.float64)
+            f = fill[ys, xs]
+            flat = conf_cell * len(policy.radius_edges) + radius_cell
+            terms = (((g - f) * (m - f)).sum(1), ((m - f) ** 2).sum(1), ((g - f) ** 2).sum(1), np.ones(len(flat)))
+            sums = np.stack([np.bincount(flat, t, cells) for t in terms])
+            key = group_of(sample.name)
+            groups[key] = groups.get(key, 0) + sums
     finally:
         predictor.blend = saved
-    return numerator, denominator, pixels
+    return groups
+
+
+def _weights(numerator: np.ndarray, denominator: np.ndarray, pixels: np.ndarray) -> np.ndarray:
+    return np.where(pixels >= MIN_PIXELS, np.clip(numerator / np.maximum(denominator, 1e-12), 0.0, 1.0), 0.0)
+
+
+def _held_out_error(groups: list[np.ndarray], shrink: float) -> float:
+    """Squared error of fill + shrink·w·(model − fill) on each group, w fit on all the other groups."""
+    total = np.sum(groups, axis=0)
+    error = 0.0
+    for held in groups:
+        rest = total - held
+        w = shrink * _weights(rest[0], rest[1], rest[3])
+        error += float(np.sum(held[2] - 2 * w * held[0] + w**2 * held[1]))
+    return error
 
 
 def calibrate(
     predictor, sets: list[tuple[Path, str]], limit: int | None = None, progress: bool = True, deblock: bool = True
 ) -> BlendPolicy:
     """A calibrated ``BlendPolicy`` (mode blend) from ``[(derived set, split), …]``, measured with the model
-    image ``deblock``-ed as it will be served."""
+    image ``deblock``-ed as it will be served.
+
+    Each set's sums are normalised by its pixel count (a large set does not outvote a small one). The
+    least-squares table is then scaled by the factor of ``SHRINKS`` whose leave-one-group-out error
+    (each source image held out in turn, the table fit on the others) is lowest: a model share that does not
+    carry over to unseen images shrinks towards the fill.
+    """
     started = time.perf_counter()
     base = replace(predictor.blend, deblock=deblock)
     saved, predictor.blend = predictor.blend, base
     shape = (len(base.confidence_edges) - 1, len(base.radius_edges))
-    numerator, denominator, pixels = np.zeros(shape), np.zeros(shape), np.zeros(shape)
+    groups: list[np.ndarray] = []
     per_set = []
-    for data, split in sets:
-        n, d, p = _sums(predictor, Path(data), split, limit, progress)
-        total = max(p.sum(), 1.0)
-        numerator, denominator, pixels = numerator + n / total, denominator + d / total, pixels + p
-        per_set.append({"data": str(data), "split": split, "pixels": int(p.sum()),
-                        "weights": np.clip(n / np.maximum(d, 1e-12), 0, 1).round(3).tolist()})  # fmt: skip
-    predictor.blend = saved
-    weights = np.where(pixels >= MIN_PIXELS, np.clip(numerator / np.maximum(denominator, 1e-12), 0.0, 1.0), 0.0)
+    try:
+        for data, split in sets:
+            found = _sums(predictor, Path(data), split, limit, progress)
+            total = np.sum(list(found.values()), axis=0)
+            scale = np.array([1.0, 1.0, 1.0, 0.0]) / max(total[3].sum(), 1.0)
+            groups += [g * scale[:, None] + np.array([0, 0, 0, 1.0])[:, None] * g for g in found.values()]
+            per_set.append({
+                "data": str(data), "split": split, "pixels": int(total[3].sum()), "groups": len(found),
+                "weights": _weights(total[0], total[1], total[3]).reshape(shape).round(3).tolist(),
+            })  # fmt: skip
+    finally:
+        predictor.blend = saved
+    errors = {shrink: _held_out_error(groups, shrink) for shrink in SHRINKS}
+    shrink = min(SHRINKS, key=lambda k: errors[k])
+    total = np.sum(groups, axis=0)
+    weights = (shrink * _weights(total[0], total[1], total[3])).reshape(shape)
     provenance = {
-        "calibrated_on": per_set, "limit": limit, "min_pixels": MIN_PIXELS,
-        "cell_pixels": pixels.astype(int).tolist(), "weights_sha256": predictor.spec.weights_sha256,
+        "calibrated_on": per_set, "limit": limit, "min_pixels": MIN_PIXELS, "shrink": shrink,
+        "held_out_error_by_shrink": {str(k): v for k, v in errors.items()},
+        "cell_pixels": total[3].reshape(shape).astype(int).tolist(), "weights_sha256": predictor.spec.weights_sha256,
         "seconds": round(time.perf_counter() - started, 1),
     }  # fmt: skip
     return BlendPolicy(
         mode="blend", fill_long_side=base.fill_long_side, confidence_edges=base.confidence_edges,
         radius_edges=base.radius_edges, weights=tuple(tuple(round(float(v), 4) for v in row) for row in weights),
-        deblock=base.deblock, provenance=provenance,
+        deblock=deblock, provenance=provenance,
     )  # fmt: skip

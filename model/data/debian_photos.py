@@ -5,6 +5,8 @@ The photographs (no downloads; install the packages with apt):
   LGPL-3 / CC-BY-SA per wallpaper (``metadata.json``), one ≤ 1920 px rendition each;
 - ``lomiri-wallpapers-16.04``: 14 photographs, CC-BY-4.0 / CC-BY-SA-4.0 / CC0 per file (its
   ``copyright``; authors in the file names); ``umang`` is a render and left out;
+- ``mate-backgrounds`` (``--calib`` only): its 12 nature photographs, GPL-2+, the calibration set of
+  the served blend — never trained on;
 - ``opencv-doc``: outdoor and indoor photographs of ``examples/data`` (the Leuven street pair,
   buildings, a home, aerial views, fruit, …), and frames of ``vtest.avi`` (a fixed street camera);
   BSD-3-Clause (OpenCV).
@@ -48,6 +50,9 @@ OPENCV_PHOTOS = (
     "messi5", "graf1", "graf3", "box_in_scene", "basketball1", "basketball2",
 )  # fmt: skip
 VIDEO_FRAMES = (0, 200, 400, 600)  # of vtest.avi: the same street at four times
+# Calibration photographs (``--calib``): never trained on, never evaluated on — the served blend's table is
+# fit on them (mate-backgrounds' nature photographs, GPL-2+ per its copyright file).
+MATE_NATURE = Path("/usr/share/backgrounds/mate/nature")
 
 
 def _plasma_rendition(name: str) -> Path | None:
@@ -71,8 +76,16 @@ def _plasma_licence(name: str) -> str:
         return "unknown"
 
 
+def calib_sources() -> list[tuple[str, Path, str]]:
+    """(name, path, licence) of the calibration photographs (mate-backgrounds)."""
+    found = [(f"mate-{p.stem}", p, "GPL-2+ (mate-backgrounds)") for p in sorted(MATE_NATURE.glob("*.jpg"))]
+    if not found:
+        raise DatasetError("no calibration photographs found: apt-get install mate-backgrounds")
+    return found
+
+
 def photo_sources() -> list[tuple[str, Path, str]]:
-    """(name, path, licence) of every photograph found; which packages are missing is an error."""
+    """(name, path, licence) of every training photograph found; none at all is an error."""
     found: list[tuple[str, Path, str]] = []
     for name in PLASMA_PHOTOS:
         path = _plasma_rendition(name)
@@ -104,14 +117,15 @@ def _video_frames() -> list[tuple[str, np.ndarray]]:
     return frames
 
 
-def export_photographs(source: Path) -> list[dict[str, str]]:
+def export_photographs(source: Path, calib: bool = False) -> list[dict[str, str]]:
     """Write each photograph (RGB, ≤ ``MAX_SIDE`` px) to ``source/images/<name>.png``; returns their records."""
-    records = []
+    sources = calib_sources() if calib else photo_sources()
     images = [(name, cv2.cvtColor(cv2.imread(str(path)), cv2.COLOR_BGR2RGB), str(path), licence)
-              for name, path, licence in photo_sources()]  # fmt: skip
-    images += [
-        (name, rgb, str(OPENCV_DATA / "vtest.avi"), "BSD-3-Clause (opencv-doc)") for name, rgb in _video_frames()
-    ]
+              for name, path, licence in sources]  # fmt: skip
+    if not calib:
+        video = str(OPENCV_DATA / "vtest.avi")
+        images += [(name, rgb, video, "BSD-3-Clause (opencv-doc)") for name, rgb in _video_frames()]
+    records = []
     for name, rgb, origin, licence in images:
         scale = MAX_SIDE / max(rgb.shape[:2])
         if scale < 1:
@@ -123,13 +137,13 @@ def export_photographs(source: Path) -> list[dict[str, str]]:
 
 def build_photo_set(
     out: Path, variants: int = DEFAULT_VARIANTS, seed: int = DEFAULT_SEED, size: int = 512, workers: int = 1,
-    progress: bool = True,
+    progress: bool = True, calib: bool = False,
 ) -> dict[str, object]:  # fmt: skip
-    """Export the photographs and derive them into ``out/train``; returns the manifest."""
+    """Export the photographs (``calib``: the calibration ones) and derive them into ``out/train`` (``out/calib``)."""
     out = Path(out)
-    photos = export_photographs(out / "source")
+    photos = export_photographs(out / "source", calib)
     record = {"path": "source", "layout": "folder", "photographs": "debian packages", "files": photos}
     return derive(
-        out / "source", out, "folder", FisheyeDistortion(size=size), workers, splits=(SPLIT,), progress=progress,
-        source_record=record, lens=realphoto_lens(seed), variants=variants,
+        out / "source", out, "folder", FisheyeDistortion(size=size), workers, splits=("calib" if calib else SPLIT,),
+        progress=progress, source_record=record, lens=realphoto_lens(seed), variants=variants,
     )  # fmt: skip

@@ -25,6 +25,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     photos.add_argument("--seed", type=int, default=debian_photos.DEFAULT_SEED)
     photos.add_argument("--size", type=int, default=512)
     photos.add_argument("--workers", type=int, default=1)
+    photos.add_argument("--calib", action="store_true", help="the calibration photographs (mate-backgrounds) instead")
     photos.set_defaults(handler=_photo_set)
 
     panoramas = subparsers.add_parser(
@@ -57,7 +58,7 @@ def _photo_set(args: argparse.Namespace) -> int:
     from model.data.debian_photos import build_photo_set
 
     started = time.perf_counter()
-    manifest = build_photo_set(args.out, args.variants, args.seed, args.size, args.workers)
+    manifest = build_photo_set(args.out, args.variants, args.seed, args.size, args.workers, calib=args.calib)
     print(f"photo-set: {manifest['count']} frames → {args.out} ({time.perf_counter() - started:.1f} s)")
     return 0
 
