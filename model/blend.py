@@ -37,7 +37,7 @@ BLEND_FORMAT = "fishdreamer-blend/1"
 MODES = ("blend", "model", "fill")
 SOURCE_OBSERVED, SOURCE_MODEL, SOURCE_FILL = 0, 1, 2
 SOURCE_NAMES = ("observed", "model", "fill")
-DEFAULT_FILL_LONG_SIDE = 480
+DEFAULT_FILL_LONG_SIDE = 320  # NS at 320 px scored as 480 on the calibration photos, at 0.3× the CPU
 INPAINT_RADIUS = 3  # px at the reduced resolution
 CONFIDENCE_EDGES = (0.0, 0.4, 0.55, 0.7, 0.85, 1.0)
 RADIUS_EDGES = (1.0, 1.1, 1.25, 1.45, 1.75)  # the last cell reaches every ρ beyond
@@ -125,15 +125,16 @@ def frame_fill(input_rgb: np.ndarray, blind_mask: np.ndarray, long_side: int) ->
         return input_rgb.copy()
     scale = min(1.0, long_side / max(height, width))
     small_size = (max(1, round(width * scale)), max(1, round(height * scale)))
-    observed = (~blind).astype(np.float32)
+    observed = (~blind).astype(np.uint8)
     # mask-normalised area averages: rim pixels are not darkened by the zeroed blind area
-    weight = cv2.resize(observed, small_size, interpolation=cv2.INTER_AREA)
-    colour = cv2.resize(input_rgb.astype(np.float32) * observed[..., None], small_size, interpolation=cv2.INTER_AREA)
+    weight = cv2.resize(observed.astype(np.float32), small_size, interpolation=cv2.INTER_AREA)
+    masked = cv2.copyTo(input_rgb, observed, np.zeros_like(input_rgb))
+    colour = cv2.resize(masked, small_size, interpolation=cv2.INTER_AREA).astype(np.float32)
     small = np.clip(colour / np.maximum(weight, 1e-6)[..., None], 0, 255).astype(np.uint8)
     small_blind = (weight < 0.5).astype(np.uint8) * 255
     filled = cv2.inpaint(small, small_blind, INPAINT_RADIUS, cv2.INPAINT_NS)
     up = cv2.resize(filled, (width, height), interpolation=cv2.INTER_LINEAR) if scale < 1 else filled
-    return cv2.copyTo(input_rgb, (~blind).astype(np.uint8), up)
+    return cv2.copyTo(input_rgb, observed, up)
 
 
 def normalised_radius(shape: tuple[int, int], cx: float, cy: float, r: float, region: tuple[int, ...]) -> np.ndarray:
@@ -172,10 +173,13 @@ def compose(
     x0, y0, x1, y1 = region
     if x1 <= x0 or y1 <= y0 or not weight.any():
         return completed
-    fill_region = completed[y0:y1, x0:x1].astype(np.float32)
-    mixed = fill_region + weight[..., None] * (ring.astype(np.float32) - fill_region)
-    mixed = np.clip(np.rint(mixed), 0, 255).astype(np.uint8)
-    completed[y0:y1, x0:x1] = cv2.copyTo(mixed, blind_mask[y0:y1, x0:x1], np.ascontiguousarray(completed[y0:y1, x0:x1]))
+    fill_region = np.ascontiguousarray(completed[y0:y1, x0:x1])
+    if weight.min() >= 1.0:  # the model alone: no mixing
+        mixed = ring
+    else:  # OpenCV's per-pixel weighted sum, ~10× numpy's float arithmetic here
+        weight = np.ascontiguousarray(weight, dtype=np.float32)
+        mixed = cv2.blendLinear(np.ascontiguousarray(ring), fill_region, weight, 1.0 - weight)
+    completed[y0:y1, x0:x1] = cv2.copyTo(mixed, blind_mask[y0:y1, x0:x1], fill_region)
     return completed
 
 

@@ -15,13 +15,12 @@ Calibrate only on data no evaluation uses (``fishdreamer photo-set`` and SynthSt
 from __future__ import annotations
 
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
-from model.blend import BlendPolicy, cell_index, frame_fill, normalised_radius
+from model.blend import DEFAULT_FILL_LONG_SIDE, BlendPolicy, cell_index, frame_fill, normalised_radius
 from model.evaluate import RecordedCircle, _circle, _is_inscribed, _samples, recorded_circles
 
 MIN_PIXELS = 2000
@@ -92,7 +91,12 @@ def _held_out_error(groups: list[np.ndarray], shrink: float) -> float:
 
 
 def calibrate(
-    predictor, sets: list[tuple[Path, str]], limit: int | None = None, progress: bool = True, deblock: bool = True
+    predictor,
+    sets: list[tuple[Path, str]],
+    limit: int | None = None,
+    progress: bool = True,
+    deblock: bool = True,
+    fill_long_side: int = DEFAULT_FILL_LONG_SIDE,
 ) -> BlendPolicy:
     """A calibrated ``BlendPolicy`` (mode blend) from ``[(derived set, split), …]``, measured with the model
     image ``deblock``-ed as it will be served.
@@ -103,7 +107,7 @@ def calibrate(
     carry over to unseen images shrinks towards the fill.
     """
     started = time.perf_counter()
-    base = replace(predictor.blend, deblock=deblock)
+    base = BlendPolicy(deblock=deblock, fill_long_side=fill_long_side)  # not the weights' old table
     saved, predictor.blend = predictor.blend, base
     shape = (len(base.confidence_edges) - 1, len(base.radius_edges))
     groups: list[np.ndarray] = []

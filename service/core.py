@@ -170,13 +170,16 @@ def load_predictor(settings: ServiceSettings) -> Any:
     """The model the settings name (embedded default weights when none is given)."""
     from model.predictor import Predictor
 
-    return Predictor.load(
+    predictor = Predictor.load(
         weights_path=settings.weights,
         runtime=settings.runtime,
         device=settings.device,
         precision=settings.precision,
         threads=settings.inference_threads,
     )
+    if settings.blend != "weights":
+        predictor.set_blend_mode(settings.blend)
+    return predictor
 
 
 def check_weights(settings: ServiceSettings) -> None:
@@ -494,6 +497,7 @@ class ServingCore:
             "runtime": spec.runtime,
             "device": spec.device,
             "precision": spec.precision,
+            "blend": self.predictor.blend.mode,
             "runtime_detail": spec.runtime_detail,
             "runtime_selection": spec.runtime_selection,
             "provenance": {str(k): v for k, v in dict(spec.provenance or {}).items()},

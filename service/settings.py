@@ -39,6 +39,12 @@ class ServiceSettings(BaseSettings):
         "fp32",
         description="Inference precision; auto (with runtime auto) also tries bf16 where the CPU has hardware bf16.",
     )
+    blend: Literal["weights", "blend", "model", "fill"] = Field(
+        "weights",
+        description="How the completed image mixes the model and the classical fill (model/blend.py): weights = "
+        "as the weights' blend.json says (its calibrated table), model = the model alone in its canvas, fill = "
+        "the classical fill alone; the fill always covers the frame beyond the model's canvas.",
+    )
     torch_threads: int = Field(
         0,
         ge=0,

@@ -1,18 +1,15 @@
-"""The polar ring order (outermost first) and the embedded default re-laid out for it, outputs unchanged."""
+"""The polar ring order (outermost first): a permutation of the PCA tensors gives the same model under the
+other order (the embedded default is now trained in this order; the re-laid-out file it replaced is gone)."""
 
 from __future__ import annotations
 
-import hashlib
-import json
-
 import pytest
 import torch
-from safetensors.torch import save
 
 import model.pca as pca_module
 from model.config import create_model, get_config
 from model.pca import reorder_pca_masks
-from model.weights import CONFIG_FILE, EMBEDDED_DEFAULT, FORMAT_NAME, TENSORS_FILE, load_weights, state_sha256
+from model.weights import EMBEDDED_DEFAULT, load_weights
 
 
 def _inner_disc_first(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -26,32 +23,6 @@ def _reversed(config: object, state: dict[str, torch.Tensor]) -> dict[str, torch
     return reorder_pca_masks(
         state, pca.num_masks, config.head_channels, pca.patch_size, list(range(pca.num_masks))[::-1]
     )
-
-
-def _canonical_metadata_order(data: bytes) -> bytes:
-    """safetensors writes ``__metadata__`` from a hash map, so its key order changes from run to run; put the
-    keys in sorted order (as the trained file has them) and re-pad the header as safetensors does."""
-    size = int.from_bytes(data[:8], "little")
-    header = json.loads(data[8 : 8 + size])
-    header["__metadata__"] = dict(sorted(header["__metadata__"].items()))
-    text = json.dumps(header, separators=(",", ":")).encode()
-    text += b" " * (-len(text) % 8)
-    return len(text).to_bytes(8, "little") + text + data[8 + size :]
-
-
-def test_embedded_default_was_re_laid_out_exactly_from_its_trained_file() -> None:
-    # Undoing the permutation must give back the trained tensors exactly (their layout-free digest is
-    # recorded) and the trained file byte for byte (its sha256 is recorded).
-    meta = json.loads((EMBEDDED_DEFAULT / CONFIG_FILE).read_text())
-    record = meta["provenance"]["polar_ring_order"]
-    assert record["order"].startswith("outermost first")
-    model, info = load_weights(EMBEDDED_DEFAULT)
-    trained = _reversed(info.config, model.state_dict())  # state_dict order: the file layout follows it
-    assert state_sha256(trained) == record["migrated_from_state_sha256"]
-    assert state_sha256(model.state_dict()) != record["migrated_from_state_sha256"]
-    data = _canonical_metadata_order(save(trained, metadata={"format": FORMAT_NAME, "variant": info.config.name}))
-    assert hashlib.sha256(data).hexdigest() == record["migrated_from_sha256"]
-    assert hashlib.sha256((EMBEDDED_DEFAULT / TENSORS_FILE).read_bytes()).hexdigest() == meta["sha256"]
 
 
 def test_embedded_default_outputs_unchanged_by_the_new_ring_order(monkeypatch: pytest.MonkeyPatch) -> None:
