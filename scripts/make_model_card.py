@@ -73,8 +73,10 @@ def picture_sheet(data: Path, split: str, outputs: list[tuple[str, Path]], out: 
     samples = [s for s in list_samples(data, split) if s.name.endswith(variant)] or list_samples(data, split)
     titles = ["input", *(name for name, _ in outputs), "ground truth", f"{outputs[0][0]} labels"]
     rows = []
+    width = SHEET_CELL
     for sample in samples:
         image, _, blind = load_sample(sample)
+        width = round(SHEET_CELL * image.shape[1] / image.shape[0])  # the frame's aspect (4:3 camera frames)
         observed = np.where(blind[..., None], 0, image).astype(np.uint8)
         cells = [observed]
         for _, folder in outputs:
@@ -87,12 +89,12 @@ def picture_sheet(data: Path, split: str, outputs: list[tuple[str, Path]], out: 
         cells.append(palette[label] if label is not None else np.zeros_like(image))
         rows.append(
             np.concatenate(
-                [cv2.resize(c, (SHEET_CELL, SHEET_CELL), interpolation=cv2.INTER_AREA) for c in cells], axis=1
+                [cv2.resize(c, (width, SHEET_CELL), interpolation=cv2.INTER_AREA) for c in cells], axis=1
             )
         )
-    header = np.full((28, SHEET_CELL * len(titles), 3), 255, np.uint8)
+    header = np.full((28, width * len(titles), 3), 255, np.uint8)
     for k, title in enumerate(titles):
-        cv2.putText(header, title, (k * SHEET_CELL + 4, 19), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (0, 0, 0), 1, cv2.LINE_AA)
+        cv2.putText(header, title, (k * width + 4, 19), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (0, 0, 0), 1, cv2.LINE_AA)
     sheet = np.concatenate([header, *rows], axis=0)
     out.parent.mkdir(parents=True, exist_ok=True)
     cv2.imwrite(str(out), cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 85])
