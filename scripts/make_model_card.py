@@ -88,9 +88,7 @@ def picture_sheet(data: Path, split: str, outputs: list[tuple[str, Path]], out: 
         label = cv2.imread(str(outputs[0][1] / f"{sample.name}_label.png"), cv2.IMREAD_UNCHANGED)
         cells.append(palette[label] if label is not None else np.zeros_like(image))
         rows.append(
-            np.concatenate(
-                [cv2.resize(c, (width, SHEET_CELL), interpolation=cv2.INTER_AREA) for c in cells], axis=1
-            )
+            np.concatenate([cv2.resize(c, (width, SHEET_CELL), interpolation=cv2.INTER_AREA) for c in cells], axis=1)
         )
     header = np.full((28, width * len(titles), 3), 255, np.uint8)
     for k, title in enumerate(titles):
