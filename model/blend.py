@@ -36,7 +36,6 @@ BLEND_FILE = "blend.json"
 BLEND_FORMAT = "fishdreamer-blend/1"
 MODES = ("blend", "model", "fill")
 SOURCE_OBSERVED, SOURCE_MODEL, SOURCE_FILL = 0, 1, 2
-SOURCE_NAMES = ("observed", "model", "fill")
 DEFAULT_FILL_LONG_SIDE = 320  # NS at 320 px scored as 480 on the calibration photos, at 0.3× the CPU
 INPAINT_RADIUS = 3  # px at the reduced resolution
 CONFIDENCE_EDGES = (0.0, 0.4, 0.55, 0.7, 0.85, 1.0)
@@ -154,8 +153,8 @@ def cell_index(policy: BlendPolicy, confidence: np.ndarray, rho: np.ndarray) -> 
     return conf, radius
 
 
-def model_weight(policy: BlendPolicy, confidence: np.ndarray, rho: np.ndarray) -> np.ndarray:
-    """float32 w per pixel of the canvas region (see the module docstring)."""
+def model_weight(policy: BlendPolicy, confidence: np.ndarray, rho: np.ndarray | None) -> np.ndarray:
+    """float32 w per pixel of the canvas region (see the module docstring); ``rho`` is read in mode blend only."""
     if policy.mode == "model":
         return np.ones(confidence.shape, np.float32)
     if policy.mode == "fill":

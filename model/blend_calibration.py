@@ -8,8 +8,9 @@ normalised by its own pixel count before they are added, so a large synthetic se
 small set of photographs. Cells with fewer than ``MIN_PIXELS`` pixels get w = 0 (the fill), and the
 whole table is shrunk by the factor that predicts held-out source images best (``calibrate``).
 
-Calibrate only on data no evaluation uses (``fishdreamer photo-set`` and SynthStreet-BF *train*);
-``fishdreamer calibrate-blend`` writes ``blend.json`` beside the weights.
+Calibrate only on data that no evaluation uses and, best, that was not trained on either
+(``fishdreamer photo-set --calib``, SynthStreet-BF ``--calib``); ``fishdreamer calibrate-blend`` writes
+``blend.json`` beside the weights.
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ import numpy as np
 from tqdm import tqdm
 
 from model.blend import DEFAULT_FILL_LONG_SIDE, BlendPolicy, cell_index, frame_fill, normalised_radius
-from model.evaluate import RecordedCircle, _circle, _is_inscribed, _samples, recorded_circles
+from model.evaluate import RecordedCircle, _circle, _samples, prepare_sample, recorded_circles
 
 MIN_PIXELS = 2000
 SHRINKS = (0.0, 0.25, 0.5, 0.75, 1.0)  # candidate factors on the least-squares table, picked by held-out groups
@@ -34,44 +35,36 @@ def group_of(name: str) -> str:
 
 
 def _sums(predictor, data: Path, split: str, limit: int | None, progress: bool) -> dict[str, np.ndarray]:
-    """Per group: [4, cells] sums of (g−f)(m−f), (m−f)², (g−f)² and pixel counts over its blind canvas pixels."""
-    from PIL import Image
+    """Per group: [4, cells] sums of (g−f)(m−f), (m−f)², (g−f)² and pixel counts over its blind canvas pixels.
 
+    ``predictor.blend`` is in mode model (the model alone in its canvas), as ``calibrate`` sets it.
+    """
     from model.data.dataset import load_sample
 
-    policy = predictor.blend.with_mode("model")
+    policy = predictor.blend
     cells = (len(policy.confidence_edges) - 1) * len(policy.radius_edges)
     groups: dict[str, np.ndarray] = {}
     samples = _samples(data, split, limit)
     circles, recorded = recorded_circles(Path(data)), RecordedCircle(Path(data))
-    saved = predictor.blend
-    predictor.blend = policy
-    try:
-        for sample in tqdm(samples, desc=f"calibrate {Path(data).name}", unit="sample", disable=not progress):
-            image, _, blind = load_sample(sample)
-            observed = np.where(blind[..., None], 0, image).astype(np.uint8)
-            circle = _circle(circles, split, sample, blind, recorded)
-            if image.shape[0] == image.shape[1] and _is_inscribed(circle, image.shape[0]):
-                frame = predictor.prepare_square(observed, blind.astype(np.uint8))
-            else:
-                frame = predictor.prepare(Image.fromarray(observed), circle)
-            completion = predictor.complete([frame])[0]
-            fill = frame_fill(observed, completion.blind_mask, policy.fill_long_side).astype(np.float64)
-            inside = (completion.confidence > 0) & completion.blind_mask.astype(bool)  # canvas ∩ blind
-            ys, xs = np.nonzero(inside)
-            c = frame.geometry.fov_circle
-            rho = normalised_radius(blind.shape, c.cx, c.cy, c.r, (0, 0, blind.shape[1], blind.shape[0]))[ys, xs]
-            conf_cell, radius_cell = cell_index(policy, completion.confidence[ys, xs], rho)
-            g = image[ys, xs].astype(np.float64)
-            m = completion.completed_image[ys, xs].astype(np.float64)
-            f = fill[ys, xs]
-            flat = conf_cell * len(policy.radius_edges) + radius_cell
-            terms = (((g - f) * (m - f)).sum(1), ((m - f) ** 2).sum(1), ((g - f) ** 2).sum(1), np.ones(len(flat)))
-            sums = np.stack([np.bincount(flat, t, cells) for t in terms])
-            key = group_of(sample.name)
-            groups[key] = groups.get(key, 0) + sums
-    finally:
-        predictor.blend = saved
+    for sample in tqdm(samples, desc=f"calibrate {Path(data).name}", unit="sample", disable=not progress):
+        image, _, blind = load_sample(sample)
+        frame = prepare_sample(predictor, image, blind, _circle(circles, split, sample, blind, recorded))
+        completion = predictor.complete([frame])[0]
+        observed = np.where(blind[..., None], 0, image).astype(np.uint8)
+        fill = frame_fill(observed, completion.blind_mask, policy.fill_long_side).astype(np.float64)
+        inside = (completion.confidence > 0) & completion.blind_mask.astype(bool)  # canvas ∩ blind
+        ys, xs = np.nonzero(inside)
+        c = frame.geometry.fov_circle
+        rho = normalised_radius(blind.shape, c.cx, c.cy, c.r, (0, 0, blind.shape[1], blind.shape[0]))[ys, xs]
+        conf_cell, radius_cell = cell_index(policy, completion.confidence[ys, xs], rho)
+        g = image[ys, xs].astype(np.float64)
+        m = completion.completed_image[ys, xs].astype(np.float64)
+        f = fill[ys, xs]
+        flat = conf_cell * len(policy.radius_edges) + radius_cell
+        terms = (((g - f) * (m - f)).sum(1), ((m - f) ** 2).sum(1), ((g - f) ** 2).sum(1), np.ones(len(flat)))
+        sums = np.stack([np.bincount(flat, t, cells) for t in terms])
+        key = group_of(sample.name)
+        groups[key] = groups.get(key, 0) + sums
     return groups
 
 

@@ -31,6 +31,7 @@ from model.baselines import BaselineSpec, PolarMajority, complete_image, parse_b
 from model.data import MANIFEST_NAME, DatasetError
 from model.data.dataset import DerivedSample, list_samples, load_sample
 from model.frame import FovCircle
+from model.labels import VOID
 from model.metrics import CompletionMeter, FidAccumulator, InceptionFeatures
 
 FIT_SPLIT = "train"
@@ -66,10 +67,21 @@ class RecordedCircle:
 
 
 def ground_truth_mask(image: np.ndarray, label: np.ndarray | None) -> np.ndarray | None:
-    """bool [H, W]: pixels with ground truth — all of an image-only sample; not black-and-void in a labelled one."""
+    """bool [H, W]: pixels with ground truth — all of an image-only sample; not black-and-void in a labelled one
+    (the rule ``model.train.trainer.has_truth`` applies to the losses)."""
     if label is None:
         return None
-    return (image.max(axis=2) > 0) | (label != 255)
+    return (image.max(axis=2) > 0) | (label != VOID)
+
+
+def prepare_sample(predictor, image: np.ndarray, blind: np.ndarray, circle: FovCircle):
+    """A derived sample as the predictor is fed it: blind area zeroed, the release's square path when inscribed."""
+    from PIL import Image
+
+    observed = np.where(blind[..., None], 0, image).astype(np.uint8)
+    if image.shape[0] == image.shape[1] and _is_inscribed(circle, image.shape[0]):
+        return predictor.prepare_square(observed, blind.astype(np.uint8))
+    return predictor.prepare(Image.fromarray(observed), circle)
 
 
 def _is_inscribed(circle: FovCircle, side: int) -> bool:
@@ -253,18 +265,27 @@ def evaluate_predictor(
     blend: str | None = None,
 ) -> dict[str, object]:
     """Evaluate ``weights`` (None: the embedded default) or an already loaded ``predictor``; ``blend``
-    overrides the weights' blend mode (``model.blend``: blend, model, fill)."""
-    from PIL import Image
-
+    overrides the weights' blend mode (``model.blend``: blend, model, fill) for this evaluation."""
     from model.predictor import Predictor
 
     if batch_size < 1:
         raise DatasetError(f"batch size must be at least 1, got {batch_size}")
-    samples = _samples(data, split, limit)
+    samples = _samples(data, split, limit)  # a bad set fails before the model loads
     if predictor is None:
         predictor = Predictor.load(weights, runtime=runtime, device=device, precision=precision)
+    served_blend = predictor.blend
     if blend is not None:
         predictor.set_blend_mode(blend)
+    try:
+        return _evaluate_loaded(predictor, data, split, samples, batch_size, device, fid_weights, progress, outputs)
+    finally:
+        predictor.blend = served_blend  # a caller's predictor keeps serving as it did
+
+
+def _evaluate_loaded(
+    predictor, data: Path, split: str, samples: list[DerivedSample], batch_size: int, device: str,
+    fid_weights: Path | None, progress: bool, outputs: Path | None,
+) -> dict[str, object]:  # fmt: skip
     circles = recorded_circles(Path(data))
     fid = _fid(fid_weights, device)
     recorded = RecordedCircle(Path(data))
@@ -274,14 +295,10 @@ def evaluate_predictor(
     for first in range(0, len(samples), batch_size):
         chunk = samples[first : first + batch_size]
         batch = [load_sample(s) for s in chunk]
-        frames = []
-        for sample, (image, _, blind) in zip(chunk, batch, strict=True):
-            observed = np.where(blind[..., None], 0, image).astype(np.uint8)
-            circle = _circle(circles, split, sample, blind, recorded)
-            if image.shape[0] == image.shape[1] and _is_inscribed(circle, image.shape[0]):
-                frames.append(predictor.prepare_square(observed, blind.astype(np.uint8)))
-            else:
-                frames.append(predictor.prepare(Image.fromarray(observed), circle))
+        frames = [
+            prepare_sample(predictor, image, blind, _circle(circles, split, sample, blind, recorded))
+            for sample, (image, _, blind) in zip(chunk, batch, strict=True)
+        ]
         completions = predictor.complete(frames)
         for sample, (image, label, blind), completion in zip(chunk, batch, completions, strict=True):
             meter.update(

@@ -278,7 +278,8 @@ def finish_frame(
 
     blind_mask = input_blind_mask(prepared)
     circle = geometry.fov_circle
-    rho = normalised_radius((height, width), circle.cx, circle.cy, circle.r, region)
+    # only a calibrated table reads the radius; the model / fill modes are constant weights
+    rho = normalised_radius((height, width), circle.cx, circle.cy, circle.r, region) if policy.mode == "blend" else None
     weight = model_weight(policy, confidence[y0:y1, x0:x1], rho)
     completed = None
     if input_rgb is not None:
