@@ -8,6 +8,10 @@ image is worse than a classical fill. So the completed image is, per blind pixel
 - ``fill``: OpenCV's Navier-Stokes inpainting of the whole frame's blind area, computed at reduced
   resolution (long side ``fill_long_side``) and upsampled: it covers the frame beyond the square
   (the side bands of a 4:3 / 16:9 camera frame, clipped circles) and is the floor the model must beat.
+  With ``fill_smoothing`` k > 0 each filled pixel is then blurred by a Gaussian of σ = k × its distance
+  from the observed area: Navier-Stokes streaks isophotes outwards, and the farther a pixel lies from
+  what was seen the less of that structure is knowable, so the squared-error-optimal guess there is a
+  local mean. k is chosen by ``fishdreamer calibrate-blend`` on the calibration sets.
 - ``w``: the model's share, read from a table indexed by the model's own confidence (softmax max)
   and the pixel's normalised radius ρ = distance / r_FoV; 0 beyond the canvas. The table is
   calibrated (``fishdreamer calibrate-blend``) as the per-cell least-squares weight
@@ -38,6 +42,7 @@ MODES = ("blend", "model", "fill")
 SOURCE_OBSERVED, SOURCE_MODEL, SOURCE_FILL = 0, 1, 2
 DEFAULT_FILL_LONG_SIDE = 320  # NS at 320 px scored as 480 on the calibration photos, at 0.3× the CPU
 INPAINT_RADIUS = 3  # px at the reduced resolution
+SMOOTHING_SIGMAS = (0.0, 1.0, 2.0, 4.0, 8.0, 16.0, 32.0)  # px at fill resolution; σ is interpolated between
 CONFIDENCE_EDGES = (0.0, 0.4, 0.55, 0.7, 0.85, 1.0)
 RADIUS_EDGES = (1.0, 1.1, 1.25, 1.45, 1.75)  # the last cell reaches every ρ beyond
 
@@ -50,6 +55,7 @@ class BlendError(FishDreamerError, ValueError):
 class BlendPolicy:
     mode: str = "model"
     fill_long_side: int = DEFAULT_FILL_LONG_SIDE
+    fill_smoothing: float = 0.0  # k: σ = k × distance from the observed area (0: the plain Navier-Stokes fill)
     confidence_edges: tuple[float, ...] = CONFIDENCE_EDGES
     radius_edges: tuple[float, ...] = RADIUS_EDGES
     weights: tuple[tuple[float, ...], ...] = field(default=())  # [confidence cell][radius cell]
@@ -63,6 +69,8 @@ class BlendPolicy:
             raise BlendError(f"blend mode {self.mode!r} is unknown; use one of {', '.join(MODES)}")
         if self.fill_long_side < 16:
             raise BlendError(f"fill_long_side must be at least 16 px, got {self.fill_long_side}")
+        if not 0.0 <= self.fill_smoothing <= 10.0:
+            raise BlendError(f"fill_smoothing must be in [0, 10], got {self.fill_smoothing}")
         if self.mode == "blend":
             shape = np.asarray(self.weights, dtype=np.float64).shape
             expected = (len(self.confidence_edges) - 1, len(self.radius_edges))
@@ -77,6 +85,7 @@ class BlendPolicy:
     def to_dict(self) -> dict:
         return {
             "format": BLEND_FORMAT, "mode": self.mode, "fill": "navier-stokes", "fill_long_side": self.fill_long_side,
+            "fill_smoothing": self.fill_smoothing,
             "confidence_edges": list(self.confidence_edges), "radius_edges": list(self.radius_edges),
             "weights": [list(row) for row in self.weights], "deblock": self.deblock, "provenance": self.provenance,
         }  # fmt: skip
@@ -88,6 +97,7 @@ class BlendPolicy:
         try:
             return cls(
                 mode=data.get("mode", "blend"), fill_long_side=int(data["fill_long_side"]),
+                fill_smoothing=float(data.get("fill_smoothing", 0.0)),
                 confidence_edges=tuple(float(v) for v in data["confidence_edges"]),
                 radius_edges=tuple(float(v) for v in data["radius_edges"]),
                 weights=tuple(tuple(float(v) for v in row) for row in data["weights"]),
@@ -116,8 +126,27 @@ def deblock(image_hwc: np.ndarray) -> np.ndarray:
     return cv2.sepFilter2D(image_hwc, -1, _BINOMIAL, _BINOMIAL, borderType=cv2.BORDER_REFLECT)
 
 
-def frame_fill(input_rgb: np.ndarray, blind_mask: np.ndarray, long_side: int) -> np.ndarray:
-    """uint8 [H, W, 3]: observed pixels kept, every blind pixel Navier-Stokes-filled at reduced resolution."""
+def distance_blur(image: np.ndarray, sigma: np.ndarray) -> np.ndarray:
+    """float32 [H, W, C] blurred per pixel by a Gaussian of σ = ``sigma`` px (interpolated between fixed levels)."""
+    height, width = sigma.shape
+    levels = [image]
+    for level in SMOOTHING_SIGMAS[1:]:
+        factor = max(1, int(level // 2))  # a wide Gaussian on an area-reduced copy: ~20× cheaper, ≤ 0.03 off
+        small = cv2.resize(image, (max(1, width // factor), max(1, height // factor)), interpolation=cv2.INTER_AREA)
+        blurred = cv2.GaussianBlur(small, (0, 0), level / factor, borderType=cv2.BORDER_REFLECT)
+        levels.append(cv2.resize(blurred, (width, height), interpolation=cv2.INTER_LINEAR) if factor > 1 else blurred)
+    position = np.interp(sigma, SMOOTHING_SIGMAS, np.arange(len(SMOOTHING_SIGMAS), dtype=np.float32))
+    lower = np.floor(position).astype(np.intp)
+    upper = np.minimum(lower + 1, len(levels) - 1)
+    t = (position - lower).astype(np.float32)[..., None]
+    stack = np.stack(levels)
+    rows, cols = np.indices((height, width), sparse=True)
+    return stack[lower, rows, cols] * (1.0 - t) + stack[upper, rows, cols] * t
+
+
+def frame_fill(input_rgb: np.ndarray, blind_mask: np.ndarray, long_side: int, smoothing: float = 0.0) -> np.ndarray:
+    """uint8 [H, W, 3]: observed pixels kept, every blind pixel Navier-Stokes-filled at reduced resolution,
+    then blurred by σ = ``smoothing`` × its distance from the observed area (see the module docstring)."""
     height, width = blind_mask.shape
     blind = blind_mask.astype(bool)
     if not blind.any():
@@ -132,6 +161,10 @@ def frame_fill(input_rgb: np.ndarray, blind_mask: np.ndarray, long_side: int) ->
     small = np.clip(colour / np.maximum(weight, 1e-6)[..., None], 0, 255).astype(np.uint8)
     small_blind = (weight < 0.5).astype(np.uint8) * 255
     filled = cv2.inpaint(small, small_blind, INPAINT_RADIUS, cv2.INPAINT_NS)
+    if smoothing > 0 and small_blind.any():
+        distance = cv2.distanceTransform(small_blind, cv2.DIST_L2, 5)  # px from the nearest observed one
+        blurred = distance_blur(filled.astype(np.float32), smoothing * distance)
+        filled = np.clip(np.rint(blurred), 0, 255).astype(np.uint8)
     up = cv2.resize(filled, (width, height), interpolation=cv2.INTER_LINEAR) if scale < 1 else filled
     return cv2.copyTo(input_rgb, observed, up)
 
@@ -165,10 +198,10 @@ def model_weight(policy: BlendPolicy, confidence: np.ndarray, rho: np.ndarray | 
 
 def compose(
     input_rgb: np.ndarray, blind_mask: np.ndarray, region: tuple[int, int, int, int], ring: np.ndarray,
-    weight: np.ndarray, fill_long_side: int,
+    weight: np.ndarray, fill_long_side: int, fill_smoothing: float = 0.0,
 ) -> np.ndarray:  # fmt: skip
     """The completed frame: observed pixels as they are, blind ones fill + w · (model ring − fill)."""
-    completed = frame_fill(input_rgb, blind_mask, fill_long_side)
+    completed = frame_fill(input_rgb, blind_mask, fill_long_side, fill_smoothing)
     x0, y0, x1, y1 = region
     if x1 <= x0 or y1 <= y0 or not weight.any():
         return completed

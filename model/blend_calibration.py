@@ -8,6 +8,10 @@ normalised by its own pixel count before they are added, so a large synthetic se
 small set of photographs. Cells with fewer than ``MIN_PIXELS`` pixels get w = 0 (the fill), and the
 whole table is shrunk by the factor that predicts held-out source images best (``calibrate``).
 
+The fill's smoothing k (``model.blend``) is chosen first, from ``SMOOTHINGS``: the k whose fill alone
+has the least squared error over every blind pixel with ground truth (canvas or not), each set's error
+normalised by its pixel count; the table is then fit against that fill.
+
 Calibrate only on data that no evaluation uses and, best, that was not trained on either
 (``fishdreamer photo-set --calib``, SynthStreet-BF ``--calib``); ``fishdreamer calibrate-blend`` writes
 ``blend.json`` beside the weights.
@@ -26,6 +30,7 @@ from model.evaluate import RecordedCircle, _circle, _samples, prepare_sample, re
 
 MIN_PIXELS = 2000
 SHRINKS = (0.0, 0.25, 0.5, 0.75, 1.0)  # candidate factors on the least-squares table, picked by held-out groups
+SMOOTHINGS = (0.0, 0.25, 0.5, 0.75, 1.0, 1.5, 2.0)  # candidate fill smoothings k, picked by the fill's own error
 
 
 def group_of(name: str) -> str:
@@ -34,38 +39,48 @@ def group_of(name: str) -> str:
     return stem if stem and variant.isdigit() else name
 
 
-def _sums(predictor, data: Path, split: str, limit: int | None, progress: bool) -> dict[str, np.ndarray]:
-    """Per group: [4, cells] sums of (g−f)(m−f), (m−f)², (g−f)² and pixel counts over its blind canvas pixels.
+def _sums(
+    predictor, data: Path, split: str, limit: int | None, progress: bool, smoothings: tuple[float, ...]
+) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """Per group: [K, 4, cells] sums of (g−f)(m−f), (m−f)², (g−f)² and pixel counts over its blind canvas
+    pixels, one slice per smoothing k; and [K, 2]: Σ(g−f)² and the pixel count over every blind pixel.
 
     ``predictor.blend`` is in mode model (the model alone in its canvas), as ``calibrate`` sets it.
     """
     from model.data.dataset import load_sample
+    from model.evaluate import ground_truth_mask
 
     policy = predictor.blend
     cells = (len(policy.confidence_edges) - 1) * len(policy.radius_edges)
     groups: dict[str, np.ndarray] = {}
+    fill_errors = np.zeros((len(smoothings), 2))
     samples = _samples(data, split, limit)
     circles, recorded = recorded_circles(Path(data)), RecordedCircle(Path(data))
     for sample in tqdm(samples, desc=f"calibrate {Path(data).name}", unit="sample", disable=not progress):
-        image, _, blind = load_sample(sample)
+        image, label, blind = load_sample(sample)
         frame = prepare_sample(predictor, image, blind, _circle(circles, split, sample, blind, recorded))
         completion = predictor.complete([frame])[0]
         observed = np.where(blind[..., None], 0, image).astype(np.uint8)
-        fill = frame_fill(observed, completion.blind_mask, policy.fill_long_side).astype(np.float64)
-        inside = (completion.confidence > 0) & completion.blind_mask.astype(bool)  # canvas ∩ blind
+        truth = ground_truth_mask(image, label)
+        scored = completion.blind_mask.astype(bool) & (truth if truth is not None else True)
+        inside = (completion.confidence > 0) & scored  # canvas ∩ blind ∩ ground truth
         ys, xs = np.nonzero(inside)
         c = frame.geometry.fov_circle
         rho = normalised_radius(blind.shape, c.cx, c.cy, c.r, (0, 0, blind.shape[1], blind.shape[0]))[ys, xs]
         conf_cell, radius_cell = cell_index(policy, completion.confidence[ys, xs], rho)
+        flat = conf_cell * len(policy.radius_edges) + radius_cell
         g = image[ys, xs].astype(np.float64)
         m = completion.completed_image[ys, xs].astype(np.float64)
-        f = fill[ys, xs]
-        flat = conf_cell * len(policy.radius_edges) + radius_cell
-        terms = (((g - f) * (m - f)).sum(1), ((m - f) ** 2).sum(1), ((g - f) ** 2).sum(1), np.ones(len(flat)))
-        sums = np.stack([np.bincount(flat, t, cells) for t in terms])
+        per_k = []
+        for index, smoothing in enumerate(smoothings):
+            fill = frame_fill(observed, completion.blind_mask, policy.fill_long_side, smoothing)
+            fill_errors[index] += (((image[scored].astype(np.float64) - fill[scored]) ** 2).sum(), scored.sum())
+            f = fill[ys, xs].astype(np.float64)
+            terms = (((g - f) * (m - f)).sum(1), ((m - f) ** 2).sum(1), ((g - f) ** 2).sum(1), np.ones(len(flat)))
+            per_k.append(np.stack([np.bincount(flat, t, cells) for t in terms]))
         key = group_of(sample.name)
-        groups[key] = groups.get(key, 0) + sums
-    return groups
+        groups[key] = groups.get(key, 0) + np.stack(per_k)
+    return groups, fill_errors
 
 
 def _weights(numerator: np.ndarray, denominator: np.ndarray, pixels: np.ndarray) -> np.ndarray:
@@ -90,10 +105,12 @@ def calibrate(
     progress: bool = True,
     deblock: bool = True,
     fill_long_side: int = DEFAULT_FILL_LONG_SIDE,
+    smoothings: tuple[float, ...] = SMOOTHINGS,
 ) -> BlendPolicy:
     """A calibrated ``BlendPolicy`` (mode blend) from ``[(derived set, split), …]``, measured with the model
     image ``deblock``-ed as it will be served.
 
+    The fill's smoothing is the k of ``smoothings`` with the least set-normalised error of the fill alone.
     Each set's sums are normalised by its pixel count (a large set does not outvote a small one). The
     least-squares table is then scaled by the factor of ``SHRINKS`` whose leave-one-group-out error
     (each source image held out in turn, the table fit on the others) is lowest: a model share that does not
@@ -103,20 +120,27 @@ def calibrate(
     base = BlendPolicy(deblock=deblock, fill_long_side=fill_long_side)  # not the weights' old table
     saved, predictor.blend = predictor.blend, base
     shape = (len(base.confidence_edges) - 1, len(base.radius_edges))
-    groups: list[np.ndarray] = []
-    per_set = []
+    found_sets: list[tuple[Path, str, dict[str, np.ndarray]]] = []
+    fill_error = np.zeros(len(smoothings))
     try:
         for data, split in sets:
-            found = _sums(predictor, Path(data), split, limit, progress)
-            total = np.sum(list(found.values()), axis=0)
-            scale = np.array([1.0, 1.0, 1.0, 0.0]) / max(total[3].sum(), 1.0)
-            groups += [g * scale[:, None] + np.array([0, 0, 0, 1.0])[:, None] * g for g in found.values()]
-            per_set.append({
-                "data": str(data), "split": split, "pixels": int(total[3].sum()), "groups": len(found),
-                "weights": _weights(total[0], total[1], total[3]).reshape(shape).round(3).tolist(),
-            })  # fmt: skip
+            found, errors = _sums(predictor, Path(data), split, limit, progress, tuple(smoothings))
+            found_sets.append((Path(data), split, found))
+            fill_error += errors[:, 0] / np.maximum(errors[:, 1], 1.0)  # each set's mean squared error per pixel
     finally:
         predictor.blend = saved
+    chosen = int(np.argmin(fill_error))
+    groups: list[np.ndarray] = []
+    per_set = []
+    for data, split, found in found_sets:
+        at_k = {key: sums[chosen] for key, sums in found.items()}
+        total = np.sum(list(at_k.values()), axis=0)
+        scale = np.array([1.0, 1.0, 1.0, 0.0]) / max(total[3].sum(), 1.0)
+        groups += [g * scale[:, None] + np.array([0, 0, 0, 1.0])[:, None] * g for g in at_k.values()]
+        per_set.append({
+            "data": str(data), "split": split, "pixels": int(total[3].sum()), "groups": len(at_k),
+            "weights": _weights(total[0], total[1], total[3]).reshape(shape).round(3).tolist(),
+        })  # fmt: skip
     errors = {shrink: _held_out_error(groups, shrink) for shrink in SHRINKS}
     shrink = min(SHRINKS, key=lambda k: errors[k])
     total = np.sum(groups, axis=0)
@@ -124,11 +148,13 @@ def calibrate(
     provenance = {
         "calibrated_on": per_set, "limit": limit, "min_pixels": MIN_PIXELS, "shrink": shrink,
         "held_out_error_by_shrink": {str(k): v for k, v in errors.items()},
+        "fill_error_by_smoothing": {str(k): round(float(v), 3) for k, v in zip(smoothings, fill_error, strict=True)},
         "cell_pixels": total[3].reshape(shape).astype(int).tolist(), "weights_sha256": predictor.spec.weights_sha256,
         "seconds": round(time.perf_counter() - started, 1),
     }  # fmt: skip
     return BlendPolicy(
-        mode="blend", fill_long_side=base.fill_long_side, confidence_edges=base.confidence_edges,
-        radius_edges=base.radius_edges, weights=tuple(tuple(round(float(v), 4) for v in row) for row in weights),
-        deblock=deblock, provenance=provenance,
+        mode="blend", fill_long_side=base.fill_long_side, fill_smoothing=float(smoothings[chosen]),
+        confidence_edges=base.confidence_edges, radius_edges=base.radius_edges,
+        weights=tuple(tuple(round(float(v), 4) for v in row) for row in weights), deblock=deblock,
+        provenance=provenance,
     )  # fmt: skip

@@ -12,6 +12,9 @@ Conventions (each follows the reference implementation the tests compare against
 - CIEDE2000 (ΔE00): scikit-image's ``deltaE_ciede2000`` between the CIELAB values (``rgb2lab``,
   sRGB, D65) of reference and completion, averaged over the blind pixels of an image; the data-set
   value is the mean over images, like PSNR. About 2.3 is a just-noticeable difference.
+- Seam step: the mean RGB distance between each blind pixel within ``SEAM_BAND`` px of the observed
+  area and its nearest observed pixel, in the completion minus the same in the reference (0: the
+  completion crosses the FoV boundary as smoothly as the scene does; > 0: a visible edge at the circle).
 - mIoU: a 19-class confusion matrix accumulated over the data set; ground truth 255 is ignored, a
   prediction outside 0..18 (void) counts as wrong. IoU = TP / (TP + FP + FN); the mean is over
   classes whose union is non-empty (absent-and-never-predicted classes are not averaged in).
@@ -34,6 +37,7 @@ from model.errors import FishDreamerError
 from model.labels import CLASS_NAMES, NUM_CLASSES
 
 PSNR_CAP = 100.0
+SEAM_BAND = 2.0  # px beyond the observed area whose step to their nearest observed pixel is measured
 SSIM_WINDOW = 7
 _K1, _K2 = 0.01, 0.03
 
@@ -215,6 +219,33 @@ def image_scores(reference: np.ndarray, completed: np.ndarray, blind_mask: np.nd
     return scores
 
 
+def seam_step(
+    reference: np.ndarray, completed: np.ndarray, blind_mask: np.ndarray, truth: np.ndarray | None = None
+) -> float | None:
+    """Completion's mean step across the FoV boundary minus the reference's (see the module docstring); only
+    blind pixels with ground truth (``truth``, default all) are measured."""
+    blind = np.asarray(blind_mask, dtype=bool)
+    if not blind.any() or blind.all():
+        return None
+    # distance of every pixel to the nearest observed one, and which observed pixel that is
+    distance, labels = cv2.distanceTransformWithLabels(
+        blind.astype(np.uint8), cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_PIXEL
+    )
+    band = blind & (distance <= SEAM_BAND) & (truth if truth is not None else True)
+    if not band.any():
+        return None
+    observed_flat = np.flatnonzero(~blind)
+    lookup = np.zeros(int(labels.max()) + 1, dtype=np.intp)
+    lookup[labels.ravel()[observed_flat]] = observed_flat
+    nearest = lookup[labels[band]]
+
+    def step(image: np.ndarray) -> float:
+        flat = image.reshape(-1, image.shape[-1]).astype(np.float64)
+        return float(np.linalg.norm(flat[np.flatnonzero(band)] - flat[nearest], axis=1).mean())
+
+    return step(completed) - step(reference)
+
+
 def fov_confusions(
     label: np.ndarray, prediction: np.ndarray, blind_mask: np.ndarray
 ) -> tuple[ConfusionMatrix, ConfusionMatrix]:
@@ -240,7 +271,7 @@ class CompletionMeter:
     def __init__(self) -> None:
         self.in_fov, self.beyond_fov = ConfusionMatrix(), ConfusionMatrix()
         self.image_scores: dict[str, list[float]] = {
-            "psnr": [], "ssim": [], "psnr_blind": [], "ssim_blind": [], "ciede2000_blind": []
+            "psnr": [], "ssim": [], "psnr_blind": [], "ssim_blind": [], "ciede2000_blind": [], "seam_step": [],
         }  # fmt: skip
 
     @property
@@ -262,6 +293,7 @@ class CompletionMeter:
         reference, as beyond a lens' image circle) a completion is neither right nor wrong, so those pixels
         leave the blind area and take the reference's value in the whole-frame scores.
         """
+        seam = seam_step(reference_image, completed_image, blind_mask, truth)  # the lens' own boundary
         if truth is not None and not truth.all():
             blind_mask = np.asarray(blind_mask, dtype=bool) & truth
             completed_image = np.where(truth[..., None], completed_image, reference_image)
@@ -271,6 +303,8 @@ class CompletionMeter:
         blind = np.asarray(blind_mask, dtype=bool)
         if blind.any() and reference_image.ndim == 3 and reference_image.shape[2] == 3:
             self.image_scores["ciede2000_blind"].append(ciede2000(reference_image, completed_image, blind))
+            if seam is not None:
+                self.image_scores["seam_step"].append(seam)
         if label is None or predicted_label is None:
             return
         in_fov, beyond_fov = fov_confusions(label, predicted_label, blind_mask)
@@ -293,6 +327,7 @@ class CompletionMeter:
             "psnr_blind": mean(self.image_scores["psnr_blind"]),
             "ssim_blind": mean(self.image_scores["ssim_blind"]),
             "ciede2000_blind": mean(self.image_scores["ciede2000_blind"]),
+            "seam_step": mean(self.image_scores["seam_step"]),
             "miou": percent(whole.miou()),
             "miou_in_fov": percent(self.in_fov.miou()),
             "miou_beyond_fov": percent(self.beyond_fov.miou()),

@@ -290,7 +290,7 @@ def finish_frame(
             image_hwc = deblock(image_hwc) if policy.deblock else image_hwc
             image_model = np.rint(np.clip(image_hwc, 0.0, 1.0) * 255.0).astype(np.uint8)
             ring = _warp_to_region(np.ascontiguousarray(image_model), geometry, region)
-        completed = compose(input_rgb, blind_mask, region, ring, weight, policy.fill_long_side)
+        completed = compose(input_rgb, blind_mask, region, ring, weight, policy.fill_long_side, policy.fill_smoothing)
 
     sources = source_map(blind_mask, region, weight)
     counts = np.bincount(sources.ravel(), minlength=3) / sources.size

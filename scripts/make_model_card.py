@@ -29,6 +29,8 @@ COLUMNS = (
     ("miou", "mIoU", "{:.2f}"),
     ("miou_in_fov", "mIoU in-FoV", "{:.2f}"),
     ("miou_beyond_fov", "mIoU beyond-FoV", "{:.2f}"),
+    ("ciede2000_blind", "ΔE00 beyond-FoV", "{:.2f}"),
+    ("seam_step", "seam step", "{:.2f}"),
 )
 
 
@@ -38,6 +40,7 @@ IMAGE_COLUMNS = (
     ("psnr_blind", "PSNR beyond-FoV", "{:.2f}"),
     ("ssim_blind", "SSIM beyond-FoV", "{:.3f}"),
     ("ciede2000_blind", "ΔE00 beyond-FoV", "{:.2f}"),
+    ("seam_step", "seam step", "{:.2f}"),
 )
 SHEET_CELL = 144  # px per picture in the sheet
 
@@ -173,7 +176,9 @@ Measured with `fishdreamer evaluate --data data/synthstreet-bf --split val --def
 model` / `fill` for the model alone / the fill alone) and, for the baselines, `--baseline NAME`. PSNR/SSIM
 over the whole 512×512 frame and over the blind area (beyond the FoV circle) that has ground truth (the
 black-and-void corners beyond the lens' image circle count as neither right nor wrong); mIoU (%) over the
-classes present, 255 ignored.
+classes present, 255 ignored. ΔE00: the mean CIEDE2000 colour error over that blind area (lower is
+better); seam step: the mean RGB step from each blind pixel within 2 px of the observed area to its
+nearest observed pixel, minus the ground truth's (0: no edge at the circle that the scene does not have).
 
 {table(entries)}
 """
@@ -242,13 +247,18 @@ truth, and the model's segmentation.
         for (lo, hi), weights in zip(itertools.pairwise(conf), blend["weights"], strict=True):
             lines.append(f"| {lo:.2f}–{hi:.2f} | " + " | ".join(f"{w:.2f}" for w in weights) + " |")
         sets = ", ".join(f"`{c['data']}:{c['split']}`" for c in blend["provenance"]["calibrated_on"])
+        smoothing = blend.get("fill_smoothing", 0.0)
+        candidates = ", ".join(blend["provenance"].get("fill_error_by_smoothing", {}) or ["0"])
         text += f"""
 ## The served blend (`blend.json`)
 The completed image is `fill + w · (model − fill)` per blind pixel (`model/blend.py`): the fill is
-OpenCV's Navier-Stokes inpainting of the whole frame at long side {blend["fill_long_side"]} px, upsampled; w
-comes from this table by the model's confidence and the normalised radius ρ = distance / r_FoV (0 beyond
-the model's canvas; de-blocking {"on" if blend.get("deblock") else "off"}). Calibrated with
-`fishdreamer calibrate-blend` on {sets} — data no evaluation above uses — as each cell's
+OpenCV's Navier-Stokes inpainting of the whole frame at long side {blend["fill_long_side"]} px, each filled
+pixel then blurred by a Gaussian of σ = {smoothing:g} × its distance from the observed area (k chosen from
+{candidates} by the fill's own error on the calibration sets), upsampled; w comes from this table by the
+model's confidence and the normalised radius ρ = distance / r_FoV (0 beyond the model's canvas;
+de-blocking {"on" if blend.get("deblock") else "off"}). Calibrated with `fishdreamer calibrate-blend` on
+{sets} — data no evaluation above uses — as each cell's least-squares weight, shrunk by
+{blend["provenance"].get("shrink", 1.0):g} (the factor that predicted held-out calibration photographs best).
 least-squares weight.
 
 {chr(10).join(lines)}

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import math
 
+import cv2
 import numpy as np
 import pytest
 from PIL import Image
@@ -17,6 +18,7 @@ from model.blend import (
     BlendError,
     BlendPolicy,
     deblock,
+    distance_blur,
     frame_fill,
 )
 from model.data.panorama import FisheyeView, blind_mask, render_fisheye, write_manifest, write_panorama_views
@@ -99,7 +101,9 @@ def test_fill_mode_uses_no_model_pixel_and_model_mode_fills_only_beyond_the_canv
         predictor.blend = saved
     fill = results["fill"]
     assert not np.any(fill.source_map == SOURCE_MODEL)
-    assert np.array_equal(fill.completed_image, frame_fill(observed, blind.astype(np.uint8), saved.fill_long_side))
+    assert np.array_equal(
+        fill.completed_image, frame_fill(observed, blind.astype(np.uint8), saved.fill_long_side, saved.fill_smoothing)
+    )
     model = results["model"]
     assert np.any(model.source_map == SOURCE_MODEL) and np.any(model.source_map == SOURCE_FILL)
 
@@ -114,6 +118,8 @@ def test_the_calibrated_blend_is_no_worse_than_either_the_fill_or_the_model_on_i
     policy = calibrate(predictor, [(tmp_path, "test")], progress=False)
     assert policy.mode == "blend" and all(0.0 <= w <= 1.0 for row in policy.weights for w in row)
     assert policy.provenance["calibrated_on"][0]["pixels"] > 0
+    by_smoothing = {float(k): v for k, v in policy.provenance["fill_error_by_smoothing"].items()}
+    assert policy.fill_smoothing == min(by_smoothing, key=by_smoothing.get)  # the fill's own least error
     errors = {}
     for mode in ("blend", "model", "fill"):
         predictor.blend = policy.with_mode(mode)
@@ -123,6 +129,47 @@ def test_the_calibrated_blend_is_no_worse_than_either_the_fill_or_the_model_on_i
     assert errors["blend"] <= min(errors["fill"], errors["model"]) * 1.05
     roundtrip = BlendPolicy.from_dict(json.loads(json.dumps(policy.to_dict())))
     assert roundtrip == policy
+
+
+def test_distance_blur_is_a_gaussian_of_the_given_sigma_and_the_identity_at_zero() -> None:
+    rng = np.random.default_rng(0)
+    image = rng.uniform(0, 255, (96, 128, 3)).astype(np.float32)
+    assert np.array_equal(distance_blur(image, np.zeros((96, 128), np.float32)), image)
+    for sigma in (2.0, 8.0):
+        blurred = distance_blur(image, np.full((96, 128), sigma, np.float32))
+        reference = cv2.GaussianBlur(image, (0, 0), sigma, borderType=cv2.BORDER_REFLECT)
+        inner = (slice(24, -24), slice(24, -24))
+        assert np.abs(blurred[inner] - reference[inner]).mean() < 1.0  # white noise: 255-range values
+        assert blurred[inner].std() < 0.5 * image.std()
+
+
+def test_fill_smoothing_keeps_observed_pixels_and_blurs_with_the_distance_from_them() -> None:
+    height, width = 240, 320
+    ys, xs = np.mgrid[0:height, 0:width]
+    stripes = (128 + 100 * np.sign(np.sin(np.arctan2(ys - 120, xs - 160) * 24))).astype(np.uint8)
+    rgb = np.repeat(stripes[..., None], 3, axis=2)  # radial stripes: Navier-Stokes carries them outwards
+    blind = ((xs - 160) ** 2 + (ys - 120) ** 2 > 80**2).astype(np.uint8)
+    observed = np.where(blind[..., None] > 0, 0, rgb).astype(np.uint8)
+    plain = frame_fill(observed, blind, 320, 0.0).astype(np.float64)
+    smooth = frame_fill(observed, blind, 320, 1.0).astype(np.float64)
+    assert np.array_equal(smooth[blind == 0], rgb[blind == 0])
+    distance = np.hypot(xs - 160, ys - 120) - 80
+
+    def ripple(image: np.ndarray, band: np.ndarray) -> float:  # mean horizontal gradient in a band
+        return float(np.abs(np.diff(image[..., 0], axis=1))[band[:, 1:]].mean())
+
+    near, far = (distance > 0) & (distance < 2), distance > 40
+    assert ripple(smooth, far) < 0.25 * ripple(plain, far)  # far pixels: a local mean, not streaks
+    assert ripple(smooth, near) > 0.5 * ripple(plain, near)  # next to what was seen the structure stays
+
+
+def test_a_blend_table_without_fill_smoothing_loads_as_the_plain_fill_and_a_bad_one_is_refused() -> None:
+    table = BlendPolicy(fill_smoothing=1.0).to_dict()
+    assert BlendPolicy.from_dict(table).fill_smoothing == 1.0
+    del table["fill_smoothing"]  # a blend.json written before smoothing existed
+    assert BlendPolicy.from_dict(table).fill_smoothing == 0.0
+    with pytest.raises(BlendError, match="fill_smoothing"):
+        BlendPolicy(fill_smoothing=-1.0)
 
 
 def test_a_blend_table_of_the_wrong_shape_or_format_is_refused() -> None:

@@ -19,6 +19,7 @@ from model.metrics import (
     MetricsError,
     frechet_distance,
     psnr,
+    seam_step,
     ssim,
     ssim_map,
 )
@@ -180,3 +181,15 @@ def test_fid_without_weights_fails_clearly(tmp_path):
 
 def test_psnr_helpers_are_consistent():
     assert math.isfinite(psnr(np.zeros((8, 8)), np.ones((8, 8)), data_range=1.0))
+
+
+def test_seam_step_is_zero_for_the_truth_and_the_offset_of_a_completion_that_jumps_at_the_circle():
+    ys, xs = np.mgrid[0:128, 0:128]
+    reference = np.stack([xs, ys, xs + ys], -1).astype(np.float64) / 2 + 40  # a smooth ramp: no edge at the circle
+    reference = np.rint(reference).astype(np.uint8)
+    blind = (xs - 64) ** 2 + (ys - 64) ** 2 > 40**2
+    assert seam_step(reference, reference, blind) == pytest.approx(0.0)
+    jumped = np.where(blind[..., None], reference.astype(np.int16) + 20, reference).astype(np.uint8)
+    assert seam_step(reference, jumped, blind) == pytest.approx(20 * math.sqrt(3), abs=1.5)
+    # only pixels with ground truth are measured: none here, so no value
+    assert seam_step(reference, jumped, blind, truth=np.zeros_like(blind)) is None

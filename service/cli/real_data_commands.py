@@ -88,7 +88,7 @@ def _calibrate_blend(args: argparse.Namespace) -> int:
     policy = calibrate(predictor, sets, limit=args.limit)
     out = args.out or Path(args.weights or EMBEDDED_DEFAULT) / BLEND_FILE
     out.write_text(json.dumps(policy.to_dict(), indent=1) + "\n")
-    print(f"calibrate-blend: {sum(map(len, policy.weights))} cells → {out}")
+    print(f"calibrate-blend: {sum(map(len, policy.weights))} cells, fill smoothing {policy.fill_smoothing} → {out}")
     for row, edge in zip(policy.weights, policy.confidence_edges, strict=False):
         print(f"  confidence ≥ {edge:.2f}: " + " ".join(f"{w:.2f}" for w in row))
     return 0
