@@ -154,7 +154,11 @@ def main() -> int:
         )
         blind = input_blind_mask(prepared)
         add(
-            f"  of which the classical fill (long side {served.fill_long_side})",
+            f"  of which the classical fill (long side {served.fill_long_side}, smoothing {served.fill_smoothing:g})",
+            lambda b=blind, n=served.fill_long_side, k=served.fill_smoothing: frame_fill(full.rgb, b, n, k),
+        )
+        add(  # the baseline in the same run: the fill before distance smoothing existed
+            f"  the same fill without smoothing (long side {served.fill_long_side})",
             lambda b=blind, n=served.fill_long_side: frame_fill(full.rgb, b, n),
         )
         add(
