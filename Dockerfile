@@ -44,9 +44,11 @@ COPY pyproject.toml README.md ./
 COPY model ./model
 COPY service ./service
 COPY proto ./proto
-RUN pip install --no-deps --no-build-isolation . && pip check
+# client/: fishdreamer-client, which holds the gRPC stubs the server imports
+COPY client ./client
+RUN pip install --no-deps --no-build-isolation ./client . && pip check
 # Fail the build, not the first request, when the wheel lost its embedded weights or demo page.
-RUN python3 -c "import pathlib, model, service; \
+RUN python3 -c "import pathlib, model, service, fishdreamer_client.grpc_gen.fishdreamer_pb2_grpc; \
 w = pathlib.Path(model.__file__).parent / 'weights' / 'default'; \
 s = pathlib.Path(service.__file__).parent / 'static'; \
 missing = [str(p) for p in (w / 'model.safetensors', w / 'config.json', s / 'index.html') if not p.is_file()]; \

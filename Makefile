@@ -13,10 +13,10 @@ STAMP := $(VENV)/.installed
 .PHONY: run test lint proto lock clean venv runtime-venv
 
 # `make run` needs only the runtime (requirements/cpu.lock, ~1 GB less than the dev lock's test tools).
-$(RUN_STAMP): pyproject.toml requirements/cpu.lock requirements/build.lock
+$(RUN_STAMP): pyproject.toml client/pyproject.toml requirements/cpu.lock requirements/build.lock
 	$(INSTALL) requirements/build.lock requirements/cpu.lock
-	# The project itself: no dependency resolution, no build environment fetched from the index.
-	$(BIN)/pip install --quiet --no-deps --no-build-isolation -e .
+	# The project and its client (client/: the gRPC stubs): no dependency resolution, no build environment fetched.
+	$(BIN)/pip install --quiet --no-deps --no-build-isolation -e ./client -e .
 	$(BIN)/pip check
 	touch $(RUN_STAMP)
 

@@ -166,9 +166,9 @@ async def bench_grpc(
     address: str, images: list[bytes], outputs: dict[str, str], concurrency: int, requests: int, pid: int
 ) -> dict[str, float]:
     import grpc
+    from fishdreamer_client.grpc_gen import fishdreamer_pb2 as pb
+    from fishdreamer_client.grpc_gen import fishdreamer_pb2_grpc as pb_grpc
 
-    from service.grpc_gen import fishdreamer_pb2 as pb
-    from service.grpc_gen import fishdreamer_pb2_grpc as pb_grpc
     from service.grpc_server import CLIENT_OPTIONS
 
     async with grpc.aio.insecure_channel(address, options=CLIENT_OPTIONS) as channel:

@@ -158,9 +158,9 @@ async def idle_connections(port: int, count: int, stop: asyncio.Event, closed: C
 async def unread_streams(address: str, count: int, frame: bytes, stop: asyncio.Event, written: Counter[str]) -> None:
     """``count`` CompleteStreams that send frames and never read an answer (64 KiB receive window)."""
     import grpc
+    from fishdreamer_client.grpc_gen import fishdreamer_pb2 as pb
+    from fishdreamer_client.grpc_gen import fishdreamer_pb2_grpc as pb_grpc
 
-    from service.grpc_gen import fishdreamer_pb2 as pb
-    from service.grpc_gen import fishdreamer_pb2_grpc as pb_grpc
     from service.grpc_server import CLIENT_OPTIONS
 
     options = [*CLIENT_OPTIONS, ("grpc.http2.bdp_probe", 0), ("grpc.http2.lookahead_bytes", 65536)]

@@ -71,9 +71,9 @@ async def run_v2_http(url: str, images: list[bytes], concurrency: int, requests:
 
 async def run_ours_grpc(address: str, images: list[bytes], concurrency: int, requests: int, max_s: float):
     import grpc
+    from fishdreamer_client.grpc_gen import fishdreamer_pb2 as pb
+    from fishdreamer_client.grpc_gen import fishdreamer_pb2_grpc as pb_grpc
 
-    from service.grpc_gen import fishdreamer_pb2 as pb
-    from service.grpc_gen import fishdreamer_pb2_grpc as pb_grpc
     from service.grpc_server import CLIENT_OPTIONS
 
     async with grpc.aio.insecure_channel(address, options=CLIENT_OPTIONS) as channel:

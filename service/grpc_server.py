@@ -13,6 +13,9 @@ from collections.abc import AsyncIterator
 from typing import Any
 
 import grpc
+from fishdreamer_client.grpc_gen import fishdreamer_pb2 as pb
+from fishdreamer_client.grpc_gen import fishdreamer_pb2_grpc as pb_grpc
+from fishdreamer_client.grpc_gen import grpc_service_pb2, grpc_service_pb2_grpc, model_config_pb2
 from google.protobuf import descriptor_pool
 from grpc_health.v1 import health, health_pb2, health_pb2_grpc
 from grpc_reflection.v1alpha import reflection, reflection_pb2
@@ -21,9 +24,6 @@ from service.auth import GrpcApiKeyInterceptor
 from service.core import CoreState, NotReadyError, ServingCore, classify
 from service.errors import ErrorCode, ServiceError
 from service.frame_metrics import FrameMetrics
-from service.grpc_gen import fishdreamer_pb2 as pb
-from service.grpc_gen import fishdreamer_pb2_grpc as pb_grpc
-from service.grpc_gen import grpc_service_pb2, grpc_service_pb2_grpc, model_config_pb2
 from service.grpc_limits import CallLimiter, ProbeLimiter
 from service.grpc_status import GRPC_STATUS, abort_with, grpc_status_of
 from service.pipeline import CompletionRequest, CompletionResult, OutputOptions, checked_fov_circle
@@ -373,7 +373,7 @@ class MessageGuard(grpc.aio.ServerInterceptor):
 
 # --- the server ----------------------------------------------------------------------------------
 def reflection_pool() -> descriptor_pool.DescriptorPool:
-    """One pool holding every served file: inference.* lives outside the default pool (see service.grpc_gen)."""
+    """One pool holding every served file: inference.* lives outside the default pool (see grpc_gen)."""
     pool = descriptor_pool.DescriptorPool()
     for module in (health_pb2, reflection_pb2, pb, model_config_pb2, grpc_service_pb2):
         pool.AddSerializedFile(module.DESCRIPTOR.serialized_pb)

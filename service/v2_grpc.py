@@ -6,13 +6,13 @@ import asyncio
 from typing import Any
 
 import grpc
+from fishdreamer_client.grpc_gen import grpc_service_pb2 as pb
+from fishdreamer_client.grpc_gen import grpc_service_pb2_grpc as pb_grpc
 from google.protobuf import json_format
 
 from service import v2_contract as v2
 from service.core import ServingCore, classify
 from service.errors import ServiceError
-from service.grpc_gen import grpc_service_pb2 as pb
-from service.grpc_gen import grpc_service_pb2_grpc as pb_grpc
 from service.grpc_status import abort_with, grpc_status_of
 
 SERVICE_NAME = pb.DESCRIPTOR.services_by_name["GRPCInferenceService"].full_name  # "inference.GRPCInferenceService"

@@ -18,10 +18,10 @@ from pathlib import Path
 import grpc
 import httpx
 import pytest
+from fishdreamer_client.grpc_gen import fishdreamer_pb2 as pb
+from fishdreamer_client.grpc_gen import fishdreamer_pb2_grpc as pb_grpc
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 
-from service.grpc_gen import fishdreamer_pb2 as pb
-from service.grpc_gen import fishdreamer_pb2_grpc as pb_grpc
 from service.grpc_server import CLIENT_OPTIONS
 from tests.h2_raw import CANCEL, DATA, END_HEADERS, END_STREAM, HEADERS, RST_STREAM, RawH2, frame, grpc_request_headers
 from tests.service_support import assert_observed_pixels_kept, fisheye_png, metric, start_server, wait_until
@@ -586,8 +586,8 @@ class HealthWatch:
 def test_v2_shapes_are_bounded_before_their_product_is_computed(http_server):
     import json
 
-    from service.grpc_gen import grpc_service_pb2 as v2pb
-    from service.grpc_gen import grpc_service_pb2_grpc as v2pb_grpc
+    from fishdreamer_client.grpc_gen import grpc_service_pb2 as v2pb
+    from fishdreamer_client.grpc_gen import grpc_service_pb2_grpc as v2pb_grpc
 
     server = http_server
     # 4000 dimensions of 10^300 (1.2 MB): the product alone took 10.7 s on the event loop before the fix.

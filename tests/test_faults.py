@@ -18,10 +18,10 @@ import time
 import grpc
 import httpx
 import pytest
+from fishdreamer_client.grpc_gen import fishdreamer_pb2 as pb
+from fishdreamer_client.grpc_gen import fishdreamer_pb2_grpc as pb_grpc
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 
-from service.grpc_gen import fishdreamer_pb2 as pb
-from service.grpc_gen import fishdreamer_pb2_grpc as pb_grpc
 from service.grpc_server import CLIENT_OPTIONS
 from tests.service_support import (
     abandoned_request,

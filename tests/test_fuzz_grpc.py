@@ -12,13 +12,13 @@ import re
 
 import grpc
 import pytest
+from fishdreamer_client.grpc_gen import fishdreamer_pb2 as pb
+from fishdreamer_client.grpc_gen import fishdreamer_pb2_grpc as pb_grpc
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from service.core import REQUEST_ID_PATTERN
-from service.grpc_gen import fishdreamer_pb2 as pb
-from service.grpc_gen import fishdreamer_pb2_grpc as pb_grpc
 from service.grpc_server import CLIENT_OPTIONS, METHOD_COMPLETE, METHOD_MODEL_INFO, METHOD_STREAM
 from tests.service_support import decode_png, fisheye_png
 

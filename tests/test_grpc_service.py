@@ -7,13 +7,13 @@ import threading
 import grpc
 import numpy as np
 import pytest
+from fishdreamer_client.grpc_gen import fishdreamer_pb2 as pb
+from fishdreamer_client.grpc_gen import fishdreamer_pb2_grpc as pb_grpc
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 from grpc_reflection.v1alpha import reflection_pb2, reflection_pb2_grpc
 
 from model.fov import inside_circle_mask
 from model.frame import FovCircle
-from service.grpc_gen import fishdreamer_pb2 as pb
-from service.grpc_gen import fishdreamer_pb2_grpc as pb_grpc
 from service.grpc_server import CLIENT_OPTIONS
 from tests.service_support import (
     SHARED_MAX_BATCH_SIZE,

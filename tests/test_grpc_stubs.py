@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
-COMMITTED = REPO / "service" / "grpc_gen"
+COMMITTED = REPO / "client" / "fishdreamer_client" / "grpc_gen"
 
 
 def test_committed_stubs_match_a_fresh_generation(tmp_path):
@@ -20,6 +20,6 @@ def test_committed_stubs_match_a_fresh_generation(tmp_path):
     )
     fresh = {p.name: p.read_text() for p in out.iterdir() if p.is_file()}
     committed = {p.name: p.read_text() for p in COMMITTED.iterdir() if p.is_file()}
-    assert sorted(fresh) == sorted(committed), "stub files differ; run scripts/gen_proto and commit service/grpc_gen"
+    assert sorted(fresh) == sorted(committed), "stub files differ; run scripts/gen_proto and commit the stubs"
     stale = [name for name in fresh if fresh[name] != committed[name]]
-    assert not stale, f"stale stubs {stale}: run `.venv/bin/python scripts/gen_proto` and commit service/grpc_gen"
+    assert not stale, f"stale stubs {stale}: run `.venv/bin/python scripts/gen_proto` and commit the stubs"

@@ -23,6 +23,7 @@ except ModuleNotFoundError:  # Python 3.10
 REPO = Path(__file__).resolve().parent.parent
 LOCKS = REPO / "requirements"
 PROJECT = "fishdreamer-serving"
+CLIENT = "fishdreamer-client"  # client/ in this repository: installed from there, never pinned (scripts/lock)
 MARKER_ENV = {"python_version": "3.11", "sys_platform": "linux", "platform_machine": "x86_64"}
 GRPC_FAMILY = ("grpcio", "grpcio-tools", "grpcio-health-checking", "grpcio-reflection")
 
@@ -63,7 +64,7 @@ def test_every_pyproject_requirement_is_pinned_in_the_lock_within_its_range(dev_
     for group, requirements in pyproject_requirements().items():
         for req in requirements:
             name = canonicalize_name(req.name)
-            if name == PROJECT or not applies(req, group):
+            if name in (PROJECT, CLIENT) or not applies(req, group):
                 continue
             if name not in dev_lock:
                 problems.append(f"{req} ([{group or 'runtime'}]) is not in requirements/dev.lock")
@@ -78,14 +79,14 @@ def test_every_direct_dependency_in_the_lock_is_still_in_pyproject(dev_lock) -> 
         for group, reqs in pyproject_requirements().items()
         for req in reqs
         if applies(req, group)
-    } - {PROJECT}
+    } - {PROJECT, CLIENT}
     direct = {name for name, (_, _, via) in dev_lock.items() if PROJECT in via}
     stale = sorted(direct - declared)
     assert not stale, f"the lock pins direct deps that pyproject no longer asks for; run `make lock`: {stale}"
     assert not declared - direct, f"pyproject deps the lock does not list as direct: {sorted(declared - direct)}"
 
 
-@pytest.mark.parametrize("lock", ["dev.lock", "cpu.lock", "cuda.lock", "build.lock"])
+@pytest.mark.parametrize("lock", ["dev.lock", "cpu.lock", "cuda.lock", "build.lock", "client.lock"])
 def test_every_pin_is_exact_and_hashed(lock: str) -> None:
     pins = parse_lock(LOCKS / lock)
     assert pins, f"{lock} pins nothing"
@@ -112,7 +113,7 @@ def test_the_cuda_lock_swaps_torch_and_onnxruntime_only() -> None:
 def test_the_grpc_family_is_one_release_and_the_stubs_were_made_by_it(dev_lock) -> None:
     versions = {name: dev_lock[name][0] for name in GRPC_FAMILY}
     assert len(set(versions.values())) == 1, f"grpc packages must share one release: {versions}"
-    stubs = (REPO / "service" / "grpc_gen" / "fishdreamer_pb2_grpc.py").read_text()
+    stubs = (REPO / "client" / "fishdreamer_client" / "grpc_gen" / "fishdreamer_pb2_grpc.py").read_text()
     generated = re.search(r"GRPC_GENERATED_VERSION = '([^']+)'", stubs)
     assert generated and generated.group(1) == versions["grpcio-tools"], "run `make proto` with the locked grpcio-tools"
 

@@ -12,12 +12,12 @@ import base64
 import grpc
 import httpx
 import pytest
+from fishdreamer_client.grpc_gen import fishdreamer_pb2 as pb
+from fishdreamer_client.grpc_gen import fishdreamer_pb2_grpc as pb_grpc
 
 from service.core import REQUEST_ID_PATTERN, sanitized_request_id
 from service.errors import ErrorCode
 from service.frame_metrics import flat_metrics, metric_names
-from service.grpc_gen import fishdreamer_pb2 as pb
-from service.grpc_gen import fishdreamer_pb2_grpc as pb_grpc
 from service.grpc_server import CLIENT_OPTIONS, GRPC_STATUS
 from service.http_app import HTTP_STATUS
 from service.v2_http import V2_HTTP_STATUS

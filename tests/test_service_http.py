@@ -247,8 +247,9 @@ def test_operational_endpoints(client):
 
 def test_http_and_grpc_requests_share_batches(server):
     """Two HTTP and two gRPC requests at once: a batch larger than 2 must mix the transports."""
-    from service.grpc_gen import fishdreamer_pb2 as pb
-    from service.grpc_gen import fishdreamer_pb2_grpc as pb_grpc
+    from fishdreamer_client.grpc_gen import fishdreamer_pb2 as pb
+    from fishdreamer_client.grpc_gen import fishdreamer_pb2_grpc as pb_grpc
+
     from service.grpc_server import CLIENT_OPTIONS
 
     images = [fisheye_png((64, 64), seed=600 + i) for i in range(4)]
@@ -290,8 +291,9 @@ def test_a_frame_without_a_fov_border_is_answered_as_a_visible_fallback(server, 
 def test_a_lone_request_does_not_wait_out_the_batch_delay(compact_weights):
     # The default batch_wait="arriving": with no other frame being decoded, nothing can join the batch,
     # so a lone caller is not held for max_batch_delay_ms (5 s here) on the chance of a partner.
-    from service.grpc_gen import fishdreamer_pb2 as pb
-    from service.grpc_gen import fishdreamer_pb2_grpc as pb_grpc
+    from fishdreamer_client.grpc_gen import fishdreamer_pb2 as pb
+    from fishdreamer_client.grpc_gen import fishdreamer_pb2_grpc as pb_grpc
+
     from service.grpc_server import CLIENT_OPTIONS
 
     server = start_server(compact_weights, max_batch_size=4, max_batch_delay_ms=5000)

@@ -15,13 +15,13 @@ import grpc
 import httpx
 import numpy as np
 import pytest
+from fishdreamer_client.grpc_gen import fishdreamer_pb2 as pb
+from fishdreamer_client.grpc_gen import fishdreamer_pb2_grpc as pb_grpc
 from PIL import Image
 
 from model.fov import inside_circle_mask
 from model.frame import FovCircle
 from model.imageio import decode_label_png
-from service.grpc_gen import fishdreamer_pb2 as pb
-from service.grpc_gen import fishdreamer_pb2_grpc as pb_grpc
 from service.grpc_server import CLIENT_OPTIONS
 from tests.service_support import decode_png, fisheye_frame, fisheye_png
 

@@ -11,7 +11,7 @@ from google.protobuf.descriptor import Descriptor, EnumDescriptor, FieldDescript
 
 tritonclient_grpc = pytest.importorskip("tritonclient.grpc")
 
-from service.grpc_gen import grpc_service_pb2, model_config_pb2  # noqa: E402
+from fishdreamer_client.grpc_gen import grpc_service_pb2, model_config_pb2  # noqa: E402
 
 THEIRS = (tritonclient_grpc.service_pb2.DESCRIPTOR, tritonclient_grpc.model_config_pb2.DESCRIPTOR)
 OURS = (grpc_service_pb2.DESCRIPTOR, model_config_pb2.DESCRIPTOR)

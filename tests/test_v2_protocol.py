@@ -244,8 +244,8 @@ def test_raw_uint8_outputs_by_output_parameter(http, server):
 
 
 def test_raw_outputs_over_grpc(server, http):
-    from service.grpc_gen import grpc_service_pb2 as pb
-    from service.grpc_gen import grpc_service_pb2_grpc as pb_grpc
+    from fishdreamer_client.grpc_gen import grpc_service_pb2 as pb
+    from fishdreamer_client.grpc_gen import grpc_service_pb2_grpc as pb_grpc
 
     image = fisheye_png((64, 56), seed=1480)
     request = pb.ModelInferRequest(model_name=MODEL, raw_input_contents=[len(image).to_bytes(4, "little") + image])
@@ -455,8 +455,8 @@ def test_v2_requests_are_counted_and_the_server_still_serves(http, server):
 
 def test_grpc_typed_contents_work_like_raw_contents(server, http):
     """Clients that fill InferTensorContents (bytes_contents, fp32_contents) instead of raw_input_contents."""
-    from service.grpc_gen import grpc_service_pb2 as pb
-    from service.grpc_gen import grpc_service_pb2_grpc as pb_grpc
+    from fishdreamer_client.grpc_gen import grpc_service_pb2 as pb
+    from fishdreamer_client.grpc_gen import grpc_service_pb2_grpc as pb_grpc
 
     image = fisheye_png((64, 64), seed=1495)
     request = pb.ModelInferRequest(model_name=MODEL, model_version="1", id="typed-1")

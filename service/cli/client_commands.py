@@ -4,15 +4,11 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import base64
 import csv
 import json
 import os
-import random
 import sys
-import time
-from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -155,30 +151,9 @@ class Access:
                 ) from None
         return cls(getattr(args, "api_key", None), tls_ca)
 
-    def http_headers(self) -> dict[str, str]:
-        return {"x-api-key": self.api_key} if self.api_key else {}
-
-    def http_verify(self) -> Any:
-        """What httpx trusts for https:// URLs: the given certificate, else the system's CAs."""
-        if self.tls_ca is None:
-            return True
-        import ssl
-
-        return ssl.create_default_context(cafile=str(self.tls_ca))
-
-    def grpc_metadata(self) -> tuple[tuple[str, str], ...]:
-        return (("authorization", f"Bearer {self.api_key}"),) if self.api_key else ()
-
-    def channel(self, address: str, aio: bool = False) -> Any:
-        import grpc
-
-        from service.grpc_server import CLIENT_OPTIONS
-
-        module = grpc.aio if aio else grpc
-        if self.tls_ca is None:
-            return module.insecure_channel(address, options=CLIENT_OPTIONS)
-        credentials = grpc.ssl_channel_credentials(root_certificates=self.tls_ca.read_bytes())
-        return module.secure_channel(address, credentials, options=CLIENT_OPTIONS)
+    def client_kw(self) -> dict[str, Any]:
+        """The fishdreamer-client keywords: the key and the certificate to trust."""
+        return {"api_key": self.api_key, "tls_ca": self.tls_ca}
 
 
 def _add_frame_options(parser: argparse.ArgumentParser) -> None:
@@ -225,14 +200,8 @@ def run_complete(args: argparse.Namespace) -> int:
     image = args.image.read_bytes()
     fov = _fov_from_args(args)
     access = Access.from_args(args)
-    if args.grpc:
-        files, metrics = _complete_grpc(
-            args.grpc, image, fov, args.include_confidence, args.timeout, access, args.require_fov
-        )
-    elif args.url:
-        files, metrics = _complete_http(
-            args.url, image, fov, args.include_confidence, args.timeout, access, args.require_fov
-        )
+    if args.grpc or args.url:
+        files, metrics = _complete_remote(args, image, fov, access)
     else:
         files, metrics = _complete_in_process(args, image, fov)
     written = write_outputs(args.image, args.out_dir or args.image.parent, files, metrics)
@@ -278,109 +247,32 @@ def _complete_in_process(
     return {k: v for k, v in files.items() if v}, summary
 
 
-def _complete_http(
-    url: str,
-    image: bytes,
-    fov: tuple[float, float, float] | None,
-    include_confidence: bool,
-    timeout: float,
-    access: Access = Access(),
-    require_fov: bool = False,
+def _complete_remote(
+    args: argparse.Namespace, image: bytes, fov: tuple[float, float, float] | None, access: Access
 ) -> tuple[dict[str, bytes], dict[str, Any]]:
-    import httpx
+    """One frame through a running server with fishdreamer-client (HTTP for --url, gRPC for --grpc)."""
+    from fishdreamer_client import FishDreamerError, GrpcClient, HttpClient, UnavailableError
+    from fishdreamer_client.errors import UNREACHABLE
 
-    endpoint = url.rstrip("/")
-    if not endpoint.endswith("/complete"):
-        endpoint += "/complete"
-    params: dict[str, Any] = {"include_confidence": str(include_confidence).lower()}
-    if require_fov:
-        params["require_fov"] = "true"
-    if fov:
-        params.update(cx=fov[0], cy=fov[1], r=fov[2])
+    target = args.grpc or args.url
+    client = GrpcClient(target, timeout=args.timeout, **access.client_kw()) if args.grpc else None
+    client = client or HttpClient(target, timeout=args.timeout, **access.client_kw())
+    options = {"fov_circle": fov, "include_confidence": args.include_confidence}
+    if args.require_fov:
+        options["require_fov"] = True
     try:
-        response = httpx.post(
-            endpoint,
-            files={"image": ("image", image)},
-            params=params,
-            timeout=timeout,
-            headers=access.http_headers(),
-            verify=access.http_verify(),
-        )
-    except httpx.HTTPError as exc:
-        raise CommandError(f"cannot reach {endpoint}: {exc}") from None
-    if response.status_code != 200:
-        try:
-            body = response.json()
-            message = f"{body['error']}: {body['detail']}"
-        except (ValueError, KeyError, TypeError):
-            message = response.text[:200]
-        raise CommandError(f"server answered {response.status_code}: {message}")
-    body = response.json()
-    files = {k: base64.b64decode(body[k]) for k in OUTPUT_SUFFIXES if body.get(k)}
-    summary = {k: v for k, v in body.items() if k not in OUTPUT_SUFFIXES}
-    return files, summary
-
-
-def grpc_request(
-    image: bytes, fov: tuple[float, float, float] | None, include_confidence: bool, require_fov: bool = False
-) -> Any:
-    from service.grpc_gen import fishdreamer_pb2 as pb
-
-    request = pb.CompleteRequest(image=image, include_confidence=include_confidence)
-    if require_fov:
-        request.require_fov = True
-    if fov:
-        request.fov_circle.CopyFrom(pb.FovCircle(cx=fov[0], cy=fov[1], r=fov[2]))
-    return request
-
-
-def response_summary(response: Any) -> tuple[dict[str, bytes], dict[str, Any]]:
-    """A CompleteResponse → (PNG files by name, the JSON-like metrics)."""
-    from google.protobuf.json_format import MessageToDict
-
-    files = {k: getattr(response, k) for k in OUTPUT_SUFFIXES if getattr(response, k)}
-    summary = MessageToDict(response, preserving_proto_field_name=True, always_print_fields_with_no_presence=True)
-    for key in OUTPUT_SUFFIXES:
-        summary.pop(key, None)
-    return files, summary
-
-
-def _complete_grpc(
-    address: str,
-    image: bytes,
-    fov: tuple[float, float, float] | None,
-    include_confidence: bool,
-    timeout: float,
-    access: Access = Access(),
-    require_fov: bool = False,
-) -> tuple[dict[str, bytes], dict[str, Any]]:
-    import grpc
-
-    from service.grpc_gen import fishdreamer_pb2_grpc as pb_grpc
-
-    with access.channel(address) as channel:
-        stub = pb_grpc.FishDreamerStub(channel)
-        try:
-            response = stub.Complete(
-                grpc_request(image, fov, include_confidence, require_fov),
-                timeout=timeout,
-                metadata=access.grpc_metadata(),
-            )
-        except grpc.RpcError as exc:
-            raise CommandError(f"{address} answered {exc.code().name}: {exc.details()}") from None
-    return response_summary(response)
+        with client:
+            completion = client.complete(image, **options)
+    except UnavailableError as exc:
+        if exc.code != UNREACHABLE:
+            raise CommandError(f"{target} answered {exc.status}: {exc}") from None
+        raise CommandError(f"cannot reach {target}: {exc.message}") from None
+    except FishDreamerError as exc:
+        raise CommandError(f"{target} answered {exc.status}: {exc}") from None
+    return completion.files(), dict(completion.wire)
 
 
 # --- batch ---------------------------------------------------------------------------------------
-@dataclass
-class FrameJob:
-    path: Path
-    frame_id: str
-    attempts: int = 0
-    sent_at: float = 0.0
-    outcome: dict[str, Any] = field(default_factory=dict)
-
-
 CSV_COLUMNS = (
     "frame",
     "status",
@@ -438,21 +330,7 @@ def run_batch(args: argparse.Namespace) -> int:
     if engine == "grpc":
         if args.max_in_flight < 1:
             raise CommandError("--max-in-flight must be at least 1")
-        runner = BatchRunner(
-            args.grpc,
-            [Path(p) for p in todo],
-            out_dir,
-            args.max_in_flight,
-            args.retries,
-            args.backoff,
-            _fov_from_args(args),
-            args.include_confidence,
-            Access.from_args(args),
-            require_fov=args.require_fov,
-            connect_timeout_s=args.connect_timeout,
-        )
-        jobs = asyncio.run(runner.run()) if todo else []
-        rows = [job.outcome or {"frame": job.path.name, "status": "not_sent"} for job in jobs]
+        rows = asyncio.run(_stream_batch(args, [Path(p) for p in todo], out_dir)) if todo else []
     else:
         rows = _run_ray_batch(args, todo, out_dir)
     rows_by_frame = {**earlier, **{row["frame"]: row for row in rows}}
@@ -540,18 +418,17 @@ def write_metrics_csv(out_dir: Path, rows: list[dict[str, Any]]) -> None:
         writer.writerows(rows)
 
 
-def write_frame(name: str, out_dir: Path, response: Any, attempts: int, client_ms: float) -> dict[str, Any]:
-    """Write one completed frame's outputs and return its metrics.csv row (both engines)."""
-    files, summary = response_summary(response)
-    write_outputs(Path(name), out_dir, files, summary)
-    metrics = response.metrics
+def write_frame(name: str, out_dir: Path, completion: Any, attempts: int, client_ms: float) -> dict[str, Any]:
+    """Write one completed frame's outputs (a fishdreamer_client Completion) and return its metrics.csv row."""
+    write_outputs(Path(name), out_dir, completion.files(), dict(completion.wire))
+    metrics = completion.metrics
     return {
         "frame": name,
         "status": "ok",
         "error": "",
         "attempts": attempts,
-        "width": response.width,
-        "height": response.height,
+        "width": completion.width,
+        "height": completion.height,
         "batch_size": metrics.batch_size,
         "client_ms": round(client_ms, 2),
         "total_ms": metrics.timings_ms.total,
@@ -559,8 +436,8 @@ def write_frame(name: str, out_dir: Path, response: Any, attempts: int, client_m
         "inference_ms": metrics.timings_ms.inference,
         "fov_source": metrics.fov_source,  # "fallback": no fisheye border found, the inscribed circle assumed
         "blind_fraction": round(metrics.blind_fraction, 6),
-        "mean_confidence_in_fov": round(metrics.mean_confidence_in_fov, 6),
-        "mean_confidence_beyond_fov": round(metrics.mean_confidence_beyond_fov, 6),
+        "mean_confidence_in_fov": round(metrics.mean_confidence_in_fov or 0.0, 6),
+        "mean_confidence_beyond_fov": round(metrics.mean_confidence_beyond_fov or 0.0, 6),
     }
 
 
@@ -570,9 +447,10 @@ def frame_error_text(error: Any) -> str:
 
 
 def _run_ray_batch(args: argparse.Namespace, todo: list[str], out_dir: Path) -> list[dict[str, Any]]:
+    from fishdreamer_client import Completion
+    from fishdreamer_client.grpc_gen import fishdreamer_pb2 as pb
     from tqdm import tqdm
 
-    from service.grpc_gen import fishdreamer_pb2 as pb
     from service.ray_batch import RayUnavailableError, complete_with_ray, connect
     from service.settings import ServiceSettings
 
@@ -610,8 +488,8 @@ def _run_ray_batch(args: argparse.Namespace, todo: list[str], out_dir: Path) -> 
         ):
             name = _name(outcome.path)
             if outcome.response:
-                response = pb.CompleteResponse.FromString(outcome.response)
-                row = write_frame(name, out_dir, response, attempts=1, client_ms=0.0)
+                completion = Completion.from_proto(pb.CompleteResponse.FromString(outcome.response))
+                row = write_frame(name, out_dir, completion, attempts=1, client_ms=0.0)
                 rows.append({**row, "client_ms": ""})  # no client round trip: frames never cross a network
             else:
                 error = frame_error_text(pb.FrameError.FromString(outcome.error))
@@ -620,155 +498,57 @@ def _run_ray_batch(args: argparse.Namespace, todo: list[str], out_dir: Path) -> 
     return rows
 
 
-class BatchRunner:
-    """One CompleteStream (reopened after stream failures) with at most ``max_in_flight`` frames out."""
+async def _stream_batch(args: argparse.Namespace, images: list[Path], out_dir: Path) -> list[dict[str, Any]]:
+    """Every frame over one CompleteStream (fishdreamer-client: a bounded window, retries with back-off)."""
+    from fishdreamer_client import AsyncGrpcClient, CompleteOptions, FishDreamerError, Frame, Retry, UnavailableError
+    from tqdm import tqdm
 
-    def __init__(
-        self,
-        address: str,
-        images: list[Path],
-        out_dir: Path,
-        max_in_flight: int,
-        retries: int,
-        backoff_s: float,
-        fov: tuple[float, float, float] | None,
-        include_confidence: bool,
-        access: Access = Access(),
-        require_fov: bool = False,
-        connect_timeout_s: float = 10.0,
-    ) -> None:
-        self.address = address
-        self.require_fov = require_fov
-        self.connect_timeout_s = connect_timeout_s
-        self.access = access
-        self.jobs = [FrameJob(path, f"{index:06d}:{path.name}") for index, path in enumerate(images)]
-        self.out_dir = out_dir
-        self.max_in_flight = max_in_flight
-        self.retries = retries
-        self.backoff_s = backoff_s
-        self.fov = fov
-        self.include_confidence = include_confidence
-        self._jitter = random.Random(0)  # fixed seed: reproducible retry schedule
+    address, retries = args.grpc, args.retries
 
-    def _delay(self, attempts: int) -> float:
-        return min(10.0, self.backoff_s * 2 ** max(0, attempts - 1)) * (0.75 + 0.5 * self._jitter.random())
+    def announce(error: FishDreamerError, retry: int, delay: float) -> None:
+        note = f"{address}: {error.status} ({error.message}); retry {retry} of {retries} in {delay:.1f} s"
+        print(note, file=sys.stderr)
 
-    async def run(self) -> list[FrameJob]:
-        import grpc
-        from tqdm import tqdm
-
-        from service.grpc_gen import fishdreamer_pb2_grpc as pb_grpc
-
-        self.pending: deque[FrameJob] = deque(self.jobs)
-        self.outstanding = len(self.jobs)
-        self.wake = asyncio.Event()
-        self.progress = tqdm(total=len(self.jobs), unit="frame", desc="completing")
-        async with self.access.channel(self.address, aio=True) as channel:
-            await self._connected(channel)
-            stub = pb_grpc.FishDreamerStub(channel)
-            stream_failures = 0
-            while self.outstanding > 0:
-                in_flight: dict[str, FrameJob] = {}
-                try:
-                    await self._one_stream(stub, in_flight)
-                    stream_failures = 0
-                except grpc.aio.AioRpcError as exc:
-                    if exc.code().name not in RETRYABLE:
-                        raise CommandError(f"{self.address} answered {exc.code().name}: {exc.details()}") from None
-                    stream_failures += 1
-                    for job in in_flight.values():  # unanswered frames go round again
-                        self._retry_or_fail(job, exc.code().name, exc.details() or "")
-                    if stream_failures > self.retries:
-                        raise CommandError(
-                            f"{self.address} kept failing ({exc.code().name}: {exc.details()}); gave up"
-                        ) from None
-                    delay = self._delay(stream_failures)
-                    print(
-                        f"{self.address}: {exc.code().name} ({exc.details()}); retry {stream_failures} of "
-                        f"{self.retries} in {delay:.1f} s",
-                        file=sys.stderr,
-                    )
-                    await asyncio.sleep(delay)
-        self.progress.close()
-        return self.jobs
-
-    async def _connected(self, channel: Any) -> None:
-        """Wait (bounded) for the server to accept the connection: a dead port is one clear error, not retries."""
+    options = CompleteOptions(
+        fov_circle=_fov_from_args(args),
+        include_confidence=args.include_confidence,
+        require_fov=True if args.require_fov else None,
+    )
+    retry = Retry(attempts=retries + 1, backoff_s=args.backoff)
+    frames = [Frame(f"{index:06d}:{path.name}", path) for index, path in enumerate(images)]
+    rows: dict[str, dict[str, Any]] = {}
+    client = AsyncGrpcClient(address, retry=retry, on_retry=announce, **Access.from_args(args).client_kw())
+    async with client:
         try:
-            await asyncio.wait_for(channel.channel_ready(), self.connect_timeout_s)
-        except asyncio.TimeoutError:
-            self.progress.close()
+            await client.wait_connected(args.connect_timeout)
+        except UnavailableError:
             raise CommandError(
-                f"cannot reach a gRPC server at {self.address} within {self.connect_timeout_s:g} s "
+                f"cannot reach a gRPC server at {address} within {args.connect_timeout:g} s "
                 "(--connect-timeout); is `fishdreamer serve` running there, and is that its --grpc-port?"
             ) from None
+        with tqdm(total=len(frames), unit="frame", desc="completing") as progress:
+            try:
+                async for result in client.stream(frames, options, window=args.max_in_flight):
+                    name = result.frame_id.split(":", 1)[1]
+                    if result.completion is not None:
+                        rows[result.frame_id] = await asyncio.to_thread(
+                            write_frame, name, out_dir, result.completion, result.attempts, result.latency_ms
+                        )
+                    else:
+                        error = _stream_error_text(result.error, result.attempts)
+                        row = {"frame": name, "status": "failed", "error": error, "attempts": result.attempts}
+                        rows[result.frame_id] = row
+                    progress.update(1)
+            except FishDreamerError as exc:
+                raise CommandError(f"{address} answered {exc.status}: {exc.message}") from None
+    return [rows.get(frame.frame_id) or {"frame": Path(frame.image).name, "status": "not_sent"} for frame in frames]
 
-    async def _one_stream(self, stub: Any, in_flight: dict[str, FrameJob]) -> None:
-        from service.grpc_gen import fishdreamer_pb2 as pb
 
-        call = stub.CompleteStream(metadata=self.access.grpc_metadata())
-        window = asyncio.Semaphore(self.max_in_flight)
+def _stream_error_text(error: Exception | None, attempts: int) -> str:
+    """A streamed frame's error as the metrics.csv ``error`` column shows it."""
+    from fishdreamer_client import FishDreamerError
 
-        async def send() -> None:
-            while self.outstanding > 0:
-                if not self.pending:
-                    self.wake.clear()
-                    await self.wake.wait()
-                    continue
-                await window.acquire()
-                if not self.pending:
-                    window.release()
-                    continue
-                job = self.pending.popleft()
-                job.attempts += 1
-                job.sent_at = time.perf_counter()
-                in_flight[job.frame_id] = job
-                image = await asyncio.to_thread(job.path.read_bytes)
-                request = grpc_request(image, self.fov, self.include_confidence, self.require_fov)
-                await call.write(pb.StreamFrame(frame_id=job.frame_id, request=request))
-            await call.done_writing()
-
-        sender = asyncio.create_task(send())
-        try:
-            async for result in call:
-                job = in_flight.pop(result.frame_id, None)
-                if job is None:
-                    continue
-                window.release()
-                if result.WhichOneof("outcome") == "result":
-                    job.outcome = await asyncio.to_thread(self._write_frame, job, result.result)
-                    self._done()
-                elif result.error.code_name in RETRYABLE:
-                    self._retry_or_fail(job, result.error.code_name, result.error.detail, result.error.retry_after_s)
-                else:
-                    self._fail(job, frame_error_text(result.error))
-                self.wake.set()
-            await sender
-        finally:
-            sender.cancel()
-
-    def _retry_or_fail(self, job: FrameJob, code: str, detail: str, retry_after_s: float = 0.0) -> None:
-        if job.attempts > self.retries:
-            self._fail(job, f"{code}: {detail} (after {job.attempts} attempts)")
-            return
-        delay = max(retry_after_s, self._delay(job.attempts))
-
-        def requeue() -> None:
-            self.pending.append(job)
-            self.wake.set()
-
-        asyncio.get_running_loop().call_later(delay, requeue)
-
-    def _fail(self, job: FrameJob, error: str) -> None:
-        job.outcome = {"frame": job.path.name, "status": "failed", "error": error, "attempts": job.attempts}
-        self._done()
-
-    def _done(self) -> None:
-        self.outstanding -= 1
-        self.progress.update(1)
-        self.wake.set()
-
-    def _write_frame(self, job: FrameJob, response: Any) -> dict[str, Any]:
-        """Write one frame's outputs (on a worker thread) and return its metrics.csv row."""
-        client_ms = (time.perf_counter() - job.sent_at) * 1000
-        return write_frame(job.path.name, self.out_dir, response, job.attempts, client_ms)
+    if not isinstance(error, FishDreamerError):
+        return f"cannot read the frame: {error}"
+    text = f"{error.status} {error.code}: {error.message}"
+    return f"{text} (after {attempts} attempts)" if error.retryable else text

@@ -3,7 +3,7 @@
 import grpc
 import warnings
 
-from service.grpc_gen import fishdreamer_pb2 as fishdreamer_dot_v1_dot_fishdreamer__pb2
+from fishdreamer_client.grpc_gen import fishdreamer_pb2 as fishdreamer_dot_v1_dot_fishdreamer__pb2
 
 GRPC_GENERATED_VERSION = '1.81.1'
 GRPC_VERSION = grpc.__version__
