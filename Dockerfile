@@ -68,7 +68,7 @@ RUN groupadd --system --gid 10001 fishdreamer \
 COPY --from=builder /opt/venv /opt/venv
 # The fleet-client demo streams these over gRPC; writable so `fishdreamer batch` can put outputs beside them.
 COPY --chown=fishdreamer:fishdreamer service/static/samples /samples
-# Bind every interface inside the container; the ports are the service's defaults (service/settings.py).
+# Bind every interface inside the container; the ports are the service's defaults (service/core/settings.py).
 ENV FISHDREAMER_HTTP_HOST=0.0.0.0 \
     FISHDREAMER_GRPC_HOST=0.0.0.0 \
     FISHDREAMER_HTTP_PORT=8000 \

@@ -68,7 +68,7 @@ def main() -> int:
     args = parser.parse_args()
     width, height = map(int, args.image.split("x"))
 
-    from service.ray_batch import LOOPBACK_ONLY
+    from service.batch.ray_batch import LOOPBACK_ONLY
 
     os.environ.update(LOOPBACK_ONLY)
     import ray

@@ -8,7 +8,7 @@ like a call waiting for inference) and the standard health service:
 
 - no cap: the baseline, every call received and held;
 - ``maximum_concurrent_rpcs``: grpc's own server option, at the cap;
-- ``CallLimiter``: this project's interceptor (``service/grpc_limits.py``) at the same cap, which
+- ``CallLimiter``: this project's interceptor (``service/grpc/limits.py``) at the same cap, which
   counts only the slow method and refuses before the message is read.
 
 Against each, the flood runs while a prober sends a health check every 50 ms. Printed: the flood's
@@ -43,7 +43,7 @@ async def serve(mode: str, port: int, cap: int, hold_s: float) -> None:
     import grpc
     from grpc_health.v1 import health, health_pb2, health_pb2_grpc
 
-    from service.grpc_limits import CallLimiter
+    from service.grpc.limits import CallLimiter
 
     async def hold(request: bytes, context: grpc.aio.ServicerContext) -> bytes:
         await asyncio.sleep(hold_s)

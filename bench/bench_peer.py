@@ -10,7 +10,7 @@ are scarce.
 
 Both servers do the same work per frame with the same code — decode the PNG, find the FoV circle
 and prepare the canvas, run the batched model, composite, summarise, encode the three PNGs of the
-JSON answer (``service.pipeline``'s stages) — with the same batching (max batch size and delay)
+JSON answer (``service.core.pipeline``'s stages) — with the same batching (max batch size and delay)
 and one torch thread each. Each runs its own architecture: ``fishdreamer serve`` is one process
 (asyncio front end, stage thread pool, one inference thread); LitServe is its API server process
 plus one inference worker process that decodes, predicts and encodes its batches in turn.
@@ -82,7 +82,7 @@ class FishDreamerLitAPI(ls.LitAPI):
         self.predictor.warmup((self.max_batch_size,))
 
     def decode_request(self, request):
-        from service.pipeline import CompletionRequest, decode_stage, prepare_stage
+        from service.core.pipeline import CompletionRequest, decode_stage, prepare_stage
 
         upload = request["image"]
         data = upload.file.read() if hasattr(upload, "file") else base64.b64decode(upload)
@@ -95,7 +95,7 @@ class FishDreamerLitAPI(ls.LitAPI):
     def predict(self, frames: list[Any]) -> list[Any]:
         import numpy as np
 
-        from service.batcher import InferenceResult
+        from service.core.batcher import InferenceResult
 
         images, logits = self.predictor.run_batch(np.stack([prepared.model_input for _, prepared in frames]))
         size = len(frames)
@@ -108,7 +108,7 @@ class FishDreamerLitAPI(ls.LitAPI):
         return outputs
 
     def encode_response(self, output: Any) -> dict[str, Any]:
-        from service.pipeline import OutputOptions, encode_stage, finish_stage, summarize_stage
+        from service.core.pipeline import OutputOptions, encode_stage, finish_stage, summarize_stage
 
         decoded, prepared, inference = output
         completion = finish_stage(self.predictor, prepared, inference)
@@ -263,11 +263,11 @@ def main() -> int:
     if not args.max_batch_size:  # LitServe needs a number: the one `fishdreamer serve` picks here
         import torch
 
-        from service.settings import ServiceSettings
+        from service.core.settings import ServiceSettings
 
         args.max_batch_size = ServiceSettings().batch_size_for("cuda" if torch.cuda.is_available() else "cpu")
     if not args.threads:  # LitServe needs a number: the one `fishdreamer serve` picks on this machine
-        from service.settings import ServiceSettings
+        from service.core.settings import ServiceSettings
 
         args.threads = ServiceSettings().inference_threads
     if args.litserve_server:

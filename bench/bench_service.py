@@ -55,8 +55,8 @@ OUTPUT_CHOICES = {  # --outputs: what the caller asks for (default = the service
 # --- in-process, per-stage CPU ---------------------------------------------------------------------
 def bench_in_process(predictor: Any, images: list[bytes], outputs: dict[str, str], repeats: int) -> dict[str, float]:
     """Median per-stage CPU ms (decode, prepare, postprocess, encode), inference wall ms, frame wall ms."""
-    from service.batcher import InferenceResult
-    from service.pipeline import (
+    from service.core.batcher import InferenceResult
+    from service.core.pipeline import (
         CompletionRequest,
         OutputOptions,
         decode_stage,
@@ -169,7 +169,7 @@ async def bench_grpc(
     from fishdreamer_client.grpc_gen import fishdreamer_pb2 as pb
     from fishdreamer_client.grpc_gen import fishdreamer_pb2_grpc as pb_grpc
 
-    from service.grpc_server import CLIENT_OPTIONS
+    from service.grpc.server import CLIENT_OPTIONS
 
     async with grpc.aio.insecure_channel(address, options=CLIENT_OPTIONS) as channel:
         stub = pb_grpc.FishDreamerStub(channel)
@@ -328,7 +328,7 @@ def main() -> int:
         in_process: dict[str, dict[str, float]] = {}
         if not args.skip_in_process:
             from model.predictor import Predictor
-            from service.settings import ServiceSettings
+            from service.core.settings import ServiceSettings
 
             # the server's own inference thread count, so "+ms@c1" is the service's cost, not a thread choice
             threads = args.threads or ServiceSettings(weights=weights).inference_threads

@@ -21,7 +21,7 @@
    open HTTP and gRPC connections, and each unread stream's window of frames and answers). The accounting itself
    is checked against a traced measurement: one request of each size through every stage under
    tracemalloc (plus Pillow's untraced decode buffer and the answer as HTTP holds it) must not
-   exceed what ``service.memory.request_footprint`` charges for it.
+   exceed what ``service.core.memory.request_footprint`` charges for it.
 6. The server must still be ready, answer correctly, and exit 0 on SIGTERM.
 
 Loopback only, bounded in time and count. Not a test: it prints numbers and PASS/FAIL lines.
@@ -68,7 +68,7 @@ def measured_footprint(weights: str, image: bytes, answer_bytes: int) -> list[tu
     from PIL import Image
 
     from model.weights import read_weights_info
-    from service.pipeline import CompletionRequest, OutputOptions, decode_stage, encode_stage, summarize_stage
+    from service.core.pipeline import CompletionRequest, OutputOptions, decode_stage, encode_stage, summarize_stage
 
     class _Shapes:  # what prepare/finish need from a predictor, without loading the model
         def __init__(self, size: int) -> None:
@@ -161,7 +161,7 @@ async def unread_streams(address: str, count: int, frame: bytes, stop: asyncio.E
     from fishdreamer_client.grpc_gen import fishdreamer_pb2 as pb
     from fishdreamer_client.grpc_gen import fishdreamer_pb2_grpc as pb_grpc
 
-    from service.grpc_server import CLIENT_OPTIONS
+    from service.grpc.server import CLIENT_OPTIONS
 
     options = [*CLIENT_OPTIONS, ("grpc.http2.bdp_probe", 0), ("grpc.http2.lookahead_bytes", 65536)]
 
@@ -565,7 +565,7 @@ def main() -> int:
             exit_code = served.stop()
         if exit_code != 0:
             print(log_path.read_text()[-3000:])
-        from service.memory import request_footprint
+        from service.core.memory import request_footprint
 
         traced = []
         for index, image in enumerate(images):

@@ -74,7 +74,7 @@ async def run_ours_grpc(address: str, images: list[bytes], concurrency: int, req
     from fishdreamer_client.grpc_gen import fishdreamer_pb2 as pb
     from fishdreamer_client.grpc_gen import fishdreamer_pb2_grpc as pb_grpc
 
-    from service.grpc_server import CLIENT_OPTIONS
+    from service.grpc.server import CLIENT_OPTIONS
 
     async with grpc.aio.insecure_channel(address, options=CLIENT_OPTIONS) as channel:
         stub = pb_grpc.FishDreamerStub(channel)

@@ -13,7 +13,7 @@ import json
 import os
 import sys
 
-from service.ray_batch import LOOPBACK_ONLY
+from service.batch.ray_batch import LOOPBACK_ONLY
 
 os.environ.update(LOOPBACK_ONLY)  # before Ray's first import: every address is 127.0.0.1
 

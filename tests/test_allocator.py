@@ -7,7 +7,7 @@ import platform
 import httpx
 import pytest
 
-from service.allocator import keep_freed_memory
+from service.core.allocator import keep_freed_memory
 from tests.service_support import fisheye_png, start_server
 
 pytestmark = pytest.mark.skipif(platform.libc_ver()[0] != "glibc", reason="the tuning is glibc's mallopt")

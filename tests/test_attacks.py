@@ -22,7 +22,7 @@ from fishdreamer_client.grpc_gen import fishdreamer_pb2 as pb
 from fishdreamer_client.grpc_gen import fishdreamer_pb2_grpc as pb_grpc
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 
-from service.grpc_server import CLIENT_OPTIONS
+from service.grpc.server import CLIENT_OPTIONS
 from tests.h2_raw import CANCEL, DATA, END_HEADERS, END_STREAM, HEADERS, RST_STREAM, RawH2, frame, grpc_request_headers
 from tests.service_support import assert_observed_pixels_kept, fisheye_png, metric, start_server, wait_until
 
@@ -412,7 +412,7 @@ def big_frame() -> tuple[bytes, bytes]:
 
 
 def test_large_frames_are_admitted_by_their_pixels_and_memory_stays_bounded(compact_weights, big_frame):
-    # One 2048² frame accounts ~170 MiB (service/memory.py); 256 MiB admit one at a time, small frames beside it.
+    # One 2048² frame accounts ~170 MiB (service/core/memory.py); 256 MiB admit one at a time, small frames beside it.
     server = start_server(
         compact_weights,
         max_batch_size=2,
@@ -951,7 +951,7 @@ def test_v2_json_with_more_values_than_any_request_is_refused_unparsed(http_serv
 
 # --- D9: a stream's read that fails after it was abandoned ---------------------------------------------
 def test_an_abandoned_stream_read_that_fails_logs_no_unretrieved_error():
-    from service.grpc_server import _until
+    from service.grpc.server import _until
 
     class ResetWhileCancelled:
         """A request iterator like grpc's when the stream is reset: cancelled mid-read, it raises instead."""

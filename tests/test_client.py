@@ -24,9 +24,9 @@ from PIL import Image
 
 from model.fov import inside_circle_mask
 from model.frame import FovCircle as ModelFovCircle
-from service.errors import ErrorCode, ServiceError
-from service.grpc_status import GRPC_STATUS, abort_with
-from service.http_app import HTTP_STATUS, error_response
+from service.core.errors import ErrorCode, ServiceError
+from service.grpc.status import GRPC_STATUS, abort_with
+from service.http.app import HTTP_STATUS, error_response
 from tests.service_support import REPO, fisheye_frame, fisheye_png, self_signed, start_server, wait_until
 
 API_KEY = "client-test-key"

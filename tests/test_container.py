@@ -22,7 +22,7 @@ import pytest
 import yaml
 from prometheus_client.parser import text_string_to_metric_families
 
-from service.settings import ENV_PREFIX, ServiceSettings
+from service.core.settings import ENV_PREFIX, ServiceSettings
 from tests.container_entry import (
     COMPOSE_FILE,
     DOCKERFILE,

@@ -7,8 +7,8 @@ import os
 import pytest
 
 from model.runtime import cpu_features
-from service import settings as settings_module
-from service.settings import ServiceSettings
+from service.core import settings as settings_module
+from service.core.settings import ServiceSettings
 
 
 def test_available_cpus_respects_the_affinity_mask_and_a_cgroup_quota(monkeypatch: pytest.MonkeyPatch) -> None:

@@ -1,7 +1,7 @@
 """Fault isolation of a real ``fishdreamer serve``: failing and hanging inference, vanishing clients,
 SIGTERM under load.
 
-Faults are injected with the test-only hook ``FISHDREAMER_FAULT_INJECTION`` (``service/faults.py``):
+Faults are injected with the test-only hook ``FISHDREAMER_FAULT_INJECTION`` (``service/core/faults.py``):
 chosen batches after warm-up raise or hang inside the model call, as a broken or stuck device would.
 """
 
@@ -22,7 +22,7 @@ from fishdreamer_client.grpc_gen import fishdreamer_pb2 as pb
 from fishdreamer_client.grpc_gen import fishdreamer_pb2_grpc as pb_grpc
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 
-from service.grpc_server import CLIENT_OPTIONS
+from service.grpc.server import CLIENT_OPTIONS
 from tests.service_support import (
     abandoned_request,
     assert_observed_pixels_kept,

@@ -18,8 +18,8 @@ from grpc_health.v1 import health_pb2, health_pb2_grpc
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from service.core import REQUEST_ID_PATTERN
-from service.grpc_server import CLIENT_OPTIONS, METHOD_COMPLETE, METHOD_MODEL_INFO, METHOD_STREAM
+from service.core.serving import REQUEST_ID_PATTERN
+from service.grpc.server import CLIENT_OPTIONS, METHOD_COMPLETE, METHOD_MODEL_INFO, METHOD_STREAM
 from tests.service_support import decode_png, fisheye_png
 
 CALL_TIMEOUT_S = 30.0  # far above any honest answer at these sizes; reaching it means a hang

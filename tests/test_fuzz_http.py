@@ -42,9 +42,9 @@ def _published_operations() -> list[tuple[str, str, GenerationMode]]:
     body or a parameter that is more than any string get it (a free-form path segment like the v2
     model name has no invalid value).
     """
-    from service.core import ServingCore
-    from service.http_app import create_app
-    from service.settings import ServiceSettings
+    from service.core.serving import ServingCore
+    from service.core.settings import ServiceSettings
+    from service.http.app import create_app
 
     document = create_app(ServingCore(ServiceSettings())).openapi()
     operations = []

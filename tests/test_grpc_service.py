@@ -14,7 +14,7 @@ from grpc_reflection.v1alpha import reflection_pb2, reflection_pb2_grpc
 
 from model.fov import inside_circle_mask
 from model.frame import FovCircle
-from service.grpc_server import CLIENT_OPTIONS
+from service.grpc.server import CLIENT_OPTIONS
 from tests.service_support import (
     SHARED_MAX_BATCH_SIZE,
     SHARED_MAX_BODY,

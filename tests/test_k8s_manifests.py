@@ -19,7 +19,7 @@ from grpc_health.v1 import health_pb2, health_pb2_grpc
 from prometheus_client.parser import text_string_to_metric_families
 
 from service.cli.serve_commands import longest_shutdown_s
-from service.settings import ENV_PREFIX, ServiceSettings
+from service.core.settings import ENV_PREFIX, ServiceSettings
 from tests import k8s_checks as checks
 from tests.k8s_support import (
     INSTALL_HINT,

@@ -15,8 +15,8 @@ import sys
 import numpy as np
 import pytest
 
+from service.batch.ray_batch import RAY_MISSING
 from service.cli import main
-from service.ray_batch import RAY_MISSING
 from tests.service_support import REPO, decode_png, fisheye_png, free_port, start_server
 
 ray = pytest.importorskip("ray", reason="Ray Data is an optional extra: pip install 'ray[data]'")
@@ -26,7 +26,7 @@ FRAMES = 4  # plus one broken file
 
 @pytest.fixture(scope="module")
 def local_ray():
-    from service.ray_batch import LOOPBACK_ONLY
+    from service.batch.ray_batch import LOOPBACK_ONLY
 
     os.environ.update(LOOPBACK_ONLY)  # only effective before Ray's first import; nothing imports it earlier
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False)

@@ -19,8 +19,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from service.batch.ray_batch import LOOPBACK_ONLY
 from service.cli import main
-from service.ray_batch import LOOPBACK_ONLY
 from tests.service_support import REPO, decode_png, fisheye_png, start_server
 
 pytest.importorskip("ray", reason="Ray Data is an optional extra: pip install 'ray[data]'")

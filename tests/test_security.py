@@ -26,7 +26,7 @@ from fishdreamer_client.grpc_gen import fishdreamer_pb2 as pb
 from fishdreamer_client.grpc_gen import fishdreamer_pb2_grpc as pb_grpc
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 
-from service.grpc_server import CLIENT_OPTIONS
+from service.grpc.server import CLIENT_OPTIONS
 from tests.service_support import (
     REPO,
     assert_observed_pixels_kept,

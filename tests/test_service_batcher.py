@@ -8,7 +8,7 @@ import threading
 import numpy as np
 import pytest
 
-from service.batcher import Batcher, BatcherClosedError, DeadlineExceededError, QueueFullError
+from service.core.batcher import Batcher, BatcherClosedError, DeadlineExceededError, QueueFullError
 from tests.service_support import load_predictor
 
 

@@ -13,7 +13,7 @@ import httpx
 import numpy as np
 import pytest
 
-from service.settings import ServiceSettings, flag_name
+from service.core.settings import ServiceSettings, flag_name
 from tests.service_support import REPO, decode_png, fisheye_png, start_server, wait_until
 
 
@@ -146,7 +146,7 @@ def test_every_setting_is_a_serve_flag():
 
 def test_flags_override_the_environment_and_bad_values_are_one_line_errors():
     from service.cli import build_parser
-    from service.settings import settings_from_args
+    from service.core.settings import settings_from_args
 
     args = build_parser().parse_args(["serve", "--max-batch-size", "3", "--log-format", "json"])
     env = {"FISHDREAMER_MAX_BATCH_SIZE": "7", "FISHDREAMER_MAX_QUEUE": "9"}
@@ -168,7 +168,7 @@ def test_flags_override_the_environment_and_bad_values_are_one_line_errors():
 
 
 def test_batch_size_auto_follows_the_device_and_an_explicit_size_wins(monkeypatch):
-    from service.settings import ServiceSettings
+    from service.core.settings import ServiceSettings
 
     monkeypatch.delenv("FISHDREAMER_MAX_BATCH_SIZE", raising=False)
 
@@ -181,11 +181,11 @@ def test_batch_size_auto_follows_the_device_and_an_explicit_size_wins(monkeypatc
 def test_json_log_lines_carry_the_extra_fields():
     import logging
 
-    from service.logging import JsonFormatter
+    from service.core.logging import JsonFormatter
 
     record = logging.makeLogRecord(
         {
-            "name": "service.http_app",
+            "name": "service.http.app",
             "levelname": "INFO",
             "msg": "POST %s %d",
             "args": ("/complete", 200),

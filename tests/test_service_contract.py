@@ -15,12 +15,12 @@ import pytest
 from fishdreamer_client.grpc_gen import fishdreamer_pb2 as pb
 from fishdreamer_client.grpc_gen import fishdreamer_pb2_grpc as pb_grpc
 
-from service.core import REQUEST_ID_PATTERN, sanitized_request_id
-from service.errors import ErrorCode
-from service.frame_metrics import flat_metrics, metric_names
-from service.grpc_server import CLIENT_OPTIONS, GRPC_STATUS
-from service.http_app import HTTP_STATUS
-from service.v2_http import V2_HTTP_STATUS
+from service.core.errors import ErrorCode
+from service.core.frame_metrics import flat_metrics, metric_names
+from service.core.serving import REQUEST_ID_PATTERN, sanitized_request_id
+from service.grpc.server import CLIENT_OPTIONS, GRPC_STATUS
+from service.http.app import HTTP_STATUS
+from service.http.v2 import V2_HTTP_STATUS
 from tests.service_support import REPO, fisheye_png
 
 PNG = {"content-type": "image/png"}
@@ -62,12 +62,12 @@ def test_caller_faults_and_server_faults_never_share_a_status():
 @pytest.mark.parametrize(
     "module",
     [
-        "service/core.py",
-        "service/errors.py",
-        "service/pipeline.py",
-        "service/frame_metrics.py",
-        "service/batcher.py",
-        "service/v2_contract.py",
+        "service/core/serving.py",
+        "service/core/errors.py",
+        "service/core/pipeline.py",
+        "service/core/frame_metrics.py",
+        "service/core/batcher.py",
+        "service/core/v2_contract.py",
     ],
 )
 def test_the_core_imports_no_transport(module):

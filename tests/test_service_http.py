@@ -250,7 +250,7 @@ def test_http_and_grpc_requests_share_batches(server):
     from fishdreamer_client.grpc_gen import fishdreamer_pb2 as pb
     from fishdreamer_client.grpc_gen import fishdreamer_pb2_grpc as pb_grpc
 
-    from service.grpc_server import CLIENT_OPTIONS
+    from service.grpc.server import CLIENT_OPTIONS
 
     images = [fisheye_png((64, 64), seed=600 + i) for i in range(4)]
 
@@ -294,7 +294,7 @@ def test_a_lone_request_does_not_wait_out_the_batch_delay(compact_weights):
     from fishdreamer_client.grpc_gen import fishdreamer_pb2 as pb
     from fishdreamer_client.grpc_gen import fishdreamer_pb2_grpc as pb_grpc
 
-    from service.grpc_server import CLIENT_OPTIONS
+    from service.grpc.server import CLIENT_OPTIONS
 
     server = start_server(compact_weights, max_batch_size=4, max_batch_delay_ms=5000)
     try:

@@ -22,7 +22,7 @@ from PIL import Image
 from model.fov import inside_circle_mask
 from model.frame import FovCircle
 from model.imageio import decode_label_png
-from service.grpc_server import CLIENT_OPTIONS
+from service.grpc.server import CLIENT_OPTIONS
 from tests.service_support import decode_png, fisheye_frame, fisheye_png
 
 

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from model.errors import FovError, ImageError
-from service.batcher import Batcher
-from service.pipeline import (
+from service.core.batcher import Batcher
+from service.core.pipeline import (
     CompletionPipeline,
     CompletionRequest,
     OutputOptions,

@@ -14,8 +14,8 @@ import httpx
 import numpy as np
 import pytest
 
-from service import content_encoding
-from service.errors import ErrorCode, ServiceError
+from service.core.errors import ErrorCode, ServiceError
+from service.http import content_encoding
 from tests.service_support import SHARED_MAX_BODY, fisheye_png
 
 httpclient = pytest.importorskip("tritonclient.http")

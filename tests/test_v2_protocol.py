@@ -15,7 +15,7 @@ import httpx
 import numpy as np
 import pytest
 
-from service.frame_metrics import flat_metrics, metric_names
+from service.core.frame_metrics import flat_metrics, metric_names
 from tests.service_support import (
     SHARED_MAX_BATCH_SIZE,
     decode_png,

@@ -11,7 +11,7 @@ from fastapi import FastAPI
 from fastapi.testclient import TestClient
 from PIL import Image
 
-from service import web
+from service.http import web
 
 MAX_SAMPLE_BYTES = 150 * 1024
 
@@ -114,9 +114,9 @@ def test_bundled_samples_are_what_make_samples_generates(tmp_path) -> None:
 
 @pytest.mark.parametrize("path", ["/docs", "/redoc"])
 def test_api_docs_load_their_assets_from_the_service_not_a_cdn(path: str) -> None:
-    from service.core import ServingCore
-    from service.http_app import create_app
-    from service.settings import ServiceSettings
+    from service.core.serving import ServingCore
+    from service.core.settings import ServiceSettings
+    from service.http.app import create_app
 
     app_client = TestClient(create_app(ServingCore(ServiceSettings())))  # the model is never started
     page = app_client.get(path)

@@ -222,9 +222,9 @@ def run_complete(args: argparse.Namespace) -> int:
 def _complete_in_process(
     args: argparse.Namespace, image: bytes, fov: tuple[float, float, float] | None
 ) -> tuple[dict[str, bytes], dict[str, Any]]:
-    from service.core import load_predictor
-    from service.pipeline import CompletionRequest, OutputOptions, checked_fov_circle, complete_now
-    from service.settings import ServiceSettings
+    from service.core.pipeline import CompletionRequest, OutputOptions, checked_fov_circle, complete_now
+    from service.core.serving import load_predictor
+    from service.core.settings import ServiceSettings
 
     overrides = {k: getattr(args, k) for k in ("weights", "runtime", "device", "precision") if getattr(args, k)}
     settings = ServiceSettings(**overrides)
@@ -451,8 +451,8 @@ def _run_ray_batch(args: argparse.Namespace, todo: list[str], out_dir: Path) -> 
     from fishdreamer_client.grpc_gen import fishdreamer_pb2 as pb
     from tqdm import tqdm
 
-    from service.ray_batch import RayUnavailableError, complete_with_ray, connect
-    from service.settings import ServiceSettings
+    from service.batch.ray_batch import RayUnavailableError, complete_with_ray, connect
+    from service.core.settings import ServiceSettings
 
     for flag, value, least in (("--replicas", args.replicas, 1), ("--batch-size", args.batch_size, 1)):
         if value < least:

@@ -16,7 +16,7 @@ import uvicorn
 from pydantic import ValidationError
 
 from service.cli import CommandError
-from service.settings import ServiceSettings, add_settings_arguments, settings_from_args
+from service.core.settings import ServiceSettings, add_settings_arguments, settings_from_args
 
 log = logging.getLogger("fishdreamer.serve")
 
@@ -45,8 +45,8 @@ def settings_or_error(args: argparse.Namespace) -> ServiceSettings:
 
 
 def run_serve(args: argparse.Namespace) -> int:
-    from service.core import check_weights
-    from service.logging import configure_logging
+    from service.core.logging import configure_logging
+    from service.core.serving import check_weights
 
     settings = settings_or_error(args)
     configure_logging(settings.log_level, settings.log_format)
@@ -112,11 +112,11 @@ def longest_shutdown_s(settings: ServiceSettings) -> float:
 
 async def serve(settings: ServiceSettings) -> int:
     """Run until SIGTERM/SIGINT, then stop accepting, finish what is in flight, and return 0."""
-    from service.allocator import keep_freed_memory
-    from service.core import ServingCore
-    from service.grpc_server import GrpcFrontEnd
-    from service.http_app import create_app
-    from service.http_protocol import guarded_h11_protocol
+    from service.core.allocator import keep_freed_memory
+    from service.core.serving import ServingCore
+    from service.grpc.server import GrpcFrontEnd
+    from service.http.app import create_app
+    from service.http.protocol import guarded_h11_protocol
 
     loop = asyncio.get_running_loop()
     stop = asyncio.Event()

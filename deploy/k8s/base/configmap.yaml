@@ -1,4 +1,4 @@
-# Service settings as FISHDREAMER_* variables (service/settings.py; `fishdreamer serve --help` lists all).
+# Service settings as FISHDREAMER_* variables (service/core/settings.py; `fishdreamer serve --help` lists all).
 apiVersion: v1
 kind: ConfigMap
 metadata:

@@ -11,7 +11,7 @@ spec:
       path: /metrics
       interval: 15s
       scrapeTimeout: 10s
-      # /metrics asks for the key when one is set (service/auth.py)
+      # /metrics asks for the key when one is set (service/core/auth.py)
       authorization:
         type: Bearer
         credentials:

@@ -13,7 +13,7 @@ from fastapi.responses import FileResponse, HTMLResponse
 from PIL import Image, UnidentifiedImageError
 from pydantic import BaseModel
 
-STATIC_DIR = Path(__file__).resolve().parent / "static"
+STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
 SAMPLES_DIR = STATIC_DIR / "samples"
 TRUTH_DIRNAME = "truth"  # samples/truth/<stem>.image.jpg and <stem>.label.png: optional ground truth
 SAMPLE_SUFFIXES = (".png", ".jpg", ".jpeg")

@@ -1,7 +1,7 @@
 """Fleet batch on Ray Data: the service's own stages in an actor pool, one model per actor.
 
 ``read_binary_files`` → ``map_batches(FrameCompleter)`` (decode → prepare → model → finish → encode,
-:func:`service.pipeline.complete_batch_now`) → the driver, which writes outputs exactly as the
+:func:`service.core.pipeline.complete_batch_now`) → the driver, which writes outputs exactly as the
 gRPC batch client does. Each frame comes back as a serialized ``fishdreamer.v1.CompleteResponse``
 or a ``FrameError``, so both engines share one writer. Ray is an optional dependency, imported here only.
 """
@@ -48,9 +48,9 @@ class FrameCompleter:
         include_confidence: bool,
         fov_circle: tuple[float, float, float] | None,
     ) -> None:
-        from service.core import load_predictor
-        from service.pipeline import OutputOptions, checked_fov_circle
-        from service.settings import ServiceSettings
+        from service.core.pipeline import OutputOptions, checked_fov_circle
+        from service.core.serving import load_predictor
+        from service.core.settings import ServiceSettings
 
         self.predictor = load_predictor(ServiceSettings(**model))
         self.max_pixels = max_pixels
@@ -58,9 +58,9 @@ class FrameCompleter:
         self.fov_circle = checked_fov_circle(*fov_circle) if fov_circle else None
 
     def __call__(self, batch: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        from service.core import classify
-        from service.grpc_server import to_complete_response, to_frame_error
-        from service.pipeline import CompletionRequest, complete_batch_now
+        from service.core.pipeline import CompletionRequest, complete_batch_now
+        from service.core.serving import classify
+        from service.grpc.server import to_complete_response, to_frame_error
 
         requests = [
             CompletionRequest(image=bytes(data), fov_circle=self.fov_circle, outputs=self.outputs)

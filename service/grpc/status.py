@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import grpc
 
-from service.errors import ErrorCode, ServiceError
+from service.core.errors import ErrorCode, ServiceError
 
 GRPC_STATUS: dict[ErrorCode, grpc.StatusCode] = {
     ErrorCode.INVALID_IMAGE: grpc.StatusCode.INVALID_ARGUMENT,

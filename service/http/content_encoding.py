@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import zlib
 
-from service.errors import ErrorCode, ServiceError
+from service.core.errors import ErrorCode, ServiceError
 
 ACCEPTED = ("gzip", "deflate")
 ACCEPT_ENCODING = ", ".join((*ACCEPTED, "identity"))  # the Accept-Encoding header a 415 answers with (RFC 7694)

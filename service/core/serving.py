@@ -2,7 +2,7 @@
 
 Front ends are thin translators: each request goes through :meth:`ServingCore.handling` (ready
 check → admission → complete → classify → observe); errors are classified once here
-(:func:`classify`) into the transport-neutral :class:`~service.errors.ErrorCode` each front end
+(:func:`classify`) into the transport-neutral :class:`~service.core.errors.ErrorCode` each front end
 maps onto its own status table.
 """
 
@@ -22,19 +22,19 @@ import numpy as np
 
 from model.errors import FishDreamerError, FovError, FovNotFoundError, ImageError, ImageTooLargeError, WeightsError
 from model.labels import NUM_CLASSES, VOID, VOID_COLOR
-from service import faults
-from service.batcher import (
+from service.core import faults
+from service.core.batcher import (
     Batcher,
     BatcherClosedError,
     DeadlineExceededError,
     InferenceError,
     QueueFullError,
 )
-from service.errors import ErrorCode, ServiceError
-from service.memory import MIB, MemoryAccount, declared_pixels, mib, request_footprint
-from service.metrics import ServiceMetrics
-from service.pipeline import CompletionPipeline, CompletionRequest, CompletionResult
-from service.settings import AUTO_BATCH_SIZE_CPU, AUTO_BATCH_SIZE_CUDA, ServiceSettings
+from service.core.errors import ErrorCode, ServiceError
+from service.core.memory import MIB, MemoryAccount, declared_pixels, mib, request_footprint
+from service.core.metrics import ServiceMetrics
+from service.core.pipeline import CompletionPipeline, CompletionRequest, CompletionResult
+from service.core.settings import AUTO_BATCH_SIZE_CPU, AUTO_BATCH_SIZE_CUDA, ServiceSettings
 
 log = logging.getLogger(__name__)
 

@@ -1,11 +1,11 @@
-"""KServe v2 / Triton REST routes on the HTTP port: thin translation onto :mod:`service.v2_contract`.
+"""KServe v2 / Triton REST routes on the HTTP port: thin translation onto :mod:`service.core.v2_contract`.
 
 JSON tensors and the binary tensor data extension (``Inference-Header-Content-Length``,
 ``binary_data_size``, ``binary_data`` / ``binary_data_output``). A JSON BYTES element is text, so
 ``IMAGE`` in JSON is the base64 text of the encoded image, and PNG outputs in JSON come back as
 base64 text too. Errors are ``{"error": "..."}``. A body sent with ``Content-Encoding: gzip`` or ``deflate``
 (tritonclient's ``request_compression_algorithm``) is inflated first, within the body limit
-(:mod:`service.content_encoding`).
+(:mod:`service.http.content_encoding`).
 """
 
 from __future__ import annotations
@@ -23,11 +23,11 @@ from fastapi import APIRouter, Request
 from fastapi.responses import JSONResponse, Response
 from pydantic import BaseModel, Field, ValidationError
 
-from service import content_encoding
-from service import v2_contract as v2
-from service.core import NotReadyError, ServingCore, classify
-from service.errors import ErrorCode, ServiceError
-from service.http_app import (
+from service.core import v2_contract as v2
+from service.core.errors import ErrorCode, ServiceError
+from service.core.serving import NotReadyError, ServingCore, classify
+from service.http import content_encoding
+from service.http.app import (
     HTTP_STATUS,
     BodyCharge,
     error_response,
@@ -161,7 +161,7 @@ def check_json_size(document: bytes) -> None:
 
 
 def parse_infer_body(body: bytes, header_length: str | None, model_name: str, model_version: str) -> v2.InferRequest:
-    """The JSON header (and binary tensor data after it) → an :class:`~service.v2_contract.InferRequest`.
+    """The JSON header (and binary tensor data after it) → an :class:`~service.core.v2_contract.InferRequest`.
 
     Work proportional to the body: callers run it on a thread, never on the event loop.
     """

@@ -1,4 +1,4 @@
-"""``inference.GRPCInferenceService`` (KServe v2 over gRPC): thin translation onto :mod:`service.v2_contract`."""
+"""``inference.GRPCInferenceService`` (KServe v2 over gRPC): thin translation onto :mod:`service.core.v2_contract`."""
 
 from __future__ import annotations
 
@@ -10,10 +10,10 @@ from fishdreamer_client.grpc_gen import grpc_service_pb2 as pb
 from fishdreamer_client.grpc_gen import grpc_service_pb2_grpc as pb_grpc
 from google.protobuf import json_format
 
-from service import v2_contract as v2
-from service.core import ServingCore, classify
-from service.errors import ServiceError
-from service.grpc_status import abort_with, grpc_status_of
+from service.core import v2_contract as v2
+from service.core.errors import ServiceError
+from service.core.serving import ServingCore, classify
+from service.grpc.status import abort_with, grpc_status_of
 
 SERVICE_NAME = pb.DESCRIPTOR.services_by_name["GRPCInferenceService"].full_name  # "inference.GRPCInferenceService"
 METHOD_INFER = f"/{SERVICE_NAME}/ModelInfer"

@@ -24,20 +24,20 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 from model.encode import MEDIA_TYPES
 from model.errors import FovError
 from model.frame import FovCircle
-from service.auth import HttpApiKeyMiddleware
-from service.batcher import QueueFullError
-from service.core import NotReadyError, RequestHandling, ServingCore, classify, sanitized_request_id
-from service.errors import ErrorCode, ServiceError
-from service.frame_metrics import FrameMetrics
-from service.http_head import HeadAsGetMiddleware, allowed_methods
-from service.memory import MemoryAccount, mib
-from service.pipeline import (
+from service.core.auth import HttpApiKeyMiddleware
+from service.core.batcher import QueueFullError
+from service.core.errors import ErrorCode, ServiceError
+from service.core.frame_metrics import FrameMetrics
+from service.core.memory import MemoryAccount, mib
+from service.core.pipeline import (
     CompletionRequest,
     CompletionResult,
     OutputFormatError,
     OutputOptions,
     checked_fov_circle,
 )
+from service.core.serving import NotReadyError, RequestHandling, ServingCore, classify, sanitized_request_id
+from service.http.head import HeadAsGetMiddleware, allowed_methods
 
 log = logging.getLogger(__name__)
 
@@ -635,7 +635,7 @@ def create_app(core: ServingCore) -> FastAPI:
     async def metrics() -> Response:
         return Response(core.metrics.render(), media_type=core.metrics.content_type)
 
-    from service.v2_http import create_router  # here: v2_http builds on this module's helpers
+    from service.http.v2 import create_router  # here: v2_http builds on this module's helpers
 
     app.include_router(create_router(core))
     _include_web_demo(app)
@@ -644,9 +644,9 @@ def create_app(core: ServingCore) -> FastAPI:
 
 def _include_web_demo(app: FastAPI) -> None:
     try:
-        from service import web
+        from service.http import web
     except ModuleNotFoundError as exc:
-        if exc.name != "service.web":
+        if exc.name != "service.http.web":
             raise
         return
     app.include_router(web.router)

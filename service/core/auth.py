@@ -20,8 +20,8 @@ from collections.abc import Awaitable, Callable, Iterable
 import grpc
 from starlette.types import ASGIApp, Receive, Scope, Send
 
-from service.errors import ErrorCode
-from service.grpc_limits import refusing_before_receiving
+from service.core.errors import ErrorCode
+from service.grpc.limits import refusing_before_receiving
 
 # Routes a probe, a browser or a schema tool needs without a key; everything else is protected.
 OPEN_HTTP_PATHS = frozenset(

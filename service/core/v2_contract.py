@@ -1,6 +1,6 @@
 """FishDreamer as an Open Inference Protocol (KServe v2) model, free of any transport.
 
-The REST (:mod:`service.v2_http`) and gRPC (:mod:`service.v2_grpc`) front ends turn their wire
+The REST (:mod:`service.http.v2`) and gRPC (:mod:`service.grpc.v2`) front ends turn their wire
 format into an :class:`InferRequest` and back; everything the protocol means for this model lives
 here: its metadata and Triton-style config, the checks a request passes before any work, the N
 frames a batch of N becomes in the shared batcher, and the output tensors.
@@ -27,8 +27,8 @@ from typing import Any
 import numpy as np
 
 from model.errors import FovError
-from service.errors import ErrorCode, ServiceError
-from service.pipeline import CompletionRequest, CompletionResult, OutputOptions, checked_fov_circle
+from service.core.errors import ErrorCode, ServiceError
+from service.core.pipeline import CompletionRequest, CompletionResult, OutputOptions, checked_fov_circle
 
 MODEL_NAME = "fishdreamer"
 MODEL_VERSION = "1"

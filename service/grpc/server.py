@@ -1,7 +1,7 @@
 """gRPC front end (grpc.aio): ``fishdreamer.v1.FishDreamer`` plus standard health and reflection.
 
 Thin translation onto :class:`ServingCore`; each request runs in :meth:`ServingCore.handling` and
-its :class:`~service.errors.ErrorCode` becomes a status through :data:`GRPC_STATUS`.
+its :class:`~service.core.errors.ErrorCode` becomes a status through :data:`GRPC_STATUS`.
 """
 
 from __future__ import annotations
@@ -20,15 +20,15 @@ from google.protobuf import descriptor_pool
 from grpc_health.v1 import health, health_pb2, health_pb2_grpc
 from grpc_reflection.v1alpha import reflection, reflection_pb2
 
-from service.auth import GrpcApiKeyInterceptor
-from service.core import CoreState, NotReadyError, ServingCore, classify
-from service.errors import ErrorCode, ServiceError
-from service.frame_metrics import FrameMetrics
-from service.grpc_limits import CallLimiter, ProbeLimiter
-from service.grpc_status import GRPC_STATUS, abort_with, grpc_status_of
-from service.pipeline import CompletionRequest, CompletionResult, OutputOptions, checked_fov_circle
-from service.v2_grpc import SERVICE_NAME as V2_SERVICE_NAME
-from service.v2_grpc import InferenceServicer
+from service.core.auth import GrpcApiKeyInterceptor
+from service.core.errors import ErrorCode, ServiceError
+from service.core.frame_metrics import FrameMetrics
+from service.core.pipeline import CompletionRequest, CompletionResult, OutputOptions, checked_fov_circle
+from service.core.serving import CoreState, NotReadyError, ServingCore, classify
+from service.grpc.limits import CallLimiter, ProbeLimiter
+from service.grpc.status import GRPC_STATUS, abort_with, grpc_status_of
+from service.grpc.v2 import SERVICE_NAME as V2_SERVICE_NAME
+from service.grpc.v2 import InferenceServicer
 
 log = logging.getLogger(__name__)
 

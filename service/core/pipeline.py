@@ -2,7 +2,7 @@
 
 Each stage is a plain function of its inputs (testable alone). :class:`CompletionPipeline` runs
 decode+prepare and finish+encode on a thread pool and the model through the shared
-:class:`~service.batcher.Batcher`, so the event loop only ever waits. Every stage is timed.
+:class:`~service.core.batcher.Batcher`, so the event loop only ever waits. Every stage is timed.
 """
 
 from __future__ import annotations
@@ -24,8 +24,8 @@ from model.errors import FishDreamerError, FovError, FovNotFoundError, ImageErro
 from model.frame import Completion, FovCircle, PreparedFrame
 from model.frame_decode import DecodedFrame, decode_frame
 from model.imageio import decode_image, decode_label_png
-from service.batcher import Batcher, DeadlineExceededError, InferenceError, InferenceResult
-from service.frame_metrics import TIMING_KEYS, FrameMetrics
+from service.core.batcher import Batcher, DeadlineExceededError, InferenceError, InferenceResult
+from service.core.frame_metrics import TIMING_KEYS, FrameMetrics
 
 COMPLETED_FORMATS = ("png", "jpeg", "webp", "raw")  # raw: the uint8 RGB bytes, row-major [H, W, 3]
 # What each label_format returns: the error for an unknown one lists them, so a caller need not look them up.

@@ -1,0 +1,1 @@
+"""Fleet batch: the service's stages as a Ray Data job (``fishdreamer batch --engine ray``)."""
