@@ -26,7 +26,7 @@ from model.fov import inside_circle_mask
 from model.frame import FovCircle as ModelFovCircle
 from service.core.errors import ErrorCode, ServiceError
 from service.grpc.status import GRPC_STATUS, abort_with
-from service.http.app import HTTP_STATUS, error_response
+from service.http.handling import HTTP_STATUS, error_response
 from tests.service_support import REPO, fisheye_frame, fisheye_png, self_signed, start_server, wait_until
 
 API_KEY = "client-test-key"

@@ -19,7 +19,7 @@ from service.core.errors import ErrorCode
 from service.core.frame_metrics import flat_metrics, metric_names
 from service.core.serving import REQUEST_ID_PATTERN, sanitized_request_id
 from service.grpc.server import CLIENT_OPTIONS, GRPC_STATUS
-from service.http.app import HTTP_STATUS
+from service.http.handling import HTTP_STATUS
 from service.http.v2 import V2_HTTP_STATUS
 from tests.service_support import REPO, fisheye_png
 

@@ -2,13 +2,9 @@
 
 from __future__ import annotations
 
-import asyncio
 import base64
-import contextlib
 import logging
-import math
 import time
-from collections.abc import Iterator
 from typing import Any
 
 from fastapi import FastAPI, Request
@@ -18,17 +14,14 @@ from fastapi_offline import FastAPIOffline
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from starlette.datastructures import UploadFile
 from starlette.exceptions import HTTPException as StarletteHTTPException
-from starlette.requests import ClientDisconnect
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from model.encode import MEDIA_TYPES
 from model.errors import FovError
 from model.frame import FovCircle
 from service.core.auth import HttpApiKeyMiddleware
-from service.core.batcher import QueueFullError
 from service.core.errors import ErrorCode, ServiceError
 from service.core.frame_metrics import FrameMetrics
-from service.core.memory import MemoryAccount, mib
 from service.core.pipeline import (
     CompletionRequest,
     CompletionResult,
@@ -36,13 +29,21 @@ from service.core.pipeline import (
     OutputOptions,
     checked_fov_circle,
 )
-from service.core.serving import NotReadyError, RequestHandling, ServingCore, classify, sanitized_request_id
+from service.core.serving import NotReadyError, RequestHandling, ServingCore, classify
+from service.http.handling import (
+    BodyCharge,
+    error_response,
+    handling,
+    read_body_in_time,
+    route_label,
+    run_until_disconnect,
+)
 from service.http.head import HeadAsGetMiddleware, allowed_methods
+from service.http.v2 import create_router
 
 log = logging.getLogger(__name__)
 
 RAW_IMAGE_TYPES = ("image/", "application/octet-stream")
-DISCARD_FACTOR = 4  # an oversized body is read (and dropped) up to this × the limit, so the client sees 413
 
 
 # --- wire schema (the OpenAPI document is generated from these) ----------------------------------
@@ -233,66 +234,6 @@ ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
 
 
 # --- request parsing -----------------------------------------------------------------------------
-class BodyCharge:
-    """The bytes of one body being received, charged to the core's body buffer until it is admitted."""
-
-    def __init__(self, account: MemoryAccount) -> None:
-        self.account = account
-        self.bytes = 0
-
-    def add(self, nbytes: int) -> None:
-        if not self.account.try_charge(nbytes):
-            raise QueueFullError(
-                0,
-                1.0,
-                f"the server is receiving {mib(self.account.held_bytes)} of request bodies at once, its "
-                "limit; retry in 1 s",
-            )
-        self.bytes += nbytes
-
-    def release(self) -> None:
-        self.account.release(self.bytes)
-        self.bytes = 0
-
-
-async def read_limited_body(request: Request, limit: int, charge: BodyCharge | None = None) -> bytes:
-    """The body, or 413 once it passes ``limit`` bytes (checked before anything is decoded); what is kept
-    is charged to ``charge`` as it arrives."""
-    declared = request.headers.get("content-length")
-    if declared is not None and declared.isdigit() and int(declared) > limit * DISCARD_FACTOR:
-        raise ServiceError(ErrorCode.BODY_TOO_LARGE, f"body is {int(declared)} bytes, the limit is {limit} bytes")
-    chunks: list[bytes] = []
-    size = 0
-    try:
-        async for chunk in request.stream():
-            size += len(chunk)
-            if size <= limit:
-                if charge is not None:
-                    charge.add(len(chunk))
-                chunks.append(chunk)
-            elif size > limit * DISCARD_FACTOR:
-                break
-    except ClientDisconnect:  # the client's doing, not a server fault: 499, no traceback
-        raise ServiceError(ErrorCode.CLIENT_DISCONNECTED, f"the client went away after {size} body bytes") from None
-    if size > limit:
-        raise ServiceError(ErrorCode.BODY_TOO_LARGE, f"body is over {limit} bytes (the limit); downscale or recompress")
-    return b"".join(chunks)
-
-
-async def read_body_in_time(request: Request, core: ServingCore, charge: BodyCharge) -> bytes:
-    """The body within ``http_body_timeout_s`` of the head (a slow upload is cut off with 408)."""
-    timeout_s = core.settings.http_body_timeout_s
-    try:
-        return await asyncio.wait_for(read_limited_body(request, core.settings.max_body_bytes, charge), timeout_s)
-    except asyncio.TimeoutError:  # TimeoutError itself only from 3.11; we support 3.10
-        request.state.close_connection = True
-        raise ServiceError(
-            ErrorCode.BODY_TIMEOUT,
-            f"the request body did not arrive within {timeout_s:g} s of its head; send it faster or smaller",
-        ) from None
-    except Exception:  # refused mid-body (too large, buffer full): the rest may still be on its way
-        request.state.close_connection = True
-        raise
 
 
 async def _read_upload(form: Any, name: str, required: bool) -> bytes | None:
@@ -383,14 +324,6 @@ def accepted_image_format(request: Request) -> str | None:
     return None
 
 
-def request_id_of(request: Request) -> str:
-    """This request's id (the caller's X-Request-Id when sane), fixed on first use so errors carry it too."""
-    known = getattr(request.state, "request_id", None)
-    if known is None:
-        known = request.state.request_id = sanitized_request_id(request.headers.get("x-request-id"))
-    return known
-
-
 def _b64(data: bytes | None) -> str | None:
     return base64.b64encode(data).decode("ascii") if data is not None else None
 
@@ -415,51 +348,7 @@ def completion_response(result: CompletionResult) -> CompletionResponse:
     )
 
 
-async def run_until_disconnect(request: Request, work: Any) -> Any:
-    """Await ``work``; if the client disconnects first, cancel it (its frame is dropped unbatched)."""
-    task = asyncio.ensure_future(work)
-
-    async def wait_for_disconnect() -> None:
-        while (await request.receive())["type"] != "http.disconnect":
-            pass
-
-    watcher = asyncio.ensure_future(wait_for_disconnect())
-    try:
-        await asyncio.wait({task, watcher}, return_when=asyncio.FIRST_COMPLETED)
-    finally:
-        watcher.cancel()
-    if not task.done():
-        task.cancel()
-        raise ServiceError(ErrorCode.CLIENT_DISCONNECTED, "the client went away")
-    return task.result()
-
-
 # --- statuses ------------------------------------------------------------------------------------
-HTTP_STATUS: dict[ErrorCode, int] = {
-    ErrorCode.INVALID_IMAGE: 400,
-    ErrorCode.IMAGE_TOO_LARGE: 413,
-    ErrorCode.INVALID_FOV_CIRCLE: 422,
-    ErrorCode.FOV_NOT_FOUND: 422,
-    ErrorCode.INVALID_REQUEST: 422,
-    ErrorCode.BAD_REQUEST: 400,
-    ErrorCode.EMPTY_BODY: 400,
-    ErrorCode.MISSING_IMAGE: 400,
-    ErrorCode.BODY_TOO_LARGE: 413,
-    ErrorCode.BODY_TIMEOUT: 408,
-    ErrorCode.UNSUPPORTED_MEDIA_TYPE: 415,
-    ErrorCode.NOT_FOUND: 404,
-    ErrorCode.UNAUTHENTICATED: 401,
-    ErrorCode.QUEUE_FULL: 429,
-    ErrorCode.NOT_READY: 503,
-    ErrorCode.DEADLINE_EXCEEDED: 504,
-    ErrorCode.CLIENT_DISCONNECTED: 499,
-    ErrorCode.INFERENCE_FAILED: 500,
-    ErrorCode.INTERNAL: 500,
-}
-
-
-def http_status_of(code: ErrorCode | None) -> int:
-    return 200 if code is None else HTTP_STATUS[code]
 
 
 # --- metrics middleware --------------------------------------------------------------------------
@@ -499,23 +388,6 @@ class RequestMetricsMiddleware:
                 log.log(level, "%s %s %d %.1f ms", scope["method"], scope["path"], status, elapsed * 1000, extra=fields)
 
 
-def route_label(method: str, path: str) -> str:
-    return f"{method} {path}"
-
-
-@contextlib.contextmanager
-def handling(request: Request, core: ServingCore, path: str, status_of: Any = http_status_of) -> Iterator[Any]:
-    """The core's request handling for an HTTP inference route (the metrics middleware then skips it)."""
-    request.state.observed = True
-    with core.handling(
-        transport="http",
-        route=route_label(request.method, path),
-        request_id=request_id_of(request),
-        status_of=status_of,
-    ) as handled:
-        yield handled
-
-
 # --- the app -------------------------------------------------------------------------------------
 async def _complete_admitted(request: Request, core: ServingCore, handled: RequestHandling) -> Response:
     """Read, run and answer one /complete request that holds an admission slot."""
@@ -537,23 +409,6 @@ async def _complete_admitted(request: Request, core: ServingCore, handled: Reque
         media_type = MEDIA_TYPES[result.outputs.completed_image_format]
         return Response(result.outputs.completed_image_png, media_type=media_type, headers=headers)
     return Response(completion_response(result).model_dump_json(), media_type="application/json", headers=headers)
-
-
-def error_response(
-    error: ServiceError, request_id: str | None = None, status: int | None = None, body: dict[str, Any] | None = None
-) -> JSONResponse:
-    """The JSON error answer (``body`` replaces ours for front ends with another error shape)."""
-    status = status or HTTP_STATUS[error.code]
-    headers = {}
-    if body is None:
-        body = {"error": error.code.value, "detail": error.detail}
-        if request_id is not None and status >= 500:  # the caller's handle on the server log entry
-            body["request_id"] = request_id
-    if error.retry_after_s is not None and status in (429, 503):
-        headers["Retry-After"] = str(max(1, math.ceil(error.retry_after_s)))
-    if request_id is not None:
-        headers["X-Request-Id"] = request_id
-    return JSONResponse(body, status_code=status, headers=headers)
 
 
 _HTTP_CODES = {400: "bad_request", 404: "not_found", 405: "method_not_allowed", 413: "body_too_large"}
@@ -634,8 +489,6 @@ def create_app(core: ServingCore) -> FastAPI:
     @app.get("/metrics", summary="Prometheus metrics", response_class=Response)
     async def metrics() -> Response:
         return Response(core.metrics.render(), media_type=core.metrics.content_type)
-
-    from service.http.v2 import create_router  # here: v2_http builds on this module's helpers
 
     app.include_router(create_router(core))
     _include_web_demo(app)

@@ -27,7 +27,7 @@ from service.core import v2_contract as v2
 from service.core.errors import ErrorCode, ServiceError
 from service.core.serving import NotReadyError, ServingCore, classify
 from service.http import content_encoding
-from service.http.app import (
+from service.http.handling import (
     HTTP_STATUS,
     BodyCharge,
     error_response,

@@ -1,0 +1,174 @@
+"""What both HTTP front ends (our /complete API and KServe v2) share: a request's admission through the core,
+its body read within the byte, buffer and time limits, the client watched while it waits, and the error answer.
+
+``service.http.app`` and ``service.http.v2`` import this module and nothing from each other.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+from collections.abc import Iterator
+from typing import Any
+
+from fastapi import Request
+from fastapi.responses import JSONResponse
+from starlette.requests import ClientDisconnect
+
+from service.core.batcher import QueueFullError
+from service.core.errors import ErrorCode, ServiceError
+from service.core.memory import MemoryAccount, mib
+from service.core.serving import ServingCore, sanitized_request_id
+
+DISCARD_FACTOR = 4  # an oversized body is read (and dropped) up to this × the limit, so the client sees 413
+
+
+class BodyCharge:
+    """The bytes of one body being received, charged to the core's body buffer until it is admitted."""
+
+    def __init__(self, account: MemoryAccount) -> None:
+        self.account = account
+        self.bytes = 0
+
+    def add(self, nbytes: int) -> None:
+        if not self.account.try_charge(nbytes):
+            raise QueueFullError(
+                0,
+                1.0,
+                f"the server is receiving {mib(self.account.held_bytes)} of request bodies at once, its "
+                "limit; retry in 1 s",
+            )
+        self.bytes += nbytes
+
+    def release(self) -> None:
+        self.account.release(self.bytes)
+        self.bytes = 0
+
+
+async def read_limited_body(request: Request, limit: int, charge: BodyCharge | None = None) -> bytes:
+    """The body, or 413 once it passes ``limit`` bytes (checked before anything is decoded); what is kept
+    is charged to ``charge`` as it arrives."""
+    declared = request.headers.get("content-length")
+    if declared is not None and declared.isdigit() and int(declared) > limit * DISCARD_FACTOR:
+        raise ServiceError(ErrorCode.BODY_TOO_LARGE, f"body is {int(declared)} bytes, the limit is {limit} bytes")
+    chunks: list[bytes] = []
+    size = 0
+    try:
+        async for chunk in request.stream():
+            size += len(chunk)
+            if size <= limit:
+                if charge is not None:
+                    charge.add(len(chunk))
+                chunks.append(chunk)
+            elif size > limit * DISCARD_FACTOR:
+                break
+    except ClientDisconnect:  # the client's doing, not a server fault: 499, no traceback
+        raise ServiceError(ErrorCode.CLIENT_DISCONNECTED, f"the client went away after {size} body bytes") from None
+    if size > limit:
+        raise ServiceError(ErrorCode.BODY_TOO_LARGE, f"body is over {limit} bytes (the limit); downscale or recompress")
+    return b"".join(chunks)
+
+
+async def read_body_in_time(request: Request, core: ServingCore, charge: BodyCharge) -> bytes:
+    """The body within ``http_body_timeout_s`` of the head (a slow upload is cut off with 408)."""
+    timeout_s = core.settings.http_body_timeout_s
+    try:
+        return await asyncio.wait_for(read_limited_body(request, core.settings.max_body_bytes, charge), timeout_s)
+    except asyncio.TimeoutError:  # TimeoutError itself only from 3.11; we support 3.10
+        request.state.close_connection = True
+        raise ServiceError(
+            ErrorCode.BODY_TIMEOUT,
+            f"the request body did not arrive within {timeout_s:g} s of its head; send it faster or smaller",
+        ) from None
+    except Exception:  # refused mid-body (too large, buffer full): the rest may still be on its way
+        request.state.close_connection = True
+        raise
+
+
+def request_id_of(request: Request) -> str:
+    """This request's id (the caller's X-Request-Id when sane), fixed on first use so errors carry it too."""
+    known = getattr(request.state, "request_id", None)
+    if known is None:
+        known = request.state.request_id = sanitized_request_id(request.headers.get("x-request-id"))
+    return known
+
+
+async def run_until_disconnect(request: Request, work: Any) -> Any:
+    """Await ``work``; if the client disconnects first, cancel it (its frame is dropped unbatched)."""
+    task = asyncio.ensure_future(work)
+
+    async def wait_for_disconnect() -> None:
+        while (await request.receive())["type"] != "http.disconnect":
+            pass
+
+    watcher = asyncio.ensure_future(wait_for_disconnect())
+    try:
+        await asyncio.wait({task, watcher}, return_when=asyncio.FIRST_COMPLETED)
+    finally:
+        watcher.cancel()
+    if not task.done():
+        task.cancel()
+        raise ServiceError(ErrorCode.CLIENT_DISCONNECTED, "the client went away")
+    return task.result()
+
+
+HTTP_STATUS: dict[ErrorCode, int] = {
+    ErrorCode.INVALID_IMAGE: 400,
+    ErrorCode.IMAGE_TOO_LARGE: 413,
+    ErrorCode.INVALID_FOV_CIRCLE: 422,
+    ErrorCode.FOV_NOT_FOUND: 422,
+    ErrorCode.INVALID_REQUEST: 422,
+    ErrorCode.BAD_REQUEST: 400,
+    ErrorCode.EMPTY_BODY: 400,
+    ErrorCode.MISSING_IMAGE: 400,
+    ErrorCode.BODY_TOO_LARGE: 413,
+    ErrorCode.BODY_TIMEOUT: 408,
+    ErrorCode.UNSUPPORTED_MEDIA_TYPE: 415,
+    ErrorCode.NOT_FOUND: 404,
+    ErrorCode.UNAUTHENTICATED: 401,
+    ErrorCode.QUEUE_FULL: 429,
+    ErrorCode.NOT_READY: 503,
+    ErrorCode.DEADLINE_EXCEEDED: 504,
+    ErrorCode.CLIENT_DISCONNECTED: 499,
+    ErrorCode.INFERENCE_FAILED: 500,
+    ErrorCode.INTERNAL: 500,
+}
+
+
+def http_status_of(code: ErrorCode | None) -> int:
+    return 200 if code is None else HTTP_STATUS[code]
+
+
+def route_label(method: str, path: str) -> str:
+    return f"{method} {path}"
+
+
+@contextlib.contextmanager
+def handling(request: Request, core: ServingCore, path: str, status_of: Any = http_status_of) -> Iterator[Any]:
+    """The core's request handling for an HTTP inference route (the metrics middleware then skips it)."""
+    request.state.observed = True
+    with core.handling(
+        transport="http",
+        route=route_label(request.method, path),
+        request_id=request_id_of(request),
+        status_of=status_of,
+    ) as handled:
+        yield handled
+
+
+def error_response(
+    error: ServiceError, request_id: str | None = None, status: int | None = None, body: dict[str, Any] | None = None
+) -> JSONResponse:
+    """The JSON error answer (``body`` replaces ours for front ends with another error shape)."""
+    status = status or HTTP_STATUS[error.code]
+    headers = {}
+    if body is None:
+        body = {"error": error.code.value, "detail": error.detail}
+        if request_id is not None and status >= 500:  # the caller's handle on the server log entry
+            body["request_id"] = request_id
+    if error.retry_after_s is not None and status in (429, 503):
+        headers["Retry-After"] = str(max(1, math.ceil(error.retry_after_s)))
+    if request_id is not None:
+        headers["X-Request-Id"] = request_id
+    return JSONResponse(body, status_code=status, headers=headers)
