@@ -22,8 +22,8 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from model.config import create_model, get_config
 from model.predictor import Predictor
+from model.registry import create_model, get_config
 from model.weights import save_weights
 
 VARIANTS = ("fishdreamer-compact", "fishdreamer-compact-fill")

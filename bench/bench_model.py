@@ -31,9 +31,9 @@ from torch.utils.flop_counter import FlopCounterMode
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from model.config import create_model, get_config
 from model.errors import FishDreamerError
 from model.predictor import Predictor
+from model.registry import create_model, get_config
 from model.runtime.cpu_features import cpu_model, has_hardware_bf16
 from model.weights import EMBEDDED_DEFAULT, TENSORS_FILE, save_weights
 

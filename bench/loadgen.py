@@ -88,7 +88,7 @@ def weights_for_bench(weights: str | None, size: int, scratch: Path) -> tuple[st
         return str(EMBEDDED_DEFAULT), "embedded default"
     import torch
 
-    from model.config import create_model, get_config
+    from model.registry import create_model, get_config
     from model.weights import save_weights
 
     torch.manual_seed(0)

@@ -26,8 +26,8 @@ from pathlib import Path
 
 import torch
 
-from model.config import get_config
 from model.errors import CheckpointError
+from model.registry import get_config
 from model.swin import relative_position_index
 from model.weights import file_sha256, format_list, save_weights
 
@@ -242,7 +242,7 @@ class OfficialImport:
 
 def import_official(ckpt_path: str | Path, out_dir: str | Path, ppm_seed: int = DEFAULT_PPM_SEED) -> OfficialImport:
     """Convert the authors' checkpoint into the project's weights format."""
-    from model.config import create_model
+    from model.registry import create_model
 
     ckpt_path = Path(ckpt_path)
     checkpoint = load_checkpoint_safely(ckpt_path)

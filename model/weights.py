@@ -163,7 +163,7 @@ def load_state(root: Path) -> dict[str, torch.Tensor]:
 
 def load_weights(path: str | Path | None = None, device: str | torch.device = "cpu") -> tuple[nn.Module, WeightsInfo]:
     """Build the model its config names and load its tensors; ``None`` means the embedded default."""
-    from model.config import create_model
+    from model.registry import create_model
 
     if path is None:
         path = EMBEDDED_DEFAULT

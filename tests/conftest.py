@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from model.config import create_model, get_config
+from model.registry import create_model, get_config
 from model.weights import save_weights
 
 # Native size of the test weights: the smallest size at which every component is exercised

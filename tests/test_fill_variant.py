@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 import torch
 
-from model.config import create_model, get_config, list_variants
 from model.fill import fill_model_input, input_channels, push_pull, radial_fill
+from model.registry import create_model, get_config, list_variants
 from tests.conftest import make_weights
 from tests.service_support import assert_observed_pixels_kept, fisheye_png, start_server
 

@@ -6,9 +6,9 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from model.config import create_model, get_config, list_variants
 from model.official import read_manifest
 from model.pca import PolarCrossAttention, polar_rings
+from model.registry import create_model, get_config, list_variants
 from model.uper_head import adaptive_avg_pool
 
 RELEASE_PARAMETERS = 280_107_105  # the manifest's total (shared/reference/README.md)

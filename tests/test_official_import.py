@@ -128,8 +128,8 @@ def test_incomplete_carried_ppm_is_refused_with_the_missing_names(release_checkp
 
 
 def test_ppm_weights_are_seeded_and_reproducible() -> None:
-    from model.config import create_model, get_config
     from model.official import seed_release_ppm
+    from model.registry import create_model, get_config
 
     model = create_model(get_config("fishdreamer-s", img_size=64))
     key = "bi_decoder.psp_modules.2.conv.weight"

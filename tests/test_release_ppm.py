@@ -5,8 +5,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from model.config import create_model, get_config
 from model.official import seed_release_ppm
+from model.registry import create_model, get_config
 from model.uper_head import PerImageBatchNorm
 
 

@@ -7,8 +7,8 @@ import pytest
 import torch
 
 import model.pca as pca_module
-from model.config import create_model, get_config
 from model.pca import reorder_pca_masks
+from model.registry import create_model, get_config
 from model.weights import EMBEDDED_DEFAULT, load_weights
 
 

@@ -140,7 +140,7 @@ def test_auto_probe_is_remembered_per_machine_and_weights(
 
 
 def test_auto_probe_feeds_a_fill_variant_its_four_channels(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    from model.config import create_model, get_config
+    from model.registry import create_model, get_config
     from model.weights import save_weights
 
     monkeypatch.setenv("FISHDREAMER_CACHE", str(tmp_path / "cache"))

@@ -223,7 +223,7 @@ class Trainer:
         self.unlabelled_set = unlabelled_set if unlabelled_set is not None else build_unlabelled_set(config)
         self.model_config = None
         if generator is None:
-            from model.config import create_model, get_config
+            from model.registry import create_model, get_config
 
             self.model_config = get_config(config.model.variant, **config.model.overrides)
             generator = create_model(self.model_config)
@@ -634,7 +634,7 @@ def export_checkpoint(checkpoint: str | Path, out_dir: str | Path) -> Path:
 
     The provenance records the checkpoint, its step and the validation the run logged at that step.
     """
-    from model.config import create_model, get_config
+    from model.registry import create_model, get_config
     from model.weights import hardware_summary, save_weights
 
     checkpoint = Path(checkpoint)

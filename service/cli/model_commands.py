@@ -114,7 +114,7 @@ def cmd_export_onnx(args: argparse.Namespace) -> int:
 def cmd_init_weights(args: argparse.Namespace) -> int:
     import torch
 
-    from model.config import create_model, get_config
+    from model.registry import create_model, get_config
     from model.weights import save_weights
 
     overrides = {"img_size": args.img_size} if args.img_size else {}
@@ -127,7 +127,7 @@ def cmd_init_weights(args: argparse.Namespace) -> int:
 
 
 def cmd_variants(args: argparse.Namespace) -> int:
-    from model.config import get_config, list_variants
+    from model.registry import get_config, list_variants
 
     for name in list_variants():
         print(f"{name:32s} {get_config(name).description}")
