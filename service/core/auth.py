@@ -14,14 +14,7 @@ would otherwise decide which key counts). Whitespace around a value is not part 
 from __future__ import annotations
 
 import hmac
-import json
-from collections.abc import Awaitable, Callable, Iterable
-
-import grpc
-from starlette.types import ASGIApp, Receive, Scope, Send
-
-from service.core.errors import ErrorCode
-from service.grpc.limits import refusing_before_receiving
+from collections.abc import Iterable
 
 # Routes a probe, a browser or a schema tool needs without a key; everything else is protected.
 OPEN_HTTP_PATHS = frozenset(
@@ -66,62 +59,3 @@ def refusal(presented: str | None, how: str) -> str:
     if presented is None:
         return f"this server requires an API key; {how}"
     return f"the API key is not valid; {how}"
-
-
-class HttpApiKeyMiddleware:
-    """401 for any protected route without the right key (before the body is read)."""
-
-    def __init__(self, app: ASGIApp, api_key: str) -> None:
-        self.app = app
-        self.api_key = api_key
-
-    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        path = scope.get("path", "")
-        if scope["type"] != "http" or path in OPEN_HTTP_PATHS or path.startswith(OPEN_HTTP_PREFIXES):
-            await self.app(scope, receive, send)
-            return
-        fields = ((k.decode("latin-1"), v.decode("latin-1")) for k, v in scope.get("headers", []))
-        presented, once = presented_once(fields)
-        if once and key_matches(presented, self.api_key):
-            await self.app(scope, receive, send)
-            return
-        detail = refusal(presented, HOW_TO_AUTHENTICATE) if once else TWICE
-        body = json.dumps({"error": ErrorCode.UNAUTHENTICATED.value, "detail": detail}).encode()
-        await send(
-            {
-                "type": "http.response.start",
-                "status": 401,
-                "headers": [
-                    (b"content-type", b"application/json"),
-                    (b"content-length", str(len(body)).encode()),
-                    (b"www-authenticate", b'Bearer realm="fishdreamer"'),
-                ],
-            }
-        )
-        await send({"type": "http.response.body", "body": body})
-
-
-class GrpcApiKeyInterceptor(grpc.aio.ServerInterceptor):
-    """UNAUTHENTICATED for every method outside ``open_prefixes`` without the right metadata key."""
-
-    def __init__(self, api_key: str, open_prefixes: Iterable[str]) -> None:
-        self.api_key = api_key
-        self.open_prefixes = tuple(open_prefixes)
-
-    async def intercept_service(
-        self,
-        continuation: Callable[[grpc.HandlerCallDetails], Awaitable[grpc.RpcMethodHandler]],
-        handler_call_details: grpc.HandlerCallDetails,
-    ) -> grpc.RpcMethodHandler:
-        handler = await continuation(handler_call_details)
-        if handler is None or handler_call_details.method.startswith(self.open_prefixes):
-            return handler
-        presented, once = presented_once(handler_call_details.invocation_metadata or ())
-        if once and key_matches(presented, self.api_key):
-            return handler
-        return _refusing(handler, refusal(presented, HOW_TO_AUTHENTICATE_GRPC) if once else TWICE)
-
-
-def _refusing(handler: grpc.RpcMethodHandler, detail: str) -> grpc.RpcMethodHandler:
-    """The same method, answering UNAUTHENTICATED before the request message is received."""
-    return refusing_before_receiving(handler, grpc.StatusCode.UNAUTHENTICATED, detail)

@@ -20,11 +20,11 @@ from google.protobuf import descriptor_pool
 from grpc_health.v1 import health, health_pb2, health_pb2_grpc
 from grpc_reflection.v1alpha import reflection, reflection_pb2
 
-from service.core.auth import GrpcApiKeyInterceptor
 from service.core.errors import ErrorCode, ServiceError
 from service.core.frame_metrics import FrameMetrics
 from service.core.pipeline import CompletionRequest, CompletionResult, OutputOptions, checked_fov_circle
 from service.core.serving import CoreState, NotReadyError, ServingCore, classify
+from service.grpc.auth import GrpcApiKeyInterceptor
 from service.grpc.limits import CallLimiter, ProbeLimiter
 from service.grpc.status import GRPC_STATUS, abort_with, grpc_status_of
 from service.grpc.v2 import SERVICE_NAME as V2_SERVICE_NAME

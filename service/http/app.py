@@ -19,7 +19,6 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 from model.encode import MEDIA_TYPES
 from model.errors import FovError
 from model.frame import FovCircle
-from service.core.auth import HttpApiKeyMiddleware
 from service.core.errors import ErrorCode, ServiceError
 from service.core.frame_metrics import FrameMetrics
 from service.core.pipeline import (
@@ -30,6 +29,7 @@ from service.core.pipeline import (
     checked_fov_circle,
 )
 from service.core.serving import NotReadyError, RequestHandling, ServingCore, classify
+from service.http.auth import HttpApiKeyMiddleware
 from service.http.handling import (
     BodyCharge,
     error_response,
