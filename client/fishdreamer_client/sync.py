@@ -74,10 +74,11 @@ class _SyncClient:
                 except StopAsyncIteration:
                     return
         finally:
-            self._loop.run(results.aclose())
+            if self._loop.loop.is_running():  # not after close(): nothing would run the coroutine
+                self._loop.run(results.aclose())
 
     def close(self) -> None:
-        if self._loop.thread.is_alive():
+        if self._loop.loop.is_running():
             self._loop.run(self._async.close())
             self._loop.stop()
 
