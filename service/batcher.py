@@ -18,7 +18,7 @@ from collections import deque
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 
@@ -69,6 +69,7 @@ class _Pending:
     enqueued_at: float  # loop.time()
     deadline: float | None  # loop.time() after which the result is useless
     expired: bool = False  # the deadline timer answered the caller
+    link: Any = None  # the request's trace span context: the batch span links it
 
     def expire(self) -> None:
         """At the deadline, queued or mid-batch: answer the caller now; a late result is discarded."""
@@ -129,6 +130,8 @@ class Batcher:
         self._closing = False
         self._last_batch_s = 0.0
         self._batch_started: float | None = None  # loop.time() when the running batch began
+        # (links, perf_counter start, inference_s, batch size) per batch with a traced frame (service.tracing)
+        self.on_batch_links: Callable[[list[Any], float, float, int], None] | None = None
 
     # --- lifecycle -------------------------------------------------------------------------------
     def start(self) -> None:
@@ -178,7 +181,7 @@ class Batcher:
     def queue_depth(self) -> int:
         return len(self._pending)
 
-    async def submit(self, model_input: np.ndarray, deadline: float | None = None) -> InferenceResult:
+    async def submit(self, model_input: np.ndarray, deadline: float | None = None, link: Any = None) -> InferenceResult:
         """Queue one frame ``[3, S, S]`` and wait for its result.
 
         ``deadline`` is in ``loop.time()`` seconds: the caller gets ``DeadlineExceededError`` then, even
@@ -197,7 +200,7 @@ class Batcher:
                 raise QueueFullError(len(self._pending), self.retry_after_s())
         if deadline is not None and now >= deadline:
             raise DeadlineExceededError("the deadline passed before the frame was queued")
-        pending = _Pending(model_input, loop.create_future(), now, deadline)
+        pending = _Pending(model_input, loop.create_future(), now, deadline, link=link)
         pending.future.add_done_callback(self._on_frame_done)
         if deadline is not None:
             timer = loop.call_at(deadline, pending.expire)
@@ -303,6 +306,9 @@ class Batcher:
         self._last_batch_s = inference_s
         if self._on_batch is not None:
             self._on_batch(len(batch), inference_s)
+        links = [pending.link for pending in batch if pending.link is not None]
+        if links and self.on_batch_links is not None:
+            self.on_batch_links(links, started, inference_s, len(batch))
         for index, pending in enumerate(batch):
             if pending.future.done():  # its caller left while the batch ran
                 continue

@@ -14,7 +14,7 @@ import logging
 import re
 import time
 import uuid
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from enum import Enum
 from typing import Any
 
@@ -34,7 +34,9 @@ from service.errors import ErrorCode, ServiceError
 from service.memory import MIB, MemoryAccount, declared_pixels, mib, request_footprint
 from service.metrics import ServiceMetrics
 from service.pipeline import CompletionPipeline, CompletionRequest, CompletionResult
+from service.request_context import enter_request, leave_request
 from service.settings import AUTO_BATCH_SIZE_CPU, AUTO_BATCH_SIZE_CUDA, ServiceSettings
+from service.tracing import RequestTrace, Tracing
 
 log = logging.getLogger(__name__)
 
@@ -145,6 +147,7 @@ class RequestHandling:
         self.core = core
         self.request_id = request_id
         self.batch_sizes: list[int] = []
+        self.trace: RequestTrace | None = None  # the request's server span, when tracing is on
         self.admissions = contextlib.ExitStack()  # left when the handling ends: the answer is built by then
 
     def admit_frames(self, frames: int) -> None:
@@ -157,6 +160,7 @@ class RequestHandling:
     ) -> CompletionResult:
         """Admit ``request`` by its footprint (``admitted()`` is called once it is), then run it."""
         request.request_id = self.request_id
+        request.trace = self.trace
         ticket = self.admissions.enter_context(self.core.admission(self.core.footprint_of(request)))
         request.linger = ticket.linger
         if admitted is not None:
@@ -214,6 +218,7 @@ class ServingCore:
         self.model_size = 0  # the model's input side, known once it is loaded
         self.draining = asyncio.Event()  # set once shutdown begins: open streams stop reading frames
         self._watchdog: asyncio.Task[None] | None = None
+        self.tracing: Tracing | None = Tracing.from_environment()  # None unless OTEL_* turns traces on
 
     @property
     def ready(self) -> bool:
@@ -264,6 +269,8 @@ class ServingCore:
                 on_drop=self.metrics.observe_drop,
             )
             self.metrics.track_queue_depth(lambda: self.batcher.queue_depth if self.batcher else 0)
+            if self.tracing is not None:
+                self.batcher.on_batch_links = self.tracing.batch
             self.batcher.start()
             shape = (self.predictor.spec.input_channels, self.predictor.spec.input_size, self.predictor.spec.input_size)
             await self.batcher.warm_up(np.zeros(shape, dtype=np.float32), settings.warmup_batches)
@@ -341,6 +348,9 @@ class ServingCore:
                 await asyncio.wait_for(asyncio.to_thread(self.pipeline.close), left)
         except asyncio.TimeoutError:  # TimeoutError itself only from 3.11; we support 3.10
             return False
+        finally:
+            if self.tracing is not None:
+                await asyncio.to_thread(self.tracing.shutdown)  # the last spans leave before the process does
         return True
 
     @property
@@ -400,6 +410,16 @@ class ServingCore:
         result = await self.pipeline.run(request)
         self.metrics.queue_wait.observe(result.metrics.timings_ms.queue_wait / 1000.0)
         self.metrics.fov_circles.labels(source=result.metrics.fov_source).inc()
+        if request.trace is not None:
+            request.trace.set(
+                frame_bytes=len(request.image),
+                frame_width=result.width,
+                frame_height=result.height,
+                batch_size=result.metrics.batch_size,
+                runtime=result.metrics.runtime,
+                fov_source=result.metrics.fov_source,
+                camera_id=request.camera_id,
+            )
         return result
 
     def check_ready(self) -> None:
@@ -415,6 +435,7 @@ class ServingCore:
         request_id: str | None,
         status_of: StatusOf,
         check_ready: bool = True,
+        trace_carrier: Mapping[str, Any] | None = None,
     ) -> Iterator[RequestHandling]:
         """Every front end's request lifecycle: ready check → room check → (body read by the front end) →
         admission → complete → classify → observe.
@@ -424,9 +445,13 @@ class ServingCore:
         this ``with`` has built the answer. Any exception leaves as a classified
         :class:`ServiceError` (cancellation stays a cancellation), and the outcome is counted under
         ``route`` with the front end's status (``status_of``) and logged with the request id.
+        With tracing on, it is one server span (a child of ``trace_carrier``'s W3C ``traceparent``).
         """
         started = time.perf_counter()
         handling = RequestHandling(self, sanitized_request_id(request_id))
+        if self.tracing is not None:
+            handling.trace = self.tracing.request(transport, route, trace_carrier)
+        log_ids = enter_request(handling.request_id, handling.trace.trace_id if handling.trace else None)
         outcome: ErrorCode | None = None
         try:
             if check_ready:
@@ -468,6 +493,9 @@ class ServingCore:
                     "request_id": handling.request_id,
                 },
             )
+            if handling.trace is not None:
+                handling.trace.end(status, outcome.value if outcome else None)
+            leave_request(log_ids)
 
     def deadline_after(self, seconds: float | None) -> float:
         """Loop-time deadline: the caller's budget capped by the configured request timeout."""

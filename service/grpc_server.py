@@ -27,6 +27,7 @@ from service.grpc_gen import grpc_service_pb2, grpc_service_pb2_grpc, model_conf
 from service.grpc_limits import CallLimiter, ProbeLimiter
 from service.grpc_status import GRPC_STATUS, abort_with, grpc_status_of
 from service.pipeline import CompletionRequest, CompletionResult, OutputOptions, checked_fov_circle
+from service.tracing import TRACE_RESPONSE_HEADER
 from service.v2_grpc import SERVICE_NAME as V2_SERVICE_NAME
 from service.v2_grpc import InferenceServicer
 
@@ -179,11 +180,18 @@ class FishDreamerServicer(pb_grpc.FishDreamerServicer):
     async def Complete(self, request: pb.CompleteRequest, context: grpc.aio.ServicerContext) -> pb.CompleteResponse:
         try:
             with self.core.handling(
-                transport="grpc", route=METHOD_COMPLETE, request_id=request.request_id, status_of=grpc_status_of
+                transport="grpc",
+                route=METHOD_COMPLETE,
+                request_id=request.request_id,
+                status_of=grpc_status_of,
+                trace_carrier=self.core.tracing and dict(context.invocation_metadata() or ()),
             ) as handled:
                 # the slot lasts until the answer message is built
                 result = await handled.complete(to_completion_request(request, self._deadline(context)))
-                context.set_trailing_metadata(((FOV_SOURCE_METADATA, result.metrics.fov_source),))
+                trailing = [(FOV_SOURCE_METADATA, result.metrics.fov_source)]
+                if handled.trace is not None:
+                    trailing.append((TRACE_RESPONSE_HEADER, handled.trace.traceresponse))
+                context.set_trailing_metadata(tuple(trailing))
                 return to_complete_response(result)
         except ServiceError as error:
             await self._abort(context, error, error.request_id)
@@ -210,6 +218,7 @@ class FishDreamerServicer(pb_grpc.FishDreamerServicer):
                     request_id=frame.request.request_id,
                     status_of=grpc_status_of,
                     check_ready=False,
+                    trace_carrier=self.core.tracing and dict(context.invocation_metadata() or ()),
                 ) as handled:
                     result = await handled.complete(to_completion_request(frame.request, self._deadline(context)))
                     message = pb.StreamResult(frame_id=frame.frame_id, result=to_complete_response(result))

@@ -38,6 +38,7 @@ from service.pipeline import (
     OutputOptions,
     checked_fov_circle,
 )
+from service.tracing import TRACE_RESPONSE_HEADER
 
 log = logging.getLogger(__name__)
 
@@ -321,7 +322,9 @@ async def parse_complete_request(
     options = parse_options(request.query_params)
     options.fov_circle()  # cheap checks before reading the body
     options.outputs(accepted_image_format(request))
+    received = time.perf_counter()
     body = await read_body_in_time(request, core, charge)
+    trace_body_receive(request, received, len(body))
     if not body:
         raise ServiceError(ErrorCode.EMPTY_BODY, "the request body is empty; send an image")
     gt_image = gt_label = None
@@ -499,6 +502,13 @@ class RequestMetricsMiddleware:
                 log.log(level, "%s %s %d %.1f ms", scope["method"], scope["path"], status, elapsed * 1000, extra=fields)
 
 
+def trace_body_receive(request: Request, received_perf_s: float, body_bytes: int) -> None:
+    """The body's arrival as a stage span of the request's trace (when tracing is on)."""
+    trace = getattr(request.state, "trace", None)
+    if trace is not None:
+        trace.stage("body receive", received_perf_s, time.perf_counter() - received_perf_s, body_bytes=body_bytes)
+
+
 def route_label(method: str, path: str) -> str:
     return f"{method} {path}"
 
@@ -512,7 +522,9 @@ def handling(request: Request, core: ServingCore, path: str, status_of: Any = ht
         route=route_label(request.method, path),
         request_id=request_id_of(request),
         status_of=status_of,
+        trace_carrier=request.headers,  # a W3C traceparent makes the request span its child
     ) as handled:
+        request.state.trace = handled.trace
         yield handled
 
 
@@ -533,6 +545,8 @@ async def _complete_admitted(request: Request, core: ServingCore, handled: Reque
         "X-Batch-Size": str(result.metrics.batch_size),
         "X-FoV-Source": result.metrics.fov_source,  # "fallback": no FoV border found, the inscribed circle assumed
     }
+    if handled.trace is not None:
+        headers[TRACE_RESPONSE_HEADER] = handled.trace.traceresponse
     if image_only:
         media_type = MEDIA_TYPES[result.outputs.completed_image_format]
         return Response(result.outputs.completed_image_png, media_type=media_type, headers=headers)

@@ -8,6 +8,8 @@ import sys
 import time
 from typing import Any, Literal
 
+from service.request_context import RequestContextFilter
+
 # Attributes every LogRecord has; anything else was passed with ``extra=`` and goes into the JSON.
 _STANDARD_ATTRS = frozenset(vars(logging.makeLogRecord({}))) | {"message", "asctime", "taskName"}
 
@@ -35,10 +37,11 @@ class JsonFormatter(logging.Formatter):
 def configure_logging(level: str = "info", log_format: LogFormat = "text") -> None:
     """Route every logger (ours, uvicorn's, grpc's) to stderr in the chosen format."""
     handler = logging.StreamHandler(sys.stderr)
+    handler.addFilter(RequestContextFilter())  # request_id / trace_id on every line written under a request
     if log_format == "json":
         handler.setFormatter(JsonFormatter())
     else:
-        handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)-7s %(name)s: %(message)s"))
+        handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)-7s %(name)s: %(message)s%(_context)s"))
     root = logging.getLogger()
     root.handlers[:] = [handler]
     root.setLevel(level.upper())

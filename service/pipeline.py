@@ -104,6 +104,7 @@ class CompletionRequest:
     # Given a stage still running on a pool thread after the caller stopped waiting (deadline, cancel):
     # the request's admission stays held until it ends, so its memory stays accounted.
     linger: Callable[[asyncio.Future[Any]], None] | None = None
+    trace: Any = None  # a service.tracing.RequestTrace: the stages become its child spans
 
 
 @dataclass
@@ -419,7 +420,9 @@ class CompletionPipeline:
 
         with self.batcher.arriving():  # a batch may wait for this frame while it is decoded
             decoded, prepared = await self._stage(request, "decoded", self._decode_and_prepare, request, timings)
-        inference = await self.batcher.submit(prepared.model_input, request.deadline)
+        submitted = time.perf_counter()
+        link = None if request.trace is None else request.trace.span_context
+        inference = await self.batcher.submit(prepared.model_input, request.deadline, link=link)
         timings["queue_wait"] = inference.queue_wait_s
         timings["inference"] = inference.inference_s
         completion, summary, outputs = await self._stage(
@@ -433,6 +436,8 @@ class CompletionPipeline:
             timings,
         )
         timings["total"] = time.perf_counter() - started
+        if request.trace is not None:
+            request.trace.stages(timings, submitted)
         return _result(self.predictor, request, completion, outputs, summary, timings, inference.batch_size)
 
     async def _stage(self, request: CompletionRequest, what: str, work: Callable[..., Any], *args: Any) -> Any:
@@ -464,6 +469,7 @@ class CompletionPipeline:
         decoded = decode_stage(request, self.max_pixels, self.predictor.spec.input_size)
         t1 = time.perf_counter()
         prepared = prepare_stage(self.predictor, decoded, request.fov_circle, request.camera_id, request.require_fov)
+        timings["decode_at"] = t0  # where the stage began, for its trace span
         timings["decode"] = t1 - t0
         timings["prepare"] = time.perf_counter() - t1
         return decoded, prepared
@@ -481,6 +487,7 @@ class CompletionPipeline:
         summary = summarize_stage(self.predictor, completion, decoded)
         t1 = time.perf_counter()
         outputs = encode_stage(completion, options)
+        timings["postprocess_at"] = t0  # where the stage began, for its trace span
         timings["postprocess"] = t1 - t0
         timings["encode"] = time.perf_counter() - t1
         return completion, summary, outputs

@@ -155,7 +155,11 @@ class InferenceServicer(pb_grpc.GRPCInferenceServiceServicer):
     async def ModelInfer(self, request: pb.ModelInferRequest, context: grpc.aio.ServicerContext) -> Any:
         try:
             with self.core.handling(
-                transport="grpc", route=METHOD_INFER, request_id=request.id or None, status_of=grpc_status_of
+                transport="grpc",
+                route=METHOD_INFER,
+                request_id=request.id or None,
+                status_of=grpc_status_of,
+                trace_carrier=self.core.tracing and dict(context.invocation_metadata() or ()),
             ) as handled:
                 v2.check_model(request.model_name, request.model_version)
                 # proportional to the message (up to max_body_bytes of values): off the event loop

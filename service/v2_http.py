@@ -16,6 +16,7 @@ import binascii
 import functools
 import json
 import re
+import time
 from typing import Any
 
 import numpy as np
@@ -34,6 +35,7 @@ from service.http_app import (
     handling,
     read_body_in_time,
     run_until_disconnect,
+    trace_body_receive,
 )
 
 HEADER_LENGTH = "inference-header-content-length"
@@ -323,7 +325,9 @@ def create_router(core: ServingCore) -> APIRouter:
                 content_encoding.check_codings(encoding)  # 415 naming what is accepted, before the body too
                 charge = BodyCharge(core.body_buffer)  # a slow upload costs buffer, not a slot, while it arrives
                 try:
+                    received = time.perf_counter()
                     body = await read_body_in_time(request, core, charge)
+                    trace_body_receive(request, received, len(body))
                     if content_encoding.codings(encoding):  # the limits apply to what it inflates to
                         limit = core.settings.max_body_bytes  # inflating up to 32 MiB: off the event loop
                         body = await asyncio.to_thread(content_encoding.inflate, body, encoding, limit)
