@@ -22,7 +22,7 @@ import numpy as np
 
 from model.errors import FishDreamerError, FovError, FovNotFoundError, ImageError, ImageTooLargeError, WeightsError
 from model.labels import NUM_CLASSES, VOID, VOID_COLOR
-from service import faults
+from service import cameras, faults
 from service.batcher import (
     Batcher,
     BatcherClosedError,
@@ -219,6 +219,12 @@ class ServingCore:
         self.draining = asyncio.Event()  # set once shutdown begins: open streams stop reading frames
         self._watchdog: asyncio.Task[None] | None = None
         self.tracing: Tracing | None = Tracing.from_environment()  # None unless OTEL_* turns traces on
+        self.cameras = cameras.CameraHealth(
+            settings.camera_health_max_cameras,
+            drift_px=settings.camera_drift_px,
+            redetect_every=settings.camera_redetect_every,
+            registry=self.metrics.registry,
+        )
 
     @property
     def ready(self) -> bool:
@@ -407,7 +413,15 @@ class ServingCore:
             raise NotReadyError(self.state)
         if request.require_fov is None:  # the request did not say: the server's setting decides
             request.require_fov = self.settings.require_fov
-        result = await self.pipeline.run(request)
+        cameras.before_frame(
+            self.cameras, self.predictor, request.camera_id, request.fov_circle is not None, request.reset_camera
+        )
+        try:
+            result = await self.pipeline.run(request)
+        except FovNotFoundError:  # require_fov refused it: for the camera's health, a fallback
+            cameras.after_frame(self.cameras, request.camera_id, None)
+            raise
+        cameras.after_frame(self.cameras, request.camera_id, result)
         self.metrics.queue_wait.observe(result.metrics.timings_ms.queue_wait / 1000.0)
         self.metrics.fov_circles.labels(source=result.metrics.fov_source).inc()
         if request.trace is not None:

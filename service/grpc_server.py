@@ -18,6 +18,7 @@ from grpc_health.v1 import health, health_pb2, health_pb2_grpc
 from grpc_reflection.v1alpha import reflection, reflection_pb2
 
 from service.auth import GrpcApiKeyInterceptor
+from service.camera_grpc import camera_health_list
 from service.core import CoreState, NotReadyError, ServingCore, classify
 from service.errors import ErrorCode, ServiceError
 from service.frame_metrics import FrameMetrics
@@ -279,6 +280,15 @@ class FishDreamerServicer(pb_grpc.FishDreamerServicer):
             return to_model_info(self.core.model_info())
         except Exception as exc:
             await self._abort(context, classify(exc))
+            raise
+
+    async def GetCameraHealth(
+        self, request: pb.GetCameraHealthRequest, context: grpc.aio.ServicerContext
+    ) -> pb.CameraHealthList:
+        try:
+            return camera_health_list(self.core.cameras, request)
+        except ServiceError as error:
+            await self._abort(context, error)
             raise
 
 

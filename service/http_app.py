@@ -24,6 +24,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 from model.encode import MEDIA_TYPES
 from model.errors import FovError
 from model.frame import FovCircle
+from service import camera_http
 from service.auth import HttpApiKeyMiddleware
 from service.batcher import QueueFullError
 from service.core import NotReadyError, RequestHandling, ServingCore, classify, sanitized_request_id
@@ -652,6 +653,7 @@ def create_app(core: ServingCore) -> FastAPI:
     from service.v2_http import create_router  # here: v2_http builds on this module's helpers
 
     app.include_router(create_router(core))
+    app.include_router(camera_http.create_router(core.cameras))
     _include_web_demo(app)
     return app
 

@@ -10,7 +10,9 @@ from prometheus_client import (
     CollectorRegistry,
     Counter,
     Gauge,
+    GCCollector,
     Histogram,
+    PlatformCollector,
     ProcessCollector,
     disable_created_metrics,
     generate_latest,
@@ -30,6 +32,8 @@ class ServiceMetrics:
     def __init__(self, max_batch_size: int) -> None:
         self.registry = CollectorRegistry(auto_describe=True)
         ProcessCollector(registry=self.registry)  # process_* (RSS, CPU seconds, open fds) from /proc, per pod
+        PlatformCollector(registry=self.registry)  # python_info: the interpreter a pod runs
+        GCCollector(registry=self.registry)  # python_gc_*: collections and collected objects per generation
         self.requests = Counter(
             "fishdreamer_requests",
             "Requests answered, by route (HTTP path or gRPC method) and status (HTTP code or gRPC code).",

@@ -174,6 +174,23 @@ class ServiceSettings(BaseSettings):
         "over the rest; a request's require_fov overrides it.",
     )
 
+    camera_health_max_cameras: int = Field(
+        10_000,
+        ge=1,
+        le=1_000_000,
+        description="Cameras (camera_id) whose health is kept (GET /v1/cameras); the least recently seen is "
+        "forgotten first. Under 1 KiB each.",
+    )
+    camera_drift_px: float = Field(
+        8.0, gt=0, description="A camera's FoV circle this far (px) from its running estimate marks it drifted."
+    )
+    camera_redetect_every: int = Field(
+        100,
+        ge=0,
+        description="Detect a camera's cached FoV circle afresh every this many of its frames (a knocked lens shows "
+        "as drift); 0 = never.",
+    )
+
     # Security (all off by default)
     api_key: SecretStr | None = Field(
         None,

@@ -11,7 +11,8 @@ request parameters ``include_confidence`` / ``include_label`` (bool, as ``POST /
 outputs ``COMPLETED_IMAGE``, ``LABEL``, ``LABEL_COLOR``, ``CONFIDENCE``: BYTES ``[N]`` of PNGs, or
 with the output parameter ``format: "raw"`` UINT8 ``[N, H, W(, 3)]`` (or the request parameter ``format``, the
 default of every output: tritonclient's ``InferRequestedOutput`` cannot carry output parameters); request parameter
-``require_fov`` (bool) refuses frames with no fisheye border, as ``POST /complete``; the response parameter
+``require_fov`` (bool) refuses frames with no fisheye border, as ``POST /complete``; ``camera_id`` (string) names
+the camera every element comes from (one cached FoV circle, one camera health record); the response parameter
 ``frames`` is JSON: per element its size, FoV circle and metrics (:class:`FrameMetrics`' shape).
 """
 
@@ -38,6 +39,7 @@ EXTENSIONS = ("binary_tensor_data", "model_configuration")
 
 IMAGE = "IMAGE"
 FOV_CIRCLE = "FOV_CIRCLE"
+MAX_CAMERA_ID_LENGTH = 128  # as POST /complete's camera_id
 # v2 output name → the pipeline's output name, in the order outputs are returned by default.
 OUTPUTS = {
     "COMPLETED_IMAGE": "completed_image",
@@ -275,6 +277,20 @@ def _bool_parameter(parameters: dict[str, Any], name: str, default: bool) -> boo
     return value
 
 
+def _camera_id_parameter(parameters: dict[str, Any]) -> str | None:
+    """The request parameter ``camera_id`` (every element is a frame of that camera: one FoV cache, one health)."""
+    value = parameters.get("camera_id")
+    if value is None:
+        return None
+    if not isinstance(value, str) or not 1 <= len(value) <= MAX_CAMERA_ID_LENGTH:
+        raise ServiceError(
+            ErrorCode.INVALID_REQUEST,
+            f"request parameter camera_id must be a string of 1 to {MAX_CAMERA_ID_LENGTH} characters, "
+            f"got {str(value)[:40]!r}",
+        )
+    return value
+
+
 def plan_request(request: InferRequest, max_batch_size: int) -> InferPlan:
     """Every check a request passes before any decoding or inference; the frames it becomes."""
     check_model(request.model_name, request.model_version)
@@ -307,8 +323,9 @@ def plan_request(request: InferRequest, max_batch_size: int) -> InferPlan:
         raw=frozenset(OUTPUTS[name] for name, raw in outputs if raw),
     )
     timeout_s = _timeout_s(request.parameters.get("timeout"))
+    camera_id = _camera_id_parameter(request.parameters)
     frames = [
-        CompletionRequest(image=image, fov_circle=circle, outputs=options, require_fov=require_fov)
+        CompletionRequest(image=image, fov_circle=circle, outputs=options, require_fov=require_fov, camera_id=camera_id)
         for image, circle in zip(images, circles, strict=True)
     ]
     return InferPlan(frames, outputs, timeout_s)

@@ -52,3 +52,37 @@ def shared_server(compact_weights: Path):
     process = start_server(compact_weights, **SHARED_SERVER_SETTINGS)
     yield process
     assert process.terminate() == 0, process.log()
+
+
+@pytest.fixture(scope="session")
+def otlp_receiver():
+    """A real OTLP/HTTP trace receiver in this process (tests/otlp_receiver.py)."""
+    from tests.otlp_receiver import OtlpReceiver
+
+    with OtlpReceiver() as receiver:
+        yield receiver
+
+
+@pytest.fixture(scope="session")
+def observed_server(compact_weights: Path, otlp_receiver):
+    """A real ``fishdreamer serve`` exporting traces to ``otlp_receiver``, with camera health quick to react
+    (redetection every 3rd frame, 4 px drift, 50 cameras): the tracing and camera health suites share it."""
+    from tests.service_support import start_server
+
+    with pytest.MonkeyPatch.context() as env:
+        env.setenv("OTEL_TRACES_EXPORTER", "otlp")
+        env.setenv("OTEL_EXPORTER_OTLP_TRACES_ENDPOINT", otlp_receiver.endpoint)
+        env.setenv("OTEL_SERVICE_NAME", "fishdreamer-under-test")
+        env.setenv("OTEL_BSP_SCHEDULE_DELAY", "50")  # ms: spans reach the receiver soon after the request
+        process = start_server(
+            compact_weights,
+            max_batch_size=4,
+            max_batch_delay_ms=50,
+            batch_wait="delay",
+            log_format="json",
+            camera_redetect_every=3,
+            camera_drift_px=4,
+            camera_health_max_cameras=50,
+        )
+    yield process
+    assert process.terminate() == 0, process.log()

@@ -16,8 +16,8 @@ import pytest
 from service.grpc_gen import fishdreamer_pb2 as pb
 from service.grpc_gen import fishdreamer_pb2_grpc as pb_grpc
 from service.tracing import tracing_wanted
-from tests.otlp_receiver import OtlpReceiver, ReceivedSpan, tree
-from tests.service_support import fisheye_png, start_server
+from tests.otlp_receiver import ReceivedSpan, tree
+from tests.service_support import fisheye_png
 
 CALLER_TRACE = "4bf92f3577b34da6a3ce929d0e0e4736"
 CALLER_SPAN = "00f067aa0ba902b7"
@@ -27,23 +27,13 @@ SERVER_KIND = 2  # opentelemetry.proto.trace.v1.Span.SpanKind.SPAN_KIND_SERVER
 
 
 @pytest.fixture(scope="module")
-def receiver():
-    with OtlpReceiver() as running:
-        yield running
+def receiver(otlp_receiver):
+    return otlp_receiver
 
 
 @pytest.fixture(scope="module")
-def server(compact_weights, receiver):
-    with pytest.MonkeyPatch.context() as env:
-        env.setenv("OTEL_TRACES_EXPORTER", "otlp")
-        env.setenv("OTEL_EXPORTER_OTLP_TRACES_ENDPOINT", receiver.endpoint)
-        env.setenv("OTEL_SERVICE_NAME", "fishdreamer-under-test")
-        env.setenv("OTEL_BSP_SCHEDULE_DELAY", "50")  # ms: spans reach the receiver soon after the request
-        process = start_server(
-            compact_weights, max_batch_size=4, max_batch_delay_ms=200, batch_wait="delay", log_format="json"
-        )
-    yield process
-    assert process.terminate() == 0, process.log()
+def server(observed_server):
+    return observed_server
 
 
 def request_span(spans: list[ReceivedSpan], trace_id: str, route: str) -> ReceivedSpan | None:

@@ -251,3 +251,65 @@ class ModelInfo(_message.Message):
     runtime_selection: str
     batch_wait: str
     def __init__(self, variant: _Optional[str] = ..., input_size: _Optional[int] = ..., num_classes: _Optional[int] = ..., classes: _Optional[_Iterable[_Union[ClassInfo, _Mapping]]] = ..., runtime: _Optional[str] = ..., device: _Optional[str] = ..., precision: _Optional[str] = ..., provenance: _Optional[_Mapping[str, str]] = ..., max_batch_size: _Optional[int] = ..., max_batch_delay_ms: _Optional[float] = ..., max_queue: _Optional[int] = ..., runtime_detail: _Optional[str] = ..., runtime_selection: _Optional[str] = ..., batch_wait: _Optional[str] = ...) -> None: ...
+
+class GetCameraHealthRequest(_message.Message):
+    __slots__ = ("camera_id", "limit", "only")
+    CAMERA_ID_FIELD_NUMBER: _ClassVar[int]
+    LIMIT_FIELD_NUMBER: _ClassVar[int]
+    ONLY_FIELD_NUMBER: _ClassVar[int]
+    camera_id: str
+    limit: int
+    only: str
+    def __init__(self, camera_id: _Optional[str] = ..., limit: _Optional[int] = ..., only: _Optional[str] = ...) -> None: ...
+
+class CameraHealth(_message.Message):
+    __slots__ = ("camera_id", "frames", "fov_given", "fov_detected", "fov_fallback", "fallback_rate", "fisheye", "fov_circle", "estimated_fov_circle", "drift_px", "max_drift_px", "drifted", "drifted_at", "mean_confidence_beyond_fov", "latency_ms", "first_seen", "last_seen")
+    CAMERA_ID_FIELD_NUMBER: _ClassVar[int]
+    FRAMES_FIELD_NUMBER: _ClassVar[int]
+    FOV_GIVEN_FIELD_NUMBER: _ClassVar[int]
+    FOV_DETECTED_FIELD_NUMBER: _ClassVar[int]
+    FOV_FALLBACK_FIELD_NUMBER: _ClassVar[int]
+    FALLBACK_RATE_FIELD_NUMBER: _ClassVar[int]
+    FISHEYE_FIELD_NUMBER: _ClassVar[int]
+    FOV_CIRCLE_FIELD_NUMBER: _ClassVar[int]
+    ESTIMATED_FOV_CIRCLE_FIELD_NUMBER: _ClassVar[int]
+    DRIFT_PX_FIELD_NUMBER: _ClassVar[int]
+    MAX_DRIFT_PX_FIELD_NUMBER: _ClassVar[int]
+    DRIFTED_FIELD_NUMBER: _ClassVar[int]
+    DRIFTED_AT_FIELD_NUMBER: _ClassVar[int]
+    MEAN_CONFIDENCE_BEYOND_FOV_FIELD_NUMBER: _ClassVar[int]
+    LATENCY_MS_FIELD_NUMBER: _ClassVar[int]
+    FIRST_SEEN_FIELD_NUMBER: _ClassVar[int]
+    LAST_SEEN_FIELD_NUMBER: _ClassVar[int]
+    camera_id: str
+    frames: int
+    fov_given: int
+    fov_detected: int
+    fov_fallback: int
+    fallback_rate: float
+    fisheye: bool
+    fov_circle: FovCircle
+    estimated_fov_circle: FovCircle
+    drift_px: float
+    max_drift_px: float
+    drifted: bool
+    drifted_at: float
+    mean_confidence_beyond_fov: float
+    latency_ms: float
+    first_seen: float
+    last_seen: float
+    def __init__(self, camera_id: _Optional[str] = ..., frames: _Optional[int] = ..., fov_given: _Optional[int] = ..., fov_detected: _Optional[int] = ..., fov_fallback: _Optional[int] = ..., fallback_rate: _Optional[float] = ..., fisheye: _Optional[bool] = ..., fov_circle: _Optional[_Union[FovCircle, _Mapping]] = ..., estimated_fov_circle: _Optional[_Union[FovCircle, _Mapping]] = ..., drift_px: _Optional[float] = ..., max_drift_px: _Optional[float] = ..., drifted: _Optional[bool] = ..., drifted_at: _Optional[float] = ..., mean_confidence_beyond_fov: _Optional[float] = ..., latency_ms: _Optional[float] = ..., first_seen: _Optional[float] = ..., last_seen: _Optional[float] = ...) -> None: ...
+
+class CameraHealthList(_message.Message):
+    __slots__ = ("tracked", "max_cameras", "drifted", "not_fisheye", "cameras")
+    TRACKED_FIELD_NUMBER: _ClassVar[int]
+    MAX_CAMERAS_FIELD_NUMBER: _ClassVar[int]
+    DRIFTED_FIELD_NUMBER: _ClassVar[int]
+    NOT_FISHEYE_FIELD_NUMBER: _ClassVar[int]
+    CAMERAS_FIELD_NUMBER: _ClassVar[int]
+    tracked: int
+    max_cameras: int
+    drifted: int
+    not_fisheye: int
+    cameras: _containers.RepeatedCompositeFieldContainer[CameraHealth]
+    def __init__(self, tracked: _Optional[int] = ..., max_cameras: _Optional[int] = ..., drifted: _Optional[int] = ..., not_fisheye: _Optional[int] = ..., cameras: _Optional[_Iterable[_Union[CameraHealth, _Mapping]]] = ...) -> None: ...

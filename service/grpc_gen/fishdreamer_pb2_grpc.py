@@ -49,6 +49,11 @@ class FishDreamerStub:
                 request_serializer=fishdreamer_dot_v1_dot_fishdreamer__pb2.GetModelInfoRequest.SerializeToString,
                 response_deserializer=fishdreamer_dot_v1_dot_fishdreamer__pb2.ModelInfo.FromString,
                 _registered_method=True)
+        self.GetCameraHealth = channel.unary_unary(
+                '/fishdreamer.v1.FishDreamer/GetCameraHealth',
+                request_serializer=fishdreamer_dot_v1_dot_fishdreamer__pb2.GetCameraHealthRequest.SerializeToString,
+                response_deserializer=fishdreamer_dot_v1_dot_fishdreamer__pb2.CameraHealthList.FromString,
+                _registered_method=True)
 
 
 class FishDreamerServicer:
@@ -76,6 +81,13 @@ class FishDreamerServicer:
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
+    def GetCameraHealth(self, request, context):
+        """Camera health of the frames that carried a camera_id: one camera, or the most recently seen.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
 
 def add_FishDreamerServicer_to_server(servicer, server):
     rpc_method_handlers = {
@@ -93,6 +105,11 @@ def add_FishDreamerServicer_to_server(servicer, server):
                     servicer.GetModelInfo,
                     request_deserializer=fishdreamer_dot_v1_dot_fishdreamer__pb2.GetModelInfoRequest.FromString,
                     response_serializer=fishdreamer_dot_v1_dot_fishdreamer__pb2.ModelInfo.SerializeToString,
+            ),
+            'GetCameraHealth': grpc.unary_unary_rpc_method_handler(
+                    servicer.GetCameraHealth,
+                    request_deserializer=fishdreamer_dot_v1_dot_fishdreamer__pb2.GetCameraHealthRequest.FromString,
+                    response_serializer=fishdreamer_dot_v1_dot_fishdreamer__pb2.CameraHealthList.SerializeToString,
             ),
     }
     generic_handler = grpc.method_handlers_generic_handler(
@@ -176,6 +193,33 @@ class FishDreamer:
             '/fishdreamer.v1.FishDreamer/GetModelInfo',
             fishdreamer_dot_v1_dot_fishdreamer__pb2.GetModelInfoRequest.SerializeToString,
             fishdreamer_dot_v1_dot_fishdreamer__pb2.ModelInfo.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def GetCameraHealth(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/fishdreamer.v1.FishDreamer/GetCameraHealth',
+            fishdreamer_dot_v1_dot_fishdreamer__pb2.GetCameraHealthRequest.SerializeToString,
+            fishdreamer_dot_v1_dot_fishdreamer__pb2.CameraHealthList.FromString,
             options,
             channel_credentials,
             insecure,
