@@ -1,7 +1,9 @@
-# The demo stack: the service, Prometheus scraping it, Grafana showing it, and a fleet client feeding it.
+# The demo stack: the service, Prometheus scraping it, Jaeger receiving its traces, Grafana showing both, and a
+# fleet client feeding it.
 #   docker compose -f docker/docker-compose.yml up
 #   http://localhost:8000   demo page, /docs, /metrics     localhost:50051  gRPC (fishdreamer.v1)
 #   http://localhost:9090   Prometheus                     http://localhost:3000  Grafana (anonymous viewer)
+#   http://localhost:16686  Jaeger (traces of every request: one span per stage, batches linked)
 
 # Both the service and the fleet client run this image; building it in each (cached) means
 # nothing is ever pulled under a local-only tag.
@@ -18,6 +20,10 @@ services:
     <<: *fishdreamer-image
     environment:
       FISHDREAMER_LOG_FORMAT: json
+      # Tracing is off unless OTEL_* asks for it (service/tracing.py): here every request goes to Jaeger.
+      OTEL_TRACES_EXPORTER: otlp
+      OTEL_EXPORTER_OTLP_ENDPOINT: http://jaeger:4318
+      OTEL_SERVICE_NAME: fishdreamer-serving
     ports:
       - "8000:8000"
       - "50051:50051"
@@ -38,6 +44,13 @@ services:
       - service
     restart: unless-stopped
 
+  # Jaeger v2 all-in-one: OTLP/HTTP on 4318 (the service exports there), the UI and query API on 16686.
+  jaeger:
+    image: jaegertracing/jaeger:2.6.0
+    ports:
+      - "16686:16686"
+    restart: unless-stopped
+
   grafana:
     image: grafana/grafana:11.6.0
     environment:
@@ -53,6 +66,7 @@ services:
       - "3000:3000"
     depends_on:
       - prometheus
+      - jaeger
     restart: unless-stopped
 
   # Streams the bundled sample frames over gRPC CompleteStream once the service reports ready. Its outputs go to

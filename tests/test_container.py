@@ -14,6 +14,7 @@ import re
 import shutil
 import subprocess
 import sys
+import urllib.parse
 import urllib.request
 import zipfile
 from pathlib import Path
@@ -189,7 +190,7 @@ def test_the_wheel_the_image_installs_carries_the_page_samples_and_weights(tmp_p
 # --- compose ---------------------------------------------------------------------------------------
 def test_compose_has_the_demo_stack(compose_config: dict) -> None:
     services = compose_config["services"]
-    assert set(services) == {"service", "prometheus", "grafana", "fleet-client"}
+    assert set(services) == {"service", "prometheus", "grafana", "jaeger", "fleet-client"}
     service = services["service"]
     published = {(int(p["published"]), int(p["target"])) for p in service["ports"]}
     assert published == {(DEFAULTS["http_port"],) * 2, (DEFAULTS["grpc_port"],) * 2}
@@ -253,6 +254,44 @@ def test_dashboard_covers_requests_latency_batching_queue_and_inference() -> Non
         assert metric in expressions, f"no dashboard panel queries {metric}"
 
 
+def test_dashboard_covers_camera_health_and_the_process() -> None:
+    expressions = " ".join(target["expr"] for target in _dashboard_targets())
+    for metric in (
+        "fishdreamer_cameras_drifted",
+        "fishdreamer_cameras_falling_back",
+        "fishdreamer_camera_frames_total",
+        "fishdreamer_camera_drift_pixels_bucket",
+        "fishdreamer_camera_confidence_beyond_fov_bucket",
+        "process_resident_memory_bytes",
+        "process_cpu_seconds_total",
+        "process_open_fds",
+        "python_gc_collections_total",
+    ):
+        assert metric in expressions, f"no dashboard panel queries {metric}"
+    assert "camera_id" not in expressions  # no per-camera series exist to query (cardinality)
+
+
+def test_the_service_exports_its_traces_to_jaeger_which_grafana_reads(compose_config: dict) -> None:
+    from service.tracing import tracing_wanted
+
+    services = compose_config["services"]
+    env = services["service"]["environment"]
+    assert tracing_wanted(env) == "otlp"  # the demo turns tracing on by the standard variables alone
+    endpoint = urllib.parse.urlsplit(env["OTEL_EXPORTER_OTLP_ENDPOINT"])
+    assert (endpoint.hostname, endpoint.port) == ("jaeger", 4318)  # Jaeger v2's OTLP/HTTP receiver
+    assert services["jaeger"]["image"].startswith("jaegertracing/jaeger:2.")  # v2: OTLP in, no agent
+    assert "jaeger" in services["grafana"]["depends_on"]
+    grafana_mounts = {volume.split(":")[1]: Path(volume.split(":")[0]) for volume in services["grafana"]["volumes"]}
+    datasources = grafana_mounts["/etc/grafana/provisioning"] / "datasources" / "jaeger.yml"
+    [jaeger] = yaml.safe_load(datasources.read_text())["datasources"]
+    assert (jaeger["type"], jaeger["url"]) == ("jaeger", "http://jaeger:16686")
+    links = json.loads(DASHBOARD.read_text())["links"]
+    explore = next(link for link in links if link["url"].startswith("/explore"))
+    panes = json.loads(urllib.parse.parse_qs(urllib.parse.urlsplit(explore["url"]).query)["panes"][0])
+    [query] = panes["traces"]["queries"]
+    assert query["datasource"]["uid"] == jaeger["uid"] and query["service"] == env["OTEL_SERVICE_NAME"]
+
+
 def _compose_fleet_command() -> list[str]:
     compose = yaml.safe_load(COMPOSE_FILE.read_text())
     return list(compose["services"]["fleet-client"]["command"])
@@ -275,7 +314,7 @@ def _dashboard_targets() -> list[dict]:
 def _dashboard_metric_names() -> set[str]:
     names = set()
     for target in _dashboard_targets():
-        names.update(re.findall(r"\bfishdreamer_[a-z_]+", target["expr"]))
+        names.update(re.findall(r"\b(?:fishdreamer|process|python)_[a-z_]+", target["expr"]))
     return names
 
 
