@@ -321,8 +321,51 @@ _INFERENCE_SERVICE = _crd(
     },
 )
 
+# monitoring.coreos.com/v1 PrometheusRule (prometheus-operator): groups of alerting / recording rules.
+_RULE = {
+    "type": "object",
+    "required": ["expr"],
+    "oneOf": [{"required": ["alert"]}, {"required": ["record"]}],
+    "additionalProperties": False,
+    "properties": {
+        "alert": _STRING,
+        "record": _STRING,
+        "expr": {"type": ["string", "integer"]},
+        "for": _DURATION,
+        "keep_firing_for": _DURATION,
+        "labels": {"type": "object", "additionalProperties": _STRING},
+        "annotations": {"type": "object", "additionalProperties": _STRING},
+    },
+}
+_PROMETHEUS_RULE = _crd(
+    "monitoring.coreos.com/v1",
+    "PrometheusRule",
+    {
+        "type": "object",
+        "additionalProperties": False,
+        "properties": {
+            "groups": {
+                "type": "array",
+                "items": {
+                    "type": "object",
+                    "required": ["name", "rules"],
+                    "additionalProperties": False,
+                    "properties": {
+                        "name": _STRING,
+                        "interval": _DURATION,
+                        "limit": {"type": "integer"},
+                        "partial_response_strategy": _STRING,
+                        "rules": {"type": "array", "items": _RULE},
+                    },
+                },
+            }
+        },
+    },
+)
+
 CRD_SCHEMAS: dict[tuple[str, str], dict[str, Any]] = {
     ("monitoring.coreos.com/v1", "ServiceMonitor"): _SERVICE_MONITOR,
+    ("monitoring.coreos.com/v1", "PrometheusRule"): _PROMETHEUS_RULE,
     ("keda.sh/v1alpha1", "ScaledObject"): _SCALED_OBJECT,
     ("serving.kserve.io/v1beta1", "InferenceService"): _INFERENCE_SERVICE,
 }

@@ -482,6 +482,43 @@ def _exported(server) -> set[str]:
     return {sample.name for family in text_string_to_metric_families(text) for sample in family.samples}
 
 
+# --- the optional camera-alerts component ----------------------------------------------------------
+CAMERA_ALERTS_OVERLAY = {  # overlays/cpu with the optional component added, as docs/operations.md says to
+    "namespace": "fishdreamer",
+    "resources": ["../../base"],
+    "components": [f"../../components/{c}" for c in ("queue-hpa", "servicemonitor", "cpu", "camera-alerts")],
+}
+
+
+@pytest.fixture(scope="module")
+def camera_alerts(tmp_path_factory) -> list[dict]:
+    return _overlay_copy(tmp_path_factory.mktemp("camera-alerts"), CAMERA_ALERTS_OVERLAY)
+
+
+def test_the_camera_alerts_component_validates_and_needs_only_the_operator(camera_alerts):
+    rule = find(camera_alerts, "PrometheusRule")
+    assert problems(rule) == []
+    assert rule["metadata"]["namespace"] == "fishdreamer"
+    assert rule["metadata"]["labels"]["release"] == "kube-prometheus-stack"  # the operator's default rule selector
+    assert checks.needed_crds(camera_alerts) == {
+        "monitoring.coreos.com/ServiceMonitor",
+        "monitoring.coreos.com/PrometheusRule",
+    }
+    alerts = {r["alert"]: r for group in rule["spec"]["groups"] for r in group["rules"]}
+    assert set(alerts) == {"FishDreamerCameraDrifted", "FishDreamerCameraFallbackRising"}
+    assert "camera_id" not in " ".join(r["expr"] for r in alerts.values())  # aggregates only: no camera label
+    assert problems({**rule, "spec": {"groups": [{"name": "g", "rules": [{"alert": "A"}]}]}})  # the check bites
+
+
+def test_the_camera_alerts_read_metrics_the_server_exports(camera_alerts, configured_server):
+    exported = _exported(configured_server)
+    rule = find(camera_alerts, "PrometheusRule")
+    for group in rule["spec"]["groups"]:
+        for alert in group["rules"]:
+            names = set(re.findall(r"\b(fishdreamer_[a-z_]+)\b", alert["expr"]))
+            assert names and names <= exported, f"{alert['alert']} reads {names - exported}, not exported"
+
+
 def test_the_pod_exports_its_process_metrics(configured_server):
     text = httpx.get(configured_server.url + "/metrics", timeout=5).text
     samples = {s.name: s.value for family in text_string_to_metric_families(text) for s in family.samples}
