@@ -7,6 +7,9 @@ OTLP protobuf it is sent (tests/otlp_receiver.py). No part is mocked.
 from __future__ import annotations
 
 import json
+import os
+import subprocess
+import sys
 import threading
 
 import grpc
@@ -171,3 +174,19 @@ def test_the_otel_environment_turns_tracing_on_and_off(environ, wanted):
 def test_an_unknown_exporter_is_refused_with_the_ones_supported():
     with pytest.raises(ValueError, match="otlp"):
         tracing_wanted({"OTEL_TRACES_EXPORTER": "zipkin"})
+
+
+def test_tracing_off_imports_nothing_of_opentelemetry():
+    """Off costs nothing: no SDK, no exporter, no span objects; the request path only checks for None."""
+    code = (
+        "import sys\n"
+        "from service.core import ServingCore\n"
+        "from service.settings import ServiceSettings\n"
+        "core = ServingCore(ServiceSettings())\n"
+        "assert core.tracing is None\n"
+        "print(sorted(m for m in sys.modules if m.startswith('opentelemetry')))\n"
+    )
+    env = {k: v for k, v in os.environ.items() if not k.startswith("OTEL_")}
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "[]"
