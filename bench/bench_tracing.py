@@ -4,7 +4,10 @@ Two ``fishdreamer serve`` processes with the same settings run side by side, one
 (no ``OTEL_*``), one exporting every request's spans over OTLP/HTTP to a receiver in this process
 (it reads and acknowledges each export, as a collector's front door would). Rounds alternate
 off/on in ABBA order, so drift of a shared machine falls on both alike; the idle server sleeps
-while the other is measured. The table gives each round, the medians and on/off ratios.
+while the other is measured. The table gives each round, the medians and on/off ratios, and each
+server's CPU seconds per frame (from /proc: what a frame costs, whatever share of a shared machine the
+process got). Last, the tracing work of one request alone, in this process: its server span, seven stage
+spans, a batch span and their OTLP encoding, in CPU microseconds, against the traced server's CPU per frame.
 
     .venv/bin/python bench/bench_tracing.py                       # 1280x960 JPEG, c=16, 3 round pairs of 20 s
     .venv/bin/python bench/bench_tracing.py --rounds 2 --round-seconds 10 --size 640x480
@@ -55,6 +58,47 @@ class CollectorFrontDoor:
         threading.Thread(target=self.server.serve_forever, daemon=True).start()
 
 
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU seconds of a process, all threads (proc(5))."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def tracing_cpu_us_per_request(requests: int = 3000) -> float:
+    """CPU µs the tracing of one request costs: service.tracing's spans, exported through the SDK's batch
+    processor to an exporter that does the OTLP protobuf encoding (the HTTP post of 512 spans is left out)."""
+    import time
+
+    from opentelemetry.exporter.otlp.proto.common.trace_encoder import encode_spans
+    from opentelemetry.sdk.trace.export import SpanExporter, SpanExportResult
+
+    from service.tracing import Tracing
+
+    class EncodingExporter(SpanExporter):
+        def export(self, spans):  # type: ignore[no-untyped-def]
+            encode_spans(spans).SerializeToString()
+            return SpanExportResult.SUCCESS
+
+    tracing = Tracing(EncodingExporter())
+    timings = {"decode_at": 0.0, "decode": 0.01, "prepare": 0.01, "queue_wait": 0.01, "inference": 0.1}
+    timings |= {"postprocess_at": 0.2, "postprocess": 0.02, "encode": 0.02}
+    carrier = {"traceparent": "00-4bf92f3577b34da6a3ce929d0e0e4736-00f067aa0ba902b7-01"}
+    started = time.process_time()
+    for _ in range(requests):
+        now = time.perf_counter()
+        trace = tracing.request("http", "POST /complete", carrier)
+        trace.stage("body receive", now, 0.001, body_bytes=200_000)
+        trace.stages({**timings, "decode_at": now, "postprocess_at": now}, now)
+        trace.set(frame_bytes=200_000, frame_width=1280, frame_height=960, batch_size=2, runtime="openvino")
+        trace.set(fov_source="detected", camera_id="pole-1")
+        trace.end(200, None)
+        tracing.batch([trace.span_context], now, 0.1, 2)
+    tracing.provider.force_flush()
+    spent = time.process_time() - started
+    tracing.shutdown()
+    return 1e6 * spent / requests
+
+
 def cpu_flags() -> str:
     for line in Path("/proc/cpuinfo").read_text().splitlines():
         if line.startswith("flags"):
@@ -76,10 +120,12 @@ async def one_round(served, frames: list[bytes], concurrency: int, seconds: floa
                 return False, 0, f"{response.status_code} {response.text[:120]}"
             return True, int(response.headers.get("x-batch-size", "0")), ""
 
+        cpu_before = cpu_seconds(served.process.pid)
         result = await closed_loop(send, len(frames), concurrency, 10**9, seconds)
+        cpu = cpu_seconds(served.process.pid) - cpu_before
     if result.failures:
         raise SystemExit(f"{len(result.failures)} requests failed, e.g. {result.failures[0]}")
-    return result.summary()
+    return {**result.summary(), "cpu_s_per_frame": cpu / max(1, len(result.latencies_s))}
 
 
 def main() -> int:
@@ -130,24 +176,37 @@ def main() -> int:
     print(f"# CPU: {cpu_model()} ({platform.machine()}; {cpu_flags()}), {os.cpu_count()} logical CPUs")
     print(f"# weights: {weights_note}; runtime {args.runtime}; {width}x{height} JPEG q90, c={args.concurrency}")
     print(f"# OTLP exports received: {front.exports} ({front.bytes / 1e6:.1f} MB)")
-    print(f"{'round':>5} {'tracing':>7} {'frames/s':>9} {'p50 ms':>8} {'p99 ms':>8} {'batch':>6}")
+    header = ("round", 5), ("tracing", 7), ("frames", 6), ("frames/s", 9), ("p50 ms", 8), ("p99 ms", 8), ("batch", 6)
+    print(" ".join(f"{name:>{width}}" for name, width in header), f"{'CPU s/frame':>11}")
     for index, mode, summary in rows:
         print(
-            f"{index:>5} {mode:>7} {summary['throughput']:>9.2f} {summary['p50']:>8.0f} {summary['p99']:>8.0f} "
-            f"{summary['mean_batch']:>6.2f}"
+            f"{index:>5} {mode:>7} {summary['ok']:>6} {summary['throughput']:>9.2f} {summary['p50']:>8.0f} "
+            f"{summary['p99']:>8.0f} {summary['mean_batch']:>6.2f} {summary['cpu_s_per_frame']:>11.3f}"
         )
+    keys = ("throughput", "p50", "p99", "cpu_s_per_frame")
+    modes = ("off", "on")
     medians = {
-        mode: {key: statistics.median(s[key] for _, m, s in rows if m == mode) for key in ("throughput", "p50", "p99")}
-        for mode in ("off", "on")
+        mode: {key: statistics.median(r[key] for _, m, r in rows if m == mode) for key in keys} for mode in modes
     }
     for mode in ("off", "on"):
         m = medians[mode]
-        print(f"{'med':>5} {mode:>7} {m['throughput']:>9.2f} {m['p50']:>8.0f} {m['p99']:>8.0f}")
+        print(
+            f"{'med':>5} {mode:>7} {'':>6} {m['throughput']:>9.2f} {m['p50']:>8.0f} {m['p99']:>8.0f} {'':>6} "
+            f"{m['cpu_s_per_frame']:>11.3f}"
+        )
     ratio = medians["on"]["throughput"] / medians["off"]["throughput"]
     per_pair = [on["throughput"] / off["throughput"] for (_, _, off), (_, _, on) in _pairs(rows)]
     print(
         f"on/off frames/s: {ratio:.3f} (cost {100 * (1 - ratio):+.1f} %); per round pair: "
         + ", ".join(f"{r:.3f}" for r in per_pair)
+    )
+    cpu_ratio = medians["on"]["cpu_s_per_frame"] / medians["off"]["cpu_s_per_frame"]
+    print(f"on/off CPU s per frame: {cpu_ratio:.3f}")
+    per_request_us = tracing_cpu_us_per_request()
+    share = per_request_us / 1e6 / medians["on"]["cpu_s_per_frame"]
+    print(
+        f"tracing work alone: {per_request_us:.0f} CPU µs per request (9 spans + OTLP encoding) = "
+        f"{100 * share:.3f} % of the traced server's {medians['on']['cpu_s_per_frame']:.3f} CPU s per frame"
     )
     return 0
 
