@@ -84,7 +84,9 @@ def tracing_cpu_us_per_request(requests: int = 3000) -> float:
     timings |= {"postprocess_at": 0.2, "postprocess": 0.02, "encode": 0.02}
     carrier = {"traceparent": "00-4bf92f3577b34da6a3ce929d0e0e4736-00f067aa0ba902b7-01"}
     started = time.process_time()
-    for _ in range(requests):
+    for index in range(requests):
+        if index % 100 == 0:
+            tracing.provider.force_flush()  # keep the processor's queue (2048 spans) from dropping any
         now = time.perf_counter()
         trace = tracing.request("http", "POST /complete", carrier)
         trace.stage("body receive", now, 0.001, body_bytes=200_000)

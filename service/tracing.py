@@ -63,7 +63,8 @@ class Tracing:
         from opentelemetry.sdk.trace.export import BatchSpanProcessor, SimpleSpanProcessor
         from opentelemetry.trace.propagation.tracecontext import TraceContextTextMapPropagator
 
-        resource = Resource.create({"service.name": os.environ.get("OTEL_SERVICE_NAME") or SERVICE_NAME})
+        named = os.environ.get("OTEL_SERVICE_NAME") or "service.name=" in os.environ.get("OTEL_RESOURCE_ATTRIBUTES", "")
+        resource = Resource.create({} if named else {"service.name": SERVICE_NAME})  # the SDK reads OTEL_* itself
         self.provider = TracerProvider(resource=resource)
         # batch: export off the request path (a thread); simple: at span end, for tests that read at once
         processor = BatchSpanProcessor(exporter) if batch_export else SimpleSpanProcessor(exporter)
