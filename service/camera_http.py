@@ -36,6 +36,16 @@ class CameraHealthRecord(BaseModel):
     last_seen: float
 
 
+class CameraError(BaseModel):
+    """The service's error shape (service.http_app.ErrorResponse), for the statuses these routes answer."""
+
+    error: str = Field(description="Stable machine-readable code: not_found, invalid_request.")
+    detail: str = Field(description="What went wrong and what to send instead.")
+
+
+ERRORS = {422: {"model": CameraError, "description": "A query parameter out of range or of the wrong kind."}}
+
+
 class CameraList(BaseModel):
     tracked: int = Field(description="Cameras in the store.")
     max_cameras: int = Field(description="The store's bound (camera_health_max_cameras).")
@@ -49,7 +59,9 @@ class CameraList(BaseModel):
 def create_router(store: CameraHealth) -> APIRouter:
     router = APIRouter(prefix="/v1/cameras", tags=["camera health"])
 
-    @router.get("", response_model=CameraList, summary="Camera health: the most recently seen cameras")
+    @router.get(
+        "", response_model=CameraList, responses=ERRORS, summary="Camera health: the most recently seen cameras"
+    )
     async def list_cameras(
         limit: int = Query(100, ge=1, le=MAX_LISTED, description="How many cameras to list."),
         only: Literal["drifted", "not_fisheye"] | None = Query(None, description="Only cameras in this state."),
@@ -59,7 +71,7 @@ def create_router(store: CameraHealth) -> APIRouter:
     @router.get(
         "/{camera_id}",
         response_model=CameraHealthRecord,
-        responses={404: {"description": "No frame of this camera_id is in the store."}},
+        responses={404: {"model": CameraError, "description": "No frame of this camera_id is in the store."}, **ERRORS},
         summary="Camera health: one camera",
     )
     async def camera(camera_id: str) -> JSONResponse:
