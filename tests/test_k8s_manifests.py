@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import re
 import shutil
+import subprocess
 
 import grpc
 import httpx
@@ -517,6 +518,18 @@ def test_the_camera_alerts_read_metrics_the_server_exports(camera_alerts, config
         for alert in group["rules"]:
             names = set(re.findall(r"\b(fishdreamer_[a-z_]+)\b", alert["expr"]))
             assert names and names <= exported, f"{alert['alert']} reads {names - exported}, not exported"
+
+
+@pytest.mark.skipif(shutil.which("promtool") is None, reason="no promtool on PATH (Debian package prometheus)")
+def test_the_camera_alerts_fire_when_they_should(camera_alerts, tmp_path):
+    """Prometheus' own rule checker and unit tests (alerts.test.yaml: a drifted camera, a rising fallback rate,
+    and a fleet whose fallback share was always high, which must not fire)."""
+    rule = find(camera_alerts, "PrometheusRule")
+    (tmp_path / "rules.yaml").write_text(yaml.safe_dump({"groups": rule["spec"]["groups"]}))
+    shutil.copy(K8S / "components" / "camera-alerts" / "alerts.test.yaml", tmp_path)
+    for command in (["check", "rules", "rules.yaml"], ["test", "rules", "alerts.test.yaml"]):
+        done = subprocess.run(["promtool", *command], cwd=tmp_path, capture_output=True, text=True, timeout=60)
+        assert done.returncode == 0, done.stdout + done.stderr
 
 
 def test_the_pod_exports_its_process_metrics(configured_server):
