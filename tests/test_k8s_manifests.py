@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import re
 import shutil
+import subprocess
 
 import grpc
 import httpx
@@ -480,6 +481,55 @@ def test_the_readiness_probe_is_the_one_that_leaves_rotation(rendered):
 def _exported(server) -> set[str]:
     text = httpx.get(server.url + "/metrics", timeout=5).text
     return {sample.name for family in text_string_to_metric_families(text) for sample in family.samples}
+
+
+# --- the optional camera-alerts component ----------------------------------------------------------
+CAMERA_ALERTS_OVERLAY = {  # overlays/cpu with the optional component added, as docs/operations.md says to
+    "namespace": "fishdreamer",
+    "resources": ["../../base"],
+    "components": [f"../../components/{c}" for c in ("queue-hpa", "servicemonitor", "cpu", "camera-alerts")],
+}
+
+
+@pytest.fixture(scope="module")
+def camera_alerts(tmp_path_factory) -> list[dict]:
+    return _overlay_copy(tmp_path_factory.mktemp("camera-alerts"), CAMERA_ALERTS_OVERLAY)
+
+
+def test_the_camera_alerts_component_validates_and_needs_only_the_operator(camera_alerts):
+    rule = find(camera_alerts, "PrometheusRule")
+    assert problems(rule) == []
+    assert rule["metadata"]["namespace"] == "fishdreamer"
+    assert rule["metadata"]["labels"]["release"] == "kube-prometheus-stack"  # the operator's default rule selector
+    assert checks.needed_crds(camera_alerts) == {
+        "monitoring.coreos.com/ServiceMonitor",
+        "monitoring.coreos.com/PrometheusRule",
+    }
+    alerts = {r["alert"]: r for group in rule["spec"]["groups"] for r in group["rules"]}
+    assert set(alerts) == {"FishDreamerCameraDrifted", "FishDreamerCameraFallbackRising"}
+    assert "camera_id" not in " ".join(r["expr"] for r in alerts.values())  # aggregates only: no camera label
+    assert problems({**rule, "spec": {"groups": [{"name": "g", "rules": [{"alert": "A"}]}]}})  # the check bites
+
+
+def test_the_camera_alerts_read_metrics_the_server_exports(camera_alerts, configured_server):
+    exported = _exported(configured_server)
+    rule = find(camera_alerts, "PrometheusRule")
+    for group in rule["spec"]["groups"]:
+        for alert in group["rules"]:
+            names = set(re.findall(r"\b(fishdreamer_[a-z_]+)\b", alert["expr"]))
+            assert names and names <= exported, f"{alert['alert']} reads {names - exported}, not exported"
+
+
+@pytest.mark.skipif(shutil.which("promtool") is None, reason="no promtool on PATH (Debian package prometheus)")
+def test_the_camera_alerts_fire_when_they_should(camera_alerts, tmp_path):
+    """Prometheus' own rule checker and unit tests (alerts.test.yaml: a drifted camera, a rising fallback rate,
+    and a fleet whose fallback share was always high, which must not fire)."""
+    rule = find(camera_alerts, "PrometheusRule")
+    (tmp_path / "rules.yaml").write_text(yaml.safe_dump({"groups": rule["spec"]["groups"]}))
+    shutil.copy(K8S / "components" / "camera-alerts" / "alerts.test.yaml", tmp_path)
+    for command in (["check", "rules", "rules.yaml"], ["test", "rules", "alerts.test.yaml"]):
+        done = subprocess.run(["promtool", *command], cwd=tmp_path, capture_output=True, text=True, timeout=60)
+        assert done.returncode == 0, done.stdout + done.stderr
 
 
 def test_the_pod_exports_its_process_metrics(configured_server):

@@ -24,7 +24,9 @@ from service.core.errors import ErrorCode, ServiceError
 from service.core.frame_metrics import FrameMetrics
 from service.core.pipeline import CompletionRequest, CompletionResult, OutputOptions, checked_fov_circle
 from service.core.serving import CoreState, NotReadyError, ServingCore, classify
+from service.core.tracing import TRACE_RESPONSE_HEADER
 from service.grpc.auth import GrpcApiKeyInterceptor
+from service.grpc.cameras import camera_health_list
 from service.grpc.limits import CallLimiter, ProbeLimiter
 from service.grpc.status import GRPC_STATUS, abort_with, grpc_status_of
 from service.grpc.v2 import SERVICE_NAME as V2_SERVICE_NAME
@@ -179,11 +181,18 @@ class FishDreamerServicer(pb_grpc.FishDreamerServicer):
     async def Complete(self, request: pb.CompleteRequest, context: grpc.aio.ServicerContext) -> pb.CompleteResponse:
         try:
             with self.core.handling(
-                transport="grpc", route=METHOD_COMPLETE, request_id=request.request_id, status_of=grpc_status_of
+                transport="grpc",
+                route=METHOD_COMPLETE,
+                request_id=request.request_id,
+                status_of=grpc_status_of,
+                trace_carrier=self.core.tracing and dict(context.invocation_metadata() or ()),
             ) as handled:
                 # the slot lasts until the answer message is built
                 result = await handled.complete(to_completion_request(request, self._deadline(context)))
-                context.set_trailing_metadata(((FOV_SOURCE_METADATA, result.metrics.fov_source),))
+                trailing = [(FOV_SOURCE_METADATA, result.metrics.fov_source)]
+                if handled.trace is not None:
+                    trailing.append((TRACE_RESPONSE_HEADER, handled.trace.traceresponse))
+                context.set_trailing_metadata(tuple(trailing))
                 return to_complete_response(result)
         except ServiceError as error:
             await self._abort(context, error, error.request_id)
@@ -210,6 +219,7 @@ class FishDreamerServicer(pb_grpc.FishDreamerServicer):
                     request_id=frame.request.request_id,
                     status_of=grpc_status_of,
                     check_ready=False,
+                    trace_carrier=self.core.tracing and dict(context.invocation_metadata() or ()),
                 ) as handled:
                     result = await handled.complete(to_completion_request(frame.request, self._deadline(context)))
                     message = pb.StreamResult(frame_id=frame.frame_id, result=to_complete_response(result))
@@ -270,6 +280,15 @@ class FishDreamerServicer(pb_grpc.FishDreamerServicer):
             return to_model_info(self.core.model_info())
         except Exception as exc:
             await self._abort(context, classify(exc))
+            raise
+
+    async def GetCameraHealth(
+        self, request: pb.GetCameraHealthRequest, context: grpc.aio.ServicerContext
+    ) -> pb.CameraHealthList:
+        try:
+            return camera_health_list(self.core.cameras, request)
+        except ServiceError as error:
+            await self._abort(context, error)
             raise
 
 

@@ -29,6 +29,8 @@ from service.core.pipeline import (
     checked_fov_circle,
 )
 from service.core.serving import NotReadyError, RequestHandling, ServingCore, classify
+from service.core.tracing import TRACE_RESPONSE_HEADER
+from service.http import cameras as camera_http
 from service.http.auth import HttpApiKeyMiddleware
 from service.http.handling import (
     BodyCharge,
@@ -37,6 +39,7 @@ from service.http.handling import (
     read_body_in_time,
     route_label,
     run_until_disconnect,
+    trace_body_receive,
 )
 from service.http.head import HeadAsGetMiddleware, allowed_methods
 from service.http.v2 import create_router
@@ -262,7 +265,9 @@ async def parse_complete_request(
     options = parse_options(request.query_params)
     options.fov_circle()  # cheap checks before reading the body
     options.outputs(accepted_image_format(request))
+    received = time.perf_counter()
     body = await read_body_in_time(request, core, charge)
+    trace_body_receive(request, received, len(body))
     if not body:
         raise ServiceError(ErrorCode.EMPTY_BODY, "the request body is empty; send an image")
     gt_image = gt_label = None
@@ -405,6 +410,8 @@ async def _complete_admitted(request: Request, core: ServingCore, handled: Reque
         "X-Batch-Size": str(result.metrics.batch_size),
         "X-FoV-Source": result.metrics.fov_source,  # "fallback": no FoV border found, the inscribed circle assumed
     }
+    if handled.trace is not None:
+        headers[TRACE_RESPONSE_HEADER] = handled.trace.traceresponse
     if image_only:
         media_type = MEDIA_TYPES[result.outputs.completed_image_format]
         return Response(result.outputs.completed_image_png, media_type=media_type, headers=headers)
@@ -491,6 +498,7 @@ def create_app(core: ServingCore) -> FastAPI:
         return Response(core.metrics.render(), media_type=core.metrics.content_type)
 
     app.include_router(create_router(core))
+    app.include_router(camera_http.create_router(core.cameras))
     _include_web_demo(app)
     return app
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import math
+import time
 from collections.abc import Iterator
 from typing import Any
 
@@ -140,6 +141,13 @@ def http_status_of(code: ErrorCode | None) -> int:
     return 200 if code is None else HTTP_STATUS[code]
 
 
+def trace_body_receive(request: Request, received_perf_s: float, body_bytes: int) -> None:
+    """The body's arrival as a stage span of the request's trace (when tracing is on)."""
+    trace = getattr(request.state, "trace", None)
+    if trace is not None:
+        trace.stage("body receive", received_perf_s, time.perf_counter() - received_perf_s, body_bytes=body_bytes)
+
+
 def route_label(method: str, path: str) -> str:
     return f"{method} {path}"
 
@@ -153,7 +161,9 @@ def handling(request: Request, core: ServingCore, path: str, status_of: Any = ht
         route=route_label(request.method, path),
         request_id=request_id_of(request),
         status_of=status_of,
+        trace_carrier=request.headers,  # a W3C traceparent makes the request span its child
     ) as handled:
+        request.state.trace = handled.trace
         yield handled
 
 
