@@ -11,7 +11,8 @@ Each timed repeat runs every configuration once in turn (the order rotated every
 pause before each run so no runtime's spinning thread pool takes cores from the next), so load on
 a shared machine hits all of them alike. Parity against torch fp32 eager on the same random
 batch: image max |Δ| and argmax label agreement. GFLOPs from torch.utils.flop_counter
-(multiply-adds × 2).
+(multiply-adds × 2); achieved GFLOP/s from the median, and its fraction of the CPU's fp32 peak
+(cores × FMA units × vector width × 2 × clock, bench/cpu_peak.py prints where each factor came from).
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ from torch.utils.flop_counter import FlopCounterMode
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from bench.cpu_peak import fp32_peak
 from model.config import create_model, get_config
 from model.errors import FishDreamerError
 from model.predictor import Predictor
@@ -106,6 +108,8 @@ def main() -> int:
     parser.add_argument("--repeats", type=int, default=15)
     parser.add_argument("--gap-ms", type=float, default=200.0, help="idle pause before each timed run (default 200)")
     parser.add_argument("--threads", type=int, default=None, help="intra-op threads of every runtime (default: all)")
+    parser.add_argument("--clock-ghz", type=float, help="clock for the fp32 peak (default: /proc/cpuinfo cpu MHz)")
+    parser.add_argument("--fma-units", type=int, help="FMA units per core for the peak (default: by CPU family)")
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -152,10 +156,11 @@ def main() -> int:
                     median = statistics.median(times[name])
                     rows.append((variant, size, name, b, median, min(times[name]), base / median, *parity[name], flops))
 
+    peak = fp32_peak(args.threads, args.clock_ghz, args.fma_units)
     print(
         f"\nFishDreamer model benchmark, round-robin in one process; torch {torch.__version__}, "
         f"{args.threads or torch.get_num_threads()} threads, {args.repeats} repeats after {args.warmup} warm-up; "
-        f"{cpu_model()}, hardware bf16: {'yes' if has_hardware_bf16() else 'no'}\n"
+        f"{cpu_model()}, hardware bf16: {'yes' if has_hardware_bf16() else 'no'}\n{peak.describe()}\n"
     )
     header = (
         "variant",
@@ -168,13 +173,16 @@ def main() -> int:
         "image max |Δ|",
         "label agreement",
         "GFLOPs/img",
+        "GFLOP/s",
+        "% of fp32 peak",
     )
     print("| " + " | ".join(header) + " |")
     print("|" + "|".join("---" for _ in header) + "|")
     for r in rows:
+        achieved = r[9] * 1000 / r[4]  # GFLOPs per image / seconds per image
         print(
             f"| {r[0]} | {r[1]} | {r[2]} | {r[3]} | {r[4]:.1f} | {r[5]:.1f} | {r[6]:.2f} | {r[7]:.2e} | "
-            f"{100 * r[8]:.3f} % | {r[9]:.2f} |"
+            f"{100 * r[8]:.3f} % | {r[9]:.2f} | {achieved:.1f} | {100 * achieved / peak.gflops:.1f} % |"
         )
     return 0
 

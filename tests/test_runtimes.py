@@ -113,6 +113,9 @@ def test_auto_probe_is_remembered_per_machine_and_weights(
     compact_weights: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     monkeypatch.setenv("FISHDREAMER_CACHE", str(tmp_path))
+    # what is remembered, not whether this (maybe shared) machine was quiet: tests/test_runtime_probe.py
+    monkeypatch.setattr(auto_runtime, "BUSY_SHARE", 1.0)
+    monkeypatch.setattr(auto_runtime, "SPREAD_LIMIT", float("inf"))
     first = Predictor.load(compact_weights, runtime="auto", device="cpu").spec
     (record_file,) = tmp_path.glob("probe-*.json")
     record = json.loads(record_file.read_text())
@@ -134,6 +137,8 @@ def test_auto_probe_is_remembered_per_machine_and_weights(
     record_file.write_text(json.dumps({**record, "winner": "tensorrt fp32"}))
     monkeypatch.undo()
     monkeypatch.setenv("FISHDREAMER_CACHE", str(tmp_path))
+    monkeypatch.setattr(auto_runtime, "BUSY_SHARE", 1.0)
+    monkeypatch.setattr(auto_runtime, "SPREAD_LIMIT", float("inf"))
     remeasured = Predictor.load(compact_weights, runtime="auto", device="cpu").spec
     assert "remembered" not in remeasured.runtime_selection
     assert json.loads(record_file.read_text())["winner"] == f"{remeasured.runtime} fp32"
