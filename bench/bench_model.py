@@ -62,7 +62,7 @@ def channels_last(predictor: Predictor) -> Run:
     return run
 
 
-def configurations(weights: str, threads: int | None) -> dict[str, Run]:
+def configurations(weights: str, threads: int | None, previous_expression: bool, scratch: str) -> dict[str, Run]:
     found: dict[str, Run] = {}
 
     def add(name: str, runtime: str, precision: str = "fp32") -> Predictor | None:
@@ -85,6 +85,16 @@ def configurations(weights: str, threads: int | None) -> dict[str, Run]:
 
         dynamic = OpenVinoRuntime(onnx_cache_path(ov.info), "cpu", "fp32", threads, static_batch_limit=0)
         found["openvino fp32 dynamic batch"] = dynamic.run
+    if previous_expression:  # the exported graph as the previous code wrote it: same weights, same runtimes
+        from model.export import export_onnx
+        from model.runtime.onnx_runtime import OnnxRuntime
+        from model.runtime.openvino_runtime import OpenVinoRuntime
+
+        model, size = eager.runtime.model, eager.spec.input_size
+        path = export_onnx(model, size, Path(scratch) / "tokens.onnx", expression="tokens")
+        found["onnxruntime fp32 [previous expression]"] = OnnxRuntime(path, "cpu", "fp32", threads).run
+        if ov is not None:
+            found["openvino fp32 [previous expression]"] = OpenVinoRuntime(path, "cpu", "fp32", threads).run
     if has_hardware_bf16():
         add("torch bf16 autocast", "torch", "bf16")
         add("openvino bf16", "openvino", "bf16")
@@ -108,6 +118,11 @@ def main() -> int:
     parser.add_argument("--repeats", type=int, default=15)
     parser.add_argument("--gap-ms", type=float, default=200.0, help="idle pause before each timed run (default 200)")
     parser.add_argument("--threads", type=int, default=None, help="intra-op threads of every runtime (default: all)")
+    parser.add_argument(
+        "--previous-expression",
+        action="store_true",
+        help="also time ONNX Runtime / OpenVINO on the export as the previous code wrote it (PCA as token transposes)",
+    )
     parser.add_argument("--clock-ghz", type=float, help="clock for the fp32 peak (default: /proc/cpuinfo cpu MHz)")
     parser.add_argument("--fma-units", type=int, help="FMA units per core for the peak (default: by CPU family)")
     args = parser.parse_args()
@@ -129,7 +144,7 @@ def main() -> int:
             spec = Predictor.load(weights, device="cpu").spec
             size, channels = spec.input_size, spec.input_channels
             flops = gflops(variant, size)
-            runs = configurations(weights, args.threads)
+            runs = configurations(weights, args.threads, args.previous_expression, tmp)
             for b in args.batch_sizes:
                 batch = np.random.default_rng(0).random((b, channels, size, size), dtype=np.float32)
                 reference = runs["torch fp32 eager"](batch)

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import warnings
+from collections.abc import Iterator
 from pathlib import Path
 
 import torch
@@ -17,6 +19,10 @@ OPSET = 17
 # Weights above this go to one ``<name>.onnx.data`` file beside the graph: a protobuf cannot exceed 2 GB,
 # and ONNX Runtime maps external data instead of copying it out of the parsed message.
 EXTERNAL_DATA_BYTES = 256 << 20
+# How the graph is expressed (the same function either way); part of an export's stamp, so a cached export of
+# an older expression is made again. "tokens": the training code's; "folded": the PCA as convolutions.
+EXPRESSIONS = ("tokens", "folded")
+EXPRESSION = "folded"
 
 
 def external_data_path(onnx_path: str | Path) -> Path:
@@ -24,7 +30,26 @@ def external_data_path(onnx_path: str | Path) -> Path:
     return onnx_path.with_name(onnx_path.name + ".data")
 
 
-def export_onnx(model: nn.Module, img_size: int, out_path: str | Path, opset: int = OPSET) -> Path:
+@contextlib.contextmanager
+def expressed_as(model: nn.Module, expression: str) -> Iterator[None]:
+    """The model's heads written as ``expression`` for the duration (models without the choice are unchanged)."""
+    if expression not in EXPRESSIONS:
+        raise ValueError(f"unknown expression {expression!r}; use one of {', '.join(EXPRESSIONS)}")
+    decoder = getattr(model, "bi_decoder", None)
+    previous = getattr(decoder, "expression", None)
+    if previous is None:
+        yield
+        return
+    decoder.expression = expression
+    try:
+        yield
+    finally:
+        decoder.expression = previous
+
+
+def export_onnx(
+    model: nn.Module, img_size: int, out_path: str | Path, opset: int = OPSET, expression: str = EXPRESSION
+) -> Path:
     """Write ``out_path``; the input is ``image`` float32 [batch, C, S, S] (C = the config's input channels:
     3, or 4 for a fill variant), S fixed at ``img_size``.
 
@@ -37,7 +62,7 @@ def export_onnx(model: nn.Module, img_size: int, out_path: str | Path, opset: in
     weight_bytes = sum(t.numel() * t.element_size() for t in model.state_dict().values())
     channels = getattr(getattr(model, "config", None), "input_channels", 3)
     dummy = torch.zeros(2, channels, img_size, img_size)
-    with warnings.catch_warnings(), torch.no_grad():
+    with warnings.catch_warnings(), torch.no_grad(), expressed_as(model, expression):
         warnings.simplefilter("ignore")  # tracer warnings about python-side shape arithmetic (constant here)
         torch.onnx.export(
             model, (dummy,), str(out_path), dynamo=False, opset_version=opset,

@@ -35,6 +35,7 @@ class BiDecoder(nn.Module):
         pca = config.pca
         grid = native_pca_grid(config.img_size, pca.patch_size)
         self.fusion = pca.fusion
+        self.expression = "tokens"  # "folded": the PCA as convolutions (model.export); the same function
 
         # Outpainting entry: all stages at stride 8 -> 1x1 conv -> ConvT to stride 4 = feature P.
         self.conv1 = nn.Sequential(nn.Conv2d(sum(stages), c1, 1, bias=False), nn.BatchNorm2d(c1), nn.ReLU(inplace=True))
@@ -70,6 +71,11 @@ class BiDecoder(nn.Module):
             nn.init.normal_(head.weight, std=0.01)
             nn.init.zeros_(head.bias)
 
+    def _cross(self, attention: PolarCrossAttention, x: Tensor, y: Tensor, out_conv: nn.Conv2d) -> Tensor:
+        if self.expression == "folded":
+            return attention.forward_into(x, y, out_conv)
+        return out_conv(attention(x, y))
+
     def forward(self, feats: list[Tensor]) -> tuple[Tensor, Tensor]:
         size8 = feats[1].shape[2:]
         painting = self.conv2(self.conv1(torch.cat([resize(f, size8) for f in feats], dim=1)))
@@ -83,13 +89,13 @@ class BiDecoder(nn.Module):
 
         semantic = fpn_outs[0]
         if self.fusion in ("bi", "p2s"):
-            semantic = semantic + self.conv6(self.atten1(semantic, self.conv8_1(painting)))
+            semantic = semantic + self._cross(self.atten1, semantic, self.conv8_1(painting), self.conv6)
         fpn_outs[0] = semantic
         fused = self.fpn_bottleneck(torch.cat([resize(f, semantic.shape[2:]) for f in fpn_outs], dim=1))
         seg_logits = self.conv_seg(self.dropout(fused))
 
         if self.fusion in ("bi", "s2p"):
-            painting = painting + self.conv7(self.atten2(self.conv8_2(painting), fused))
+            painting = painting + self._cross(self.atten2, self.conv8_2(painting), fused, self.conv7)
         image = self.conv5(self.conv4(self.conv3(painting)))
         return image, seg_logits
 

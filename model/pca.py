@@ -146,6 +146,47 @@ class PolarCrossAttention(nn.Module):
         out = out.view(b, h // p, w // p, p, p, -1).permute(0, 5, 1, 3, 2, 4)
         return out.reshape(b, -1, h, w)
 
+    # The same function in convolutions (the exported expression): no 6-D token transposes, no
+    # [B, M*C, H, W] output. Weights are derived from the parameters in the graph (constant-folded
+    # at export), so checkpoints are unchanged.
+
+    def _embed_as_conv(self, x: Tensor, rings: Tensor) -> Tensor:
+        """``to_patch_embedding(_tokens(x, rings))``: LayerNorm + Linear over a patch = a stride-p conv."""
+        p = self.config.patch_size
+        norm, linear = self.to_patch_embedding[1], self.to_patch_embedding[2]
+        dim, token_dim = linear.out_features, linear.in_features  # ints, not traced shapes: static kernels
+        masked = (x.unsqueeze(1) * rings.unsqueeze(1)).flatten(1, 2)  # flatten: static channels for the exporter
+        # token feature k = (row * p + col) * M*C + mask-major channel: the Linear's columns as a p x p kernel
+        kernel = (linear.weight * norm.weight).view(dim, p, p, token_dim // (p * p)).permute(0, 3, 1, 2)
+        w_gamma = (linear.weight * norm.weight).sum(1).view(1, dim, 1, 1)
+        w_beta = (linear.weight @ norm.bias + linear.bias).view(1, dim, 1, 1)
+        # the rings partition the map, so a token's sum and sum of squares are those of x over its patch
+        mean = F.avg_pool2d(x.sum(1, keepdim=True), p) * (p * p / token_dim)
+        mean_sq = F.avg_pool2d((x * x).sum(1, keepdim=True), p) * (p * p / token_dim)
+        rstd = torch.rsqrt(mean_sq - mean * mean + norm.eps)
+        embedded = rstd * (F.conv2d(masked, kernel, stride=p) - mean * w_gamma) + w_beta
+        return self.to_patch_embedding[3](embedded.flatten(2).transpose(1, 2))
+
+    def forward_into(self, x: Tensor, y: Tensor, out_conv: nn.Conv2d) -> Tensor:
+        """``out_conv(self(x, y))`` for a 1x1 ``out_conv``: the output Linear, un-patching and out_conv fold
+        into one stride-p transposed conv plus a constant per-position bias."""
+        b, _, h, w = x.shape
+        p = self.config.patch_size
+        if h % p or w % p:
+            raise ValueError(f"PCA needs a feature map divisible by the patch size {p}, got {h}x{w}")
+        rings = polar_rings(self.config.num_masks, h, w, x.device, x.dtype)
+        pos = self._positions(h // p, w // p)
+        attended = self.attention(self._embed_as_conv(x, rings) + pos, self._embed_as_conv(y, rings) + pos)
+        token_dim, dim = self.linear.out_features, self.linear.in_features
+        mc = token_dim // (p * p)
+        mix = out_conv.weight.view(out_conv.out_channels, mc)
+        # Linear row (row * p + col) * M*C + channel -> a [dim, M*C, p, p] un-patching kernel, then mixed
+        kernel = torch.einsum("rcmd,om->dorc", self.linear.weight.view(p, p, mc, dim), mix)
+        bias = torch.einsum("rcm,om->orc", self.linear.bias.view(p, p, mc), mix)
+        bias = bias + out_conv.bias.view(-1, 1, 1) if out_conv.bias is not None else bias
+        grid = attended.transpose(1, 2).reshape(b, dim, h // p, w // p)
+        return F.conv_transpose2d(grid, kernel, stride=p) + bias.repeat(1, h // p, w // p)
+
 
 def native_pca_grid(img_size: int, patch_size: int) -> int:
     """Token grid side at the config's native input size (PCA runs on the stride-4 map)."""

@@ -69,9 +69,15 @@ def onnx_cache_path(info: WeightsInfo) -> Path:
     return cache_dir() / f"{info.variant}-{weights_key(info)}.onnx"
 
 
+def onnx_stamp(info: WeightsInfo) -> str:
+    from model.export import EXPRESSION
+
+    return f"{info.sha256} {EXPRESSION}"  # an export of the same weights in an older expression is made again
+
+
 def _onnx_is_current(onnx_path: Path, info: WeightsInfo) -> bool:
     stamp = onnx_path.with_suffix(".sha256")
-    return onnx_path.exists() and stamp.exists() and stamp.read_text().strip() == info.sha256
+    return onnx_path.exists() and stamp.exists() and stamp.read_text().strip() == onnx_stamp(info)
 
 
 def _onnx_file(model, info: WeightsInfo) -> Path:
@@ -82,7 +88,7 @@ def _onnx_file(model, info: WeightsInfo) -> Path:
     if not _onnx_is_current(onnx_path, info):
         log.info("exporting %s to ONNX at %s (once per weights file)", info.variant, onnx_path)
         export_onnx(model, info.input_size, onnx_path)
-        onnx_path.with_suffix(".sha256").write_text(info.sha256 + "\n")
+        onnx_path.with_suffix(".sha256").write_text(onnx_stamp(info) + "\n")
     return onnx_path
 
 

@@ -99,12 +99,13 @@ def cmd_import_official(args: argparse.Namespace) -> int:
 
 def cmd_export_onnx(args: argparse.Namespace) -> int:
     from model.export import export_onnx, external_data_path
+    from model.predictor import onnx_stamp
     from model.weights import load_weights
 
     model, info = load_weights(args.weights)
     out = args.out or info.path / "model.onnx"
     export_onnx(model, info.input_size, out, opset=args.opset)
-    out.with_suffix(".sha256").write_text(info.sha256 + "\n")  # lets the onnxruntime runtime reuse this export
+    out.with_suffix(".sha256").write_text(onnx_stamp(info) + "\n")  # lets the onnxruntime runtime reuse this export
     data = external_data_path(out)
     beside = f", weights in {data.name} beside it" if data.exists() else ""
     print(f"wrote {out} ({info.variant}, input [batch, 3, {info.input_size}, {info.input_size}]{beside})")
