@@ -155,7 +155,8 @@ class PolarCrossAttention(nn.Module):
         p = self.config.patch_size
         norm, linear = self.to_patch_embedding[1], self.to_patch_embedding[2]
         dim, token_dim = linear.out_features, linear.in_features  # ints, not traced shapes: static kernels
-        masked = (x.unsqueeze(1) * rings.unsqueeze(1)).flatten(1, 2)  # flatten: static channels for the exporter
+        # mask-major copies as 4-D products and a concat: a 5-D broadcast costs runtimes two layout reorders
+        masked = torch.cat([x * rings[k : k + 1] for k in range(self.config.num_masks)], dim=1)
         # token feature k = (row * p + col) * M*C + mask-major channel: the Linear's columns as a p x p kernel
         kernel = (linear.weight * norm.weight).view(dim, p, p, token_dim // (p * p)).permute(0, 3, 1, 2)
         w_gamma = (linear.weight * norm.weight).sum(1).view(1, dim, 1, 1)
