@@ -280,9 +280,7 @@ def main() -> int:
         print(f"# weights: {source}; runtime {args.runtime}, {args.threads} threads, max batch "
               f"{args.max_batch_size}, delay {args.max_batch_delay_ms} ms; {profile.rounds} rounds; "
               f"peers {' '.join(args.peers)}", flush=True)  # fmt: skip
-        background = [
-            subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(args.background_load)
-        ]
+        background = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(args.background_load)]
         results: dict[tuple[str, str, str], list[dict[str, float]]] = {}
         startups: dict[str, list[float]] = {peer: [] for peer in args.peers}
         try:

@@ -1,6 +1,6 @@
 """LitServe serving FrameWork: its API server process plus one inference worker that batches.
 
-    bench/peers/.venv-litserve/bin/python bench/peers/serve_litserve.py --weights W --port 8000
+bench/peers/.venv-litserve/bin/python bench/peers/serve_litserve.py --weights W --port 8000
 """
 
 from __future__ import annotations
@@ -12,9 +12,9 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
-import litserve as ls  # noqa: E402
+import litserve as ls
 
-from bench.peers.stages import FrameWork, PeerSettings, add_settings_arguments, settings_from  # noqa: E402
+from bench.peers.stages import FrameWork, PeerSettings, add_settings_arguments, settings_from
 
 
 class FrameAPI(ls.LitAPI):
@@ -45,7 +45,8 @@ def main() -> int:
     parser = argparse.ArgumentParser()
     add_settings_arguments(parser)
     args = parser.parse_args()
-    server = ls.LitServer(FrameAPI(settings_from(args)), accelerator="cpu", devices=1, workers_per_device=1, timeout=300)
+    api = FrameAPI(settings_from(args))
+    server = ls.LitServer(api, accelerator="cpu", devices=1, workers_per_device=1, timeout=300)
     server.run(host="127.0.0.1", port=args.port, log_level="warning", generate_client_file=False)
     return 0
 

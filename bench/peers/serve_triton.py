@@ -16,12 +16,12 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
-import numpy as np  # noqa: E402
-from pytriton.decorators import batch  # noqa: E402
-from pytriton.model_config import DynamicBatcher, ModelConfig, Tensor  # noqa: E402
-from pytriton.triton import Triton, TritonConfig  # noqa: E402
+import numpy as np
+from pytriton.decorators import batch
+from pytriton.model_config import DynamicBatcher, ModelConfig, Tensor
+from pytriton.triton import Triton, TritonConfig
 
-from bench.peers.stages import FrameWork, add_settings_arguments, settings_from  # noqa: E402
+from bench.peers.stages import FrameWork, add_settings_arguments, settings_from
 
 
 def main() -> int:
