@@ -13,6 +13,9 @@ a shared machine hits all of them alike. Parity against torch fp32 eager on the 
 batch: image max |Δ| and argmax label agreement. GFLOPs from torch.utils.flop_counter
 (multiply-adds × 2); achieved GFLOP/s from the median, and its fraction of the CPU's fp32 peak
 (cores × FMA units × vector width × 2 × clock, bench/cpu_peak.py prints where each factor came from).
+The GFLOPs are the training expression's for every row (the same function), so GFLOP/s compares speed.
+``--previous-expression`` adds ONNX Runtime and OpenVINO on the export as the previous code wrote it
+(the PCA as token transposes) beside the served one, for an old-vs-new ratio measured in one run.
 """
 
 from __future__ import annotations

@@ -16,7 +16,13 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
+import cv2
 import numpy as np
+
+if not hasattr(cv2, "IMWRITE_PNG_FILTER"):
+    # PyTriton's Python backend stub is built for numpy 1.x, which holds OpenCV at 4.11 here: it has no PNG
+    # filter choice and ignores the key, so this peer's PNGs use OpenCV's default filter (same pixels).
+    cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_UP = 19, 32  # OpenCV >= 4.12's values
 from pytriton.decorators import batch
 from pytriton.model_config import DynamicBatcher, ModelConfig, Tensor
 from pytriton.triton import Triton, TritonConfig
