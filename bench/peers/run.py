@@ -64,7 +64,8 @@ def peer_python(peer: str) -> Path:
 def start_peer(peer: str, settings: PeerSettings, scratch: Path) -> Served:
     if peer == "fishdreamer":
         return start_fishdreamer(
-            settings.weights, runtime=settings.runtime, torch_threads=settings.threads,
+            settings.weights,
+            log_path=scratch / "fishdreamer.log", runtime=settings.runtime, torch_threads=settings.threads,
             max_batch_size=settings.max_batch_size, max_batch_delay_ms=settings.max_batch_delay_ms,
             max_queue=512, request_timeout_s=600,
         )  # fmt: skip
