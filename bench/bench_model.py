@@ -11,7 +11,11 @@ Each timed repeat runs every configuration once in turn (the order rotated every
 pause before each run so no runtime's spinning thread pool takes cores from the next), so load on
 a shared machine hits all of them alike. Parity against torch fp32 eager on the same random
 batch: image max |Δ| and argmax label agreement. GFLOPs from torch.utils.flop_counter
-(multiply-adds × 2).
+(multiply-adds × 2); achieved GFLOP/s from the median, and its fraction of the CPU's fp32 peak
+(cores × FMA units × vector width × 2 × clock, bench/cpu_peak.py prints where each factor came from).
+The GFLOPs are the training expression's for every row (the same function), so GFLOP/s compares speed.
+``--previous-expression`` adds ONNX Runtime and OpenVINO on the export as the previous code wrote it
+(the PCA as token transposes) beside the served one, for an old-vs-new ratio measured in one run.
 """
 
 from __future__ import annotations
@@ -31,6 +35,7 @@ from torch.utils.flop_counter import FlopCounterMode
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from bench.cpu_peak import fp32_peak
 from model.errors import FishDreamerError
 from model.predictor import Predictor
 from model.registry import create_model, get_config
@@ -60,7 +65,7 @@ def channels_last(predictor: Predictor) -> Run:
     return run
 
 
-def configurations(weights: str, threads: int | None) -> dict[str, Run]:
+def configurations(weights: str, threads: int | None, previous_expression: bool, scratch: str) -> dict[str, Run]:
     found: dict[str, Run] = {}
 
     def add(name: str, runtime: str, precision: str = "fp32") -> Predictor | None:
@@ -83,6 +88,16 @@ def configurations(weights: str, threads: int | None) -> dict[str, Run]:
 
         dynamic = OpenVinoRuntime(onnx_cache_path(ov.info), "cpu", "fp32", threads, static_batch_limit=0)
         found["openvino fp32 dynamic batch"] = dynamic.run
+    if previous_expression:  # the exported graph as the previous code wrote it: same weights, same runtimes
+        from model.export import export_onnx
+        from model.runtime.onnx_runtime import OnnxRuntime
+        from model.runtime.openvino_runtime import OpenVinoRuntime
+
+        model, size = eager.runtime.model, eager.spec.input_size
+        path = export_onnx(model, size, Path(scratch) / "tokens.onnx", expression="tokens")
+        found["onnxruntime fp32 [previous expression]"] = OnnxRuntime(path, "cpu", "fp32", threads).run
+        if ov is not None:
+            found["openvino fp32 [previous expression]"] = OpenVinoRuntime(path, "cpu", "fp32", threads).run
     if has_hardware_bf16():
         add("torch bf16 autocast", "torch", "bf16")
         add("openvino bf16", "openvino", "bf16")
@@ -106,6 +121,13 @@ def main() -> int:
     parser.add_argument("--repeats", type=int, default=15)
     parser.add_argument("--gap-ms", type=float, default=200.0, help="idle pause before each timed run (default 200)")
     parser.add_argument("--threads", type=int, default=None, help="intra-op threads of every runtime (default: all)")
+    parser.add_argument(
+        "--previous-expression",
+        action="store_true",
+        help="also time ONNX Runtime / OpenVINO on the export as the previous code wrote it (PCA as token transposes)",
+    )
+    parser.add_argument("--clock-ghz", type=float, help="clock for the fp32 peak (default: /proc/cpuinfo cpu MHz)")
+    parser.add_argument("--fma-units", type=int, help="FMA units per core for the peak (default: by CPU family)")
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -125,7 +147,7 @@ def main() -> int:
             spec = Predictor.load(weights, device="cpu").spec
             size, channels = spec.input_size, spec.input_channels
             flops = gflops(variant, size)
-            runs = configurations(weights, args.threads)
+            runs = configurations(weights, args.threads, args.previous_expression, tmp)
             for b in args.batch_sizes:
                 batch = np.random.default_rng(0).random((b, channels, size, size), dtype=np.float32)
                 reference = runs["torch fp32 eager"](batch)
@@ -152,10 +174,11 @@ def main() -> int:
                     median = statistics.median(times[name])
                     rows.append((variant, size, name, b, median, min(times[name]), base / median, *parity[name], flops))
 
+    peak = fp32_peak(args.threads, args.clock_ghz, args.fma_units)
     print(
         f"\nFishDreamer model benchmark, round-robin in one process; torch {torch.__version__}, "
         f"{args.threads or torch.get_num_threads()} threads, {args.repeats} repeats after {args.warmup} warm-up; "
-        f"{cpu_model()}, hardware bf16: {'yes' if has_hardware_bf16() else 'no'}\n"
+        f"{cpu_model()}, hardware bf16: {'yes' if has_hardware_bf16() else 'no'}\n{peak.describe()}\n"
     )
     header = (
         "variant",
@@ -168,13 +191,16 @@ def main() -> int:
         "image max |Δ|",
         "label agreement",
         "GFLOPs/img",
+        "GFLOP/s",
+        "% of fp32 peak",
     )
     print("| " + " | ".join(header) + " |")
     print("|" + "|".join("---" for _ in header) + "|")
     for r in rows:
+        achieved = r[9] * 1000 / r[4]  # GFLOPs per image / seconds per image
         print(
             f"| {r[0]} | {r[1]} | {r[2]} | {r[3]} | {r[4]:.1f} | {r[5]:.1f} | {r[6]:.2f} | {r[7]:.2e} | "
-            f"{100 * r[8]:.3f} % | {r[9]:.2f} |"
+            f"{100 * r[8]:.3f} % | {r[9]:.2f} | {achieved:.1f} | {100 * achieved / peak.gflops:.1f} % |"
         )
     return 0
 
