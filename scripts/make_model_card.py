@@ -259,7 +259,6 @@ model's confidence and the normalised radius ρ = distance / r_FoV (0 beyond the
 de-blocking {"on" if blend.get("deblock") else "off"}). Calibrated with `fishdreamer calibrate-blend` on
 {sets} — data no evaluation above uses — as each cell's least-squares weight, shrunk by
 {blend["provenance"].get("shrink", 1.0):g} (the factor that predicted held-out calibration photographs best).
-least-squares weight.
 
 {chr(10).join(lines)}
 """
