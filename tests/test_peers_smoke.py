@@ -12,7 +12,7 @@ from bench.peers.run import make_sender, peer_python, start_peer
 from bench.peers.stages import PeerSettings
 
 
-@pytest.mark.parametrize("peer", ["triton", "litserve"])
+@pytest.mark.parametrize("peer", ["triton", "litserve", "ray", "bentoml", "mlserver"])
 def test_a_peer_serves_the_same_checked_answer(peer: str, compact_weights: Path, tmp_path: Path) -> None:
     if not peer_python(peer).exists():
         pytest.skip(f"no bench/peers/.venv-{peer} (bench/peers/setup {peer})")

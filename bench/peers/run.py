@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import base64
 import json
 import os
 import statistics
@@ -52,7 +53,10 @@ from bench.loadgen import (  # noqa: E402
 from bench.peers.stages import PeerSettings  # noqa: E402
 
 PEERS_DIR = Path(__file__).resolve().parent
-PEERS = ("fishdreamer", "triton", "litserve")
+PEERS = ("fishdreamer", "triton", "litserve", "ray", "bentoml", "mlserver")
+READY = {"triton": "/v2/models/fishdreamer/ready", "mlserver": "/v2/models/fishdreamer/ready", "bentoml": "/readyz"}
+ROUTE = {"triton": "/v2/models/fishdreamer/infer", "mlserver": "/v2/models/fishdreamer/infer"}
+THREE_PORTS = {"triton", "mlserver"}  # HTTP on p, gRPC on p+1, metrics on p+2
 _TICKS = os.sysconf("SC_CLK_TCK")
 
 
@@ -72,7 +76,7 @@ def start_peer(peer: str, settings: PeerSettings, scratch: Path) -> Served:
     python = peer_python(peer)
     if not python.exists():
         raise SystemExit(f"{peer}: no venv at {python.parent.parent}; run bench/peers/setup {peer}")
-    port = free_port() if peer != "triton" else _three_free_ports()
+    port = _three_free_ports() if peer in THREE_PORTS else free_port()
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     process = subprocess.Popen(
         [str(python), str(PEERS_DIR / f"serve_{peer}.py"), *settings.argv(), "--port", str(port)],
@@ -80,14 +84,12 @@ def start_peer(peer: str, settings: PeerSettings, scratch: Path) -> Served:
         stdout=(scratch / f"{peer}.log").open("ab"), stderr=subprocess.STDOUT,
     )  # fmt: skip
     url = f"http://127.0.0.1:{port}"
-    ready = "/v2/models/fishdreamer/ready" if peer == "triton" else "/health"
-    wait_http_ready(process, url + ready, timeout=600)
-    path = "/v2/models/fishdreamer/infer" if peer == "triton" else "/predict"
-    return Served(process, url, path, group=True)
+    wait_http_ready(process, url + READY.get(peer, "/health"), timeout=600)
+    return Served(process, url, ROUTE.get(peer, "/predict"), group=True)
 
 
 def _three_free_ports() -> int:
-    """A port p with p+1 (gRPC) and p+2 (metrics) free too: Triton opens all three."""
+    """A port p with p+1 (gRPC) and p+2 (metrics) free too: Triton and MLServer open all three."""
     import socket
 
     for _ in range(50):
@@ -99,7 +101,7 @@ def _three_free_ports() -> int:
             return port
         except OSError:
             continue
-    raise SystemExit("no three consecutive free ports for Triton")
+    raise SystemExit("no three consecutive free ports")
 
 
 # --- one request, in each peer's own protocol -----------------------------------------------------
@@ -122,6 +124,14 @@ def make_sender(peer: str, client, path: str, frames: list[bytes], checker: Imag
             split = int(response.headers.get("Inference-Header-Content-Length", len(response.content)))
             tensor = response.content[split:]
             body = json.loads(tensor[4 : 4 + struct.unpack("<I", tensor[:4])[0]])
+        elif peer == "mlserver":  # KServe v2 JSON (MLServer has no binary extension): the frame as base64 BYTES
+            request = {"inputs": [{"name": "frame", "shape": [1], "datatype": "BYTES",
+                                   "parameters": {"content_type": "base64"},
+                                   "data": [base64.b64encode(data).decode("ascii")]}]}  # fmt: skip
+            response = await client.post(path, json=request)
+            if response.status_code != 200:
+                return False, 0, f"{response.status_code}: {response.text[:200]}"
+            body = json.loads(response.json()["outputs"][0]["data"][0])
         else:
             route = "/complete" if peer == "fishdreamer" else path
             response = await client.post(route, files={"image": ("frame.jpg", data, "image/jpeg")})
