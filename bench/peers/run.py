@@ -138,6 +138,8 @@ def make_sender(peer: str, client, path: str, frames: list[bytes], checker: Imag
             if response.status_code != 200:
                 return False, 0, f"{response.status_code}: {response.text[:200]}"
             body = response.json()
+            if peer == "bentoml":  # a batchable API answers each request's own batch: a list of one answer
+                body = body[0]
         if checker is not None:
             problem = checker.check(index, body)
             if problem:
