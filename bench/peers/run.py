@@ -6,8 +6,10 @@
     .venv/bin/python bench/peers/run.py --peers fishdreamer triton --background-load 1
 
 Peers: ``fishdreamer`` (this service), ``triton`` (PyTriton 0.7.0: tritonserver + DynamicBatcher),
-``litserve``. Each serves bench/peers/stages.py's FrameWork (the service pipeline's stage functions)
-with the same runtime, threads, max batch size and batch delay. One server runs at a time, started
+``litserve``, ``ray`` (Ray Serve, ``@serve.batch``), ``bentoml`` (BentoML 1.4, ``batchable=True``) and
+``mlserver`` (MLServer 1.7, a custom MLModel with adaptive batching). Each serves bench/peers/stages.py's
+FrameWork (the service pipeline's stage functions) with the same runtime, threads, max batch size and batch
+delay (BentoML's batch window is its own adaptive one: it has no fixed delay to set). One server runs at a time, started
 afresh each round (start-up to ready is measured), the order rotated between rounds; medians over the
 rounds with their spread (max - min).
 
