@@ -25,7 +25,9 @@ class FrameAPI(ls.LitAPI):
     def setup(self, device: str) -> None:
         self.work = FrameWork(self.settings)
 
-    def decode_request(self, request: Any) -> Any:
+    # No annotations on decode_request's request nor encode_response's return: LitServe takes them for the
+    # route's request and response types, and postponed annotations make them strings (FastAPI's 422 "query request").
+    def decode_request(self, request):
         return self.work.prepare(request["image"].file.read())
 
     def batch(self, inputs: list[Any]) -> list[Any]:
@@ -37,7 +39,7 @@ class FrameAPI(ls.LitAPI):
     def unbatch(self, outputs: list[Any]) -> list[Any]:
         return outputs
 
-    def encode_response(self, output: Any) -> dict[str, Any]:
+    def encode_response(self, output: Any):
         return self.work.answer(output)
 
 
