@@ -9,9 +9,9 @@ Peers: ``fishdreamer`` (this service), ``triton`` (PyTriton 0.7.0: tritonserver 
 ``litserve``, ``ray`` (Ray Serve, ``@serve.batch``), ``bentoml`` (BentoML 1.4, ``batchable=True``) and
 ``mlserver`` (MLServer 1.7, a custom MLModel with adaptive batching). Each serves bench/peers/stages.py's
 FrameWork (the service pipeline's stage functions) with the same runtime, threads, max batch size and batch
-delay (BentoML's batch window is its own adaptive one: it has no fixed delay to set). One server runs at a time, started
-afresh each round (start-up to ready is measured), the order rotated between rounds; medians over the
-rounds with their spread (max - min).
+delay (BentoML's batch window is its own adaptive one: it has no fixed delay to set). One server runs at a
+time, started afresh each round (start-up to ready is measured), the order rotated between rounds; medians
+over the rounds with their spread (max - min).
 
 The load generator (this process, httpx on loopback) sends each server the same frames: closed loop
 at each concurrency, then open loop at a fixed rate of 50 % and 90 % of the capacity that server just
