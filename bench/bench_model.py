@@ -188,7 +188,7 @@ def main() -> int:
         "ms/img (median)",
         "ms/img (best)",
         "× torch eager",
-        "image max |Δ|",
+        "image max \\|Δ\\|",  # escaped: the table is markdown
         "label agreement",
         "GFLOPs/img",
         "GFLOP/s",
