@@ -14,8 +14,10 @@ batch: image max |Δ| and argmax label agreement. GFLOPs from torch.utils.flop_c
 (multiply-adds × 2); achieved GFLOP/s from the median, and its fraction of the CPU's fp32 peak
 (cores × FMA units × vector width × 2 × clock, bench/cpu_peak.py prints where each factor came from).
 The GFLOPs are the training expression's for every row (the same function), so GFLOP/s compares speed.
-``--previous-expression`` adds ONNX Runtime and OpenVINO on the export as the previous code wrote it
-(the PCA as token transposes) beside the served one, for an old-vs-new ratio measured in one run.
+``--previous-expression`` adds ONNX Runtime and OpenVINO on the exports as earlier code wrote them
+(``tokens``: the PCA as token transposes; ``folded``: the PCA as convolutions) beside the served one
+(``lean``: folded, the output conv as model.subpixel writes it, the logits upsampled per channel), for
+old-vs-new ratios measured in one run.
 """
 
 from __future__ import annotations
@@ -43,6 +45,7 @@ from model.runtime.cpu_features import cpu_model, has_hardware_bf16
 from model.weights import EMBEDDED_DEFAULT, TENSORS_FILE, save_weights
 
 Run = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
+PREVIOUS_EXPRESSIONS = ("tokens", "folded")  # model.export: what earlier commits served
 
 
 def gflops(variant: str, size: int) -> float:
@@ -88,16 +91,17 @@ def configurations(weights: str, threads: int | None, previous_expression: bool,
 
         dynamic = OpenVinoRuntime(onnx_cache_path(ov.info), "cpu", "fp32", threads, static_batch_limit=0)
         found["openvino fp32 dynamic batch"] = dynamic.run
-    if previous_expression:  # the exported graph as the previous code wrote it: same weights, same runtimes
+    if previous_expression:  # the exported graph as earlier code wrote it: same weights, same runtimes
         from model.export import export_onnx
         from model.runtime.onnx_runtime import OnnxRuntime
         from model.runtime.openvino_runtime import OpenVinoRuntime
 
         model, size = eager.runtime.model, eager.spec.input_size
-        path = export_onnx(model, size, Path(scratch) / "tokens.onnx", expression="tokens")
-        found["onnxruntime fp32 [previous expression]"] = OnnxRuntime(path, "cpu", "fp32", threads).run
-        if ov is not None:
-            found["openvino fp32 [previous expression]"] = OpenVinoRuntime(path, "cpu", "fp32", threads).run
+        for expression in PREVIOUS_EXPRESSIONS:
+            path = export_onnx(model, size, Path(scratch) / f"{expression}.onnx", expression=expression)
+            found[f"onnxruntime fp32 [{expression} expression]"] = OnnxRuntime(path, "cpu", "fp32", threads).run
+            if ov is not None:
+                found[f"openvino fp32 [{expression} expression]"] = OpenVinoRuntime(path, "cpu", "fp32", threads).run
     if has_hardware_bf16():
         add("torch bf16 autocast", "torch", "bf16")
         add("openvino bf16", "openvino", "bf16")
@@ -124,7 +128,7 @@ def main() -> int:
     parser.add_argument(
         "--previous-expression",
         action="store_true",
-        help="also time ONNX Runtime / OpenVINO on the export as the previous code wrote it (PCA as token transposes)",
+        help="also time ONNX Runtime / OpenVINO on the exports as earlier code wrote them (tokens, folded)",
     )
     parser.add_argument("--clock-ghz", type=float, help="clock for the fp32 peak (default: /proc/cpuinfo cpu MHz)")
     parser.add_argument("--fma-units", type=int, help="FMA units per core for the peak (default: by CPU family)")

@@ -20,9 +20,11 @@ OPSET = 17
 # and ONNX Runtime maps external data instead of copying it out of the parsed message.
 EXTERNAL_DATA_BYTES = 256 << 20
 # How the graph is expressed (the same function either way); part of an export's stamp, so a cached export of
-# an older expression is made again. "tokens": the training code's; "folded": the PCA as convolutions.
-EXPRESSIONS = ("tokens", "folded")
-EXPRESSION = "folded"
+# an older expression is made again. "tokens": the training code's; "folded": the PCA as convolutions;
+# "lean": folded, the 7x7 output conv as a stride-2 conv with 4x the channels (model.subpixel), and the
+# logits upsampled one channel at a time (model.fishdreamer.resize_each_channel).
+EXPRESSIONS = ("tokens", "folded", "lean")
+EXPRESSION = "lean"
 
 
 def external_data_path(onnx_path: str | Path) -> Path:

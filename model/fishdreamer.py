@@ -11,8 +11,17 @@ from torch import Tensor, nn
 
 from model.config import FishDreamerConfig
 from model.pca import PolarCrossAttention, native_pca_grid
+from model.subpixel import subpixel_conv
 from model.swin import SwinBackbone
 from model.uper_head import ConvModule, PyramidPooling, init_conv_weights, resize
+
+
+def resize_each_channel(x: Tensor, size: tuple[int, int]) -> Tensor:
+    """``resize(x, size)`` with every channel a one-channel image: a CPU runtime computes a 20-channel map in
+    channel blocks and then reorders the whole full-size output to planar (OpenVINO: 10 % of the model's
+    time); one channel has the same memory in either layout, so only the small input is reordered."""
+    flat = resize(x.reshape(-1, 1, *x.shape[2:]), size)
+    return flat.reshape(-1, int(x.shape[1]), *size)  # the class count as a constant: only the batch is dynamic
 
 
 def _deconv(cin: int, cout: int) -> nn.Sequential:
@@ -35,7 +44,9 @@ class BiDecoder(nn.Module):
         pca = config.pca
         grid = native_pca_grid(config.img_size, pca.patch_size)
         self.fusion = pca.fusion
-        self.expression = "tokens"  # "folded": the PCA as convolutions (model.export); the same function
+        # "folded": the PCA as convolutions; "lean": that, the output conv as model.subpixel writes it and the
+        # logits upsampled one channel at a time (model.export): the same function, expressed for CPU runtimes
+        self.expression = "tokens"
 
         # Outpainting entry: all stages at stride 8 -> 1x1 conv -> ConvT to stride 4 = feature P.
         self.conv1 = nn.Sequential(nn.Conv2d(sum(stages), c1, 1, bias=False), nn.BatchNorm2d(c1), nn.ReLU(inplace=True))
@@ -72,7 +83,7 @@ class BiDecoder(nn.Module):
             nn.init.zeros_(head.bias)
 
     def _cross(self, attention: PolarCrossAttention, x: Tensor, y: Tensor, out_conv: nn.Conv2d) -> Tensor:
-        if self.expression == "folded":
+        if self.expression != "tokens":
             return attention.forward_into(x, y, out_conv)
         return out_conv(attention(x, y))
 
@@ -96,7 +107,11 @@ class BiDecoder(nn.Module):
 
         if self.fusion in ("bi", "s2p"):
             painting = painting + self._cross(self.atten2, self.conv8_2(painting), fused, self.conv7)
-        image = self.conv5(self.conv4(self.conv3(painting)))
+        painting = self.conv4(self.conv3(painting))
+        if self.expression == "lean":
+            image = subpixel_conv(self.conv5[0](painting), self.conv5[1])
+        else:
+            image = self.conv5(painting)
         return image, seg_logits
 
 
@@ -127,4 +142,6 @@ class FishDreamer(nn.Module):
         image = resize(image, (h, w))
         if self.config.fill != "none":
             image = image + x[:, :3]  # a residual on the classical fill: its worst case is that fill
+        if self.bi_decoder.expression == "lean":
+            return image, resize_each_channel(seg_logits, (h, w))
         return image, resize(seg_logits, (h, w))

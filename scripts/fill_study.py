@@ -1,0 +1,110 @@
+"""Fill alternatives studied on the calibration sets only (issue 21): what the served fill could be instead.
+
+    .venv/bin/python scripts/fill_study.py data/photo-calib:calib data/synthstreet-bf:calib:80
+
+Prints, per set, the mean blind-area PSNR (dB, frames with ground truth only, as ``fishdreamer evaluate``
+averages it) of the served fill (Navier-Stokes at long side 320 px, then the distance blur of
+``model.blend``) for each smoothing k; the per-frame oracle k (the headroom of any per-frame choice);
+a self-supervised per-frame pick (blind a band of the observed disc, score each k there); and the mean of
+the Navier-Stokes and Telea fills. Never run it on an evaluation set: it exists to choose.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from model.blend import DEFAULT_FILL_LONG_SIDE, INPAINT_RADIUS, distance_blur
+from model.data.dataset import load_sample
+from model.evaluate import _samples, ground_truth_mask
+
+KS = (0.0, 0.25, 0.5, 0.75, 1.0, 1.5, 2.0, 3.0)
+BANDS = (0.1, 0.2, 0.3)  # probe band width as a fraction of the observed disc's radius
+
+
+def reduced(observed: np.ndarray, blind: np.ndarray, long_side: int) -> tuple[np.ndarray, np.ndarray, float]:
+    """The frame at fill resolution (mask-normalised area average, as ``model.blend.frame_fill``) and its hole."""
+    height, width = blind.shape
+    scale = min(1.0, long_side / max(height, width))
+    size = (max(1, round(width * scale)), max(1, round(height * scale)))
+    kept = (~blind).astype(np.uint8)
+    weight = cv2.resize(kept.astype(np.float32), size, interpolation=cv2.INTER_AREA)
+    colour = cv2.resize(cv2.copyTo(observed, kept, np.zeros_like(observed)), size, interpolation=cv2.INTER_AREA)
+    small = np.clip(colour.astype(np.float32) / np.maximum(weight, 1e-6)[..., None], 0, 255).astype(np.uint8)
+    return small, (weight < 0.5).astype(np.uint8) * 255, scale
+
+
+def smoothed(filled: np.ndarray, hole: np.ndarray, k: float) -> np.ndarray:
+    filled = filled.astype(np.float32)
+    return distance_blur(filled, k * cv2.distanceTransform(hole, cv2.DIST_L2, 5)) if k else filled
+
+
+def psnr_blind(image: np.ndarray, scored: np.ndarray, small_fill: np.ndarray) -> float:
+    height, width = scored.shape
+    fill = cv2.resize(np.clip(np.rint(small_fill), 0, 255).astype(np.uint8), (width, height), cv2.INTER_LINEAR)
+    error = ((image[scored].astype(np.float64) - fill[scored]) ** 2).mean()
+    return 10 * np.log10(255**2 / max(error, 1e-9))
+
+
+def probe_pick(small: np.ndarray, hole: np.ndarray, band_fraction: float) -> int:
+    """Index into KS of the k whose fill best predicts a band of the observed disc that is blinded on purpose."""
+    kept = (hole == 0).astype(np.uint8)
+    depth = cv2.distanceTransform(kept, cv2.DIST_L2, 5)
+    band = (kept > 0) & (depth <= band_fraction * np.sqrt(kept.sum() / np.pi))
+    probe = ((hole > 0) | band).astype(np.uint8) * 255
+    filled = cv2.inpaint(small, probe, INPAINT_RADIUS, cv2.INPAINT_NS)
+    truth = small[band].astype(np.float32)
+    return int(np.argmin([((smoothed(filled, probe, k)[band] - truth) ** 2).mean() for k in KS]))
+
+
+def study(data: Path, split: str, limit: int | None, long_side: int) -> None:
+    started = time.perf_counter()
+    ns_rows, mean_rows, picks = [], [], {band: [] for band in BANDS}
+    samples = _samples(data, split, limit)
+    for sample in samples:
+        image, label, blind = load_sample(sample)
+        blind = blind.astype(bool)
+        truth = ground_truth_mask(image, label)
+        scored = blind & (truth if truth is not None else True)
+        small, hole, _ = reduced(np.where(blind[..., None], 0, image).astype(np.uint8), blind, long_side)
+        ns = cv2.inpaint(small, hole, INPAINT_RADIUS, cv2.INPAINT_NS)
+        telea = cv2.inpaint(small, hole, INPAINT_RADIUS, cv2.INPAINT_TELEA)
+        both = ((ns.astype(np.float32) + telea) / 2).astype(np.float32)
+        ns_rows.append([psnr_blind(image, scored, smoothed(ns, hole, k)) for k in KS])
+        mean_rows.append([psnr_blind(image, scored, smoothed(both, hole, k)) for k in KS])
+        for band in BANDS:
+            picks[band].append(probe_pick(small, hole, band))
+    ns_rows, mean_rows = np.array(ns_rows), np.array(mean_rows)
+    print(f"## {data}:{split}: {len(samples)} frames, fill at long side {long_side} px "
+          f"({time.perf_counter() - started:.0f} s)\n")  # fmt: skip
+    print("| fill | " + " | ".join(f"k={k:g}" for k in KS) + " |")
+    print("|---|" + "---:|" * len(KS))
+    for name, rows in (("Navier-Stokes", ns_rows), ("mean of NS and Telea", mean_rows)):
+        print(f"| {name} | " + " | ".join(f"{v:.3f}" for v in rows.mean(0)) + " |")
+    print(f"\nper-frame oracle k (Navier-Stokes): {ns_rows.max(1).mean():.3f}")
+    for band, chosen in picks.items():
+        score = ns_rows[np.arange(len(ns_rows)), chosen].mean()
+        counts = np.bincount(chosen, minlength=len(KS)).tolist()
+        print(f"self-supervised pick, probe band {band:g} r: {score:.3f} (picks per k {counts})")
+    print()
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("sets", nargs="+", metavar="DATA:SPLIT[:LIMIT]")
+    parser.add_argument("--long-side", type=int, default=DEFAULT_FILL_LONG_SIDE)
+    args = parser.parse_args()
+    for spec in args.sets:
+        data, split, *limit = spec.split(":")
+        study(Path(data), split, int(limit[0]) if limit else None, args.long_side)
+
+
+if __name__ == "__main__":
+    main()
