@@ -16,8 +16,8 @@ batch: image max |Δ| and argmax label agreement. GFLOPs from torch.utils.flop_c
 The GFLOPs are the training expression's for every row (the same function), so GFLOP/s compares speed.
 ``--previous-expression`` adds ONNX Runtime and OpenVINO on the exports as earlier code wrote them
 (``tokens``: the PCA as token transposes; ``folded``: the PCA as convolutions) beside the served one
-(``lean``: folded, the output conv as model.subpixel writes it, the logits upsampled per channel), for
-old-vs-new ratios measured in one run.
+(``lean``: folded with the PCA bias as an input channel, the output conv as model.subpixel writes it, the
+logits upsampled per channel), for old-vs-new ratios measured in one run.
 """
 
 from __future__ import annotations

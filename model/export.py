@@ -21,8 +21,8 @@ OPSET = 17
 EXTERNAL_DATA_BYTES = 256 << 20
 # How the graph is expressed (the same function either way); part of an export's stamp, so a cached export of
 # an older expression is made again. "tokens": the training code's; "folded": the PCA as convolutions;
-# "lean": folded, the 7x7 output conv as a stride-2 conv with 4x the channels (model.subpixel), and the
-# logits upsampled one channel at a time (model.fishdreamer.resize_each_channel).
+# "lean": folded with the PCA's bias as an input channel, the 7x7 output conv as a stride-2 conv with 4x the
+# channels (model.subpixel), and the logits upsampled one channel at a time (fishdreamer.resize_each_channel).
 EXPRESSIONS = ("tokens", "folded", "lean")
 EXPRESSION = "lean"
 

@@ -44,8 +44,9 @@ class BiDecoder(nn.Module):
         pca = config.pca
         grid = native_pca_grid(config.img_size, pca.patch_size)
         self.fusion = pca.fusion
-        # "folded": the PCA as convolutions; "lean": that, the output conv as model.subpixel writes it and the
-        # logits upsampled one channel at a time (model.export): the same function, expressed for CPU runtimes
+        # "folded": the PCA as convolutions; "lean": that with its bias as an input channel, the output conv as
+        # model.subpixel writes it and the logits upsampled per channel (model.export): the same function,
+        # expressed for CPU runtimes
         self.expression = "tokens"
 
         # Outpainting entry: all stages at stride 8 -> 1x1 conv -> ConvT to stride 4 = feature P.
@@ -84,7 +85,7 @@ class BiDecoder(nn.Module):
 
     def _cross(self, attention: PolarCrossAttention, x: Tensor, y: Tensor, out_conv: nn.Conv2d) -> Tensor:
         if self.expression != "tokens":
-            return attention.forward_into(x, y, out_conv)
+            return attention.forward_into(x, y, out_conv, bias_channel=self.expression == "lean")
         return out_conv(attention(x, y))
 
     def forward(self, feats: list[Tensor]) -> tuple[Tensor, Tensor]:

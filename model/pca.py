@@ -168,9 +168,13 @@ class PolarCrossAttention(nn.Module):
         embedded = rstd * (F.conv2d(masked, kernel, stride=p) - mean * w_gamma) + w_beta
         return self.to_patch_embedding[3](embedded.flatten(2).transpose(1, 2))
 
-    def forward_into(self, x: Tensor, y: Tensor, out_conv: nn.Conv2d) -> Tensor:
+    def forward_into(self, x: Tensor, y: Tensor, out_conv: nn.Conv2d, bias_channel: bool = False) -> Tensor:
         """``out_conv(self(x, y))`` for a 1x1 ``out_conv``: the output Linear, un-patching and out_conv fold
-        into one stride-p transposed conv plus a constant per-position bias."""
+        into one stride-p transposed conv plus a constant per-position bias.
+
+        ``bias_channel``: the bias as the kernel of one more, constant-1 input channel (the kernel tiles the
+        output exactly, stride = size), so no full-size constant is added: a CPU runtime then keeps the sum
+        with the painting in its blocked layout instead of reordering both to planar for it."""
         b, _, h, w = x.shape
         p = self.config.patch_size
         if h % p or w % p:
@@ -186,6 +190,9 @@ class PolarCrossAttention(nn.Module):
         bias = torch.einsum("rcm,om->orc", self.linear.bias.view(p, p, mc), mix)
         bias = bias + out_conv.bias.view(-1, 1, 1) if out_conv.bias is not None else bias
         grid = attended.transpose(1, 2).reshape(b, dim, h // p, w // p)
+        if bias_channel:
+            ones = torch.ones_like(grid[:, :1])
+            return F.conv_transpose2d(torch.cat([grid, ones], 1), torch.cat([kernel, bias[None]], 0), stride=p)
         return F.conv_transpose2d(grid, kernel, stride=p) + bias.repeat(1, h // p, w // p)
 
 
