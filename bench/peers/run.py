@@ -74,6 +74,9 @@ def start_peer(peer: str, settings: PeerSettings, scratch: Path) -> Served:
             log_path=scratch / "fishdreamer.log", runtime=settings.runtime, torch_threads=settings.threads,
             max_batch_size=settings.max_batch_size, max_batch_delay_ms=settings.max_batch_delay_ms,
             max_queue=512, request_timeout_s=600,
+            # the peers admit every request; the default 1536 MiB budget answers 429 (retry in 1 s) to part of
+            # 64 concurrent 1.2 MP frames, by design: here every request is served, as by the peers
+            max_request_memory_mib=8192,
         )  # fmt: skip
     python = peer_python(peer)
     if not python.exists():
