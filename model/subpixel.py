@@ -14,7 +14,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-FACTOR = 2  # 2 measured as fast as 4 on an AVX2 core, with 4× fewer zero taps; 3 × 4 = 12 channels fill a block
+FACTOR = 2  # as fast as 4 for the 7x7 head on an AVX2 core (OpenVINO), with 23 % of the kernel's taps zero, not 51 %
 
 
 def subpixel_weights(conv: nn.Conv2d, factor: int = FACTOR) -> tuple[Tensor, Tensor | None]:
