@@ -144,13 +144,9 @@ def distance_blur(image: np.ndarray, sigma: np.ndarray) -> np.ndarray:
     return stack[lower, rows, cols] * (1.0 - t) + stack[upper, rows, cols] * t
 
 
-def frame_fill(input_rgb: np.ndarray, blind_mask: np.ndarray, long_side: int, smoothing: float = 0.0) -> np.ndarray:
-    """uint8 [H, W, 3]: observed pixels kept, every blind pixel Navier-Stokes-filled at reduced resolution,
-    then blurred by σ = ``smoothing`` × its distance from the observed area (see the module docstring)."""
-    height, width = blind_mask.shape
-    blind = blind_mask.astype(bool)
-    if not blind.any():
-        return input_rgb.copy()
+def reduced_frame(input_rgb: np.ndarray, blind: np.ndarray, long_side: int) -> tuple[np.ndarray, np.ndarray, float]:
+    """The frame at fill resolution (long side ``long_side``), its hole as a uint8 0/255 mask, and the scale."""
+    height, width = blind.shape
     scale = min(1.0, long_side / max(height, width))
     small_size = (max(1, round(width * scale)), max(1, round(height * scale)))
     observed = (~blind).astype(np.uint8)
@@ -159,7 +155,18 @@ def frame_fill(input_rgb: np.ndarray, blind_mask: np.ndarray, long_side: int, sm
     masked = cv2.copyTo(input_rgb, observed, np.zeros_like(input_rgb))
     colour = cv2.resize(masked, small_size, interpolation=cv2.INTER_AREA).astype(np.float32)
     small = np.clip(colour / np.maximum(weight, 1e-6)[..., None], 0, 255).astype(np.uint8)
-    small_blind = (weight < 0.5).astype(np.uint8) * 255
+    return small, (weight < 0.5).astype(np.uint8) * 255, scale
+
+
+def frame_fill(input_rgb: np.ndarray, blind_mask: np.ndarray, long_side: int, smoothing: float = 0.0) -> np.ndarray:
+    """uint8 [H, W, 3]: observed pixels kept, every blind pixel Navier-Stokes-filled at reduced resolution,
+    then blurred by σ = ``smoothing`` × its distance from the observed area (see the module docstring)."""
+    height, width = blind_mask.shape
+    blind = blind_mask.astype(bool)
+    if not blind.any():
+        return input_rgb.copy()
+    small, small_blind, scale = reduced_frame(input_rgb, blind, long_side)
+    observed = (~blind).astype(np.uint8)
     filled = cv2.inpaint(small, small_blind, INPAINT_RADIUS, cv2.INPAINT_NS)
     if smoothing > 0 and small_blind.any():
         distance = cv2.distanceTransform(small_blind, cv2.DIST_L2, 5)  # px from the nearest observed one

@@ -21,24 +21,12 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from model.blend import DEFAULT_FILL_LONG_SIDE, INPAINT_RADIUS, distance_blur
+from model.blend import DEFAULT_FILL_LONG_SIDE, INPAINT_RADIUS, distance_blur, reduced_frame
 from model.data.dataset import load_sample
 from model.evaluate import _samples, ground_truth_mask
 
 KS = (0.0, 0.25, 0.5, 0.75, 1.0, 1.5, 2.0, 3.0)
 BANDS = (0.1, 0.2, 0.3)  # probe band width as a fraction of the observed disc's radius
-
-
-def reduced(observed: np.ndarray, blind: np.ndarray, long_side: int) -> tuple[np.ndarray, np.ndarray, float]:
-    """The frame at fill resolution (mask-normalised area average, as ``model.blend.frame_fill``) and its hole."""
-    height, width = blind.shape
-    scale = min(1.0, long_side / max(height, width))
-    size = (max(1, round(width * scale)), max(1, round(height * scale)))
-    kept = (~blind).astype(np.uint8)
-    weight = cv2.resize(kept.astype(np.float32), size, interpolation=cv2.INTER_AREA)
-    colour = cv2.resize(cv2.copyTo(observed, kept, np.zeros_like(observed)), size, interpolation=cv2.INTER_AREA)
-    small = np.clip(colour.astype(np.float32) / np.maximum(weight, 1e-6)[..., None], 0, 255).astype(np.uint8)
-    return small, (weight < 0.5).astype(np.uint8) * 255, scale
 
 
 def smoothed(filled: np.ndarray, hole: np.ndarray, k: float) -> np.ndarray:
@@ -73,7 +61,7 @@ def study(data: Path, split: str, limit: int | None, long_side: int) -> None:
         blind = blind.astype(bool)
         truth = ground_truth_mask(image, label)
         scored = blind & (truth if truth is not None else True)
-        small, hole, _ = reduced(np.where(blind[..., None], 0, image).astype(np.uint8), blind, long_side)
+        small, hole, _ = reduced_frame(np.where(blind[..., None], 0, image).astype(np.uint8), blind, long_side)
         ns = cv2.inpaint(small, hole, INPAINT_RADIUS, cv2.INPAINT_NS)
         telea = cv2.inpaint(small, hole, INPAINT_RADIUS, cv2.INPAINT_TELEA)
         both = ((ns.astype(np.float32) + telea) / 2).astype(np.float32)
