@@ -203,12 +203,11 @@ def model_weight(policy: BlendPolicy, confidence: np.ndarray, rho: np.ndarray | 
     return np.asarray(policy.weights, dtype=np.float32)[conf, radius]
 
 
-def compose(
-    input_rgb: np.ndarray, blind_mask: np.ndarray, region: tuple[int, int, int, int], ring: np.ndarray,
-    weight: np.ndarray, fill_long_side: int, fill_smoothing: float = 0.0,
+def mix_ring(
+    completed: np.ndarray, blind_mask: np.ndarray, region: tuple[int, int, int, int], ring: np.ndarray,
+    weight: np.ndarray,
 ) -> np.ndarray:  # fmt: skip
-    """The completed frame: observed pixels as they are, blind ones fill + w · (model ring − fill)."""
-    completed = frame_fill(input_rgb, blind_mask, fill_long_side, fill_smoothing)
+    """``completed`` (a ``frame_fill``, changed in place) with the model ring mixed into its blind pixels by ``w``."""
     x0, y0, x1, y1 = region
     if x1 <= x0 or y1 <= y0 or not weight.any():
         return completed

@@ -28,8 +28,9 @@ from model.blend import (
     SOURCE_MODEL,
     SOURCE_OBSERVED,
     BlendPolicy,
-    compose,
     deblock,
+    frame_fill,
+    mix_ring,
     model_weight,
     normalised_radius,
     source_map,
@@ -37,6 +38,7 @@ from model.blend import (
 from model.fov import inside_circle_mask
 from model.frame import Completion, FrameGeometry, PreparedFrame
 from model.labels import CLASS_NAMES, MODEL_VOID_INDEX, NUM_CLASSES, VOID
+from model.spare import SpareCores, beside
 
 _MAX_CANDIDATES = 3  # classes evaluated per mixed model quad before falling back to all of them
 _DENSE_FRACTION = 0.3  # above this share of mixed pixels, the sparse label resampling is slower
@@ -236,12 +238,17 @@ def input_blind_mask(prepared: PreparedFrame) -> np.ndarray:
 
 
 def finish_frame(
-    prepared: PreparedFrame, predicted_image: np.ndarray, logits: np.ndarray, policy: BlendPolicy | None = None
+    prepared: PreparedFrame,
+    predicted_image: np.ndarray,
+    logits: np.ndarray,
+    policy: BlendPolicy | None = None,
+    spare: SpareCores | None = None,
 ) -> Completion:
     """Raw outputs (image [3, S, S], logits [K, S, S]) → ``Completion`` at the input's geometry.
 
     ``policy`` (``model.blend``) says how the model's image and the classical fill make the completed
-    image; None keeps the model alone inside the canvas and fills the frame beyond it.
+    image; None keeps the model alone inside the canvas and fills the frame beyond it. ``spare``: the
+    classical fill (which needs only the input) runs there while this thread resamples the model's outputs.
     """
     policy = policy if policy is not None else BlendPolicy()
     geometry = prepared.geometry
@@ -256,6 +263,9 @@ def finish_frame(
     predicted_image = np.nan_to_num(np.asarray(predicted_image, dtype=np.float32), nan=0.0)
     width, height = geometry.input_size
     input_rgb = prepared.input_rgb
+    blind_mask = input_blind_mask(prepared)
+    if input_rgb is not None:
+        filling = beside(spare, frame_fill, input_rgb, blind_mask, policy.fill_long_side, policy.fill_smoothing)
     x0, y0, x1, y1 = region = _region(geometry)
 
     model_index, max_logit = _argmax_and_max(logits)
@@ -276,7 +286,6 @@ def finish_frame(
     confidence = np.zeros((height, width), dtype=np.float32)
     confidence[y0:y1, x0:x1] = np.clip(_warp_to_region(confidence_model, geometry, region), 0.0, 1.0)
 
-    blind_mask = input_blind_mask(prepared)
     circle = geometry.fov_circle
     # only a calibrated table reads the radius; the model / fill modes are constant weights
     rho = normalised_radius((height, width), circle.cx, circle.cy, circle.r, region) if policy.mode == "blend" else None
@@ -290,7 +299,7 @@ def finish_frame(
             image_hwc = deblock(image_hwc) if policy.deblock else image_hwc
             image_model = np.rint(np.clip(image_hwc, 0.0, 1.0) * 255.0).astype(np.uint8)
             ring = _warp_to_region(np.ascontiguousarray(image_model), geometry, region)
-        completed = compose(input_rgb, blind_mask, region, ring, weight, policy.fill_long_side, policy.fill_smoothing)
+        completed = mix_ring(filling.result(), blind_mask, region, ring, weight)
 
     sources = source_map(blind_mask, region, weight)
     counts = np.bincount(sources.ravel(), minlength=3) / sources.size

@@ -22,6 +22,7 @@ from model.fov_cache import FovCircleCache
 from model.frame import Completion, FovCircle, PreparedFrame
 from model.frame_decode import DecodedFrame
 from model.runtime import DEVICES, PRECISIONS, RUNTIMES, Runtime
+from model.spare import SpareCores
 from model.weights import WeightsInfo, load_weights
 
 log = logging.getLogger(__name__)
@@ -239,10 +240,12 @@ class Predictor:
             raise FishDreamerError(f"a batch must be [B, {channels}, {size}, {size}], got {list(batch.shape)}")
         return self.runtime.run(batch)
 
-    def finish(self, prepared: PreparedFrame, image: np.ndarray, logits: np.ndarray) -> Completion:
+    def finish(
+        self, prepared: PreparedFrame, image: np.ndarray, logits: np.ndarray, spare: SpareCores | None = None
+    ) -> Completion:
         from model.postprocess import finish_frame
 
-        return finish_frame(prepared, image, logits, self.blend)
+        return finish_frame(prepared, image, logits, self.blend, spare)
 
     def set_blend_mode(self, mode: str) -> None:
         """``blend`` (the calibrated table), ``model`` (the model alone in the canvas) or ``fill`` (no model)."""

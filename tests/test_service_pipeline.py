@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import threading
 
 import numpy as np
 import pytest
@@ -61,3 +62,44 @@ def test_batched_pipeline_matches_the_in_process_path(predictor):
         np.testing.assert_array_equal(decode_png(served_png), decode_png(alone_png))
     assert result.metrics.class_fractions == alone.metrics.class_fractions
     assert result.metrics.mean_confidence == alone.metrics.mean_confidence
+
+
+def test_a_lone_request_borrows_a_spare_core_and_gets_the_same_answer(predictor, monkeypatch):
+    import model.postprocess
+
+    image = fisheye_png((96, 80), seed=3)
+    options = OutputOptions(include_confidence=True, include_source=True)
+    alone = complete_now(predictor, CompletionRequest(image, outputs=options), 1 << 20)
+    fills: list[tuple[str, int]] = []  # (thread, requests in flight) of each classical fill
+    real_fill = model.postprocess.frame_fill
+
+    def recorded_fill(*args):
+        fills.append((threading.current_thread().name, pipeline._in_flight))
+        return real_fill(*args)
+
+    monkeypatch.setattr(model.postprocess, "frame_fill", recorded_fill)
+
+    async def served(concurrent: int):
+        pipeline.batcher = Batcher(predictor.run_batch, max_batch_size=4, max_delay_s=0.0, max_queue=8)
+        pipeline.batcher.start()
+        try:
+            requests = [CompletionRequest(image, outputs=options) for _ in range(concurrent)]
+            return await asyncio.gather(*(pipeline.run(request) for request in requests))
+        finally:
+            await pipeline.batcher.close()
+
+    pipeline = CompletionPipeline(predictor, None, max_pixels=1 << 20, threads=2, spare_threads=1)
+    try:
+        (lone,) = asyncio.run(served(1))
+        assert fills == [(fills[0][0], 1)] and fills[0][0].startswith("fishdreamer-spare")
+        fills.clear()
+        crowd = asyncio.run(served(4))
+    finally:
+        pipeline.close()
+    assert len(fills) == 4
+    assert all(not thread.startswith("fishdreamer-spare") for thread, in_flight in fills if in_flight >= 2)
+    for result in (lone, *crowd):
+        for name in ("completed_image_png", "label_png", "label_color_png", "confidence_png", "source_png"):
+            np.testing.assert_array_equal(
+                decode_png(getattr(result.outputs, name)), decode_png(getattr(alone.outputs, name))
+            )

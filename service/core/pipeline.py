@@ -24,6 +24,7 @@ from model.errors import FishDreamerError, FovError, FovNotFoundError, ImageErro
 from model.frame import Completion, FovCircle, PreparedFrame
 from model.frame_decode import DecodedFrame, decode_frame
 from model.imageio import decode_image, decode_label_png
+from model.spare import SpareCores, beside
 from service.core.batcher import Batcher, DeadlineExceededError, InferenceError, InferenceResult
 from service.core.frame_metrics import TIMING_KEYS, FrameMetrics
 
@@ -197,9 +198,13 @@ def prepare_stage(
     return prepared
 
 
-def finish_stage(predictor: Any, prepared: PreparedFrame, inference: InferenceResult) -> Completion:
-    """Raw network output → completion in the input's geometry (observed pixels kept)."""
-    return predictor.finish(prepared, inference.image, inference.logits)
+def finish_stage(
+    predictor: Any, prepared: PreparedFrame, inference: InferenceResult, spare: SpareCores | None = None
+) -> Completion:
+    """Raw network output → completion in the input's geometry (observed pixels kept); ``spare``: see model.spare."""
+    if spare is None:
+        return predictor.finish(prepared, inference.image, inference.logits)
+    return predictor.finish(prepared, inference.image, inference.logits, spare)
 
 
 def summarize_stage(predictor: Any, completion: Completion, decoded: DecodedRequest) -> dict[str, Any]:
@@ -260,11 +265,34 @@ def _encode_completed(completion: Completion, options: OutputOptions) -> bytes |
     return encode_image(completion.completed_image, check_format(options.image_format), options.image_quality)
 
 
-def encode_stage(completion: Completion, options: OutputOptions) -> EncodedOutputs:
-    """Completion arrays → the outputs the caller asked for: encoded, or uint8 arrays for those in ``options.raw``."""
+def encode_stage(completion: Completion, options: OutputOptions, spare: SpareCores | None = None) -> EncodedOutputs:
+    """Completion arrays → the outputs the caller asked for: encoded, or uint8 arrays for those in ``options.raw``.
+
+    ``spare``: the small outputs are encoded there while this thread encodes the completed image.
+    """
+    small = beside(spare, _encode_small, completion, options)
+    image, arrays = None, {}
+    if "completed_image" not in options.raw:
+        image = _encode_completed(completion, options)
+    elif options.include_completed and completion.completed_image is not None:
+        arrays["completed_image"] = completion.completed_image
+    encoded, small_arrays = small.result()
+    arrays.update(small_arrays)
+    return EncodedOutputs(
+        completed_image_png=image,
+        label_png=encoded.get("label"),
+        label_color_png=encoded.get("label_color"),
+        confidence_png=encoded.get("confidence"),
+        completed_image_format=options.image_format,
+        arrays=arrays,
+        source_png=encoded.get("source"),
+    )
+
+
+def _encode_small(completion: Completion, options: OutputOptions) -> tuple[dict[str, bytes], dict[str, np.ndarray]]:
+    """Every wanted output but the completed image: (encoded, raw arrays)."""
     labels = options.labels
     wanted = {
-        "completed_image": options.include_completed and completion.completed_image is not None,
         "label": labels in ("png", "gray", "palette"),
         "label_color": labels in ("png", "color") and options.include_label_color,
         "confidence": options.include_confidence,
@@ -277,8 +305,6 @@ def encode_stage(completion: Completion, options: OutputOptions) -> EncodedOutpu
             continue
         if name in options.raw:
             arrays[name] = _output_array(completion, name)
-        elif name == "completed_image":
-            encoded[name] = _encode_completed(completion, options)
         elif name == "label":
             encoder = encode_palette_png if labels == "palette" else encode_grey_png
             encoded[name] = encoder(completion.label_map)
@@ -286,15 +312,7 @@ def encode_stage(completion: Completion, options: OutputOptions) -> EncodedOutpu
             encoded[name] = encode_image(completion.label_color, "png")
         else:
             encoded[name] = encode_grey_png(_output_array(completion, name))
-    return EncodedOutputs(
-        completed_image_png=encoded.get("completed_image"),
-        label_png=encoded.get("label"),
-        label_color_png=encoded.get("label_color"),
-        confidence_png=encoded.get("confidence"),
-        completed_image_format=options.image_format,
-        arrays=arrays,
-        source_png=encoded.get("source"),
-    )
+    return encoded, arrays
 
 
 def _output_array(completion: Completion, name: str) -> np.ndarray:
@@ -401,11 +419,16 @@ def _result(
 class CompletionPipeline:
     """Runs the stages for one request; CPU stages on a thread pool, inference on the batcher."""
 
-    def __init__(self, predictor: Any, batcher: Batcher, *, max_pixels: int, threads: int) -> None:
+    def __init__(
+        self, predictor: Any, batcher: Batcher, *, max_pixels: int, threads: int, spare_threads: int = 0
+    ) -> None:
         self.predictor = predictor
         self.batcher = batcher
         self.max_pixels = max_pixels
+        self._threads = threads
         self._pool = ThreadPoolExecutor(max_workers=threads, thread_name_prefix="fishdreamer-stage")
+        self._spare = SpareCores(spare_threads) if spare_threads else None
+        self._in_flight = 0  # requests between arrival and answer (the event loop's thread alone counts them)
         # The stage threads are the parallelism: OpenCV's own worker pool inside each stage would put
         # threads × cores runnable threads on the cores the model needs.
         cv2.setNumThreads(1)
@@ -413,8 +436,21 @@ class CompletionPipeline:
     def close(self) -> None:
         """Drop the stages not started, wait for the running ones (callers bound the wait: core.close)."""
         self._pool.shutdown(wait=True, cancel_futures=True)
+        if self._spare is not None:
+            self._spare.close()
 
     async def run(self, request: CompletionRequest) -> CompletionResult:
+        self._in_flight += 1
+        try:
+            return await self._run(request)
+        finally:
+            self._in_flight -= 1
+
+    def _spare_now(self) -> SpareCores | None:
+        """The spare pool while a stage thread would otherwise idle; under load every core has a request's work."""
+        return self._spare if self._in_flight < self._threads else None
+
+    async def _run(self, request: CompletionRequest) -> CompletionResult:
         started = time.perf_counter()
         timings: dict[str, float] = {}
 
@@ -434,6 +470,7 @@ class CompletionPipeline:
             decoded,
             request.outputs,
             timings,
+            self._spare_now(),
         )
         timings["total"] = time.perf_counter() - started
         if request.trace is not None:
@@ -481,12 +518,19 @@ class CompletionPipeline:
         decoded: DecodedRequest,
         options: OutputOptions,
         timings: dict[str, float],
+        spare: SpareCores | None,
     ) -> tuple[Completion, dict[str, Any], EncodedOutputs]:
         t0 = time.perf_counter()
-        completion = finish_stage(self.predictor, prepared, inference)
-        summary = summarize_stage(self.predictor, completion, decoded)
-        t1 = time.perf_counter()
-        outputs = encode_stage(completion, options)
+        completion = finish_stage(self.predictor, prepared, inference, spare)
+        if spare is None:
+            summary = summarize_stage(self.predictor, completion, decoded)
+            t1 = time.perf_counter()
+            outputs = encode_stage(completion, options)
+        else:  # the summary beside the encoding
+            summarizing = beside(spare, summarize_stage, self.predictor, completion, decoded)
+            t1 = time.perf_counter()
+            outputs = encode_stage(completion, options, spare)
+            summary = summarizing.result()
         timings["postprocess_at"] = t0  # where the stage began, for its trace span
         timings["postprocess"] = t1 - t0
         timings["encode"] = time.perf_counter() - t1

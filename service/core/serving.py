@@ -287,7 +287,11 @@ class ServingCore:
                 self.predictor.finish = injector.wrap_finish(self.predictor.finish)
                 injector.arm()  # warm-up batches are never faulted
             self.pipeline = CompletionPipeline(
-                self.predictor, self.batcher, max_pixels=settings.max_pixels, threads=settings.stage_threads
+                self.predictor,
+                self.batcher,
+                max_pixels=settings.max_pixels,
+                threads=settings.stage_threads,
+                spare_threads=settings.spare_threads,
             )
         except Exception:
             self._set_state(CoreState.FAILED)

@@ -91,6 +91,12 @@ class ServiceSettings(BaseSettings):
         description="Threads for decode / prepare / finish / encode (off the event loop); 0 = the cores "
         "available, at least 2 and at most 4.",
     )
+    spare_threads: int = Field(
+        1,
+        ge=0,
+        description="Threads a request borrows for its independent parts (the classical fill, the label PNGs) "
+        "while fewer requests are in flight than stage threads: lower latency at low load; 0 = off.",
+    )
     stream_max_in_flight: int = Field(
         32, ge=1, description="Frames one CompleteStream may have in flight on the server."
     )
