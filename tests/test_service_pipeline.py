@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import asyncio
-import threading
 
 import numpy as np
 import pytest
@@ -64,20 +63,11 @@ def test_batched_pipeline_matches_the_in_process_path(predictor):
     assert result.metrics.mean_confidence == alone.metrics.mean_confidence
 
 
-def test_a_lone_request_borrows_a_spare_core_and_gets_the_same_answer(predictor, monkeypatch):
-    import model.postprocess
-
+def test_a_lone_request_borrows_a_spare_core_and_gets_the_same_answer(predictor):
     image = fisheye_png((96, 80), seed=3)
     options = OutputOptions(include_confidence=True, include_source=True)
     alone = complete_now(predictor, CompletionRequest(image, outputs=options), 1 << 20)
-    fills: list[tuple[str, int]] = []  # (thread, requests in flight) of each classical fill
-    real_fill = model.postprocess.frame_fill
-
-    def recorded_fill(*args):
-        fills.append((threading.current_thread().name, pipeline._in_flight))
-        return real_fill(*args)
-
-    monkeypatch.setattr(model.postprocess, "frame_fill", recorded_fill)
+    offered: list[tuple[str, int]] = []  # (work, requests in flight) of each part handed to the spare pool
 
     async def served(concurrent: int):
         pipeline.batcher = Batcher(predictor.run_batch, max_batch_size=4, max_delay_s=0.0, max_queue=8)
@@ -89,15 +79,21 @@ def test_a_lone_request_borrows_a_spare_core_and_gets_the_same_answer(predictor,
             await pipeline.batcher.close()
 
     pipeline = CompletionPipeline(predictor, None, max_pixels=1 << 20, threads=2, spare_threads=1)
+    submit = pipeline._spare.submit
+
+    def recorded_submit(work, *args):
+        offered.append((work.__name__, pipeline._in_flight))
+        return submit(work, *args)
+
+    pipeline._spare.submit = recorded_submit
     try:
         (lone,) = asyncio.run(served(1))
-        assert fills == [(fills[0][0], 1)] and fills[0][0].startswith("fishdreamer-spare")
-        fills.clear()
+        assert sorted(offered) == [("_encode_small", 1), ("frame_fill", 1), ("summarize_stage", 1)]
+        offered.clear()
         crowd = asyncio.run(served(4))
     finally:
         pipeline.close()
-    assert len(fills) == 4
-    assert all(not thread.startswith("fishdreamer-spare") for thread, in_flight in fills if in_flight >= 2)
+    assert all(in_flight < 2 for _, in_flight in offered)  # under load nothing is borrowed
     for result in (lone, *crowd):
         for name in ("completed_image_png", "label_png", "label_color_png", "confidence_png", "source_png"):
             np.testing.assert_array_equal(

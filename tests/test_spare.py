@@ -18,18 +18,29 @@ def test_without_a_pool_the_work_runs_in_the_caller_when_asked_for() -> None:
     assert job.result() == threading.current_thread().name
 
 
+def started_then(started: threading.Event, work):
+    def run(*args):
+        started.set()
+        return work(*args)
+
+    return run
+
+
 def test_a_free_spare_worker_does_the_work() -> None:
-    spare = SpareCores(1)
+    spare, started = SpareCores(1), threading.Event()
     try:
-        assert beside(spare, where).result().startswith("fishdreamer-spare")
+        job = beside(spare, started_then(started, where))
+        assert started.wait(10)  # taken up: result() now waits for it rather than taking it back
+        assert job.result().startswith("fishdreamer-spare")
     finally:
         spare.close()
 
 
 def test_a_busy_spare_worker_is_not_waited_for() -> None:
-    spare, release = SpareCores(1), threading.Event()
+    spare, started, release = SpareCores(1), threading.Event(), threading.Event()
     try:
-        blocker = beside(spare, release.wait, 30)  # the only spare worker is taken
+        blocker = beside(spare, started_then(started, release.wait), 30)
+        assert started.wait(10)  # the only spare worker is taken
         job = beside(spare, where)
         assert job.result() == threading.current_thread().name  # taken back from the queue, run here at once
         release.set()

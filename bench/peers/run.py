@@ -4,6 +4,7 @@
     .venv/bin/python bench/peers/run.py --quick            # a short profile (a few minutes)
     .venv/bin/python bench/peers/run.py                    # the full profile
     .venv/bin/python bench/peers/run.py --peers fishdreamer triton --background-load 1
+    .venv/bin/python bench/peers/run.py --frames 1280x960 --rounds 2   # one size, fewer rounds
 
 Peers: ``fishdreamer`` (this service), ``triton`` (PyTriton 0.7.0: tritonserver + DynamicBatcher),
 ``litserve``, ``ray`` (Ray Serve, ``@serve.batch``), ``bentoml`` (BentoML 1.4, ``batchable=True``) and
@@ -35,7 +36,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Awaitable, Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[2]
@@ -282,8 +283,10 @@ def main() -> int:
     parser.add_argument("--max-batch-delay-ms", type=float, default=5.0)
     parser.add_argument("--distinct", type=int, default=8, help="distinct frames per size (default 8)")
     parser.add_argument("--background-load", type=int, default=0, metavar="N", help="N busy-loop processes")
+    parser.add_argument("--rounds", type=int, help="rounds (default: the profile's, 2 quick / 3 full)")
     args = parser.parse_args()
     profile = QUICK if args.quick else FULL
+    profile = replace(profile, rounds=args.rounds) if args.rounds else profile
     sizes = args.frames or (["1280x960"] if args.quick else ["1280x960", "1920x1080", "640x480"])
 
     with tempfile.TemporaryDirectory() as tmp:
