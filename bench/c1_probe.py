@@ -3,6 +3,7 @@
     .venv/bin/python bench/c1_probe.py                      # 1280x960 JPEG, bench/peers/run.py's settings
     .venv/bin/python bench/c1_probe.py --frames 640x480 --requests 40
     .venv/bin/python bench/c1_probe.py --spare-threads 0 1 --rounds 3   # borrowed cores off vs on
+    .venv/bin/python bench/c1_probe.py --spare-threads 0 1 --background-load 1   # with one core busy
 
 Starts ``fishdreamer serve`` (OpenVINO, 2 threads, max batch 2, 5 ms delay, as bench/peers) once per
 ``--spare-threads`` value and round (values interleaved, so a busy spell hits both), sends ``--requests``
@@ -15,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import statistics
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -57,19 +59,27 @@ def main() -> int:
     parser.add_argument("--requests", type=int, default=20)
     parser.add_argument("--rounds", type=int, default=1)
     parser.add_argument("--spare-threads", type=int, nargs="+", default=[1], help="values to compare (default 1)")
+    parser.add_argument("--background-load", type=int, default=0, metavar="N", help="N busy-loop processes")
     args = parser.parse_args()
 
     width, height = (int(v) for v in args.frames.split("x"))
     frames = camera_frames(8, width, height, fmt="jpeg")
     rows: dict[int, dict[str, list]] = {n: {"p50": [], "mean": [], "timings": []} for n in args.spare_threads}
-    for _ in range(args.rounds):
-        for spare in args.spare_threads:
-            latencies, timings = probe(frames, args.requests, spare)
-            rows[spare]["p50"].append(statistics.median(latencies))
-            rows[spare]["mean"].append(statistics.mean(latencies))
-            rows[spare]["timings"].extend(timings)
+    background = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(args.background_load)]
+    try:
+        for _ in range(args.rounds):
+            for spare in args.spare_threads:
+                latencies, timings = probe(frames, args.requests, spare)
+                rows[spare]["p50"].append(statistics.median(latencies))
+                rows[spare]["mean"].append(statistics.mean(latencies))
+                rows[spare]["timings"].extend(timings)
+    finally:
+        for process in background:
+            process.kill()
+            process.wait()
     print(f"# {cpu_description()}")
-    print(f"# {args.frames} JPEG, {args.requests} sequential requests after {WARMUP} warm-up, {args.rounds} round(s)")
+    print(f"# {args.frames} JPEG, {args.requests} sequential requests after {WARMUP} warm-up, {args.rounds} round(s), "
+          f"{args.background_load} busy-loop process(es)")  # fmt: skip
     base = statistics.median(rows[args.spare_threads[0]]["p50"])
     print("| spare threads | client p50 ms | client mean ms | p50 vs first | server stages (median ms) |")
     print("|---:|---:|---:|---:|---|")
