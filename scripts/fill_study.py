@@ -5,8 +5,10 @@
 Prints, per set, the mean blind-area PSNR (dB, frames with ground truth only, as ``fishdreamer evaluate``
 averages it) of the served fill (Navier-Stokes at long side 320 px, then the distance blur of
 ``model.blend``) for each smoothing k; the per-frame oracle k (the headroom of any per-frame choice);
-a self-supervised per-frame pick (blind a band of the observed disc, score each k there); and the mean of
-the Navier-Stokes and Telea fills. Never run it on an evaluation set: it exists to choose.
+a self-supervised per-frame pick (blind a band of the observed disc, score each k there); the mean of
+the Navier-Stokes and Telea fills; and a two-scale fill (the served fill, then a band of b px next to the
+observed area re-filled by Navier-Stokes at full resolution between the rim's detail and the served fill
+beyond), with its CPU time. Never run it on an evaluation set: it exists to choose.
 """
 
 from __future__ import annotations
@@ -21,12 +23,14 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from model.blend import DEFAULT_FILL_LONG_SIDE, INPAINT_RADIUS, distance_blur, reduced_frame
+from model.blend import DEFAULT_FILL_LONG_SIDE, INPAINT_RADIUS, distance_blur, frame_fill, reduced_frame
 from model.data.dataset import load_sample
 from model.evaluate import _samples, ground_truth_mask
 
 KS = (0.0, 0.25, 0.5, 0.75, 1.0, 1.5, 2.0, 3.0)
 BANDS = (0.1, 0.2, 0.3)  # probe band width as a fraction of the observed disc's radius
+DETAIL_BANDS = (0, 4, 8, 16, 32)  # px at full resolution re-filled beside the observed area
+SERVED_K = 1.5
 
 
 def smoothed(filled: np.ndarray, hole: np.ndarray, k: float) -> np.ndarray:
@@ -39,6 +43,17 @@ def psnr_blind(image: np.ndarray, scored: np.ndarray, small_fill: np.ndarray) ->
     fill = cv2.resize(np.clip(np.rint(small_fill), 0, 255).astype(np.uint8), (width, height), cv2.INTER_LINEAR)
     error = ((image[scored].astype(np.float64) - fill[scored]) ** 2).mean()
     return 10 * np.log10(255**2 / max(error, 1e-9))
+
+
+def two_scale(frame: np.ndarray, blind: np.ndarray, long_side: int, band: int) -> tuple[np.ndarray, float]:
+    """The served fill, then the ``band`` px beside the observed area re-filled at full resolution; CPU s."""
+    began = time.process_time()
+    served = frame_fill(frame, blind, long_side, SERVED_K)
+    if band:
+        distance = cv2.distanceTransform(blind.astype(np.uint8), cv2.DIST_L2, 5)
+        near = ((distance > 0) & (distance <= band)).astype(np.uint8) * 255
+        served = cv2.inpaint(served, near, INPAINT_RADIUS, cv2.INPAINT_NS)
+    return served, time.process_time() - began
 
 
 def probe_pick(small: np.ndarray, hole: np.ndarray, band_fraction: float) -> int:
@@ -55,13 +70,15 @@ def probe_pick(small: np.ndarray, hole: np.ndarray, band_fraction: float) -> int
 def study(data: Path, split: str, limit: int | None, long_side: int) -> None:
     started = time.perf_counter()
     ns_rows, mean_rows, picks = [], [], {band: [] for band in BANDS}
+    detail_rows, detail_cpu = [], np.zeros(len(DETAIL_BANDS))
     samples = _samples(data, split, limit)
     for sample in samples:
         image, label, blind = load_sample(sample)
         blind = blind.astype(bool)
         truth = ground_truth_mask(image, label)
         scored = blind & (truth if truth is not None else True)
-        small, hole, _ = reduced_frame(np.where(blind[..., None], 0, image).astype(np.uint8), blind, long_side)
+        frame = np.where(blind[..., None], 0, image).astype(np.uint8)
+        small, hole, _ = reduced_frame(frame, blind, long_side)
         ns = cv2.inpaint(small, hole, INPAINT_RADIUS, cv2.INPAINT_NS)
         telea = cv2.inpaint(small, hole, INPAINT_RADIUS, cv2.INPAINT_TELEA)
         both = ((ns.astype(np.float32) + telea) / 2).astype(np.float32)
@@ -69,6 +86,13 @@ def study(data: Path, split: str, limit: int | None, long_side: int) -> None:
         mean_rows.append([psnr_blind(image, scored, smoothed(both, hole, k)) for k in KS])
         for band in BANDS:
             picks[band].append(probe_pick(small, hole, band))
+        row = []
+        for index, band in enumerate(DETAIL_BANDS):
+            filled, cpu = two_scale(frame, blind, long_side, band)
+            error = ((image[scored].astype(np.float64) - filled[scored]) ** 2).mean()
+            row.append(10 * np.log10(255**2 / max(error, 1e-9)))
+            detail_cpu[index] += cpu
+        detail_rows.append(row)
     ns_rows, mean_rows = np.array(ns_rows), np.array(mean_rows)
     print(f"## {data}:{split}: {len(samples)} frames, fill at long side {long_side} px "
           f"({time.perf_counter() - started:.0f} s)\n")  # fmt: skip
@@ -81,6 +105,11 @@ def study(data: Path, split: str, limit: int | None, long_side: int) -> None:
         score = ns_rows[np.arange(len(ns_rows)), chosen].mean()
         counts = np.bincount(chosen, minlength=len(KS)).tolist()
         print(f"self-supervised pick, probe band {band:g} r: {score:.3f} (picks per k {counts})")
+    print(f"\ntwo-scale fill (served k={SERVED_K:g}, then b px re-filled at full resolution; CPU ms per frame)\n")
+    print("| b px | " + " | ".join(f"{b}" for b in DETAIL_BANDS) + " |")
+    print("|---|" + "---:|" * len(DETAIL_BANDS))
+    print("| PSNR blind | " + " | ".join(f"{v:.3f}" for v in np.mean(detail_rows, 0)) + " |")
+    print("| CPU ms | " + " | ".join(f"{v * 1000 / len(samples):.0f}" for v in detail_cpu) + " |")
     print()
 
 
