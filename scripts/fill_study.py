@@ -23,14 +23,14 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from model.blend import DEFAULT_FILL_LONG_SIDE, INPAINT_RADIUS, distance_blur, frame_fill, reduced_frame
+from model.blend import DEFAULT_FILL_LONG_SIDE, INPAINT_RADIUS, distance_blur, frame_fill, load_policy, reduced_frame
 from model.data.dataset import load_sample
 from model.evaluate import _samples, ground_truth_mask
+from model.weights import EMBEDDED_DEFAULT
 
 KS = (0.0, 0.25, 0.5, 0.75, 1.0, 1.5, 2.0, 3.0)
 BANDS = (0.1, 0.2, 0.3)  # probe band width as a fraction of the observed disc's radius
 DETAIL_BANDS = (0, 4, 8, 16, 32)  # px at full resolution re-filled beside the observed area
-SERVED_K = 1.5
 
 
 def smoothed(filled: np.ndarray, hole: np.ndarray, k: float) -> np.ndarray:
@@ -38,22 +38,31 @@ def smoothed(filled: np.ndarray, hole: np.ndarray, k: float) -> np.ndarray:
     return distance_blur(filled, k * cv2.distanceTransform(hole, cv2.DIST_L2, 5)) if k else filled
 
 
-def psnr_blind(image: np.ndarray, scored: np.ndarray, small_fill: np.ndarray) -> float:
-    height, width = scored.shape
-    fill = cv2.resize(np.clip(np.rint(small_fill), 0, 255).astype(np.uint8), (width, height), cv2.INTER_LINEAR)
-    error = ((image[scored].astype(np.float64) - fill[scored]) ** 2).mean()
+def psnr(image: np.ndarray, scored: np.ndarray, filled: np.ndarray) -> float:
+    error = ((image[scored].astype(np.float64) - filled[scored]) ** 2).mean()
     return 10 * np.log10(255**2 / max(error, 1e-9))
 
 
-def two_scale(frame: np.ndarray, blind: np.ndarray, long_side: int, band: int) -> tuple[np.ndarray, float]:
-    """The served fill, then the ``band`` px beside the observed area re-filled at full resolution; CPU s."""
+def psnr_blind(image: np.ndarray, scored: np.ndarray, small_fill: np.ndarray) -> float:
+    height, width = scored.shape
+    fill = cv2.resize(np.clip(np.rint(small_fill), 0, 255).astype(np.uint8), (width, height), cv2.INTER_LINEAR)
+    return psnr(image, scored, fill)
+
+
+def two_scale(frame: np.ndarray, blind: np.ndarray, long_side: int, k: float) -> tuple[list[float], list[np.ndarray]]:
+    """The served fill, then each of DETAIL_BANDS px beside the observed area re-filled at full resolution:
+    the fills and their CPU s (the served fill's time counted in each)."""
     began = time.process_time()
-    served = frame_fill(frame, blind, long_side, SERVED_K)
-    if band:
-        distance = cv2.distanceTransform(blind.astype(np.uint8), cv2.DIST_L2, 5)
+    served = frame_fill(frame, blind, long_side, k)
+    base = time.process_time() - began
+    distance = cv2.distanceTransform(blind.astype(np.uint8), cv2.DIST_L2, 5)
+    cpu, fills = [], []
+    for band in DETAIL_BANDS:
+        began = time.process_time()
         near = ((distance > 0) & (distance <= band)).astype(np.uint8) * 255
-        served = cv2.inpaint(served, near, INPAINT_RADIUS, cv2.INPAINT_NS)
-    return served, time.process_time() - began
+        fills.append(cv2.inpaint(served, near, INPAINT_RADIUS, cv2.INPAINT_NS) if band else served)
+        cpu.append(base + (time.process_time() - began if band else 0.0))
+    return cpu, fills
 
 
 def probe_pick(small: np.ndarray, hole: np.ndarray, band_fraction: float) -> int:
@@ -67,7 +76,7 @@ def probe_pick(small: np.ndarray, hole: np.ndarray, band_fraction: float) -> int
     return int(np.argmin([((smoothed(filled, probe, k)[band] - truth) ** 2).mean() for k in KS]))
 
 
-def study(data: Path, split: str, limit: int | None, long_side: int) -> None:
+def study(data: Path, split: str, limit: int | None, long_side: int, served_k: float) -> None:
     started = time.perf_counter()
     ns_rows, mean_rows, picks = [], [], {band: [] for band in BANDS}
     detail_rows, detail_cpu = [], np.zeros(len(DETAIL_BANDS))
@@ -86,13 +95,9 @@ def study(data: Path, split: str, limit: int | None, long_side: int) -> None:
         mean_rows.append([psnr_blind(image, scored, smoothed(both, hole, k)) for k in KS])
         for band in BANDS:
             picks[band].append(probe_pick(small, hole, band))
-        row = []
-        for index, band in enumerate(DETAIL_BANDS):
-            filled, cpu = two_scale(frame, blind, long_side, band)
-            error = ((image[scored].astype(np.float64) - filled[scored]) ** 2).mean()
-            row.append(10 * np.log10(255**2 / max(error, 1e-9)))
-            detail_cpu[index] += cpu
-        detail_rows.append(row)
+        cpu, fills = two_scale(frame, blind, long_side, served_k)
+        detail_cpu += cpu
+        detail_rows.append([psnr(image, scored, filled) for filled in fills])
     ns_rows, mean_rows = np.array(ns_rows), np.array(mean_rows)
     print(f"## {data}:{split}: {len(samples)} frames, fill at long side {long_side} px "
           f"({time.perf_counter() - started:.0f} s)\n")  # fmt: skip
@@ -105,7 +110,7 @@ def study(data: Path, split: str, limit: int | None, long_side: int) -> None:
         score = ns_rows[np.arange(len(ns_rows)), chosen].mean()
         counts = np.bincount(chosen, minlength=len(KS)).tolist()
         print(f"self-supervised pick, probe band {band:g} r: {score:.3f} (picks per k {counts})")
-    print(f"\ntwo-scale fill (served k={SERVED_K:g}, then b px re-filled at full resolution; CPU ms per frame)\n")
+    print(f"\ntwo-scale fill (served k={served_k:g}, then b px re-filled at full resolution; CPU ms per frame)\n")
     print("| b px | " + " | ".join(f"{b}" for b in DETAIL_BANDS) + " |")
     print("|---|" + "---:|" * len(DETAIL_BANDS))
     print("| PSNR blind | " + " | ".join(f"{v:.3f}" for v in np.mean(detail_rows, 0)) + " |")
@@ -118,9 +123,11 @@ def main() -> None:
     parser.add_argument("sets", nargs="+", metavar="DATA:SPLIT[:LIMIT]")
     parser.add_argument("--long-side", type=int, default=DEFAULT_FILL_LONG_SIDE)
     args = parser.parse_args()
+    served_k = load_policy(EMBEDDED_DEFAULT).fill_smoothing  # the embedded default's blend.json
+    cv2.setNumThreads(1)  # as the service's stage threads run it, so the CPU ms are the served ones
     for spec in args.sets:
         data, split, *limit = spec.split(":")
-        study(Path(data), split, int(limit[0]) if limit else None, args.long_side)
+        study(Path(data), split, int(limit[0]) if limit else None, args.long_side, served_k)
 
 
 if __name__ == "__main__":
