@@ -238,6 +238,35 @@ def test_resume_from_a_checkpoint_continues_exactly(tiny_set: Path, tmp_path: Pa
     assert [r["step"] for r in log if r["kind"] == "val"] == [3, 4, 6]
 
 
+def test_a_time_limit_stops_with_a_checkpoint_that_resumes_exactly(tiny_set: Path, tmp_path: Path) -> None:
+    # a borrowed GPU's lease ends at a fixed time (scripts/gpu_session): the run stops after the first step
+    # past the limit, logs and checkpoints it, exports nothing, and --resume goes on as if never stopped
+    full = Trainer(_smoke_config(tiny_set, tmp_path / "full")).fit()
+    stopped = Trainer(_smoke_config(tiny_set, tmp_path / "split")).fit(time_limit_s=0.0)
+    assert stopped.step == 1 and stopped.weights_dir is None
+    assert stopped.last_checkpoint == tmp_path / "split" / "checkpoints" / "step_0000001.pt"
+    log = [json.loads(line) for line in (tmp_path / "split" / "metrics.jsonl").read_text().splitlines()]
+    assert [(r["step"], r["kind"]) for r in log] == [(1, "train"), (1, "val")]
+    resumed_trainer = Trainer(_smoke_config(tiny_set, tmp_path / "split"))
+    resumed_trainer.load_checkpoint(stopped.last_checkpoint)
+    resumed = resumed_trainer.fit()
+    assert resumed.history == full.history[1:] and resumed.weights_dir is not None
+
+
+def test_cli_set_overrides_config_entries_and_refuses_unknown_ones(tiny_set: Path, tmp_path: Path) -> None:
+    from service.cli import main
+
+    out = tmp_path / "cli"
+    command = ["train", str(SMOKE_CONFIG), "--data", str(tiny_set), "--out", str(out), "--no-progress"]
+    assert main([*command, "--set", "run.steps=2", "run.log_interval=1"]) == 0
+    records = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in records if r["kind"] == "train"] == [1, 2]
+    provenance = json.loads((out / "weights" / "config.json").read_text())["provenance"]
+    assert provenance["steps"] == 2 and "--set run.steps=2 run.log_interval=1" in provenance["command"]
+    assert main([*command, "--set", "run.stepz=2"]) == 2
+    assert main([*command, "--time-limit", "0"]) == 2
+
+
 def test_resume_refuses_a_checkpoint_trained_with_other_settings(tiny_set: Path, tmp_path: Path) -> None:
     from model.errors import CheckpointError
 

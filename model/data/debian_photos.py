@@ -53,6 +53,9 @@ VIDEO_FRAMES = (0, 200, 400, 600)  # of vtest.avi: the same street at four times
 # Calibration photographs (``--calib``): never trained on, never evaluated on — the served blend's table is
 # fit on them (mate-backgrounds' nature photographs, GPL-2+ per its copyright file).
 MATE_NATURE = Path("/usr/share/backgrounds/mate/nature")
+PACK_INDEX = "photos.json"
+PACK_FORMAT = "fishdreamer-photo-pack/1"
+PACK_JPEG_QUALITY = 95  # the 40 training photographs in ~17 MB (PNG: 76 MB; a device call carries 64 MiB in all)
 
 
 def _plasma_rendition(name: str) -> Path | None:
@@ -117,32 +120,74 @@ def _video_frames() -> list[tuple[str, np.ndarray]]:
     return frames
 
 
-def export_photographs(source: Path, calib: bool = False) -> list[dict[str, str]]:
-    """Write each photograph (RGB, ≤ ``MAX_SIDE`` px) to ``source/images/<name>.png``; returns their records."""
+def _rgb(path: Path) -> np.ndarray:
+    bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise DatasetError(f"{path} is not a readable image")
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+
+def photographs(calib: bool = False) -> list[tuple[str, np.ndarray, str, str]]:
+    """(name, RGB ≤ ``MAX_SIDE`` px, origin, licence) of every photograph the packages hold."""
     sources = calib_sources() if calib else photo_sources()
-    images = [(name, cv2.cvtColor(cv2.imread(str(path)), cv2.COLOR_BGR2RGB), str(path), licence)
-              for name, path, licence in sources]  # fmt: skip
+    images = [(name, _rgb(path), str(path), licence) for name, path, licence in sources]
     if not calib:
         video = str(OPENCV_DATA / "vtest.avi")
         images += [(name, rgb, video, "BSD-3-Clause (opencv-doc)") for name, rgb in _video_frames()]
-    records = []
+    found = []
     for name, rgb, origin, licence in images:
         scale = MAX_SIDE / max(rgb.shape[:2])
         if scale < 1:
             rgb = cv2.resize(rgb, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
-        write_atomic(Path(source) / "images" / f"{name}.png", encode_png(np.ascontiguousarray(rgb), rgb=True))
+        found.append((name, np.ascontiguousarray(rgb), origin, licence))
+    return found
+
+
+def packed_photographs(pack: Path) -> list[tuple[str, np.ndarray, str, str]]:
+    """The same records read from a pack that ``write_photo_pack`` wrote (for a machine without the packages)."""
+    index = Path(pack) / PACK_INDEX
+    if not index.is_file():
+        raise DatasetError(f"{pack} holds no {PACK_INDEX}; write one with scripts/gpu_pack")
+    entries = json.loads(index.read_text())
+    return [(e["name"], _rgb(Path(pack) / e["file"]), e["origin"], e["licence"]) for e in entries["files"]]
+
+
+def write_photo_pack(pack: Path, calib: bool = False, quality: int = PACK_JPEG_QUALITY) -> dict[str, object]:
+    """The photographs as JPEG (quality ``quality``) plus an index of names, origins and licences: a few MB
+    that travel where Debian's packages cannot be installed (a borrowed GPU machine without registries)."""
+    pack = Path(pack)
+    files = []
+    for name, rgb, origin, licence in photographs(calib):
+        ok, data = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, quality])
+        if not ok:
+            raise DatasetError(f"cannot encode {name} as JPEG")
+        write_atomic(pack / f"{name}.jpg", data.tobytes())
+        files.append({"name": name, "file": f"{name}.jpg", "origin": origin, "licence": licence})
+    index = {"format": PACK_FORMAT, "jpeg_quality": quality, "calib": calib, "files": files}
+    write_atomic(pack / PACK_INDEX, (json.dumps(index, indent=1) + "\n").encode())
+    return index
+
+
+def export_photographs(source: Path, calib: bool = False, pack: Path | None = None) -> list[dict[str, str]]:
+    """Write each photograph (RGB, ≤ ``MAX_SIDE`` px) to ``source/images/<name>.png``; returns their records.
+    ``pack``: read them from a photo pack instead of the Debian packages."""
+    records = []
+    for name, rgb, origin, licence in packed_photographs(pack) if pack is not None else photographs(calib):
+        write_atomic(Path(source) / "images" / f"{name}.png", encode_png(rgb, rgb=True))
         records.append({"name": name, "origin": origin, "licence": licence})
     return records
 
 
 def build_photo_set(
     out: Path, variants: int = DEFAULT_VARIANTS, seed: int = DEFAULT_SEED, size: int = 512, workers: int = 1,
-    progress: bool = True, calib: bool = False,
+    progress: bool = True, calib: bool = False, pack: Path | None = None,
 ) -> dict[str, object]:  # fmt: skip
-    """Export the photographs (``calib``: the calibration ones) and derive them into ``out/train`` (``out/calib``)."""
+    """Export the photographs (``calib``: the calibration ones; ``pack``: those of a photo pack) and derive them
+    into ``out/train`` (``out/calib``)."""
     out = Path(out)
-    photos = export_photographs(out / "source", calib)
-    record = {"path": "source", "layout": "folder", "photographs": "debian packages", "files": photos}
+    photos = export_photographs(out / "source", calib, pack)
+    origin = f"photo pack {pack} (JPEG of the debian packages' photographs)" if pack is not None else "debian packages"
+    record = {"path": "source", "layout": "folder", "photographs": origin, "files": photos}
     return derive(
         out / "source", out, "folder", FisheyeDistortion(size=size), workers, splits=("calib" if calib else SPLIT,),
         progress=progress, source_record=record, lens=realphoto_lens(seed), variants=variants,

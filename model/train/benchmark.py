@@ -3,6 +3,8 @@
 ``--set section.key=value`` overrides config entries (TOML literals), e.g. turning the expensive
 losses off: ``--set loss.lambda_adv=0 loss.lambda_fm=0 loss.lambda_hp=0 loss.lambda_lovasz=0``.
 The first step (allocator and kernel warm-up) is reported separately; nothing is written to disk.
+``median_step_s`` is the step alone (labelled and label-free batches); ``median_wall_step_s`` adds the wait
+for the loaders, which is what a run's wall time sees (``scripts/gpu_session`` sizes its run by it).
 """
 
 from __future__ import annotations
@@ -14,20 +16,7 @@ import sys
 import time
 from pathlib import Path
 
-from model.train.config import TrainConfig, TrainConfigError, load_config, tomllib, validate
-
-
-def apply_overrides(config: TrainConfig, assignments: list[str]) -> TrainConfig:
-    table = config.to_dict()
-    for assignment in assignments:
-        key, sep, literal = assignment.partition("=")
-        section, _, name = key.partition(".")
-        if not sep or section not in table or not name:
-            raise TrainConfigError(f"--set {assignment!r}: expected section.key=value, e.g. loss.lambda_adv=0")
-        table[section][name] = tomllib.loads(f"v = {literal}")["v"]
-    config = TrainConfig.from_dict(table, where="--set")
-    validate(config)
-    return config
+from model.train.config import apply_overrides, load_config
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -45,12 +34,19 @@ def main(argv: list[str] | None = None) -> int:
     config.run.progress = False
     trainer = Trainer(config)
     batches = iter(trainer._loader())
-    times = []
+    extras = None  # the label-free stream trains in every step too: its batch is part of the step
+    if trainer.unlabelled_set is not None:
+        extras = iter(trainer._loader(trainer.unlabelled_set, trainer.unlabelled_sampler))
+    times, walls = [], []
     for _ in range(args.steps + 1):
-        batch = next(batches)  # data loading is excluded: the step is what the config changes
-        started = time.perf_counter()
-        trainer.train_step(batch)
+        began = time.perf_counter()
+        batch, extra = next(batches), next(extras) if extras is not None else None
+        started = time.perf_counter()  # the step alone: what the config's model and losses cost
+        trainer.train_step(batch, extra)
+        if trainer.device.type == "cuda":
+            torch.cuda.synchronize()
         times.append(time.perf_counter() - started)
+        walls.append(time.perf_counter() - began)  # with the wait for data: what a run's wall time sees
     report = {
         "config": str(args.config),
         "overrides": args.set,
@@ -62,6 +58,8 @@ def main(argv: list[str] | None = None) -> int:
         "warmup_step_s": round(times[0], 2),
         "median_step_s": round(statistics.median(times[1:]), 2),
         "mean_step_s": round(statistics.fmean(times[1:]), 2),
+        "median_wall_step_s": round(statistics.median(walls[1:]), 4),
+        "precise_median_step_s": round(statistics.median(times[1:]), 4),
     }
     print(json.dumps(report))
     return 0

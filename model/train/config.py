@@ -230,3 +230,17 @@ def validate(config: TrainConfig) -> None:
     for ok, message in checks:
         if not ok:
             raise TrainConfigError(message)
+
+
+def apply_overrides(config: TrainConfig, assignments: list[str]) -> TrainConfig:
+    """``config`` with each ``section.key=value`` (a TOML literal) set, validated again."""
+    table = config.to_dict()
+    for assignment in assignments:
+        key, sep, literal = assignment.partition("=")
+        section, _, name = key.partition(".")
+        if not sep or section not in table or not name:
+            raise TrainConfigError(f"--set {assignment!r}: expected section.key=value, e.g. loss.lambda_adv=0")
+        table[section][name] = tomllib.loads(f"v = {literal}")["v"]
+    config = TrainConfig.from_dict(table, where="--set")
+    validate(config)
+    return config

@@ -534,10 +534,18 @@ class Trainer:
         kept = [line for line in log_path.read_text().splitlines() if line and json.loads(line)["step"] <= self.step]
         log_path.write_text("".join(line + "\n" for line in kept))
 
-    def fit(self, max_steps: int | None = None, provenance: dict[str, Any] | None = None) -> TrainResult:
-        """Train until ``run.steps`` (or ``max_steps``, which stops early without changing the schedule)."""
+    def fit(
+        self, max_steps: int | None = None, provenance: dict[str, Any] | None = None,
+        time_limit_s: float | None = None,
+    ) -> TrainResult:  # fmt: skip
+        """Train until ``run.steps`` (or ``max_steps``, which stops early without changing the schedule).
+
+        ``time_limit_s``: stop after the first step that ends that many seconds after ``fit`` began, with a
+        checkpoint written there (a lease on a borrowed GPU ends at a fixed time; ``--resume`` goes on).
+        """
         run = self.config.run
         target = run.steps if max_steps is None else max_steps
+        deadline = time.perf_counter() + time_limit_s if time_limit_s is not None else None
         self.out_dir.mkdir(parents=True, exist_ok=True)
         log_path = self.out_dir / METRICS_FILE
         self._trim_log(log_path)
@@ -564,7 +572,8 @@ class Trainer:
                     raise FloatingPointError(f"non-finite loss at step {self.step}: {logged}")
                 progress.update(1)
                 progress.set_postfix({k: f"{v:.3g}" for k, v in logged.items()}, refresh=False)
-                if self.step % run.log_interval == 0 or self.step == target:
+                finishing = self.step == target or (deadline is not None and time.perf_counter() >= deadline)
+                if self.step % run.log_interval == 0 or finishing:
                     seconds = (time.perf_counter() - window_start) / len(window)
                     keys = dict.fromkeys(k for w in window for k in w)  # r1 appears on lazy steps only
                     means = {k: float(np.mean([w[k] for w in window if k in w])) for k in keys}
@@ -572,7 +581,6 @@ class Trainer:
                               "sec_per_step": seconds, "elapsed_s": self.elapsed_s}  # fmt: skip
                     _write_record(log, writer, record)
                     window, window_start = [], time.perf_counter()
-                finishing = self.step == target
                 if (run.val_interval and self.step % run.val_interval == 0) or finishing:
                     validation = self.validate()
                     if validation:
@@ -581,6 +589,8 @@ class Trainer:
                     last_checkpoint = self.save_checkpoint(self.out_dir / "checkpoints" / f"step_{self.step:07d}.pt")
                     self.save_checkpoint(self.out_dir / "checkpoints" / "last.pt")
                     self._prune_checkpoints()
+                if finishing:
+                    break
         progress.close()
         if writer is not None:
             writer.close()
@@ -618,6 +628,7 @@ def train(
     resume: str | Path | None = None,
     max_steps: int | None = None,
     provenance: dict[str, Any] | None = None,
+    time_limit_s: float | None = None,
 ) -> TrainResult:
     """Build a trainer for ``config``, optionally resume from a checkpoint, and run it.
 
@@ -626,7 +637,7 @@ def train(
     trainer = Trainer(config)
     if resume is not None:
         trainer.load_checkpoint(resume)
-    return trainer.fit(max_steps=max_steps, provenance=provenance)
+    return trainer.fit(max_steps=max_steps, provenance=provenance, time_limit_s=time_limit_s)
 
 
 def export_checkpoint(checkpoint: str | Path, out_dir: str | Path) -> Path:

@@ -18,6 +18,8 @@ COMMAND_MODULES = (
     "service.cli.train_commands",
     "service.cli.serve_commands",
 )
+# the serving group's commands, named when its stack (uvicorn, pydantic, …) is not installed
+SERVE_COMMANDS = ("serve",)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -29,11 +31,34 @@ def build_parser() -> argparse.ArgumentParser:
         try:
             module = importlib.import_module(name)
         except ModuleNotFoundError as exc:
-            if exc.name != name:
-                raise
+            if exc.name == name:
+                continue
+            if exc.name is None or exc.name.split(".")[0] in ("model", "service"):
+                raise  # our own code is broken: never hide that
+            # a third-party package the group needs is missing (a bare GPU image with torch alone, say):
+            # the other groups still work, and the group's commands say what to install
+            _register_missing(subparsers, name, exc.name)
             continue
         module.register(subparsers)
     return parser
+
+
+def _register_missing(subparsers: argparse._SubParsersAction, module: str, package: str) -> None:
+    commands = SERVE_COMMANDS if module == "service.cli.serve_commands" else ()
+    for command in commands:
+        # no option prefix: whatever the user typed after the command lands in ``rest``, and the handler explains
+        stub = subparsers.add_parser(
+            command, help=f"(unavailable: needs the {package} package)", add_help=False, prefix_chars="\x01"
+        )
+        stub.add_argument("rest", nargs="*")
+        stub.set_defaults(handler=_missing_handler(command, package))
+
+
+def _missing_handler(command: str, package: str):
+    def handler(_args: argparse.Namespace) -> int:
+        raise CommandError(f"`{command}` needs the {package} package: install the project (make venv)")
+
+    return handler
 
 
 def main(argv: Sequence[str] | None = None) -> int:

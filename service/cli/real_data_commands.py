@@ -26,6 +26,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     photos.add_argument("--size", type=int, default=512)
     photos.add_argument("--workers", type=int, default=1)
     photos.add_argument("--calib", action="store_true", help="the calibration photographs (mate-backgrounds) instead")
+    photos.add_argument(
+        "--pack", type=Path, metavar="DIR",
+        help="read the photographs from a photo pack (scripts/gpu_pack) instead of the Debian packages",
+    )  # fmt: skip
     photos.set_defaults(handler=_photo_set)
 
     panoramas = subparsers.add_parser(
@@ -58,7 +62,9 @@ def _photo_set(args: argparse.Namespace) -> int:
     from model.data.debian_photos import build_photo_set
 
     started = time.perf_counter()
-    manifest = build_photo_set(args.out, args.variants, args.seed, args.size, args.workers, calib=args.calib)
+    manifest = build_photo_set(
+        args.out, args.variants, args.seed, args.size, args.workers, calib=args.calib, pack=args.pack
+    )
     print(f"photo-set: {manifest['count']} frames → {args.out} ({time.perf_counter() - started:.1f} s)")
     return 0
 

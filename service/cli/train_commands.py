@@ -29,6 +29,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--device", help="cpu, cuda, cuda:N or auto (overrides run.device)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar (logs still go to JSONL)")
     parser.add_argument(
+        "--set", nargs="*", default=[], metavar="SECTION.KEY=VALUE",
+        help="override config entries (TOML literals), e.g. run.steps=6000 data.num_workers=12",
+    )  # fmt: skip
+    parser.add_argument(
+        "--time-limit", type=float, metavar="SECONDS",
+        help="stop (with a checkpoint, resumable) after the first step that ends this long after training began",
+    )  # fmt: skip
+    parser.add_argument(
         "--export-from", type=Path, metavar="CKPT",
         help="do not train: write CKPT's generator as weights into --out (e.g. the checkpoint with the best val)",
     )  # fmt: skip
@@ -36,10 +44,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run_train(args: argparse.Namespace) -> int:
-    from model.train.config import load_config, validate
+    from model.train.config import apply_overrides, load_config, validate
     from model.train.trainer import train
 
-    config = load_config(args.config)
+    config = apply_overrides(load_config(args.config), args.set)
     if args.export_from is not None:
         from model.train.trainer import export_checkpoint
 
@@ -57,15 +65,20 @@ def run_train(args: argparse.Namespace) -> int:
         config.run.progress = False
     if args.max_steps is not None and args.max_steps < 0:
         raise CommandError("--max-steps must be >= 0")
+    if args.time_limit is not None and args.time_limit <= 0:
+        raise CommandError("--time-limit must be > 0 seconds")
     if args.resume is not None and not args.resume.is_file():
         raise CommandError(f"--resume {args.resume}: no such checkpoint file")
     validate(config)
     command = ["fishdreamer", "train", str(args.config)]
-    for flag in ("resume", "max_steps", "out", "data", "device"):
+    for flag in ("resume", "max_steps", "out", "data", "device", "time_limit"):
         if getattr(args, flag) is not None:
             command += [f"--{flag.replace('_', '-')}", str(getattr(args, flag))]
+    if args.set:
+        command += ["--set", *args.set]
     provenance = {"command": shlex.join(command), "resumed_from": str(args.resume) if args.resume else None}
-    result = train(config, resume=args.resume, max_steps=args.max_steps, provenance=provenance)
+    result = train(config, resume=args.resume, max_steps=args.max_steps, provenance=provenance,
+                   time_limit_s=args.time_limit)  # fmt: skip
     summary = {
         "step": result.step,
         "wall_time_s": round(result.wall_time_s, 1),
