@@ -9,6 +9,13 @@ a self-supervised per-frame pick (blind a band of the observed disc, score each 
 the Navier-Stokes and Telea fills; and a two-scale fill (the served fill, then a band of b px next to the
 observed area re-filled by Navier-Stokes at full resolution between the rim's detail and the served fill
 beyond), with its CPU time. Never run it on an evaluation set: it exists to choose.
+
+    .venv/bin/python scripts/fill_study.py --menu data/photo-calib:calib data/synthstreet-bf:calib:80 \
+        data/photo-bf:train:160
+
+``--menu`` instead: every frame filled at each fill resolution × k of a menu, the per-frame oracle over that
+menu (the headroom of choosing both per frame), and how well the rim's texture (RMS of the high-pass of the
+observed band next to the blind area) predicts each frame's best k and resolution (Pearson r).
 """
 
 from __future__ import annotations
@@ -118,16 +125,69 @@ def study(data: Path, split: str, limit: int | None, long_side: int, served_k: f
     print()
 
 
+MENU_SIDES = (256, 320, 400, 512)  # fill long side, px (512: the frames' own size)
+MENU_KS = (0.0, 0.5, 1.0, 1.5, 2.0)
+
+
+def rim_texture(frame: np.ndarray, blind: np.ndarray, band: int = 16) -> float:
+    """RMS of the grey high-pass (σ 2 px) over the observed pixels 2–``band`` px from the blind area."""
+    grey = cv2.cvtColor(frame, cv2.COLOR_RGB2GRAY).astype(np.float32)
+    depth = cv2.distanceTransform((~blind).astype(np.uint8), cv2.DIST_L2, 5)
+    rim = (depth > 2) & (depth <= band)
+    high = grey - cv2.GaussianBlur(grey, (0, 0), 2.0)
+    return float(np.sqrt((high[rim] ** 2).mean()))
+
+
+def menu_study(data: Path, split: str, limit: int | None, served: tuple[int, float]) -> None:
+    started = time.perf_counter()
+    rows, textures = [], []
+    samples = _samples(data, split, limit)
+    for sample in samples:
+        image, label, blind = load_sample(sample)
+        blind = blind.astype(bool)
+        truth = ground_truth_mask(image, label)
+        scored = blind & (truth if truth is not None else True)
+        frame = np.where(blind[..., None], 0, image).astype(np.uint8)
+        row = []
+        for side in MENU_SIDES:
+            small, hole, _ = reduced_frame(frame, blind, side)
+            ns = cv2.inpaint(small, hole, INPAINT_RADIUS, cv2.INPAINT_NS)
+            row += [psnr_blind(image, scored, smoothed(ns, hole, k)) for k in MENU_KS]
+        rows.append(row)
+        textures.append(rim_texture(frame, blind))
+    rows, textures = np.array(rows), np.array(textures)
+    print(f"## {data}:{split}: {len(samples)} frames, fill resolution × k ({time.perf_counter() - started:.0f} s)\n")
+    print("| long side | " + " | ".join(f"k={k:g}" for k in MENU_KS) + " |")
+    print("|---|" + "---:|" * len(MENU_KS))
+    means = rows.mean(0).reshape(len(MENU_SIDES), len(MENU_KS))
+    for side, values in zip(MENU_SIDES, means, strict=True):
+        print(f"| {side} | " + " | ".join(f"{v:.3f}" for v in values) + " |")
+    best = rows.argmax(1)
+    best_k, best_side = np.take(MENU_KS, best % len(MENU_KS)), np.take(MENU_SIDES, best // len(MENU_KS))
+    served_index = MENU_SIDES.index(served[0]) * len(MENU_KS) + MENU_KS.index(served[1])
+    print(f"\nper-frame oracle over the menu: {rows.max(1).mean():.3f}; served ({served[0]} px, k={served[1]:g}): "
+          f"{rows[:, served_index].mean():.3f}")  # fmt: skip
+    low, high = np.percentile(textures, [10, 90])
+    print(f"rim texture (RMS high-pass, grey levels) {low:.1f}–{high:.1f} (10th–90th percentile); "
+          f"Pearson r with the best k {np.corrcoef(textures, best_k)[0, 1]:.2f}, "
+          f"with the best long side {np.corrcoef(textures, best_side)[0, 1]:.2f}\n")  # fmt: skip
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("sets", nargs="+", metavar="DATA:SPLIT[:LIMIT]")
     parser.add_argument("--long-side", type=int, default=DEFAULT_FILL_LONG_SIDE)
+    parser.add_argument("--menu", action="store_true", help="the fill resolution × k menu and the rim-texture test")
     args = parser.parse_args()
-    served_k = load_policy(EMBEDDED_DEFAULT).fill_smoothing  # the embedded default's blend.json
+    policy = load_policy(EMBEDDED_DEFAULT)  # the embedded default's blend.json
     cv2.setNumThreads(1)  # as the service's stage threads run it, so the CPU ms are the served ones
     for spec in args.sets:
         data, split, *limit = spec.split(":")
-        study(Path(data), split, int(limit[0]) if limit else None, args.long_side, served_k)
+        limit = int(limit[0]) if limit else None
+        if args.menu:
+            menu_study(Path(data), split, limit, (policy.fill_long_side, policy.fill_smoothing))
+        else:
+            study(Path(data), split, limit, args.long_side, policy.fill_smoothing)
 
 
 if __name__ == "__main__":

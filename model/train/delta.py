@@ -1,6 +1,6 @@
 """A run's change against the weights it started from: what travels back from a borrowed GPU.
 
-A device call returns files of at most 16 MiB; the compact generator's full tensors are 19.5 MB. A run that
+A device call returns files of at most 16 MiB; the compact generator's full tensors are 19.8 MB. A run that
 trains part of the model (``model.trainable``) changes fewer tensors, so ``write_delta`` keeps exactly the
 tensors whose values differ from the run's ``init_from`` weights (compared, not guessed from names: BatchNorm
 statistics count) with the base's tensor sha256, and ``apply_delta`` rebuilds the full weights from that base.
