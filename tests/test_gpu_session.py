@@ -53,6 +53,8 @@ def test_a_photo_pack_derives_like_the_packages_do_and_keeps_the_licences(tmp_pa
     # the source copies are the pack's pixels, so the frames are derived from exactly what travelled
     copied = cv2.imread(str(tmp_path / "set" / "source" / "images" / "test-photo0.png"))
     assert np.array_equal(copied, cv2.imread(str(pack / "test-photo0.jpg")))
+    with pytest.raises(DatasetError, match="holds the training photographs, not the calibration ones"):
+        build_photo_set(tmp_path / "calib", variants=1, size=64, progress=False, calib=True, pack=pack)
     (pack / "photos.json").unlink()
     with pytest.raises(DatasetError, match="photos.json"):
         build_photo_set(tmp_path / "again", variants=1, size=64, progress=False, pack=pack)
@@ -94,8 +96,12 @@ def test_the_gpu_session_dry_run_returns_a_delta_that_rebuilds_the_run(tmp_path:
     assert returned == ["metrics.jsonl", "session.log", "trained.json", "trained.safetensors"]
     assert all(p.stat().st_size < 16 << 20 for p in out.iterdir())  # what a device call can send back
     record = json.loads((out / "trained.json").read_text())
-    steps = record["weights_config"]["provenance"]["steps"]
-    assert steps >= 1 and record["weights_config"]["provenance"]["train_config"]["run"]["steps"] == steps
+    provenance = record["weights_config"]["provenance"]
+    assert 1 <= record["steps"] <= record["planned_steps"] == provenance["train_config"]["run"]["steps"]
+    if record["finished"]:  # the exported weights' provenance: the command, the data, the device
+        assert f"run.steps={record['planned_steps']}" in provenance["command"] and "manifest_sha256" in str(provenance)
+    log = (out / "session.log").read_text()
+    assert "steady_wall_step_s" in log and "gpu_session: [" in log and log.rstrip().endswith("done")
 
     from safetensors.torch import load_file
 

@@ -264,6 +264,7 @@ def test_cli_set_overrides_config_entries_and_refuses_unknown_ones(tiny_set: Pat
     provenance = json.loads((out / "weights" / "config.json").read_text())["provenance"]
     assert provenance["steps"] == 2 and "--set run.steps=2 run.log_interval=1" in provenance["command"]
     assert main([*command, "--set", "run.stepz=2"]) == 2
+    assert main([*command, "--set", "run.device=cpu"]) == 2  # a TOML string needs quotes: one line, no traceback
     assert main([*command, "--time-limit", "0"]) == 2
 
 

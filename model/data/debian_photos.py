@@ -143,12 +143,19 @@ def photographs(calib: bool = False) -> list[tuple[str, np.ndarray, str, str]]:
     return found
 
 
-def packed_photographs(pack: Path) -> list[tuple[str, np.ndarray, str, str]]:
+def packed_photographs(pack: Path, calib: bool = False) -> list[tuple[str, np.ndarray, str, str]]:
     """The same records read from a pack that ``write_photo_pack`` wrote (for a machine without the packages)."""
     index = Path(pack) / PACK_INDEX
     if not index.is_file():
         raise DatasetError(f"{pack} holds no {PACK_INDEX}; write one with scripts/gpu_pack")
     entries = json.loads(index.read_text())
+    if entries.get("format") != PACK_FORMAT:
+        raise DatasetError(f"{index} is not a {PACK_FORMAT} index")
+    if bool(entries.get("calib")) != calib:  # calibration and training photographs never stand in for each other
+        kinds = ("training", "calibration")
+        raise DatasetError(
+            f"{pack} holds the {kinds[bool(entries.get('calib'))]} photographs, not the {kinds[calib]} ones"
+        )
     return [(e["name"], _rgb(Path(pack) / e["file"]), e["origin"], e["licence"]) for e in entries["files"]]
 
 
@@ -172,7 +179,7 @@ def export_photographs(source: Path, calib: bool = False, pack: Path | None = No
     """Write each photograph (RGB, ≤ ``MAX_SIDE`` px) to ``source/images/<name>.png``; returns their records.
     ``pack``: read them from a photo pack instead of the Debian packages."""
     records = []
-    for name, rgb, origin, licence in packed_photographs(pack) if pack is not None else photographs(calib):
+    for name, rgb, origin, licence in packed_photographs(pack, calib) if pack is not None else photographs(calib):
         write_atomic(Path(source) / "images" / f"{name}.png", encode_png(rgb, rgb=True))
         records.append({"name": name, "origin": origin, "licence": licence})
     return records

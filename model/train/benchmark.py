@@ -4,7 +4,8 @@
 losses off: ``--set loss.lambda_adv=0 loss.lambda_fm=0 loss.lambda_hp=0 loss.lambda_lovasz=0``.
 The first step (allocator and kernel warm-up) is reported separately; nothing is written to disk.
 ``median_step_s`` is the step alone (labelled and label-free batches); ``median_wall_step_s`` adds the wait
-for the loaders, which is what a run's wall time sees (``scripts/gpu_session`` sizes its run by it).
+for the loaders, and ``steady_wall_step_s`` is its mean over the later half of the steps, once the loaders'
+prefetch is used up: what a long run's wall time sees (``scripts/gpu_session`` sizes its run by it).
 """
 
 from __future__ import annotations
@@ -59,6 +60,9 @@ def main(argv: list[str] | None = None) -> int:
         "median_step_s": round(statistics.median(times[1:]), 2),
         "mean_step_s": round(statistics.fmean(times[1:]), 2),
         "median_wall_step_s": round(statistics.median(walls[1:]), 4),
+        # the later half only: the loaders prefetch num_workers × 2 batches during the warm-up step, so
+        # early steps find their data ready and hide a run that the loaders hold back
+        "steady_wall_step_s": round(statistics.fmean(walls[1:][len(walls[1:]) // 2 :]), 4),
         "precise_median_step_s": round(statistics.median(times[1:]), 4),
     }
     print(json.dumps(report))

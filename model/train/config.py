@@ -240,7 +240,12 @@ def apply_overrides(config: TrainConfig, assignments: list[str]) -> TrainConfig:
         section, _, name = key.partition(".")
         if not sep or section not in table or not name:
             raise TrainConfigError(f"--set {assignment!r}: expected section.key=value, e.g. loss.lambda_adv=0")
-        table[section][name] = tomllib.loads(f"v = {literal}")["v"]
+        try:
+            table[section][name] = tomllib.loads(f"v = {literal}")["v"]
+        except tomllib.TOMLDecodeError:
+            raise TrainConfigError(
+                f'--set {assignment!r}: {literal!r} is not a TOML value; quote strings, e.g. run.device="cuda"'
+            ) from None
     config = TrainConfig.from_dict(table, where="--set")
     validate(config)
     return config

@@ -27,14 +27,18 @@ class DeltaError(FishDreamerError, ValueError):
     """A delta that does not fit the base weights it is applied to."""
 
 
-def write_delta(checkpoint: str | Path, out_dir: str | Path, base: str | Path | None = None) -> Path:
-    """Write the checkpoint generator's tensors that differ from ``base`` (default: the run's ``init_from``)
-    as ``out_dir/trained.safetensors``, with the exported weights' provenance in ``trained.json``."""
+def write_delta(source: str | Path, out_dir: str | Path, base: str | Path | None = None) -> Path:
+    """Write the tensors of ``source`` that differ from ``base`` (default: the run's ``init_from``) as
+    ``out_dir/trained.safetensors``, with the weights' provenance in ``trained.json``.
+
+    ``source``: the weights a finished run exported (their provenance names the command, the data and the
+    device) or, for a run stopped early, a training checkpoint (exported here, with a thinner provenance)."""
     from model.train.trainer import export_checkpoint
 
     out = Path(out_dir)
+    source = Path(source)
     with tempfile.TemporaryDirectory() as scratch:
-        exported = export_checkpoint(checkpoint, Path(scratch) / "weights")
+        exported = source if source.is_dir() else export_checkpoint(source, Path(scratch) / "weights")
         meta = json.loads((exported / CONFIG_FILE).read_text())
         trained = load_state(exported)
     base = Path(base or meta["provenance"]["train_config"]["model"]["init_from"] or "")
@@ -42,12 +46,14 @@ def write_delta(checkpoint: str | Path, out_dir: str | Path, base: str | Path | 
     if set(base_state) != set(trained):
         raise DeltaError(f"the run's tensors are not those of {base}: a delta needs the same architecture")
     changed = {k: v.contiguous() for k, v in trained.items() if not torch.equal(v, base_state[k])}
+    steps, planned = int(meta["provenance"]["steps"]), int(meta["provenance"]["train_config"]["run"]["steps"])
     out.mkdir(parents=True, exist_ok=True)
     save_file(changed, str(out / DELTA_TENSORS), metadata={"format": DELTA_FORMAT})
     record = {
         "format": DELTA_FORMAT, "base": str(base), "base_state_sha256": state_sha256(base_state),
         "trained_state_sha256": state_sha256(trained), "tensors": len(changed), "of": len(trained),
-        "parameters": sum(v.numel() for v in changed.values()), "weights_config": meta,
+        "parameters": sum(v.numel() for v in changed.values()), "steps": steps, "planned_steps": planned,
+        "finished": steps >= planned, "weights_config": meta,
     }  # fmt: skip
     (out / DELTA_RECORD).write_text(json.dumps(record, indent=1) + "\n")
     return out
