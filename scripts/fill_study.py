@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import cv2
@@ -83,17 +84,22 @@ def probe_pick(small: np.ndarray, hole: np.ndarray, band_fraction: float) -> int
     return int(np.argmin([((smoothed(filled, probe, k)[band] - truth) ** 2).mean() for k in KS]))
 
 
-def study(data: Path, split: str, limit: int | None, long_side: int, served_k: float) -> None:
-    started = time.perf_counter()
-    ns_rows, mean_rows, picks = [], [], {band: [] for band in BANDS}
-    detail_rows, detail_cpu = [], np.zeros(len(DETAIL_BANDS))
-    samples = _samples(data, split, limit)
+def scored_frames(samples: list) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
+    """(ground truth, blind mask, blind pixels with ground truth, the frame as served: blind area black)."""
     for sample in samples:
         image, label, blind = load_sample(sample)
         blind = blind.astype(bool)
         truth = ground_truth_mask(image, label)
         scored = blind & (truth if truth is not None else True)
-        frame = np.where(blind[..., None], 0, image).astype(np.uint8)
+        yield image, blind, scored, np.where(blind[..., None], 0, image).astype(np.uint8)
+
+
+def study(data: Path, split: str, limit: int | None, long_side: int, served_k: float) -> None:
+    started = time.perf_counter()
+    ns_rows, mean_rows, picks = [], [], {band: [] for band in BANDS}
+    detail_rows, detail_cpu = [], np.zeros(len(DETAIL_BANDS))
+    samples = _samples(data, split, limit)
+    for image, blind, scored, frame in scored_frames(samples):
         small, hole, _ = reduced_frame(frame, blind, long_side)
         ns = cv2.inpaint(small, hole, INPAINT_RADIUS, cv2.INPAINT_NS)
         telea = cv2.inpaint(small, hole, INPAINT_RADIUS, cv2.INPAINT_TELEA)
@@ -142,12 +148,7 @@ def menu_study(data: Path, split: str, limit: int | None, served: tuple[int, flo
     started = time.perf_counter()
     rows, textures = [], []
     samples = _samples(data, split, limit)
-    for sample in samples:
-        image, label, blind = load_sample(sample)
-        blind = blind.astype(bool)
-        truth = ground_truth_mask(image, label)
-        scored = blind & (truth if truth is not None else True)
-        frame = np.where(blind[..., None], 0, image).astype(np.uint8)
+    for image, blind, scored, frame in scored_frames(samples):
         row = []
         for side in MENU_SIDES:
             small, hole, _ = reduced_frame(frame, blind, side)
