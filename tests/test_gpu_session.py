@@ -72,6 +72,10 @@ def test_the_cli_trains_and_derives_without_the_serving_stack() -> None:
     done = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=120)
     assert done.returncode == 2, done.stderr
     assert "`serve` needs the uvicorn package" in done.stderr and "Traceback" not in done.stderr
+    # a package a required group needs is never hidden: the command fails loudly, as before
+    code = "import sys; sys.modules['cityscapesscripts'] = None\nfrom service.cli import main\nmain(['train'])"
+    done = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 1 and "ModuleNotFoundError" in done.stderr and "cityscapesscripts" in done.stderr
 
 
 def test_the_gpu_session_dry_run_returns_a_delta_that_rebuilds_the_run(tmp_path: Path) -> None:

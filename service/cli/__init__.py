@@ -18,8 +18,9 @@ COMMAND_MODULES = (
     "service.cli.train_commands",
     "service.cli.serve_commands",
 )
-# the serving group's commands, named when its stack (uvicorn, pydantic, …) is not installed
-SERVE_COMMANDS = ("serve",)
+# groups that may lack their third-party stack (a GPU image with torch alone has no uvicorn or pydantic): their
+# commands, which then say what to install; any other group's missing package is an error, as ever
+OPTIONAL_GROUPS = {"service.cli.serve_commands": ("serve",)}
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -33,18 +34,15 @@ def build_parser() -> argparse.ArgumentParser:
         except ModuleNotFoundError as exc:
             if exc.name == name:
                 continue
-            if exc.name is None or exc.name.split(".")[0] in ("model", "service"):
-                raise  # our own code is broken: never hide that
-            # a third-party package the group needs is missing (a bare GPU image with torch alone, say):
-            # the other groups still work, and the group's commands say what to install
-            _register_missing(subparsers, name, exc.name)
+            if name not in OPTIONAL_GROUPS or exc.name is None or exc.name.split(".")[0] in ("model", "service"):
+                raise  # a required group's package, or our own code, is missing: never hide that
+            _register_missing(subparsers, OPTIONAL_GROUPS[name], exc.name)
             continue
         module.register(subparsers)
     return parser
 
 
-def _register_missing(subparsers: argparse._SubParsersAction, module: str, package: str) -> None:
-    commands = SERVE_COMMANDS if module == "service.cli.serve_commands" else ()
+def _register_missing(subparsers: argparse._SubParsersAction, commands: tuple[str, ...], package: str) -> None:
     for command in commands:
         # no option prefix: whatever the user typed after the command lands in ``rest``, and the handler explains
         stub = subparsers.add_parser(
