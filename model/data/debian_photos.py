@@ -30,7 +30,7 @@ import numpy as np
 from model.data import DatasetError
 from model.data.derive import derive
 from model.data.distortion import FisheyeDistortion
-from model.data.pngio import encode_png, write_atomic
+from model.data.pngio import encode_png, read_rgb, write_atomic
 from model.data.realphoto import realphoto_lens
 
 SPLIT = "train"
@@ -120,17 +120,10 @@ def _video_frames() -> list[tuple[str, np.ndarray]]:
     return frames
 
 
-def _rgb(path: Path) -> np.ndarray:
-    bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if bgr is None:
-        raise DatasetError(f"{path} is not a readable image")
-    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
-
-
 def photographs(calib: bool = False) -> list[tuple[str, np.ndarray, str, str]]:
     """(name, RGB ≤ ``MAX_SIDE`` px, origin, licence) of every photograph the packages hold."""
     sources = calib_sources() if calib else photo_sources()
-    images = [(name, _rgb(path), str(path), licence) for name, path, licence in sources]
+    images = [(name, read_rgb(path), str(path), licence) for name, path, licence in sources]
     if not calib:
         video = str(OPENCV_DATA / "vtest.avi")
         images += [(name, rgb, video, "BSD-3-Clause (opencv-doc)") for name, rgb in _video_frames()]
@@ -156,7 +149,7 @@ def packed_photographs(pack: Path, calib: bool = False) -> list[tuple[str, np.nd
         raise DatasetError(
             f"{pack} holds the {kinds[bool(entries.get('calib'))]} photographs, not the {kinds[calib]} ones"
         )
-    return [(e["name"], _rgb(Path(pack) / e["file"]), e["origin"], e["licence"]) for e in entries["files"]]
+    return [(e["name"], read_rgb(Path(pack) / e["file"]), e["origin"], e["licence"]) for e in entries["files"]]
 
 
 def write_photo_pack(pack: Path, calib: bool = False, quality: int = PACK_JPEG_QUALITY) -> dict[str, object]:

@@ -63,7 +63,6 @@ def main(argv: list[str] | None = None) -> int:
         # the later half only: the loaders prefetch num_workers × 2 batches during the warm-up step, so
         # early steps find their data ready and hide a run that the loaders hold back
         "steady_wall_step_s": round(statistics.fmean(walls[1:][len(walls[1:]) // 2 :]), 4),
-        "precise_median_step_s": round(statistics.median(times[1:]), 4),
     }
     print(json.dumps(report))
     return 0

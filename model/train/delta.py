@@ -41,7 +41,10 @@ def write_delta(source: str | Path, out_dir: str | Path, base: str | Path | None
         exported = source if source.is_dir() else export_checkpoint(source, Path(scratch) / "weights")
         meta = json.loads((exported / CONFIG_FILE).read_text())
         trained = load_state(exported)
-    base = Path(base or meta["provenance"]["train_config"]["model"]["init_from"] or "")
+    base = base or meta["provenance"]["train_config"]["model"]["init_from"]
+    if not base:
+        raise DeltaError("the run started from no weights (model.init_from is empty): a delta needs a base")
+    base = Path(base)
     base_state = load_state(read_weights_info(base).path)
     if set(base_state) != set(trained):
         raise DeltaError(f"the run's tensors are not those of {base}: a delta needs the same architecture")
