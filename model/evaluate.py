@@ -220,6 +220,7 @@ def evaluate_baseline(
     device: str = "auto",
     progress: bool = True,
     outputs: Path | None = None,
+    feature_distance: bool = False,
 ) -> dict[str, object]:
     """An image-only set scores the image completer alone (no segmenter is fitted; named by the completer)."""
     spec = parse_baseline(baseline)
@@ -229,7 +230,7 @@ def evaluate_baseline(
     circles = recorded_circles(Path(data))
     fid = _fid(fid_weights, device)
     recorded = RecordedCircle(Path(data))
-    meter = CompletionMeter()
+    meter = CompletionMeter(feature_distance)
     started = time.perf_counter()
     for sample in tqdm(samples, desc=f"evaluate {spec.name}", unit="sample", disable=not progress):
         image, label, blind = load_sample(sample)
@@ -263,9 +264,11 @@ def evaluate_predictor(
     predictor=None,
     outputs: Path | None = None,
     blend: str | None = None,
+    feature_distance: bool = False,
 ) -> dict[str, object]:
     """Evaluate ``weights`` (None: the embedded default) or an already loaded ``predictor``; ``blend``
-    overrides the weights' blend mode (``model.blend``: blend, model, fill) for this evaluation."""
+    overrides the weights' blend mode (``model.blend``: blend, model, fill) for this evaluation;
+    ``feature_distance`` adds ``model.feature_distance`` over the blind area."""
     from model.predictor import Predictor
 
     if batch_size < 1:
@@ -277,19 +280,21 @@ def evaluate_predictor(
     if blend is not None:
         predictor.set_blend_mode(blend)
     try:
-        return _evaluate_loaded(predictor, data, split, samples, batch_size, device, fid_weights, progress, outputs)
+        return _evaluate_loaded(
+            predictor, data, split, samples, batch_size, device, fid_weights, progress, outputs, feature_distance
+        )
     finally:
         predictor.blend = served_blend  # a caller's predictor keeps serving as it did
 
 
 def _evaluate_loaded(
     predictor, data: Path, split: str, samples: list[DerivedSample], batch_size: int, device: str,
-    fid_weights: Path | None, progress: bool, outputs: Path | None,
+    fid_weights: Path | None, progress: bool, outputs: Path | None, feature_distance: bool = False,
 ) -> dict[str, object]:  # fmt: skip
     circles = recorded_circles(Path(data))
     fid = _fid(fid_weights, device)
     recorded = RecordedCircle(Path(data))
-    meter = CompletionMeter()
+    meter = CompletionMeter(feature_distance)
     started = time.perf_counter()
     bar = tqdm(total=len(samples), desc=f"evaluate {predictor.spec.variant}", unit="sample", disable=not progress)
     for first in range(0, len(samples), batch_size):
@@ -328,6 +333,7 @@ _COLUMNS = (
     ("PSNR blind", "psnr_blind", "{:.2f}"),
     ("SSIM blind", "ssim_blind", "{:.3f}"),
     ("ΔE00 blind", "ciede2000_blind", "{:.2f}"),
+    ("FD blind", "feature_distance_blind", "{:.3f}"),
     ("mIoU in-FoV", "miou_in_fov", "{:.2f}"),
     ("mIoU beyond-FoV", "miou_beyond_fov", "{:.2f}"),
 )

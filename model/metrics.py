@@ -268,10 +268,12 @@ def combined(*parts: ConfusionMatrix) -> ConfusionMatrix:
 class CompletionMeter:
     """Accumulates every metric of the evaluation over a data set, one sample at a time."""
 
-    def __init__(self) -> None:
+    def __init__(self, feature_distance: bool = False) -> None:
         self.in_fov, self.beyond_fov = ConfusionMatrix(), ConfusionMatrix()
+        self.feature_distance = feature_distance  # opt-in: a pretrained network's forward pass per sample
         self.image_scores: dict[str, list[float]] = {
             "psnr": [], "ssim": [], "psnr_blind": [], "ssim_blind": [], "ciede2000_blind": [], "seam_step": [],
+            "feature_distance_blind": [],
         }  # fmt: skip
 
     @property
@@ -305,6 +307,12 @@ class CompletionMeter:
             self.image_scores["ciede2000_blind"].append(ciede2000(reference_image, completed_image, blind))
             if seam is not None:
                 self.image_scores["seam_step"].append(seam)
+            if self.feature_distance:
+                from model.feature_distance import feature_distance
+
+                distance = feature_distance(reference_image, completed_image, blind)
+                if distance is not None:
+                    self.image_scores["feature_distance_blind"].append(distance)
         if label is None or predicted_label is None:
             return
         in_fov, beyond_fov = fov_confusions(label, predicted_label, blind_mask)
@@ -328,6 +336,7 @@ class CompletionMeter:
             "ssim_blind": mean(self.image_scores["ssim_blind"]),
             "ciede2000_blind": mean(self.image_scores["ciede2000_blind"]),
             "seam_step": mean(self.image_scores["seam_step"]),
+            "feature_distance_blind": mean(self.image_scores["feature_distance_blind"]),
             "miou": percent(whole.miou()),
             "miou_in_fov": percent(self.in_fov.miou()),
             "miou_beyond_fov": percent(self.beyond_fov.miou()),

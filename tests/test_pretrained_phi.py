@@ -58,3 +58,27 @@ def test_it_is_the_classifier_that_names_real_photographs_from_the_same_input(ph
         top = int(probabilities.argmax())
         assert top in classes and float(probabilities[top]) > 0.5, (name, top, float(probabilities[top]))
         torch.testing.assert_close(features[-1], tapped["stage16"] * phi.feature_scale[-1])
+
+
+def test_the_feature_distance_grows_with_what_a_completion_loses_and_counts_only_the_scored_area() -> None:
+    """LPIPS' form: 0 for the truth, larger the more of a real photograph's texture a completion smears away,
+    and blind to pixels outside the scored area; the evaluation reports it opt-in, as its own column."""
+    from model.feature_distance import feature_distance
+    from model.metrics import CompletionMeter
+
+    truth = np.ascontiguousarray(data.chelsea())
+    area = np.zeros(truth.shape[:2], bool)
+    area[:, truth.shape[1] // 2 :] = True
+    blurred = [cv2.GaussianBlur(truth, (0, 0), sigma) for sigma in (1, 3, 9)]
+    distances = [feature_distance(truth, b, area) for b in blurred]
+    assert feature_distance(truth, truth, area) == pytest.approx(0.0, abs=1e-9)
+    assert distances == sorted(distances) and distances[0] > 0, distances
+    assert feature_distance(truth, np.zeros_like(truth), area) > distances[-1]  # a black fill is worst of all
+    outside = np.where(area[..., None], truth, 0).astype(np.uint8)  # wrong only where nothing is scored
+    assert feature_distance(truth, outside, area) < distances[0]
+    assert feature_distance(truth, truth, np.zeros_like(area)) is None
+    meter, plain = CompletionMeter(feature_distance=True), CompletionMeter()
+    for each in (meter, plain):
+        each.update(truth, blurred[1], None, None, area)
+    assert meter.summary()["feature_distance_blind"] == pytest.approx(distances[1])
+    assert plain.summary()["feature_distance_blind"] is None

@@ -271,6 +271,10 @@ def _register_evaluate(subparsers: argparse._SubParsersAction) -> None:
     source.add_argument("--baseline", help="telea | navier-stokes | radial [+ring-majority|+polar-majority], …")
     parser.add_argument("--table", type=Path, default=None, help="fitted ring table JSON for the seg baseline")
     parser.add_argument("--fid-weights", type=Path, default=None, help="TorchScript Inception feature extractor")
+    parser.add_argument(
+        "--feature-distance", action="store_true",
+        help="also score the blind area's feature distance (ImageNet EfficientNet-Lite0, LPIPS' form; lower is better)",
+    )  # fmt: skip
     parser.add_argument("--json", type=Path, default=None, help="write the results here")
     parser.add_argument(
         "--outputs", type=Path, default=None,
@@ -297,12 +301,14 @@ def _evaluate(args: argparse.Namespace) -> int:
         result = evaluate_baseline(
             args.data, args.baseline, split=args.split, table_path=args.table, limit=args.limit,
             fid_weights=args.fid_weights, device=args.device, outputs=args.outputs,
+            feature_distance=args.feature_distance,
         )  # fmt: skip
     else:
         result = evaluate_predictor(
             args.data, weights=None if args.default_weights else args.weights, split=args.split, limit=args.limit,
             batch_size=args.batch_size, device=args.device, runtime=args.runtime, precision=args.precision,
             fid_weights=args.fid_weights, outputs=args.outputs, blend=args.blend,
+            feature_distance=args.feature_distance,
         )  # fmt: skip
     print(format_table([result]))
     if args.json:
