@@ -40,6 +40,7 @@ IMAGE_COLUMNS = (
     ("psnr_blind", "PSNR beyond-FoV", "{:.2f}"),
     ("ssim_blind", "SSIM beyond-FoV", "{:.3f}"),
     ("ciede2000_blind", "ΔE00 beyond-FoV", "{:.2f}"),
+    ("feature_distance_blind", "FD beyond-FoV", "{:.3f}"),
     ("seam_step", "seam step", "{:.2f}"),
 )
 SHEET_CELL = 144  # px per picture in the sheet
@@ -197,9 +198,11 @@ nearest observed pixel, minus the ground truth's (0: no edge at the circle that 
 Every colour photograph in scikit-image's `skimage.data`, as fisheye frames with seeded lens draws
 (varied k1…k4, circle radius and centre, circles clipped by the frame): `fishdreamer realphoto-set
 data/realphoto`, then `fishdreamer evaluate --data data/realphoto --split test` with the weights or
-`--baseline NAME`. Image-only (photographs have no labels), so only image metrics; ΔE00 is the mean
-CIEDE2000 colour error over the blind area (lower is better). No hyper-parameter was chosen by these
-numbers; they are read once, at the end.
+`--baseline NAME`, each with `--feature-distance`. Image-only (photographs have no labels), so only image
+metrics; ΔE00 is the mean CIEDE2000 colour error over the blind area, FD the feature distance there
+(`model/feature_distance.py`: LPIPS' form on ImageNet EfficientNet-Lite0 features; it tells texture from a
+smear, which PSNR rewards); lower is better for both. No hyper-parameter was chosen by these numbers; they
+are read once, at the end.
 
 {table(photo_entries, IMAGE_COLUMNS)}
 """
@@ -218,8 +221,8 @@ numbers; they are read once, at the end.
 inscribed, 4:3 and 16:9 with the circle's diameter the frame height, 4:3 with the circle clipped) from
 the 8 CC0 HDR panoramas of Debian's `blender-data` (city, courtyard, forest, interior, night, studio,
 sunrise, sunset), 4 views each; ground truth exists for every pixel of the frame, beyond the circle and
-beyond its bounding square. Scored with `fishdreamer evaluate --data data/panorama --split test` over
-the whole blind area of the frame.
+beyond its bounding square. Scored with `fishdreamer evaluate --data data/panorama --split test
+--feature-distance` over the whole blind area of the frame.
 
 {table(rows, IMAGE_COLUMNS)}
 """
