@@ -116,3 +116,43 @@ def test_the_gpu_session_dry_run_returns_a_delta_that_rebuilds_the_run(tmp_path:
     assert state_sha256(load_state(rebuilt)) != state_sha256(load_state(EMBEDDED_DEFAULT))
     with pytest.raises(DeltaError, match="not the base"):
         apply_delta(out, tmp_path / "wrong", base=work / "run" / "weights")
+
+
+def test_a_run_longer_than_a_lease_comes_back_resumable_and_the_next_lease_finishes_it(tmp_path: Path) -> None:
+    """GPU_SESSION_STEPS fixes the run's length; a lease that ends first also sends back resume.pt (a compact
+    checkpoint under the 16 MiB a file), and the same command with it goes on from there to the end."""
+    from model.weights import load_state, state_sha256
+
+    pack = _mkdir(tmp_path / "pack")
+    _photo_pack(_mkdir(pack / "photos"))
+    base = {
+        **os.environ, "GPU_SESSION_PACK": str(pack), "GPU_SESSION_STEPS": "4", "GPU_SESSION_TRAIN_SAMPLES": "4",
+        "GPU_SESSION_VAL_SAMPLES": "2", "GPU_SESSION_WORKERS": "1", "PYTHON": sys.executable,
+        "GPU_SESSION_SET": 'optim.batch_size=2 data.unlabelled_batch_size=1 data.num_workers=0 run.device="cpu" '
+        "run.threads=1 run.log_interval=1",
+    }  # fmt: skip
+
+    def lease(name: str, seconds: str, **extra: str) -> Path:
+        out = tmp_path / name
+        env = {**base, "OUT": str(out), "GPU_SESSION_WORK": str(tmp_path / "work"),
+               "GPU_SESSION_TRAIN_SECONDS": seconds, **extra}  # fmt: skip
+        done = subprocess.run([str(REPO / "scripts" / "gpu_session")], cwd=REPO, env=env, capture_output=True,
+                              text=True, timeout=600)  # fmt: skip
+        assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+        return out
+
+    first = lease("first", "1")  # stopped by the time limit after its first step or so
+    record = json.loads((first / "trained.json").read_text())
+    assert not record["finished"] and 1 <= record["steps"] < record["planned_steps"] == 4
+    assert (first / "resume.pt").stat().st_size < 16 << 20
+    assert "steady_wall_step_s" not in (first / "session.log").read_text()  # no probe: the length was given
+    second = lease("second", "600", GPU_SESSION_RESUME=str(first / "resume.pt"))
+    assert not (second / "resume.pt").exists()
+    record_two = json.loads((second / "trained.json").read_text())
+    assert record_two["finished"] and record_two["steps"] == 4
+    steps = [json.loads(line)["step"] for line in (second / "metrics.jsonl").read_text().splitlines()]
+    assert min(steps) == record["steps"] + 1 and max(steps) == 4  # it went on, it did not start again
+    from model.train.delta import apply_delta
+
+    rebuilt = apply_delta(second, tmp_path / "rebuilt")
+    assert state_sha256(load_state(rebuilt)) == record_two["trained_state_sha256"]

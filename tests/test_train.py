@@ -407,3 +407,37 @@ def test_the_real_frame_configs_run_on_a_cpu_unchanged_but_for_data_and_device(
     resumed = Trainer(config)
     resumed.load_checkpoint(Path(config.run.out_dir) / "checkpoints" / "last.pt")
     assert resumed.step == 1 and _state_equal(resumed.generator.state_dict(), trainer.generator.state_dict())
+
+
+def test_a_compact_checkpoint_holds_what_training_changed_and_resumes_exactly(tiny_set: Path, tmp_path: Path) -> None:
+    """What a borrowed GPU can send back (≤ 16 MiB a file) for the next lease to go on from: a run that trains
+    the image head keeps only its tensors (and the optimiser's), and --resume rebuilds the rest from init_from."""
+    from model.errors import CheckpointError
+    from model.train.trainer import compact_checkpoint, export_checkpoint
+    from model.weights import load_state, state_sha256
+
+    start = Trainer(_smoke_config(tiny_set, tmp_path / "start")).fit(max_steps=1)
+    start_weights = export_checkpoint(start.last_checkpoint, tmp_path / "start_weights")
+
+    def config(out: str) -> TrainConfig:
+        run = _smoke_config(tiny_set, tmp_path / out)
+        run.model.init_from, run.model.trainable = str(start_weights), IMAGE_HEAD
+        run.loss.lambda_adv = run.loss.lambda_fm = run.loss.lambda_ce = run.loss.lambda_lovasz = 0.0
+        return run
+
+    full = Trainer(config("full")).fit()
+    stopped = Trainer(config("split")).fit(time_limit_s=0.0)
+    compact = compact_checkpoint(stopped.last_checkpoint, tmp_path / "compact.pt")
+    state = torch.load(compact, weights_only=True)
+    assert 0 < len(state["generator"]) < len(Trainer(config("probe")).generator.state_dict())
+    assert all(name.startswith(IMAGE_HEAD) for name in state["generator"])
+    assert compact.stat().st_size < 0.6 * stopped.last_checkpoint.stat().st_size
+    exported = [export_checkpoint(c, tmp_path / f"w{i}") for i, c in enumerate((stopped.last_checkpoint, compact))]
+    assert state_sha256(load_state(exported[0])) == state_sha256(load_state(exported[1]))
+    resumed_trainer = Trainer(config("split"))
+    resumed_trainer.load_checkpoint(compact)
+    assert resumed_trainer.fit().history == full.history[1:]
+    other = config("other")
+    other.model.init_from = str(export_checkpoint(full.last_checkpoint, tmp_path / "other_weights"))
+    with pytest.raises(CheckpointError, match="compact"):
+        Trainer(other).load_checkpoint(compact)

@@ -39,6 +39,7 @@ from model.train.config import TrainConfig, TrainConfigError, validate
 from model.train.discriminator import NLayerDiscriminator
 from model.train.perceptual import build_feature_net
 from model.train.sampler import ResumableShuffleSampler
+from model.weights import state_sha256
 
 CHECKPOINT_FORMAT = "fishdreamer-train-checkpoint"
 CHECKPOINT_VERSION = 1
@@ -418,12 +419,7 @@ class Trainer:
         path = Path(path)
         if not path.is_file():
             raise CheckpointError(f"checkpoint {path} does not exist")
-        try:
-            state = torch.load(path, map_location="cpu", weights_only=True)
-        except Exception as exc:
-            raise CheckpointError(f"cannot read training checkpoint {path} (weights_only=True): {exc}") from exc
-        if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
-            raise CheckpointError(f"{path} is not a `fishdreamer train` checkpoint")
+        state = _read_checkpoint(path)
         saved = TrainConfig.from_dict(state["config"], where=f"{path}:config").training_dict()
         current = self.config.training_dict()
         if saved != current:
@@ -436,7 +432,7 @@ class Trainer:
             raise CheckpointError(
                 f"{path} was trained with different settings ({', '.join(changed)}); resume with the same config"
             )
-        self.generator.load_state_dict(state["generator"])
+        self.generator.load_state_dict(_full_generator_state(state, self.generator.state_dict(), path))
         self.opt_g.load_state_dict(state["opt_g"])
         self.sched_g.load_state_dict(state["sched_g"])
         if self.discriminator is not None:
@@ -640,25 +636,80 @@ def train(
     return trainer.fit(max_steps=max_steps, provenance=provenance, time_limit_s=time_limit_s)
 
 
-def export_checkpoint(checkpoint: str | Path, out_dir: str | Path) -> Path:
-    """Write the generator of a training checkpoint (e.g. the one with the best val) as weights.
+def _full_generator_state(state: dict[str, Any], start: dict[str, Tensor], where: str | Path) -> dict[str, Tensor]:
+    """A checkpoint's generator tensors; a compact one holds only those that differ from the run's start
+    (``start``: the generator as the run builds it, warm-started from ``model.init_from``)."""
+    if "generator_start_sha256" not in state:
+        return state["generator"]
+    if state_sha256(start) != state["generator_start_sha256"]:
+        raise CheckpointError(
+            f"{where} is compact: it holds what training changed, on top of the weights the run started from, "
+            "and model.init_from no longer holds those weights"
+        )
+    return {**start, **state["generator"]}
 
-    The provenance records the checkpoint, its step and the validation the run logged at that step.
-    """
-    from model.registry import create_model, get_config
-    from model.weights import hardware_summary, save_weights
 
-    checkpoint = Path(checkpoint)
+def _read_checkpoint(checkpoint: Path) -> dict[str, Any]:
     try:
         state = torch.load(checkpoint, map_location="cpu", weights_only=True)
     except Exception as exc:
         raise CheckpointError(f"cannot read training checkpoint {checkpoint} (weights_only=True): {exc}") from exc
     if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
         raise CheckpointError(f"{checkpoint} is not a `fishdreamer train` checkpoint")
-    saved = TrainConfig.from_dict(state["config"], where=f"{checkpoint}:config")
+    return state
+
+
+def _start_generator(saved: TrainConfig) -> tuple[nn.Module, Any]:
+    """The generator as a run with this config builds it before step 1, and its model config."""
+    from model.registry import create_model, get_config
+
     model_config = get_config(saved.model.variant, **saved.model.overrides)
     generator = create_model(model_config)
-    generator.load_state_dict(state["generator"])
+    if saved.model.init_from:
+        from model.train.warm_start import warm_start
+
+        warm_start(generator, saved.model.init_from, saved.model.init_reset)
+    return generator, model_config
+
+
+def compact_checkpoint(checkpoint: str | Path, out: str | Path) -> Path:
+    """Write ``checkpoint`` with only the generator tensors that differ from the run's start: for a run that
+    trains part of the model, what a resume needs fits where the full checkpoint does not (a borrowed GPU
+    returns files of at most 16 MiB). ``--resume`` reads it when ``model.init_from`` still holds the start."""
+    checkpoint, out = Path(checkpoint), Path(out)
+    state = _read_checkpoint(checkpoint)
+    saved = TrainConfig.from_dict(state["config"], where=f"{checkpoint}:config")
+    if not saved.model.init_from:
+        raise CheckpointError(f"{checkpoint}: the run started from no weights (model.init_from): nothing to compact")
+    start = _start_generator(saved)[0].state_dict()
+    generator = _full_generator_state(state, start, checkpoint)
+    state["generator"] = {k: v for k, v in generator.items() if not torch.equal(v, start[k])}
+    state["generator_start_sha256"] = state_sha256(start)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    partial = out.with_name(out.name + ".partial")
+    torch.save(state, partial)
+    os.replace(partial, out)
+    return out
+
+
+def export_checkpoint(checkpoint: str | Path, out_dir: str | Path) -> Path:
+    """Write the generator of a training checkpoint (e.g. the one with the best val) as weights.
+
+    The provenance records the checkpoint, its step and the validation the run logged at that step.
+    """
+    from model.weights import hardware_summary, save_weights
+
+    checkpoint = Path(checkpoint)
+    state = _read_checkpoint(checkpoint)
+    saved = TrainConfig.from_dict(state["config"], where=f"{checkpoint}:config")
+    if "generator_start_sha256" in state:
+        generator, model_config = _start_generator(saved)
+    else:  # a full checkpoint: no warm start to read
+        from model.registry import create_model, get_config
+
+        model_config = get_config(saved.model.variant, **saved.model.overrides)
+        generator = create_model(model_config)
+    generator.load_state_dict(_full_generator_state(state, generator.state_dict(), checkpoint))
     step = int(state["step"])
     log = Path(saved.run.out_dir) / METRICS_FILE
     validation = {}
