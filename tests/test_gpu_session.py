@@ -146,8 +146,9 @@ def test_a_run_longer_than_a_lease_comes_back_resumable_and_the_next_lease_finis
     assert not record["finished"] and 1 <= record["steps"] < record["planned_steps"] == 4
     assert (first / "resume.pt").stat().st_size < 16 << 20
     assert "steady_wall_step_s" not in (first / "session.log").read_text()  # no probe: the length was given
-    second = lease("second", "600", GPU_SESSION_RESUME=str(first / "resume.pt"))
+    second = lease("second", "600", GPU_SESSION_RESUME=str(first / "resume.pt"), GPU_SESSION_STEPS="8")
     assert not (second / "resume.pt").exists()
+    assert "GPU_SESSION_STEPS=8 ignored" in (second / "session.log").read_text()  # the run keeps its schedule
     record_two = json.loads((second / "trained.json").read_text())
     assert record_two["finished"] and record_two["steps"] == 4
     steps = [json.loads(line)["step"] for line in (second / "metrics.jsonl").read_text().splitlines()]

@@ -6,6 +6,7 @@ import itertools
 import json
 import math
 import random
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -278,6 +279,28 @@ def test_resume_refuses_a_checkpoint_trained_with_other_settings(tiny_set: Path,
         Trainer(changed).load_checkpoint(tmp_path / "a" / "checkpoints" / "last.pt")
 
 
+def test_resume_keeps_the_cosine_schedule_length_and_may_extend_a_constant_one(tiny_set: Path, tmp_path: Path) -> None:
+    from model.errors import CheckpointError
+
+    config = _smoke_config(tiny_set, tmp_path / "a")
+    assert config.optim.schedule == "cosine"
+    Trainer(config).fit(max_steps=2)
+    longer = _smoke_config(tiny_set, tmp_path / "b")
+    longer.run.steps = config.run.steps * 2  # would stretch the rest of the cosine: not the run that was begun
+    with pytest.raises(CheckpointError, match=r"run\.steps"):
+        Trainer(longer).load_checkpoint(tmp_path / "a" / "checkpoints" / "last.pt")
+
+    constant = _smoke_config(tiny_set, tmp_path / "c")
+    constant.optim.schedule = "constant"
+    Trainer(constant).fit(max_steps=2)
+    extended = _smoke_config(tiny_set, tmp_path / "d")
+    extended.optim.schedule = "constant"
+    extended.run.steps = constant.run.steps * 2  # a constant rate: more steps continue the same trajectory
+    resumed = Trainer(extended)
+    resumed.load_checkpoint(tmp_path / "c" / "checkpoints" / "last.pt")
+    assert resumed.step == 2
+
+
 def test_cli_trains_resumes_validates_and_exports_loadable_weights(tiny_set: Path, tmp_path: Path) -> None:
     from model.weights import load_weights
     from service.cli import main
@@ -437,7 +460,36 @@ def test_a_compact_checkpoint_holds_what_training_changed_and_resumes_exactly(ti
     resumed_trainer = Trainer(config("split"))
     resumed_trainer.load_checkpoint(compact)
     assert resumed_trainer.fit().history == full.history[1:]
-    other = config("other")
-    other.model.init_from = str(export_checkpoint(full.last_checkpoint, tmp_path / "other_weights"))
-    with pytest.raises(CheckpointError, match="compact"):
-        Trainer(other).load_checkpoint(compact)
+    other = Trainer(_smoke_config(tiny_set, tmp_path / "other")).fit(max_steps=2)  # every tensor moved on
+    shutil.rmtree(start_weights)  # the same init_from now holds other weights (a new default adopted meanwhile)
+    export_checkpoint(other.last_checkpoint, start_weights)
+    with pytest.raises(CheckpointError, match="no longer holds"):
+        Trainer(config("split")).load_checkpoint(compact)
+
+
+def test_a_compact_checkpoint_keeps_the_tensors_a_run_initialised_at_random(tiny_set: Path, tmp_path: Path) -> None:
+    """init_reset leaves tensors at their seeded initialisation, which only the run itself rebuilds: they are
+    kept in full, so the compact checkpoint still resumes exactly and exports the same weights."""
+    from model.train.trainer import compact_checkpoint, export_checkpoint
+    from model.weights import load_state, state_sha256
+
+    start = Trainer(_smoke_config(tiny_set, tmp_path / "start")).fit(max_steps=1)
+    start_weights = export_checkpoint(start.last_checkpoint, tmp_path / "start_weights")
+    reset = ("bi_decoder.conv8_2.",)
+
+    def config(out: str) -> TrainConfig:
+        run = _smoke_config(tiny_set, tmp_path / out)
+        run.model.init_from, run.model.init_reset, run.model.trainable = str(start_weights), reset, IMAGE_HEAD
+        run.loss.lambda_adv = run.loss.lambda_fm = run.loss.lambda_ce = run.loss.lambda_lovasz = 0.0
+        return run
+
+    full = Trainer(config("full")).fit()
+    stopped = Trainer(config("split")).fit(time_limit_s=0.0)
+    compact = compact_checkpoint(stopped.last_checkpoint, tmp_path / "compact.pt")
+    kept = torch.load(compact, weights_only=True)["generator"]
+    assert any(name.startswith(reset) for name in kept)
+    exported = [export_checkpoint(c, tmp_path / f"w{i}") for i, c in enumerate((stopped.last_checkpoint, compact))]
+    assert state_sha256(load_state(exported[0])) == state_sha256(load_state(exported[1]))
+    resumed = Trainer(config("split"))
+    resumed.load_checkpoint(compact)
+    assert resumed.fit().history == full.history[1:]

@@ -139,6 +139,8 @@ class TrainConfig:
         data = self.to_dict()
         run = data.pop("run")
         data["run"] = {"seed": run["seed"], "amp": run["amp"]}
+        if data["optim"]["schedule"] != "constant":
+            data["run"]["steps"] = run["steps"]  # the cosine's length: another value bends the rest of the schedule
         data["data"].pop("num_workers")
         data["data"].pop("root")  # a moved set is still the same set
         data["data"].pop("unlabelled_root")

@@ -429,8 +429,14 @@ class Trainer:
                 for key in current[section]
                 if saved.get(section, {}).get(key) != current[section][key]
             )
+            hint = (
+                "; run.steps is the cosine schedule's length: to train longer, warm-start a new run from its export"
+                " (model.init_from)"
+                if "run.steps" in changed and "steps" in saved["run"]  # not when the schedule itself changed
+                else ""
+            )
             raise CheckpointError(
-                f"{path} was trained with different settings ({', '.join(changed)}); resume with the same config"
+                f"{path} was trained with different settings ({', '.join(changed)}); resume with the same config{hint}"
             )
         self.generator.load_state_dict(_full_generator_state(state, self.generator.state_dict(), path))
         self.opt_g.load_state_dict(state["opt_g"])
@@ -637,11 +643,12 @@ def train(
 
 
 def _full_generator_state(state: dict[str, Any], start: dict[str, Tensor], where: str | Path) -> dict[str, Tensor]:
-    """A checkpoint's generator tensors; a compact one holds only those that differ from the run's start
-    (``start``: the generator as the run builds it, warm-started from ``model.init_from``)."""
+    """A checkpoint's generator tensors; a compact one holds only those that training changed or that the run
+    initialised at random, and takes the rest from ``start`` (the generator warm-started from ``model.init_from``)."""
     if "generator_start_sha256" not in state:
         return state["generator"]
-    if state_sha256(start) != state["generator_start_sha256"]:
+    rest = {k: v for k, v in start.items() if k not in state["generator"]}
+    if state_sha256(rest) != state["generator_start_sha256"]:
         raise CheckpointError(
             f"{where} is compact: it holds what training changed, on top of the weights the run started from, "
             "and model.init_from no longer holds those weights"
@@ -659,32 +666,36 @@ def _read_checkpoint(checkpoint: Path) -> dict[str, Any]:
     return state
 
 
-def _start_generator(saved: TrainConfig) -> tuple[nn.Module, Any]:
-    """The generator as a run with this config builds it before step 1, and its model config."""
+def _start_generator(saved: TrainConfig) -> tuple[nn.Module, Any, set[str]]:
+    """The generator as a run with this config builds it before step 1, its model config, and the names
+    left at their (seeded) random initialisation, which only the run itself can rebuild."""
     from model.registry import create_model, get_config
 
     model_config = get_config(saved.model.variant, **saved.model.overrides)
     generator = create_model(model_config)
+    fresh = set(generator.state_dict())
     if saved.model.init_from:
         from model.train.warm_start import warm_start
 
-        warm_start(generator, saved.model.init_from, saved.model.init_reset)
-    return generator, model_config
+        fresh = warm_start(generator, saved.model.init_from, saved.model.init_reset)
+    return generator, model_config, fresh
 
 
 def compact_checkpoint(checkpoint: str | Path, out: str | Path) -> Path:
-    """Write ``checkpoint`` with only the generator tensors that differ from the run's start: for a run that
-    trains part of the model, what a resume needs fits where the full checkpoint does not (a borrowed GPU
-    returns files of at most 16 MiB). ``--resume`` reads it when ``model.init_from`` still holds the start."""
+    """Write ``checkpoint`` with only the generator tensors that differ from what ``model.init_from`` gives (and
+    those the run initialised at random): for a run that trains part of the model, what a resume needs fits
+    where the full checkpoint does not (a borrowed GPU returns files of at most 16 MiB). ``--resume`` reads it
+    when ``model.init_from`` still holds the tensors it does not."""
     checkpoint, out = Path(checkpoint), Path(out)
     state = _read_checkpoint(checkpoint)
     saved = TrainConfig.from_dict(state["config"], where=f"{checkpoint}:config")
     if not saved.model.init_from:
         raise CheckpointError(f"{checkpoint}: the run started from no weights (model.init_from): nothing to compact")
-    start = _start_generator(saved)[0].state_dict()
+    start_generator, _, fresh = _start_generator(saved)
+    start = start_generator.state_dict()
     generator = _full_generator_state(state, start, checkpoint)
-    state["generator"] = {k: v for k, v in generator.items() if not torch.equal(v, start[k])}
-    state["generator_start_sha256"] = state_sha256(start)
+    state["generator"] = {k: v for k, v in generator.items() if k in fresh or not torch.equal(v, start[k])}
+    state["generator_start_sha256"] = state_sha256({k: v for k, v in start.items() if k not in state["generator"]})
     out.parent.mkdir(parents=True, exist_ok=True)
     partial = out.with_name(out.name + ".partial")
     torch.save(state, partial)
@@ -703,7 +714,7 @@ def export_checkpoint(checkpoint: str | Path, out_dir: str | Path) -> Path:
     state = _read_checkpoint(checkpoint)
     saved = TrainConfig.from_dict(state["config"], where=f"{checkpoint}:config")
     if "generator_start_sha256" in state:
-        generator, model_config = _start_generator(saved)
+        generator, model_config, _ = _start_generator(saved)
     else:  # a full checkpoint: no warm start to read
         from model.registry import create_model, get_config
 

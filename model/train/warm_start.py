@@ -16,22 +16,22 @@ from torch import nn
 from model.errors import WeightsError
 
 
-def warm_start(generator: nn.Module, weights_dir: str | Path, reset: tuple[str, ...] = ()) -> dict[str, int]:
-    """Load what fits from ``weights_dir`` into ``generator``; returns counts of copied/widened/kept tensors."""
+def warm_start(generator: nn.Module, weights_dir: str | Path, reset: tuple[str, ...] = ()) -> set[str]:
+    """Load what fits from ``weights_dir`` into ``generator``; returns the names that keep their fresh
+    initialisation (reset, or absent from the weights): they depend on the seed, not on ``weights_dir``."""
     from model.weights import load_state, read_weights_info
 
     info = read_weights_info(weights_dir)
     source = load_state(info.path)
     own = generator.state_dict()
-    counts = {"copied": 0, "widened": 0, "kept": 0}
+    kept = set()
     for name, target in own.items():
         value = source.get(name)
         if value is None or name.startswith(tuple(reset)):
-            counts["kept"] += 1
+            kept.add(name)
             continue
         if value.shape == target.shape:
             own[name] = value.to(target.dtype)
-            counts["copied"] += 1
         elif (
             value.dim() == 4
             and value.shape[0] == target.shape[0]
@@ -41,9 +41,8 @@ def warm_start(generator: nn.Module, weights_dir: str | Path, reset: tuple[str, 
             widened = torch.zeros_like(target)
             widened[:, : value.shape[1]] = value
             own[name] = widened
-            counts["widened"] += 1
         else:
             shapes = f"{tuple(value.shape)}, the model's is {tuple(target.shape)}"
             raise WeightsError(f"{weights_dir}: {name} is {shapes}; cannot warm-start from it")
     generator.load_state_dict(own)
-    return counts
+    return kept
