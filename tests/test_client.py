@@ -102,6 +102,23 @@ def test_stream_completes_every_frame_and_reports_a_bad_frame_without_stopping(s
     assert len(completed) == 5  # each result is its own frame's
 
 
+@pytest.mark.timeout(60)  # the failure this guards against was a stream that waited for ever
+@pytest.mark.parametrize("transport", TRANSPORTS)
+def test_a_caller_mistake_in_a_stream_raises_at_once_instead_of_hanging(shared_server, transport):
+    def failing_camera():
+        yield "frame-0", fisheye_png((64, 64), seed=70)
+        raise RuntimeError("camera went away")
+
+    with client_for(shared_server, transport) as client:
+        with pytest.raises(TypeError, match=r"\(frame_id, image\) pairs, got bytes"):
+            list(client.stream([fisheye_png((64, 64), seed=71)]))  # a bare image, not a pair
+        with pytest.raises(TypeError, match="must be uint8"):
+            list(client.stream([("floats", np.zeros((64, 64, 3)))]))
+        with pytest.raises(RuntimeError, match="camera went away"):
+            list(client.stream(failing_camera()))
+        assert all(r.ok for r in client.stream([("after", fisheye_png((64, 64), seed=72))]))  # the client still works
+
+
 def test_the_async_clients_complete_and_stream(shared_server):
     async def run() -> list[str]:
         seen = []

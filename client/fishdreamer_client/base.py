@@ -170,7 +170,14 @@ async def _frames(source: FrameSource) -> AsyncIterator[Frame]:
 
 
 def _frame(item: Frame | tuple[str, ImageInput]) -> Frame:
-    return item if isinstance(item, Frame) else Frame(str(item[0]), item[1])
+    if isinstance(item, Frame):
+        return item
+    if isinstance(item, (tuple, list)) and len(item) == 2:
+        return Frame(str(item[0]), item[1])
+    raise TypeError(
+        f"stream() takes Frame objects or (frame_id, image) pairs, got {type(item).__name__}; "
+        "e.g. stream((str(i), image) for i, image in enumerate(images))"
+    )
 
 
 def _ms_since(started: float) -> float:

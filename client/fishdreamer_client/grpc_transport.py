@@ -207,6 +207,9 @@ class _StreamRun:
             await call.done_writing()
 
         sender = asyncio.create_task(send())
+        # a sender that fails (a frame source that raises, an image of the wrong type) ends the call: else the
+        # server waits for frames that never come and the caller waits for answers
+        sender.add_done_callback(lambda task: task.cancelled() or task.exception() is None or call.cancel())
         try:
             async for answer in call:
                 job = self.in_flight.pop(answer.frame_id, None)
@@ -225,6 +228,10 @@ class _StreamRun:
                 self.wake.set()
             if sender.done():
                 sender.result()  # a failed write is the stream's failure
+        except asyncio.CancelledError:
+            if sender.done() and not sender.cancelled() and sender.exception() is not None:
+                raise sender.exception() from None
+            raise
         finally:
             sender.cancel()
         for job in list(self.in_flight.values()):  # the server ended the stream early: send them again
