@@ -153,6 +153,20 @@ def test_a_bad_option_gets_the_same_answer_from_the_query_and_the_form(http, fie
     assert by_query.json()["error"] == expected
 
 
+def test_a_misspelt_option_is_refused_with_the_name_it_meant_not_ignored(http):
+    image = fisheye_png((64, 56), seed=906)
+    by_query = http.post("/complete", content=image, headers=PNG, params={"include_sourse": "true"})
+    by_form = http.post("/complete", files={"image": ("f.png", image, "image/png")}, data={"include_sourse": "true"})
+    for response, where in ((by_query, "query parameter"), (by_form, "form field")):
+        assert response.status_code == 422 and response.json()["error"] == "invalid_request", response.text
+        assert f"unknown {where} 'include_sourse' (did you mean 'include_source'?)" in response.json()["detail"]
+    long_names = {f"{'x' * 5000}{i}": "1" for i in range(8)}  # echoed back bounded, however many and long
+    flood = http.post("/complete", content=image, headers=PNG, params=long_names)
+    assert flood.status_code == 422 and len(flood.json()["detail"]) < 600 and "and 3 more" in flood.json()["detail"]
+    files = {"image": ("f.png", image, "image/png"), "gt_image": ("g.png", image, "image/png")}
+    assert http.post("/complete", files=files, data={"include_source": "true"}).status_code == 200  # uploads known
+
+
 def test_include_label_works_from_the_form_and_the_query_wins(http):
     image = fisheye_png((64, 56), seed=905)
     files = {"image": ("f.png", image, "image/png")}

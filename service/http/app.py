@@ -5,6 +5,7 @@ from __future__ import annotations
 import base64
 import logging
 import time
+from difflib import get_close_matches
 from typing import Any
 
 from fastapi import FastAPI, Request
@@ -166,8 +167,20 @@ MAX_FORM_FIELDS = 32  # text fields of a multipart body: the options (14) with r
 OPTION_FIELDS = tuple(CompleteOptions.model_fields)
 
 
-def parse_options(values: Any) -> CompleteOptions:
+UPLOAD_FIELDS = ("image", "gt_image", "gt_label")
+
+
+def parse_options(values: Any, where: str = "query parameter", uploads: tuple[str, ...] = ()) -> CompleteOptions:
     """Query parameters or form fields → options, each value parsed once; a blank value counts as absent."""
+    unknown = sorted(set(values.keys()) - {*OPTION_FIELDS, *uploads})
+    if unknown:  # a misspelt option would be ignored without a word: the caller would never learn it did nothing
+        known = (*OPTION_FIELDS, *uploads)
+        names = [name[:40] for name in unknown[:5]]  # echoed back: bounded whatever the caller sent
+        hints = [f"{n!r}" + "".join(f" (did you mean {m!r}?)" for m in get_close_matches(n, known, 1)) for n in names]
+        more = f" and {len(unknown) - 5} more" if len(unknown) > 5 else ""
+        raise ServiceError(
+            ErrorCode.INVALID_REQUEST, f"unknown {where} {', '.join(hints)}{more}; known: {', '.join(known)}"
+        )
     given = {name: values[name] for name in OPTION_FIELDS if name in values and values[name] != ""}
     try:
         return CompleteOptions.model_validate(given)
@@ -285,7 +298,7 @@ async def parse_complete_request(
             gt_image = await _read_upload(form, "gt_image", required=False)
             gt_label = await _read_upload(form, "gt_label", required=False)
             from_query = {name: getattr(options, name) for name in options.model_fields_set}
-            options = parse_options(form).model_copy(update=from_query)
+            options = parse_options(form, "form field", UPLOAD_FIELDS).model_copy(update=from_query)
         finally:
             await form.close()
         if not image:
