@@ -107,16 +107,32 @@ def test_stream_completes_every_frame_and_reports_a_bad_frame_without_stopping(s
 def test_a_caller_mistake_in_a_stream_raises_at_once_instead_of_hanging(shared_server, transport):
     def failing_camera():
         yield "frame-0", fisheye_png((64, 64), seed=70)
-        raise RuntimeError("camera went away")
+        try:
+            raise OSError("usb reset")
+        except OSError as cause:
+            raise RuntimeError("camera went away") from cause
 
     with client_for(shared_server, transport) as client:
         with pytest.raises(TypeError, match=r"\(frame_id, image\) pairs, got bytes"):
             list(client.stream([fisheye_png((64, 64), seed=71)]))  # a bare image, not a pair
         with pytest.raises(TypeError, match="must be uint8"):
             list(client.stream([("floats", np.zeros((64, 64, 3)))]))
-        with pytest.raises(RuntimeError, match="camera went away"):
+        with pytest.raises(RuntimeError, match="camera went away") as raised:
             list(client.stream(failing_camera()))
+        assert isinstance(raised.value.__cause__, OSError)  # the caller sees why, not the cancelled call
+        with pytest.raises(TypeError, match="got a tuple of 3"):
+            list(client.stream([("a", fisheye_png((64, 64), seed=71), "extra")]))
         assert all(r.ok for r in client.stream([("after", fisheye_png((64, 64), seed=72))]))  # the client still works
+
+
+@pytest.mark.parametrize("transport", TRANSPORTS)
+def test_a_repeated_frame_id_gets_every_frame_answered(shared_server, transport):
+    """Frame ids are the caller's: a camera that restarts its counter repeats them. Each frame still gets its
+    own result (over gRPC the answers were keyed by id: a repeat leaked a window slot and hung the stream)."""
+    frames = [("same", fisheye_png((64, 64), seed=80 + i)) for i in range(6)]
+    with client_for(shared_server, transport) as client:
+        results = list(client.stream(frames, window=2))
+    assert [r.frame_id for r in results] == ["same"] * 6 and all(r.ok for r in results), results
 
 
 def test_the_async_clients_complete_and_stream(shared_server):

@@ -163,6 +163,9 @@ def test_a_misspelt_option_is_refused_with_the_name_it_meant_not_ignored(http):
     long_names = {f"{'x' * 5000}{i}": "1" for i in range(8)}  # echoed back bounded, however many and long
     flood = http.post("/complete", content=image, headers=PNG, params=long_names)
     assert flood.status_code == 422 and len(flood.json()["detail"]) < 600 and "and 3 more" in flood.json()["detail"]
+    short = http.post("/complete", content=image, headers=PNG, params={"zz": "1"}).json()["detail"]
+    escapes = http.post("/complete", content=image, headers=PNG, params={"\x01" * 400: "1"})  # 4 chars each escaped
+    assert escapes.status_code == 422 and len(escapes.json()["detail"]) <= len(short) + 40, escapes.text
     files = {"image": ("f.png", image, "image/png"), "gt_image": ("g.png", image, "image/png")}
     assert http.post("/complete", files=files, data={"include_source": "true"}).status_code == 200  # uploads known
 

@@ -66,7 +66,9 @@ class AsyncClientBase:
         **kw: Any,
     ) -> AsyncIterator[StreamResult]:
         """Complete many frames with at most ``window`` in flight; results come as they are ready (not in order).
-        A frame the server refuses is a result with ``error`` set; the stream goes on."""
+        A frame the server refuses, or whose file cannot be read, is a result with ``error`` set; the stream goes
+        on. A caller's mistake (an item that is no ``(frame_id, image)`` pair, an image of the wrong type, a
+        frame source that raises) raises from here, with its own cause, and ends the stream."""
         if window < 1:
             raise ValueError(f"window must be at least 1, got {window}")
         options = _options(options, kw)
@@ -174,8 +176,9 @@ def _frame(item: Frame | tuple[str, ImageInput]) -> Frame:
         return item
     if isinstance(item, (tuple, list)) and len(item) == 2:
         return Frame(str(item[0]), item[1])
+    what = f"a {type(item).__name__} of {len(item)}" if isinstance(item, (tuple, list)) else type(item).__name__
     raise TypeError(
-        f"stream() takes Frame objects or (frame_id, image) pairs, got {type(item).__name__}; "
+        f"stream() takes Frame objects or (frame_id, image) pairs, got {what}; "
         "e.g. stream((str(i), image) for i, image in enumerate(images))"
     )
 

@@ -135,7 +135,7 @@ class _StreamRun:
         self.window = window
         self.pending: deque[_Job] = deque()  # retries due
         self.scheduled = 0  # retries waiting for their delay
-        self.in_flight: dict[str, _Job] = {}
+        self.in_flight: dict[str, deque[_Job]] = {}  # by frame_id: a caller may repeat one, each is answered
         self.results: asyncio.Queue[StreamResult | None] = asyncio.Queue()
         self.wake = asyncio.Event()
 
@@ -155,9 +155,8 @@ class _StreamRun:
                     stream_failures += 1
                     if not error.retryable or stream_failures >= retry.attempts:
                         raise error from None
-                    for job in list(self.in_flight.values()):  # unanswered frames go round again
+                    for job in self._take_in_flight():  # unanswered frames go round again
                         self._retry_or_fail(job, error)
-                    self.in_flight.clear()
                     delay = retry.delay(stream_failures, error.retry_after_s)
                     if self.client.on_retry is not None:
                         self.client.on_retry(error, stream_failures, delay)
@@ -201,7 +200,7 @@ class _StreamRun:
                     continue
                 job.attempts += 1
                 job.sent_at = time.perf_counter()
-                self.in_flight[job.frame.frame_id] = job
+                self.in_flight.setdefault(job.frame.frame_id, deque()).append(job)
                 request = self.options.grpc_request(image)
                 await call.write(pb.StreamFrame(frame_id=job.frame.frame_id, request=request))
             await call.done_writing()
@@ -210,9 +209,10 @@ class _StreamRun:
         # a sender that fails (a frame source that raises, an image of the wrong type) ends the call: else the
         # server waits for frames that never come and the caller waits for answers
         sender.add_done_callback(lambda task: task.cancelled() or task.exception() is None or call.cancel())
+        failed: BaseException | None = None
         try:
             async for answer in call:
-                job = self.in_flight.pop(answer.frame_id, None)
+                job = self._answered(answer.frame_id)
                 if job is None:
                     continue
                 window.release()
@@ -229,14 +229,28 @@ class _StreamRun:
             if sender.done():
                 sender.result()  # a failed write is the stream's failure
         except asyncio.CancelledError:
-            if sender.done() and not sender.cancelled() and sender.exception() is not None:
-                raise sender.exception() from None
-            raise
+            failed = sender.exception() if sender.done() and not sender.cancelled() else None
+            if failed is None:
+                raise
         finally:
             sender.cancel()
-        for job in list(self.in_flight.values()):  # the server ended the stream early: send them again
-            self.in_flight.pop(job.frame.frame_id)
-            self.pending.append(job)
+        if failed is not None:  # raised here, not in the except: it keeps its own cause and traceback
+            raise failed
+        self.pending.extend(self._take_in_flight())  # the server ended the stream early: send them again
+
+    def _answered(self, frame_id: str) -> _Job | None:
+        jobs = self.in_flight.get(frame_id)
+        if not jobs:
+            return None
+        job = jobs.popleft()
+        if not jobs:
+            del self.in_flight[frame_id]
+        return job
+
+    def _take_in_flight(self) -> list[_Job]:
+        jobs = [job for waiting in self.in_flight.values() for job in waiting]
+        self.in_flight.clear()
+        return jobs
 
     def _retry_or_fail(self, job: _Job, error: FishDreamerError) -> None:
         if job.attempts >= self.client.retry.attempts:

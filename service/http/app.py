@@ -91,7 +91,7 @@ class CompletionResponse(BaseModel):
 class CompleteOptions(BaseModel):
     """The options of POST /complete, as query parameters or multipart text fields (the query wins)."""
 
-    model_config = ConfigDict(extra="ignore")
+    model_config = ConfigDict(extra="forbid")  # parse_options refuses unknown names; the schema says so too
     cx: float | None = Field(
         None,
         description="FoV circle centre x (input px); give cx, cy and r together, or "
@@ -170,13 +170,20 @@ OPTION_FIELDS = tuple(CompleteOptions.model_fields)
 UPLOAD_FIELDS = ("image", "gt_image", "gt_label")
 
 
+def _shown(name: str, limit: int = 40) -> str:
+    """A caller's name as echoed back: escaped first, then cut, so its length is bounded whatever it holds."""
+    shown = ascii(name)
+    return shown if len(shown) <= limit + 2 else shown[:limit] + "…'"
+
+
 def parse_options(values: Any, where: str = "query parameter", uploads: tuple[str, ...] = ()) -> CompleteOptions:
     """Query parameters or form fields → options, each value parsed once; a blank value counts as absent."""
     unknown = sorted(set(values.keys()) - {*OPTION_FIELDS, *uploads})
     if unknown:  # a misspelt option would be ignored without a word: the caller would never learn it did nothing
         known = (*OPTION_FIELDS, *uploads)
-        names = [name[:40] for name in unknown[:5]]  # echoed back: bounded whatever the caller sent
-        hints = [f"{n!r}" + "".join(f" (did you mean {m!r}?)" for m in get_close_matches(n, known, 1)) for n in names]
+        hints = [
+            _shown(n) + "".join(f" (did you mean {m!r}?)" for m in get_close_matches(n, known, 1)) for n in unknown[:5]
+        ]
         more = f" and {len(unknown) - 5} more" if len(unknown) > 5 else ""
         raise ServiceError(
             ErrorCode.INVALID_REQUEST, f"unknown {where} {', '.join(hints)}{more}; known: {', '.join(known)}"
