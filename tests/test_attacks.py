@@ -872,6 +872,32 @@ def test_many_watch_streams_on_one_connection_are_refused_past_the_stream_limit(
         updates.cancel()
 
 
+def test_a_message_over_the_size_limit_is_refused_and_logs_no_error(grpc_guarded_server):
+    """grpc refuses it before our handler runs; the handler then found no message and tried to answer a call
+    already ended: an ERROR with a traceback in the log for every oversize message a client sent."""
+    server = grpc_guarded_server
+    logged = len(server.log_path.read_bytes())
+    with grpc.insecure_channel(server.grpc_address, options=[("grpc.max_send_message_length", -1)]) as channel:
+        stub = pb_grpc.FishDreamerStub(channel)
+        for _ in range(3):
+            with pytest.raises(grpc.RpcError) as refused:
+                stub.Complete(pb.CompleteRequest(image=bytes(33 << 20)), timeout=30)  # the limit is 32 MiB
+            assert refused.value.code() == grpc.StatusCode.RESOURCE_EXHAUSTED, refused.value.details()
+            assert "larger than max" in refused.value.details()
+        assert stub.GetModelInfo(pb.GetModelInfoRequest(), timeout=10).variant  # and it goes on serving
+        no_message = channel.stream_unary(
+            "/fishdreamer.v1.FishDreamer/Complete",
+            request_serializer=pb.CompleteRequest.SerializeToString,
+            response_deserializer=pb.CompleteResponse.FromString,
+        )
+        with pytest.raises(grpc.RpcError) as empty:  # a call we end ourselves is still answered with its reason
+            no_message(iter(()), timeout=10)
+        assert empty.value.code() == grpc.StatusCode.INVALID_ARGUMENT and "no request message" in empty.value.details()
+    time.sleep(0.5)
+    since = server.log_path.read_bytes()[logged:].decode(errors="replace")
+    assert "Traceback" not in since and " ERROR " not in since, since[-3000:]
+
+
 def test_idle_grpc_connections_are_capped_and_closed(grpc_guarded_server):
     server = grpc_guarded_server
     fds_before = open_fds(server.process.pid)

@@ -82,7 +82,10 @@ def guarded_before_receiving(
                 f"the request message did not arrive within {message_timeout_s:g} s; send it at once",
             )
         if request is _NO_MESSAGE:  # a unary call carries exactly one
-            await context.abort(grpc.StatusCode.INVALID_ARGUMENT, "the call carried no request message")
+            try:
+                await context.abort(grpc.StatusCode.INVALID_ARGUMENT, "the call carried no request message")
+            except grpc.aio.InternalError:  # grpc ended it first (a message over the size limit): its status stands
+                raise asyncio.CancelledError from None
         return request
 
     if handler.request_streaming and handler.response_streaming:
