@@ -78,10 +78,12 @@ def shape(value):
 def test_ray_writes_what_the_grpc_engine_writes(tmp_path, local_ray, frames, compact_weights, capsys):
     server = start_server(compact_weights, max_batch_size=1, max_batch_delay_ms=0)
     try:
-        grpc_exit = main(["batch", str(frames), "--grpc", server.grpc_address, "--out", str(tmp_path / "grpc")])
+        grpc_exit = main(
+            ["batch", str(frames), "--grpc", server.grpc_address, "--out", str(tmp_path / "grpc"), "--include-source"]
+        )
     finally:
         assert server.terminate() == 0, server.log()
-    ray_exit = ray_batch(frames, tmp_path / "ray", compact_weights, "--batch-size", "1")
+    ray_exit = ray_batch(frames, tmp_path / "ray", compact_weights, "--batch-size", "1", "--include-source")
     printed = capsys.readouterr().out
     assert grpc_exit == ray_exit == 1  # the broken frame
     assert f"{FRAMES}/{FRAMES + 1} frames completed" in printed and "failed broken.png: INVALID_ARGUMENT" in printed
@@ -94,7 +96,7 @@ def test_ray_writes_what_the_grpc_engine_writes(tmp_path, local_ray, frames, com
     for index in range(FRAMES):
         stem = f"f{index}"
         assert ray_rows[f"{stem}.png"]["status"] == "ok" and ray_rows[f"{stem}.png"]["batch_size"] == "1"
-        for suffix in ("_completed.png", "_label.png", "_label_color.png"):
+        for suffix in ("_completed.png", "_label.png", "_label_color.png", "_source.png"):
             np.testing.assert_array_equal(
                 decode_png((by_ray / f"{stem}{suffix}").read_bytes()),
                 decode_png((by_grpc / f"{stem}{suffix}").read_bytes()),

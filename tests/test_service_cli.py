@@ -8,6 +8,7 @@ import os
 import subprocess
 import sys
 import threading
+from pathlib import Path
 
 import httpx
 import numpy as np
@@ -52,8 +53,9 @@ def test_complete_in_process_writes_outputs_beside_the_image(tmp_path, compact_w
     image = tmp_path / "street.png"
     image.write_bytes(fisheye_png((80, 64), seed=21))
     result = fishdreamer(
-        "complete", str(image), "--weights", str(compact_weights), "--device", "cpu", "--include-confidence"
-    )
+        "complete", str(image), "--weights", str(compact_weights), "--device", "cpu", "--include-confidence",
+        "--include-source",
+    )  # fmt: skip
     assert result.returncode == 0, result.stderr
     summary = check_outputs(tmp_path, "street", (80, 64))
     assert summary["metrics"]["batch_size"] == 1 and summary["metrics"]["runtime"] in (
@@ -62,6 +64,9 @@ def test_complete_in_process_writes_outputs_beside_the_image(tmp_path, compact_w
         "openvino",
     )
     assert decode_png((tmp_path / "street_confidence.png").read_bytes()).shape == (64, 80)
+    sources = decode_png((tmp_path / "street_source.png").read_bytes())
+    for value, name in enumerate(("observed", "model", "fill")):  # the map and the metrics say the same
+        assert summary["metrics"]["source_fractions"][name] == pytest.approx((sources == value).mean(), abs=1e-9)
 
 
 @pytest.mark.parametrize("transport", ["--url", "--grpc"])
@@ -227,9 +232,14 @@ def test_batch_writes_fov_source_and_names_the_fallback_frames(tmp_path, server)
     frames.mkdir()
     (frames / "fisheye.png").write_bytes(fisheye_png((64, 64), seed=32))
     (frames / "photo.png").write_bytes(_plain_photo_png())
-    result = fishdreamer("batch", str(frames), "--grpc", server.grpc_address, "--out", str(tmp_path / "out"))
+    out = tmp_path / "out"
+    result = fishdreamer("batch", str(frames), "--grpc", server.grpc_address, "--out", str(out), "--include-source")
     assert result.returncode == 0, result.stderr
-    rows = {row["frame"]: row for row in csv.DictReader((tmp_path / "out" / "metrics.csv").open())}
+    rows = {row["frame"]: row for row in csv.DictReader((out / "metrics.csv").open())}
+    for name, row in rows.items():  # what was observed, painted by the model, filled: per frame, and per pixel
+        sources = decode_png((out / f"{Path(name).stem}_source.png").read_bytes())
+        for value, part in enumerate(("observed", "model", "fill")):
+            assert float(row[f"{part}_fraction"]) == pytest.approx((sources == value).mean(), abs=1e-6), (name, part)
     assert {name: row["fov_source"] for name, row in rows.items()} == {
         "fisheye.png": "detected",
         "photo.png": "fallback",

@@ -147,7 +147,7 @@ def test_model_metadata_names_the_contract(clients, transport):
     assert metadata["name"] == MODEL and metadata["versions"] == ["1"]
     inputs = {t["name"]: (t["datatype"], [int(d) for d in t["shape"]]) for t in metadata["inputs"]}
     assert inputs == {"IMAGE": ("BYTES", [-1]), "FOV_CIRCLE": ("FP32", [-1, 3])}
-    assert [t["name"] for t in metadata["outputs"]] == list(PNG_OUTPUTS)
+    assert [t["name"] for t in metadata["outputs"]] == [*PNG_OUTPUTS, "SOURCE"]
 
 
 @pytest.mark.parametrize("transport", TRANSPORTS)
@@ -213,6 +213,31 @@ def test_requested_outputs_only_and_the_fov_circle_input(clients, transport):
     frames = json.loads(response_parameters(result, transport)["frames"])
     assert [f["fov_circle"] for f in frames] == [{"cx": 32.0, "cy": 32.0, "r": 27.0}] * 2
     assert decode_png(output_bytes(result, "LABEL", True)[1]).shape == (64, 64)
+
+
+@pytest.mark.parametrize("transport", TRANSPORTS)
+def test_the_source_map_is_an_opt_in_output_equal_to_post_completes(clients, http, transport):
+    """Per pixel what was observed, what the model painted, what the fill painted: as POST /complete says it,
+    as PNG and as raw UINT8, and its fractions are the frame's metrics."""
+    image = fisheye_png((96, 64), seed=1490)  # wider than its circle: the side bands beyond the canvas are fill
+
+    def names(result) -> list[str]:
+        response = result.get_response()
+        return [o["name"] for o in response["outputs"]] if transport == "http" else [o.name for o in response.outputs]
+
+    assert "SOURCE" not in names(infer(clients, transport, [image]))  # not asked for: not computed into the answer
+    result = infer(clients, transport, [image], parameters={"include_source": True})
+    assert names(result)[-1] == "SOURCE"
+    sources = decode_png(output_bytes(result, "SOURCE", True)[0])
+    expected = complete(http, image, include_source="true")
+    np.testing.assert_array_equal(sources, decode_png(base64.b64decode(expected["source_png"])))
+    assert set(np.unique(sources)) == {0, 1, 2}
+    fractions = json.loads(response_parameters(result, transport)["frames"])[0]["metrics"]["source_fractions"]
+    for value, key in enumerate(("observed", "model", "fill")):
+        assert fractions[key] == pytest.approx(float((sources == value).mean()), abs=1e-9), key
+    raw = infer(clients, transport, [image], outputs=["SOURCE"], parameters={"format": "raw"})
+    assert raw.as_numpy("SOURCE").dtype == np.uint8
+    np.testing.assert_array_equal(raw.as_numpy("SOURCE")[0], sources)
 
 
 def test_raw_uint8_outputs_by_output_parameter(http, server):

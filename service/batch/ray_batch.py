@@ -47,6 +47,7 @@ class FrameCompleter:
         max_pixels: int,
         include_confidence: bool,
         fov_circle: tuple[float, float, float] | None,
+        include_source: bool = False,
     ) -> None:
         from service.core.pipeline import OutputOptions, checked_fov_circle
         from service.core.serving import load_predictor
@@ -54,7 +55,7 @@ class FrameCompleter:
 
         self.predictor = load_predictor(ServiceSettings(**model))
         self.max_pixels = max_pixels
-        self.outputs = OutputOptions(include_confidence=include_confidence)
+        self.outputs = OutputOptions(include_confidence=include_confidence, include_source=include_source)
         self.fov_circle = checked_fov_circle(*fov_circle) if fov_circle else None
 
     def __call__(self, batch: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -137,6 +138,7 @@ def complete_with_ray(
     cpus_per_replica: float,
     gpus_per_replica: float,
     include_confidence: bool = False,
+    include_source: bool = False,
     fov_circle: tuple[float, float, float] | None = None,
 ) -> Iterator[FrameOutcome]:
     """Complete ``paths`` (local files or URIs Ray Data reads) on the connected Ray; yields as frames finish."""
@@ -160,6 +162,7 @@ def complete_with_ray(
             "model": model,
             "max_pixels": max_pixels,
             "include_confidence": include_confidence,
+            "include_source": include_source,
             "fov_circle": fov_circle,
         },
         batch_size=batch_size,

@@ -22,6 +22,7 @@ OUTPUT_SUFFIXES = {
     "label_png": "_label.png",
     "label_color_png": "_label_color.png",
     "confidence_png": "_confidence.png",
+    "source_png": "_source.png",
 }
 RETRYABLE = ("UNAVAILABLE", "RESOURCE_EXHAUSTED")
 FALLBACK_NOTE = (
@@ -162,6 +163,11 @@ def _add_frame_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--r", type=float, help="FoV circle radius (px)")
     parser.add_argument("--include-confidence", action="store_true", help="also write the confidence map")
     parser.add_argument(
+        "--include-source",
+        action="store_true",
+        help="also write the source map: per pixel 0 observed, 1 painted by the model, 2 by the classical fill",
+    )
+    parser.add_argument(
         "--require-fov",
         action="store_true",
         help="refuse a frame with no fisheye border (a plain photo) instead of assuming the inscribed circle",
@@ -232,7 +238,7 @@ def _complete_in_process(
     request = CompletionRequest(
         image=image,
         fov_circle=checked_fov_circle(*fov) if fov else None,
-        outputs=OutputOptions(include_confidence=args.include_confidence),
+        outputs=OutputOptions(include_confidence=args.include_confidence, include_source=args.include_source),
         require_fov=args.require_fov,
     )
     result = complete_now(predictor, request, settings.max_pixels)
@@ -257,7 +263,7 @@ def _complete_remote(
     target = args.grpc or args.url
     client = GrpcClient(target, timeout=args.timeout, **access.client_kw()) if args.grpc else None
     client = client or HttpClient(target, timeout=args.timeout, **access.client_kw())
-    options = {"fov_circle": fov, "include_confidence": args.include_confidence}
+    options = {"fov_circle": fov, "include_confidence": args.include_confidence, "include_source": args.include_source}
     if args.require_fov:
         options["require_fov"] = True
     try:
@@ -289,6 +295,9 @@ CSV_COLUMNS = (
     "blind_fraction",
     "mean_confidence_in_fov",
     "mean_confidence_beyond_fov",
+    "observed_fraction",
+    "model_fraction",
+    "fill_fraction",
 )
 
 
@@ -438,6 +447,7 @@ def write_frame(name: str, out_dir: Path, completion: Any, attempts: int, client
         "blind_fraction": round(metrics.blind_fraction, 6),
         "mean_confidence_in_fov": round(metrics.mean_confidence_in_fov or 0.0, 6),
         "mean_confidence_beyond_fov": round(metrics.mean_confidence_beyond_fov or 0.0, 6),
+        **{f"{name}_fraction": round(value, 6) for name, value in vars(metrics.source_fractions).items()},
     }
 
 
@@ -484,6 +494,7 @@ def _run_ray_batch(args: argparse.Namespace, todo: list[str], out_dir: Path) -> 
             cpus_per_replica=args.cpus_per_replica,
             gpus_per_replica=args.gpus_per_replica,
             include_confidence=args.include_confidence,
+            include_source=args.include_source,
             fov_circle=_fov_from_args(args),
         ):
             name = _name(outcome.path)
@@ -512,6 +523,7 @@ async def _stream_batch(args: argparse.Namespace, images: list[Path], out_dir: P
     options = CompleteOptions(
         fov_circle=_fov_from_args(args),
         include_confidence=args.include_confidence,
+        include_source=args.include_source,
         require_fov=True if args.require_fov else None,
     )
     retry = Retry(attempts=retries + 1, backoff_s=args.backoff)

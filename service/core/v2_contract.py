@@ -7,8 +7,8 @@ frames a batch of N becomes in the shared batcher, and the output tensors.
 
 Contract: input ``IMAGE`` (BYTES, one encoded image per batch element, shape ``[N]`` or ``[N, 1]``),
 optional ``FOV_CIRCLE`` (FP32 ``[3]`` for every element, or ``[N, 3]``: cx, cy, r in input pixels);
-request parameters ``include_confidence`` / ``include_label`` (bool, as ``POST /complete``);
-outputs ``COMPLETED_IMAGE``, ``LABEL``, ``LABEL_COLOR``, ``CONFIDENCE``: BYTES ``[N]`` of PNGs, or
+request parameters ``include_confidence`` / ``include_label`` / ``include_source`` (bool, as ``POST /complete``);
+outputs ``COMPLETED_IMAGE``, ``LABEL``, ``LABEL_COLOR``, ``CONFIDENCE``, ``SOURCE``: BYTES ``[N]`` of PNGs, or
 with the output parameter ``format: "raw"`` UINT8 ``[N, H, W(, 3)]`` (or the request parameter ``format``, the
 default of every output: tritonclient's ``InferRequestedOutput`` cannot carry output parameters); request parameter
 ``require_fov`` (bool) refuses frames with no fisheye border, as ``POST /complete``; ``camera_id`` (string) names
@@ -46,14 +46,17 @@ OUTPUTS = {
     "LABEL": "label",
     "LABEL_COLOR": "label_color",
     "CONFIDENCE": "confidence",
+    "SOURCE": "source",
 }
 OUTPUT_DESCRIPTIONS = {
     "COMPLETED_IMAGE": "RGB, the input's size; observed pixels unchanged",
     "LABEL": "Cityscapes trainIds, 255 = void",
     "LABEL_COLOR": "RGB rendering of LABEL in the Cityscapes palette",
     "CONFIDENCE": "confidence x 255",
+    "SOURCE": "per pixel what it is: 0 observed, 1 the model painted it, 2 the classical fill did",
 }
-RAW_CHANNELS = {"COMPLETED_IMAGE": 3, "LABEL": 0, "LABEL_COLOR": 3, "CONFIDENCE": 0}
+RAW_CHANNELS = {"COMPLETED_IMAGE": 3, "LABEL": 0, "LABEL_COLOR": 3, "CONFIDENCE": 0, "SOURCE": 0}
+OPT_IN = {"CONFIDENCE": "include_confidence", "SOURCE": "include_source"}  # outputs left out by default
 FORMATS = ("png", "raw")
 NUMPY_DTYPES = {
     "BOOL": np.bool_,
@@ -305,7 +308,7 @@ def plan_request(request: InferRequest, max_batch_size: int) -> InferPlan:
         raise bad_request(f"missing input {IMAGE} (BYTES, one encoded image per batch element)")
     images = _image_elements(by_name[IMAGE], max_batch_size)
     circles = _fov_circles(by_name.get(FOV_CIRCLE), len(images))
-    include_confidence = _bool_parameter(request.parameters, "include_confidence", False)
+    included = {flag: _bool_parameter(request.parameters, flag, False) for flag in OPT_IN.values()}
     include_label = _bool_parameter(request.parameters, "include_label", True)
     default_format = request.parameters.get("format", "png")  # for clients that cannot set output parameters
     if default_format not in FORMATS:
@@ -313,13 +316,14 @@ def plan_request(request: InferRequest, max_batch_size: int) -> InferPlan:
     require_fov = request.parameters.get("require_fov")
     if require_fov is not None:
         require_fov = _bool_parameter(request.parameters, "require_fov", False)
-    outputs = _requested_outputs(request.outputs, include_confidence, include_label, default_format)
+    outputs = _requested_outputs(request.outputs, included, include_label, default_format)
     names = {OUTPUTS[name] for name, _ in outputs}
     options = OutputOptions(
         include_completed="completed_image" in names,
         include_label="label" in names or "label_color" in names,
         include_label_color="label_color" in names,
         include_confidence="confidence" in names,
+        include_source="source" in names,
         raw=frozenset(OUTPUTS[name] for name, raw in outputs if raw),
     )
     timeout_s = _timeout_s(request.parameters.get("timeout"))
@@ -379,13 +383,13 @@ def _fov_circles(tensor: Tensor | None, count: int) -> list[Any]:
 
 
 def _requested_outputs(
-    requested: list[RequestedOutput], include_confidence: bool, include_label: bool, default_format: str = "png"
+    requested: list[RequestedOutput], included: dict[str, bool], include_label: bool, default_format: str = "png"
 ) -> list[tuple[str, bool]]:
     if not requested:
         defaults = [
             name
             for name in OUTPUTS
-            if (include_label or name not in ("LABEL", "LABEL_COLOR")) and (include_confidence or name != "CONFIDENCE")
+            if (include_label or name not in ("LABEL", "LABEL_COLOR")) and included.get(OPT_IN.get(name, ""), True)
         ]
         return [(name, default_format == "raw") for name in defaults]
     outputs = []
