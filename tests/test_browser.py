@@ -150,6 +150,9 @@ def test_upload_a_sample_and_see_the_completion(page, server: RunningServer) -> 
         assert re.fullmatch(r"\d+\.\d ms", metrics.get(term, "")), f"{term}: {metrics}"
     assert int(metrics["Batch size"]) >= 1, metrics
     assert re.fullmatch(r"\d+(\.\d+)? %", metrics["Blind area"]), metrics
+    parts = ("Observed (kept as sent)", "Painted by the model", "Painted by the classical fill")
+    shares = [float(re.fullmatch(r"(\d+(?:\.\d+)?) %", metrics[part]).group(1)) for part in parts]
+    assert sum(shares) == pytest.approx(100, abs=0.2) and shares[0] < 100, metrics  # every pixel accounted for
     assert metrics["Runtime"].split(" · ")[0] in ("torch", "onnxruntime", "openvino"), metrics
 
     legend_rows = page.eval_on_selector_all(

@@ -481,11 +481,16 @@
     const m = result.metrics || {};
     const t = m.timings_ms || {};
     const conf = m.mean_confidence || {};
+    const sources = m.source_fractions || {};
     const circle = result.fov_circle || m.fov_circle;
     const entries = [
       ["Image", `${result.width}×${result.height} px`],
       ["FoV circle", circle ? `centre (${circle.cx.toFixed(1)}, ${circle.cy.toFixed(1)}), radius ${circle.r.toFixed(1)} px` : "—"],
       ["Blind area", percent(m.blind_fraction)],
+      // what the completed image holds: the metrics' own fractions of the frame (source map 0 / 1 / 2)
+      ["Observed (kept as sent)", percent(sources.observed)],
+      ["Painted by the model", percent(sources.model)],
+      ["Painted by the classical fill", percent(sources.fill)],
       ["Mean confidence in FoV", percent(conf.in_fov)],
       ["Mean confidence beyond FoV", percent(conf.beyond_fov)],
       ["Decode", ms(t.decode)],
