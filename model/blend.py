@@ -62,6 +62,9 @@ class BlendPolicy:
     # a [1 2 1]/4 low-pass of the model's image at model size: it zeroes the period-2 checkerboard
     # that the transposed convolutions of the outpainting head leave (a binomial filter's gain at Nyquist is 0)
     deblock: bool = False
+    # False: beyond the FoV circle the label is the best real class, never the model's void: the scene goes on
+    # there, and a void beyond the circle is what a model learns from training frames whose corners are void
+    void_beyond_fov: bool = True
     provenance: dict = field(default_factory=dict, compare=False)
 
     def __post_init__(self) -> None:
@@ -87,7 +90,8 @@ class BlendPolicy:
             "format": BLEND_FORMAT, "mode": self.mode, "fill": "navier-stokes", "fill_long_side": self.fill_long_side,
             "fill_smoothing": self.fill_smoothing,
             "confidence_edges": list(self.confidence_edges), "radius_edges": list(self.radius_edges),
-            "weights": [list(row) for row in self.weights], "deblock": self.deblock, "provenance": self.provenance,
+            "weights": [list(row) for row in self.weights], "deblock": self.deblock,
+            "void_beyond_fov": self.void_beyond_fov, "provenance": self.provenance,
         }  # fmt: skip
 
     @classmethod
@@ -101,7 +105,8 @@ class BlendPolicy:
                 confidence_edges=tuple(float(v) for v in data["confidence_edges"]),
                 radius_edges=tuple(float(v) for v in data["radius_edges"]),
                 weights=tuple(tuple(float(v) for v in row) for row in data["weights"]),
-                deblock=bool(data.get("deblock", False)), provenance=dict(data.get("provenance", {})),
+                deblock=bool(data.get("deblock", False)), void_beyond_fov=bool(data.get("void_beyond_fov", True)),
+                provenance=dict(data.get("provenance", {})),
             )  # fmt: skip
         except (KeyError, TypeError, ValueError) as exc:
             raise BlendError(f"blend table is malformed: {exc}") from None

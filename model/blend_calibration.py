@@ -106,6 +106,7 @@ def calibrate(
     deblock: bool = True,
     fill_long_side: int = DEFAULT_FILL_LONG_SIDE,
     smoothings: tuple[float, ...] = SMOOTHINGS,
+    void_beyond_fov: bool = False,
 ) -> BlendPolicy:
     """A calibrated ``BlendPolicy`` (mode blend) from ``[(derived set, split), …]``, measured with the model
     image ``deblock``-ed as it will be served.
@@ -114,7 +115,8 @@ def calibrate(
     Each set's sums are normalised by its pixel count (a large set does not outvote a small one). The
     least-squares table is then scaled by the factor of ``SHRINKS`` whose leave-one-group-out error
     (each source image held out in turn, the table fit on the others) is lowest: a model share that does not
-    carry over to unseen images shrinks towards the fill.
+    carry over to unseen images shrinks towards the fill. ``void_beyond_fov`` is the table's label rule (see
+    ``BlendPolicy``); the table is fitted on the model's own confidence either way.
     """
     started = time.perf_counter()
     base = BlendPolicy(deblock=deblock, fill_long_side=fill_long_side)  # not the weights' old table
@@ -156,5 +158,5 @@ def calibrate(
         mode="blend", fill_long_side=base.fill_long_side, fill_smoothing=float(smoothings[chosen]),
         confidence_edges=base.confidence_edges, radius_edges=base.radius_edges,
         weights=tuple(tuple(round(float(v), 4) for v in row) for row in weights), deblock=deblock,
-        provenance=provenance,
+        void_beyond_fov=void_beyond_fov, provenance=provenance,
     )  # fmt: skip

@@ -72,6 +72,45 @@ def _argmax_and_max(logits: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return index, best
 
 
+def _labels_in_region(
+    logits: np.ndarray, geometry: FrameGeometry, region: tuple[int, int, int, int]
+) -> tuple[np.ndarray, np.ndarray]:
+    """(model class index, confidence) on the input pixels of ``region``: the argmax of the bilinearly
+    resampled logits, and the resampled softmax max."""
+    model_index, max_logit = _argmax_and_max(logits)
+    x0, y0, x1, y1 = region
+    left, top, right, _ = geometry.crop_box
+    size = geometry.model_size
+    scale = size / (right - left)
+    rows = _sample_axis(y0, y1, top, scale, size)
+    cols = _sample_axis(x0, x1, left, scale, size)
+    index_region = _resampled_argmax(logits, model_index, rows, cols)
+    if index_region is None and (right - left) ** 2 <= 4 * (x1 - x0) * (y1 - y0):
+        index_region = _canvas_resampled_argmax(logits, geometry, region)
+    elif index_region is None:
+        index_region = _dense_resampled_argmax(logits, rows, cols)
+    confidence = np.clip(_warp_to_region(_softmax_max(logits, max_logit), geometry, region), 0.0, 1.0)
+    return index_region, confidence
+
+
+def _no_void_beyond_fov(
+    real_logits: np.ndarray, geometry: FrameGeometry, region: tuple[int, int, int, int], blind_mask: np.ndarray,
+    label_map: np.ndarray, confidence: np.ndarray,
+) -> None:  # fmt: skip
+    """Every blind pixel labelled void gets the best real class instead, and that class's share among the real
+    classes as its confidence (in place): a second label pass over the box of the pixels that need it."""
+    x0, y0, x1, y1 = region
+    needed = (label_map[y0:y1, x0:x1] == VOID) & blind_mask[y0:y1, x0:x1].astype(bool)
+    ys, xs = np.nonzero(needed)
+    if ys.size == 0:
+        return
+    top, left, bottom, right = ys.min(), xs.min(), ys.max() + 1, xs.max() + 1
+    index, share = _labels_in_region(real_logits, geometry, (x0 + left, y0 + top, x0 + right, y0 + bottom))
+    here = needed[top:bottom, left:right]
+    label_map[y0 + top : y0 + bottom, x0 + left : x0 + right][here] = index[here]
+    confidence[y0 + top : y0 + bottom, x0 + left : x0 + right][here] = share[here]
+
+
 def _softmax_max(logits: np.ndarray, max_logit: np.ndarray) -> np.ndarray:
     total = np.zeros(max_logit.shape, dtype=np.float32)
     term = np.empty_like(total)
@@ -268,28 +307,20 @@ def finish_frame(
         filling = beside(spare, frame_fill, input_rgb, blind_mask, policy.fill_long_side, policy.fill_smoothing)
     x0, y0, x1, y1 = region = _region(geometry)
 
-    model_index, max_logit = _argmax_and_max(logits)
-    confidence_model = _softmax_max(logits, max_logit)
-
     left, top, right, _ = geometry.crop_box
-    scale = size / (right - left)
-    rows = _sample_axis(y0, y1, top, scale, size)
-    cols = _sample_axis(x0, x1, left, scale, size)
-    index_region = _resampled_argmax(logits, model_index, rows, cols)
-    if index_region is None and (right - left) ** 2 <= 4 * (x1 - x0) * (y1 - y0):
-        index_region = _canvas_resampled_argmax(logits, geometry, region)
-    elif index_region is None:
-        index_region = _dense_resampled_argmax(logits, rows, cols)
-
+    index_region, confidence_region = _labels_in_region(logits, geometry, region)
     label_map = np.full((height, width), VOID, dtype=np.uint8)
     label_map[y0:y1, x0:x1] = np.where(index_region >= MODEL_VOID_INDEX, VOID, index_region)
     confidence = np.zeros((height, width), dtype=np.float32)
-    confidence[y0:y1, x0:x1] = np.clip(_warp_to_region(confidence_model, geometry, region), 0.0, 1.0)
+    confidence[y0:y1, x0:x1] = confidence_region
+    blend_confidence = confidence[y0:y1, x0:x1].copy()  # what the blend table was fitted on
+    if not policy.void_beyond_fov and logits.shape[0] > NUM_CLASSES:
+        _no_void_beyond_fov(logits[:NUM_CLASSES], geometry, region, blind_mask, label_map, confidence)
 
     circle = geometry.fov_circle
     # only a calibrated table reads the radius; the model / fill modes are constant weights
     rho = normalised_radius((height, width), circle.cx, circle.cy, circle.r, region) if policy.mode == "blend" else None
-    weight = model_weight(policy, confidence[y0:y1, x0:x1], rho)
+    weight = model_weight(policy, blend_confidence, rho)
     completed = None
     if input_rgb is not None:
         if prepared.fill != "none":

@@ -22,6 +22,7 @@ from model.blend import (
     frame_fill,
 )
 from model.data.panorama import FisheyeView, blind_mask, render_fisheye, write_manifest, write_panorama_views
+from model.labels import VOID
 from model.predictor import Predictor
 
 
@@ -76,10 +77,11 @@ def test_every_pixel_of_a_camera_frame_is_completed_with_exact_source_fractions(
     assert (extras["observed_fraction"], extras["model_fraction"], extras["fill_fraction"]) == tuple(counts)
     assert extras["uncovered_fraction"] == 0.0 and extras["completed_fraction"] == pytest.approx(blind.mean())
     beyond_square = np.ones(blind.shape, bool)
-    x0, y0 = max(int(extras["canvas_left"]), 0), max(int(extras["canvas_top"]), 0)
-    side = int(extras["canvas_side"])
-    beyond_square[y0 : y0 + side, x0 : x0 + side] = False
+    left, top, side = int(extras["canvas_left"]), int(extras["canvas_top"]), int(extras["canvas_side"])
+    beyond_square[max(top, 0) : top + side, max(left, 0) : left + side] = False  # the canvas, clipped to the frame
     assert beyond_square.any() and np.all(sources[beyond_square] == SOURCE_FILL)
+    labels = completion.label_map  # the scene goes on beyond the circle: no void learned from training corners
+    assert not np.any(labels[blind & ~beyond_square] == VOID) and np.all(labels[beyond_square] == VOID)
     # the ground truth has no pixel darker than 60: a completion that continues the scene has none either
     assert completed[blind].max(axis=1).min() >= 40
     error = completed[blind].astype(np.float64) - truth[blind]

@@ -172,6 +172,39 @@ def test_summarize_reports_fractions_and_confidences_by_region():
     assert 0 < summary["mean_confidence_in_fov"] <= 1
 
 
+def test_without_void_beyond_the_fov_the_labels_there_are_the_best_real_class_and_the_image_is_unchanged():
+    """A model taught by training frames whose corners are void predicts void where the scene goes on; the
+    served rule (blend.json void_beyond_fov false) labels those pixels with the best real class instead.
+    Void inside the circle is the model's to say, and the blend (fitted on the model's own confidence) is
+    untouched, so the completed image is bit for bit the same."""
+    prepared = prepare_array(fisheye_frame(120, 80, 60, 40, 36), 64, FovCircle(60, 40, 36))
+    logits = np.zeros((MODEL_NUM_CLASSES, 64, 64), dtype=np.float32)
+    logits[19] = 6.0  # void everywhere...
+    logits[8] = 4.0  # ...vegetation second...
+    logits[0, 24:40, 24:40] = 9.0  # ...and road in the centre of the FoV
+    image = np.random.default_rng(3).random((3, 64, 64), dtype=np.float32)
+    weights = ((0.0, 0.2, 0.4, 0.6, 0.8),) * 5
+    kept = BlendPolicy(mode="blend", weights=weights)
+    rule = BlendPolicy(mode="blend", weights=weights, void_beyond_fov=False)
+    before, after = (finish_frame(prepared, image, logits, policy=policy) for policy in (kept, rule))
+    blind = after.blind_mask.astype(bool)
+    inside = ~blind
+    canvas = np.zeros_like(inside)
+    canvas[4:76, 24:96] = True  # the circle's bounding square: the labels beyond it are void by design (no model)
+    beyond = blind & canvas
+    assert (before.label_map[beyond] == VOID).all()  # the learned void corners, as before
+    assert (after.label_map[beyond] == 8).all()  # the best real class there
+    assert (after.label_map[~canvas] == VOID).all()
+    np.testing.assert_array_equal(after.label_map[inside], before.label_map[inside])
+    assert (after.label_map[inside] == VOID).any()  # void in the FoV stays the model's to say
+    np.testing.assert_array_equal(after.completed_image, before.completed_image)
+    np.testing.assert_array_equal(after.source_map, before.source_map)
+    # the confidence shown is that of the label shown: vegetation's share once void is out
+    expected = 1 / (1 + 18 * np.exp(-4.0))
+    assert after.confidence[beyond] == pytest.approx(expected, abs=1e-3)
+    assert BlendPolicy.from_dict(rule.to_dict()).void_beyond_fov is False  # blend.json keeps the rule
+
+
 def test_square_sample_mask_is_the_completion_mask():
     rgb = random_rgb(64, 64, seed=9)
     mask = np.zeros((64, 64), dtype=np.uint8)

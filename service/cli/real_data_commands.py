@@ -55,6 +55,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     blend.add_argument("--weights", type=Path, default=None, help="weights directory (default: embedded)")
     blend.add_argument("--out", type=Path, default=None, help="where to write the table (default WEIGHTS/blend.json)")
     blend.add_argument("--limit", type=int, default=None, help="frames per set")
+    blend.add_argument(
+        "--void-beyond-fov",
+        action="store_true",
+        help="let the labels beyond the FoV circle be void (default: the best real class there, since the scene "
+        "goes on; keep void where your blind ring really shows unlabelled things, e.g. the ego vehicle)",
+    )
     blend.set_defaults(handler=_calibrate_blend)
 
 
@@ -91,7 +97,7 @@ def _calibrate_blend(args: argparse.Namespace) -> int:
             raise CommandError(f"{item!r}: give each set as DIR:SPLIT (e.g. data/photo-bf:train)")
         sets.append((Path(data), split))
     predictor = Predictor.load(args.weights)
-    policy = calibrate(predictor, sets, limit=args.limit)
+    policy = calibrate(predictor, sets, limit=args.limit, void_beyond_fov=args.void_beyond_fov)
     out = args.out or Path(args.weights or EMBEDDED_DEFAULT) / BLEND_FILE
     out.write_text(json.dumps(policy.to_dict(), indent=1) + "\n")
     print(f"calibrate-blend: {sum(map(len, policy.weights))} cells, fill smoothing {policy.fill_smoothing} → {out}")
