@@ -319,6 +319,7 @@ def _evaluate_loaded(
         "variant": spec.variant, "input_size": spec.input_size, "runtime": spec.runtime, "device": spec.device,
         "precision": spec.precision, "weights": spec.weights_path, "weights_sha256": spec.weights_sha256,
         "fov_circle": recorded.source, "blend": predictor.blend.mode,
+        "void_beyond_fov": predictor.blend.void_beyond_fov,  # the label rule the mIoU was measured under
     }  # fmt: skip
     name = spec.variant if predictor.blend.mode == "blend" else f"{spec.variant} ({predictor.blend.mode} only)"
     return _result("model", name, Path(data), split, meter, fid, started, details)

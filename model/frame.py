@@ -56,7 +56,7 @@ class Completion:
     completed_image: np.ndarray | None  # uint8 [H, W, 3]; observed pixels identical to the input (None:
     # no input pixels, see PreparedFrame.input_rgb)
     label_map: np.ndarray  # uint8 [H, W]; Cityscapes trainIds 0-18, 255 = void
-    confidence: np.ndarray  # float32 [H, W]; softmax max over classes, in [0, 1]
+    confidence: np.ndarray  # float32 [H, W]; the model's probability of the label shown, in [0, 1]
     blind_mask: np.ndarray  # uint8 [H, W]; 1 = outside the FoV circle
     fov_circle: FovCircle
     fov_source: FovSource = "given"  # "fallback": no dark border found, the inscribed circle was assumed

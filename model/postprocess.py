@@ -8,6 +8,9 @@ Decisions:
   agree, that class wins every convex combination of their logits. Noisy logits (most quads
   mixed) take a dense path instead: each class resized once, a running argmax.
 - Confidence is the model-size softmax maximum, resampled bilinearly.
+- With the blend's ``void_beyond_fov`` false, a blind pixel labelled void gets the best real class and the
+  model's probability of it (the segmentation learned void from its training frames' corners; the scene
+  goes on there). The blend keeps reading the softmax maximum, so the completed image does not change.
 - A fill variant's image is a residual on a classical fill (``model.fill``): the ring is that fill
   computed again at the input's resolution plus the resampled residual (prediction − model-size
   fill), so an untrained residual gives the full-resolution classical fill, not its 256 px blur.
@@ -94,18 +97,24 @@ def _labels_in_region(
 
 
 def _no_void_beyond_fov(
-    real_logits: np.ndarray, geometry: FrameGeometry, region: tuple[int, int, int, int], blind_mask: np.ndarray,
+    logits: np.ndarray, geometry: FrameGeometry, region: tuple[int, int, int, int], blind_mask: np.ndarray,
     label_map: np.ndarray, confidence: np.ndarray,
 ) -> None:  # fmt: skip
-    """Every blind pixel labelled void gets the best real class instead, and that class's share among the real
-    classes as its confidence (in place): a second label pass over the box of the pixels that need it."""
+    """Every blind pixel labelled void gets the best real class instead (in place), with the model's probability
+    of that class as its confidence, as every other pixel has for its label: low where the model saw void.
+    A second label pass over the box of the pixels that need it."""
     x0, y0, x1, y1 = region
     needed = (label_map[y0:y1, x0:x1] == VOID) & blind_mask[y0:y1, x0:x1].astype(bool)
     ys, xs = np.nonzero(needed)
     if ys.size == 0:
         return
     top, left, bottom, right = ys.min(), xs.min(), ys.max() + 1, xs.max() + 1
-    index, share = _labels_in_region(real_logits, geometry, (x0 + left, y0 + top, x0 + right, y0 + bottom))
+    box = (x0 + left, y0 + top, x0 + right, y0 + bottom)
+    real = logits[:NUM_CLASSES]
+    index, _ = _labels_in_region(real, geometry, box)
+    best_real, best = _argmax_and_max(real)[1], _argmax_and_max(logits)[1]
+    probability = np.exp(best_real - best) * _softmax_max(logits, best)  # p(best real class) of all classes
+    share = np.clip(_warp_to_region(probability, geometry, box), 0.0, 1.0)
     here = needed[top:bottom, left:right]
     label_map[y0 + top : y0 + bottom, x0 + left : x0 + right][here] = index[here]
     confidence[y0 + top : y0 + bottom, x0 + left : x0 + right][here] = share[here]
@@ -315,7 +324,7 @@ def finish_frame(
     confidence[y0:y1, x0:x1] = confidence_region
     blend_confidence = confidence[y0:y1, x0:x1].copy()  # what the blend table was fitted on
     if not policy.void_beyond_fov and logits.shape[0] > NUM_CLASSES:
-        _no_void_beyond_fov(logits[:NUM_CLASSES], geometry, region, blind_mask, label_map, confidence)
+        _no_void_beyond_fov(logits, geometry, region, blind_mask, label_map, confidence)
 
     circle = geometry.fov_circle
     # only a calibrated table reads the radius; the model / fill modes are constant weights

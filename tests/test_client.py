@@ -129,10 +129,11 @@ def test_a_caller_mistake_in_a_stream_raises_at_once_instead_of_hanging(shared_s
 def test_a_repeated_frame_id_gets_every_frame_answered(shared_server, transport):
     """Frame ids are the caller's: a camera that restarts its counter repeats them. Each frame still gets its
     own result (over gRPC the answers were keyed by id: a repeat leaked a window slot and hung the stream)."""
-    frames = [("same", fisheye_png((64, 64), seed=80 + i)) for i in range(6)]
+    frames = [("same", fisheye_png((64 + 8 * i, 64), seed=80 + i)) for i in range(6)]  # told apart by width
     with client_for(shared_server, transport) as client:
-        results = list(client.stream(frames, window=2))
+        results = list(client.stream(frames, window=3))
     assert [r.frame_id for r in results] == ["same"] * 6 and all(r.ok for r in results), results
+    assert sorted(r.completion.width for r in results) == [64 + 8 * i for i in range(6)]  # each frame once
 
 
 def test_the_async_clients_complete_and_stream(shared_server):

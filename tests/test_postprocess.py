@@ -199,9 +199,10 @@ def test_without_void_beyond_the_fov_the_labels_there_are_the_best_real_class_an
     assert (after.label_map[inside] == VOID).any()  # void in the FoV stays the model's to say
     np.testing.assert_array_equal(after.completed_image, before.completed_image)
     np.testing.assert_array_equal(after.source_map, before.source_map)
-    # the confidence shown is that of the label shown: vegetation's share once void is out
-    expected = 1 / (1 + 18 * np.exp(-4.0))
+    # the confidence is the model's probability of the label shown, as everywhere: low where it saw void
+    expected = np.exp(4.0) / (np.exp(6.0) + np.exp(4.0) + 18)
     assert after.confidence[beyond] == pytest.approx(expected, abs=1e-3)
+    np.testing.assert_array_equal(after.confidence[inside], before.confidence[inside])
     assert BlendPolicy.from_dict(rule.to_dict()).void_beyond_fov is False  # blend.json keeps the rule
 
 

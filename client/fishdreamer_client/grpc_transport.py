@@ -135,7 +135,10 @@ class _StreamRun:
         self.window = window
         self.pending: deque[_Job] = deque()  # retries due
         self.scheduled = 0  # retries waiting for their delay
-        self.in_flight: dict[str, deque[_Job]] = {}  # by frame_id: a caller may repeat one, each is answered
+        # by the id on the wire: the caller's frame_id, made unique when the caller repeats one still in flight
+        # (answers come in any order, so a repeated id could not tell whose answer it is)
+        self.in_flight: dict[str, _Job] = {}
+        self.sent = 0
         self.results: asyncio.Queue[StreamResult | None] = asyncio.Queue()
         self.wake = asyncio.Event()
 
@@ -200,9 +203,10 @@ class _StreamRun:
                     continue
                 job.attempts += 1
                 job.sent_at = time.perf_counter()
-                self.in_flight.setdefault(job.frame.frame_id, deque()).append(job)
+                wire_id = self._wire_id(job.frame.frame_id)
+                self.in_flight[wire_id] = job
                 request = self.options.grpc_request(image)
-                await call.write(pb.StreamFrame(frame_id=job.frame.frame_id, request=request))
+                await call.write(pb.StreamFrame(frame_id=wire_id, request=request))
             await call.done_writing()
 
         sender = asyncio.create_task(send())
@@ -212,7 +216,7 @@ class _StreamRun:
         failed: BaseException | None = None
         try:
             async for answer in call:
-                job = self._answered(answer.frame_id)
+                job = self.in_flight.pop(answer.frame_id, None)
                 if job is None:
                     continue
                 window.release()
@@ -238,17 +242,15 @@ class _StreamRun:
             raise failed
         self.pending.extend(self._take_in_flight())  # the server ended the stream early: send them again
 
-    def _answered(self, frame_id: str) -> _Job | None:
-        jobs = self.in_flight.get(frame_id)
-        if not jobs:
-            return None
-        job = jobs.popleft()
-        if not jobs:
-            del self.in_flight[frame_id]
-        return job
+    def _wire_id(self, frame_id: str) -> str:
+        wire_id = frame_id
+        while wire_id in self.in_flight:
+            self.sent += 1
+            wire_id = f"{frame_id}#{self.sent}"
+        return wire_id
 
     def _take_in_flight(self) -> list[_Job]:
-        jobs = [job for waiting in self.in_flight.values() for job in waiting]
+        jobs = list(self.in_flight.values())
         self.in_flight.clear()
         return jobs
 

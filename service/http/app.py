@@ -173,7 +173,7 @@ UPLOAD_FIELDS = ("image", "gt_image", "gt_label")
 def _shown(name: str, limit: int = 40) -> str:
     """A caller's name as echoed back: escaped first, then cut, so its length is bounded whatever it holds."""
     shown = ascii(name)
-    return shown if len(shown) <= limit + 2 else shown[:limit] + "…'"
+    return shown if len(shown) <= limit + 2 else shown[:limit] + "…" + shown[0]  # closed by its own quote
 
 
 def parse_options(values: Any, where: str = "query parameter", uploads: tuple[str, ...] = ()) -> CompleteOptions:
