@@ -339,8 +339,29 @@ COUNT_PIXELS = """img => {
 }"""
 
 
+def _camera_frame() -> dict:
+    """A sample padded to a 4:3 camera frame: the side bands lie beyond the model's canvas, so they are void."""
+    import io
+
+    import numpy as np
+    from PIL import Image
+
+    with Image.open(_sample_paths()[0]) as sample:
+        square = np.asarray(sample.convert("RGB"))
+    side = square.shape[0]
+    frame = np.zeros((side, side * 4 // 3, 3), np.uint8)
+    frame[:, (frame.shape[1] - side) // 2 :][:, :side] = square
+    data = io.BytesIO()
+    Image.fromarray(frame).save(data, format="PNG")
+    return {"name": "camera.png", "mimeType": "image/png", "buffer": data.getvalue()}
+
+
 def test_void_is_not_drawn_black_like_the_border(page, server: RunningServer) -> None:
-    _complete_a_sample(page, server)
+    page.goto(server.base_url + "/")
+    page.set_input_files("#image-file", files=[_camera_frame()])
+    page.click("#complete-button")
+    page.wait_for_function(RESULT_OR_ERROR_SHOWN, timeout=RESULT_TIMEOUT_MS)
+    assert page.is_hidden("#error"), page.inner_text("#error")
     black_served, _ = page.eval_on_selector(
         "#download-label-color",
         "a => new Promise(ok => { const img = new Image(); img.onload = () => ok(img); img.src = a.href; })"
@@ -355,7 +376,10 @@ def test_void_is_not_drawn_black_like_the_border(page, server: RunningServer) ->
             "rows => rows.map(r => [r.cells[1].textContent, r.cells[0].firstChild.style.background])",
         )
     )
-    assert "conic-gradient" in legend.get("void", ""), legend
+    # the legend counts the pixels the model labelled (not the bands beyond its canvas): a void row, when there
+    # is one, gets the checkerboard swatch too; the caption keys the bands
+    assert "void" not in legend or "conic-gradient" in legend["void"], legend
+    assert "checkered" in page.inner_text("#results figcaption >> nth=2")
 
 
 def _plain_photo() -> dict:
