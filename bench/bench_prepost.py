@@ -18,6 +18,7 @@ import statistics
 import sys
 import time
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -151,6 +152,11 @@ def main() -> int:
         add(
             f"finish S={size} (street logits, served blend: {served.mode}, deblock {served.deblock})",
             lambda p=prepared, x=predicted, lg=street_logits(size), b=served: finish_frame(p, x, lg, b),
+        )
+        kept = replace(served, void_beyond_fov=True)  # the baseline in the same run: labels before the void rule
+        add(
+            f"  the same with void kept beyond the circle (served: void_beyond_fov {served.void_beyond_fov})",
+            lambda p=prepared, x=predicted, lg=street_logits(size), b=kept: finish_frame(p, x, lg, b),
         )
         blind = input_blind_mask(prepared)
         add(
