@@ -75,12 +75,10 @@ def _argmax_and_max(logits: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return index, best
 
 
-def _labels_in_region(
-    logits: np.ndarray, geometry: FrameGeometry, region: tuple[int, int, int, int]
-) -> tuple[np.ndarray, np.ndarray]:
-    """(model class index, confidence) on the input pixels of ``region``: the argmax of the bilinearly
-    resampled logits, and the resampled softmax max."""
-    model_index, max_logit = _argmax_and_max(logits)
+def _resampled_labels(
+    logits: np.ndarray, model_index: np.ndarray, geometry: FrameGeometry, region: tuple[int, int, int, int]
+) -> np.ndarray:
+    """Model class indices on the input pixels of ``region``: the argmax of the bilinearly resampled logits."""
     x0, y0, x1, y1 = region
     left, top, right, _ = geometry.crop_box
     size = geometry.model_size
@@ -92,16 +90,16 @@ def _labels_in_region(
         index_region = _canvas_resampled_argmax(logits, geometry, region)
     elif index_region is None:
         index_region = _dense_resampled_argmax(logits, rows, cols)
-    confidence = np.clip(_warp_to_region(_softmax_max(logits, max_logit), geometry, region), 0.0, 1.0)
-    return index_region, confidence
+    return index_region
 
 
 def _no_void_beyond_fov(
-    logits: np.ndarray, geometry: FrameGeometry, region: tuple[int, int, int, int], blind_mask: np.ndarray,
-    label_map: np.ndarray, confidence: np.ndarray,
+    logits: np.ndarray, max_logit: np.ndarray, top_probability: np.ndarray, geometry: FrameGeometry,
+    region: tuple[int, int, int, int], blind_mask: np.ndarray, label_map: np.ndarray, confidence: np.ndarray,
 ) -> None:  # fmt: skip
     """Every blind pixel labelled void gets the best real class instead (in place), with the model's probability
     of that class as its confidence, as every other pixel has for its label: low where the model saw void.
+    ``max_logit`` / ``top_probability``: the model-size max logit and softmax max of the first label pass.
     A second label pass over the box of the pixels that need it."""
     x0, y0, x1, y1 = region
     needed = (label_map[y0:y1, x0:x1] == VOID) & blind_mask[y0:y1, x0:x1].astype(bool)
@@ -111,9 +109,9 @@ def _no_void_beyond_fov(
     top, left, bottom, right = ys.min(), xs.min(), ys.max() + 1, xs.max() + 1
     box = (x0 + left, y0 + top, x0 + right, y0 + bottom)
     real = logits[:NUM_CLASSES]
-    index, _ = _labels_in_region(real, geometry, box)
-    best_real, best = _argmax_and_max(real)[1], _argmax_and_max(logits)[1]
-    probability = np.exp(best_real - best) * _softmax_max(logits, best)  # p(best real class) of all classes
+    real_index, best_real = _argmax_and_max(real)
+    index = _resampled_labels(real, real_index, geometry, box)
+    probability = np.exp(best_real - max_logit) * top_probability  # p(best real class) of all classes
     share = np.clip(_warp_to_region(probability, geometry, box), 0.0, 1.0)
     here = needed[top:bottom, left:right]
     label_map[y0 + top : y0 + bottom, x0 + left : x0 + right][here] = index[here]
@@ -316,20 +314,22 @@ def finish_frame(
         filling = beside(spare, frame_fill, input_rgb, blind_mask, policy.fill_long_side, policy.fill_smoothing)
     x0, y0, x1, y1 = region = _region(geometry)
 
+    model_index, max_logit = _argmax_and_max(logits)
+    top_probability = _softmax_max(logits, max_logit)
     left, top, right, _ = geometry.crop_box
-    index_region, confidence_region = _labels_in_region(logits, geometry, region)
+    index_region = _resampled_labels(logits, model_index, geometry, region)
     label_map = np.full((height, width), VOID, dtype=np.uint8)
     label_map[y0:y1, x0:x1] = np.where(index_region >= MODEL_VOID_INDEX, VOID, index_region)
+    confidence_region = np.clip(_warp_to_region(top_probability, geometry, region), 0.0, 1.0)  # the blend reads it
     confidence = np.zeros((height, width), dtype=np.float32)
     confidence[y0:y1, x0:x1] = confidence_region
-    blend_confidence = confidence[y0:y1, x0:x1].copy()  # what the blend table was fitted on
     if not policy.void_beyond_fov and logits.shape[0] > NUM_CLASSES:
-        _no_void_beyond_fov(logits, geometry, region, blind_mask, label_map, confidence)
+        _no_void_beyond_fov(logits, max_logit, top_probability, geometry, region, blind_mask, label_map, confidence)
 
     circle = geometry.fov_circle
     # only a calibrated table reads the radius; the model / fill modes are constant weights
     rho = normalised_radius((height, width), circle.cx, circle.cy, circle.r, region) if policy.mode == "blend" else None
-    weight = model_weight(policy, blend_confidence, rho)
+    weight = model_weight(policy, confidence_region, rho)  # the softmax max the table was fitted on
     completed = None
     if input_rgb is not None:
         if prepared.fill != "none":
