@@ -148,6 +148,24 @@ def test_the_grpc_engine_resumes_from_the_same_outputs(tmp_path, local_ray, fram
     assert f"cannot reach a gRPC server at {nobody} within" in capsys.readouterr().err  # bounded, not retried
 
 
+def test_a_resumed_batch_redoes_frames_that_lack_an_output_this_run_asks_for(
+    tmp_path, local_ray, frames, compact_weights, capsys
+):
+    good = tmp_path / "good"
+    good.mkdir()
+    for index in range(2):
+        (good / f"f{index}.png").write_bytes((frames / f"f{index}.png").read_bytes())
+    out = tmp_path / "out"
+    assert ray_batch(good, out, compact_weights) == 0
+    assert not list(out.glob("*_source.png"))
+    capsys.readouterr()
+    assert ray_batch(good, out, compact_weights, "--include-source") == 0
+    assert "2/2 frames completed; outputs" in capsys.readouterr().out  # none counted as done earlier
+    assert sorted(p.name for p in out.glob("*_source.png")) == ["f0_source.png", "f1_source.png"]
+    assert ray_batch(good, out, compact_weights, "--include-source") == 0  # now they are done, maps and all
+    assert "2/2 frames completed (2 done in an earlier run)" in capsys.readouterr().out
+
+
 def test_a_listing_of_paths_and_uris(tmp_path, local_ray, frames, compact_weights):
     listing = tmp_path / "frames.txt"
     listing.write_text(f"# two frames\n{frames / 'f0.png'}\n\nfile://{frames / 'f1.png'}\n")

@@ -335,7 +335,7 @@ def run_batch(args: argparse.Namespace) -> int:
     if not images:
         raise CommandError(f"{args.directory} holds no images ({', '.join(IMAGE_SUFFIXES)})")
     out_dir: Path = args.out or Path(args.directory) / "completed"
-    todo, earlier = resume(images, out_dir, args.overwrite)
+    todo, earlier = resume(images, out_dir, args.overwrite, requested_outputs(args))
     if engine == "grpc":
         if args.max_in_flight < 1:
             raise CommandError("--max-in-flight must be at least 1")
@@ -360,6 +360,12 @@ def run_batch(args: argparse.Namespace) -> int:
             + ", ".join(fallbacks[:5])
         )
     return 1 if failed else 0
+
+
+def requested_outputs(args: argparse.Namespace) -> tuple[str, ...]:
+    """Suffixes of the optional outputs a batch run asks for: a resumed frame must have them too."""
+    asked = {"confidence_png": args.include_confidence, "source_png": args.include_source}
+    return tuple(OUTPUT_SUFFIXES[key] for key, wanted in asked.items() if wanted)
 
 
 def _name(path: str | Path) -> str:
@@ -396,12 +402,16 @@ def _list_uris(uri: str) -> list[str]:
     return [f"{scheme}://{path.lstrip('/') if scheme != 'file' else path}" for path in files]
 
 
-def frame_done(out_dir: Path, stem: str) -> bool:
-    """Outputs of a finished frame: the metrics JSON is written last (atomically), so it marks completion."""
-    return (out_dir / f"{stem}_completed.png").is_file() and (out_dir / f"{stem}_metrics.json").is_file()
+def frame_done(out_dir: Path, stem: str, required: tuple[str, ...] = ()) -> bool:
+    """Outputs of a finished frame: the metrics JSON is written last (atomically), so it marks completion;
+    ``required``: the suffixes of optional outputs this run asks for (a frame done without them is redone)."""
+    needed = ("_completed.png", "_metrics.json", *required)
+    return all((out_dir / f"{stem}{suffix}").is_file() for suffix in needed)
 
 
-def resume(images: list[str], out_dir: Path, overwrite: bool) -> tuple[list[str], dict[str, dict[str, Any]]]:
+def resume(
+    images: list[str], out_dir: Path, overwrite: bool, required: tuple[str, ...] = ()
+) -> tuple[list[str], dict[str, dict[str, Any]]]:
     """(frames still to complete, metrics.csv rows of those already done) — every frame, with --overwrite."""
     if overwrite:
         return images, {}
@@ -412,7 +422,7 @@ def resume(images: list[str], out_dir: Path, overwrite: bool) -> tuple[list[str]
     todo, earlier = [], {}
     for image in images:
         name = _name(image)
-        if frame_done(out_dir, Path(name).stem):
+        if frame_done(out_dir, Path(name).stem, required):
             earlier[name] = previous.get(name) or {"frame": name, "status": "resumed"}
         else:
             todo.append(image)

@@ -48,14 +48,6 @@ OUTPUTS = {
     "CONFIDENCE": "confidence",
     "SOURCE": "source",
 }
-OUTPUT_DESCRIPTIONS = {
-    "COMPLETED_IMAGE": "RGB, the input's size; observed pixels unchanged",
-    "LABEL": "Cityscapes trainIds, 255 = void",
-    "LABEL_COLOR": "RGB rendering of LABEL in the Cityscapes palette",
-    "CONFIDENCE": "confidence x 255",
-    "SOURCE": "per pixel what it is: 0 observed, 1 the model painted it, 2 the classical fill did",
-}
-RAW_CHANNELS = {"COMPLETED_IMAGE": 3, "LABEL": 0, "LABEL_COLOR": 3, "CONFIDENCE": 0, "SOURCE": 0}
 OPT_IN = {"CONFIDENCE": "include_confidence", "SOURCE": "include_source"}  # outputs left out by default
 FORMATS = ("png", "raw")
 NUMPY_DTYPES = {
