@@ -160,8 +160,11 @@ def main() -> int:
         )
         blind = input_blind_mask(prepared)
         add(
-            f"  of which the classical fill (long side {served.fill_long_side}, smoothing {served.fill_smoothing:g})",
-            lambda b=blind, n=served.fill_long_side, k=served.fill_smoothing: frame_fill(full.rgb, b, n, k),
+            f"  of which the classical fill (long side {served.fill_long_side}, smoothing {served.fill_smoothing:g}, "
+            f"blur rim {served.fill_blur_rim} px)",
+            lambda b=blind, n=served.fill_long_side, k=served.fill_smoothing, rim=served.fill_blur_rim: frame_fill(
+                full.rgb, b, n, k, rim
+            ),
         )
         add(  # the baseline in the same run: the fill before distance smoothing existed
             f"  the same fill without smoothing (long side {served.fill_long_side})",

@@ -11,7 +11,10 @@ image is worse than a classical fill. So the completed image is, per blind pixel
   With ``fill_smoothing`` k > 0 each filled pixel is then blurred by a Gaussian of σ = k × its distance
   from the observed area: Navier-Stokes streaks isophotes outwards, and the farther a pixel lies from
   what was seen the less of that structure is knowable, so the squared-error-optimal guess there is a
-  local mean. k is chosen by ``fishdreamer calibrate-blend`` on the calibration sets.
+  local mean. k is chosen by ``fishdreamer calibrate-blend`` on the calibration sets. With
+  ``fill_blur_rim`` b > 0 that blur averages only the filled pixels and the observed ones within b px of
+  them (a normalised convolution): a wide σ then cannot carry colour from deep inside the circle out
+  into the blind area, as it does on a bright subject ringed by a dark background.
 - ``w``: the model's share, read from a table indexed by the model's own confidence (softmax max)
   and the pixel's normalised radius ρ = distance / r_FoV; 0 beyond the canvas. The table is
   calibrated (``fishdreamer calibrate-blend``) as the per-cell least-squares weight
@@ -45,6 +48,7 @@ INPAINT_RADIUS = 3  # px at the reduced resolution
 SMOOTHING_SIGMAS = (0.0, 1.0, 2.0, 4.0, 8.0, 16.0, 32.0)  # px at fill resolution; σ is interpolated between
 CONFIDENCE_EDGES = (0.0, 0.4, 0.55, 0.7, 0.85, 1.0)
 RADIUS_EDGES = (1.0, 1.1, 1.25, 1.45, 1.75)  # the last cell reaches every ρ beyond
+MAX_BLUR_RIM = 64  # px at fill resolution
 
 
 class BlendError(FishDreamerError, ValueError):
@@ -56,6 +60,7 @@ class BlendPolicy:
     mode: str = "model"
     fill_long_side: int = DEFAULT_FILL_LONG_SIDE
     fill_smoothing: float = 0.0  # k: σ = k × distance from the observed area (0: the plain Navier-Stokes fill)
+    fill_blur_rim: int = 0  # b: the blur reads the fill and the observed pixels within b px of it (0: every pixel)
     confidence_edges: tuple[float, ...] = CONFIDENCE_EDGES
     radius_edges: tuple[float, ...] = RADIUS_EDGES
     weights: tuple[tuple[float, ...], ...] = field(default=())  # [confidence cell][radius cell]
@@ -74,6 +79,8 @@ class BlendPolicy:
             raise BlendError(f"fill_long_side must be at least 16 px, got {self.fill_long_side}")
         if not 0.0 <= self.fill_smoothing <= 10.0:
             raise BlendError(f"fill_smoothing must be in [0, 10], got {self.fill_smoothing}")
+        if not 0 <= self.fill_blur_rim <= MAX_BLUR_RIM:
+            raise BlendError(f"fill_blur_rim must be in [0, {MAX_BLUR_RIM}] px, got {self.fill_blur_rim}")
         if self.mode == "blend":
             shape = np.asarray(self.weights, dtype=np.float64).shape
             expected = (len(self.confidence_edges) - 1, len(self.radius_edges))
@@ -88,7 +95,7 @@ class BlendPolicy:
     def to_dict(self) -> dict:
         return {
             "format": BLEND_FORMAT, "mode": self.mode, "fill": "navier-stokes", "fill_long_side": self.fill_long_side,
-            "fill_smoothing": self.fill_smoothing,
+            "fill_smoothing": self.fill_smoothing, "fill_blur_rim": self.fill_blur_rim,
             "confidence_edges": list(self.confidence_edges), "radius_edges": list(self.radius_edges),
             "weights": [list(row) for row in self.weights], "deblock": self.deblock,
             "void_beyond_fov": self.void_beyond_fov, "provenance": self.provenance,
@@ -101,7 +108,7 @@ class BlendPolicy:
         try:
             return cls(
                 mode=data.get("mode", "blend"), fill_long_side=int(data["fill_long_side"]),
-                fill_smoothing=float(data.get("fill_smoothing", 0.0)),
+                fill_smoothing=float(data.get("fill_smoothing", 0.0)), fill_blur_rim=int(data.get("fill_blur_rim", 0)),
                 confidence_edges=tuple(float(v) for v in data["confidence_edges"]),
                 radius_edges=tuple(float(v) for v in data["radius_edges"]),
                 weights=tuple(tuple(float(v) for v in row) for row in data["weights"]),
@@ -149,6 +156,14 @@ def distance_blur(image: np.ndarray, sigma: np.ndarray) -> np.ndarray:
     return stack[lower, rows, cols] * (1.0 - t) + stack[upper, rows, cols] * t
 
 
+def rim_blur(image: np.ndarray, sigma: np.ndarray, hole: np.ndarray, rim: int) -> np.ndarray:
+    """``distance_blur`` as a normalised convolution over the hole and the observed pixels within ``rim`` px."""
+    depth = cv2.distanceTransform((hole == 0).astype(np.uint8), cv2.DIST_L2, 5)  # px inside the observed area
+    read = ((hole > 0) | (depth <= rim)).astype(np.float32)
+    weighted = distance_blur(np.concatenate([image * read[..., None], read[..., None]], axis=2), sigma)
+    return weighted[..., :-1] / np.maximum(weighted[..., -1:], 1e-3)
+
+
 def reduced_frame(input_rgb: np.ndarray, blind: np.ndarray, long_side: int) -> tuple[np.ndarray, np.ndarray, float]:
     """The frame at fill resolution (long side ``long_side``), its hole as a uint8 0/255 mask, and the scale."""
     height, width = blind.shape
@@ -163,9 +178,12 @@ def reduced_frame(input_rgb: np.ndarray, blind: np.ndarray, long_side: int) -> t
     return small, (weight < 0.5).astype(np.uint8) * 255, scale
 
 
-def frame_fill(input_rgb: np.ndarray, blind_mask: np.ndarray, long_side: int, smoothing: float = 0.0) -> np.ndarray:
+def frame_fill(
+    input_rgb: np.ndarray, blind_mask: np.ndarray, long_side: int, smoothing: float = 0.0, blur_rim: int = 0
+) -> np.ndarray:
     """uint8 [H, W, 3]: observed pixels kept, every blind pixel Navier-Stokes-filled at reduced resolution,
-    then blurred by σ = ``smoothing`` × its distance from the observed area (see the module docstring)."""
+    then blurred by σ = ``smoothing`` × its distance from the observed area, reading only the fill and the
+    observed pixels within ``blur_rim`` px of it when that is > 0 (see the module docstring)."""
     height, width = blind_mask.shape
     blind = blind_mask.astype(bool)
     if not blind.any():
@@ -175,7 +193,8 @@ def frame_fill(input_rgb: np.ndarray, blind_mask: np.ndarray, long_side: int, sm
     filled = cv2.inpaint(small, small_blind, INPAINT_RADIUS, cv2.INPAINT_NS)
     if smoothing > 0 and small_blind.any():
         distance = cv2.distanceTransform(small_blind, cv2.DIST_L2, 5)  # px from the nearest observed one
-        blurred = distance_blur(filled.astype(np.float32), smoothing * distance)
+        image, sigma = filled.astype(np.float32), smoothing * distance
+        blurred = rim_blur(image, sigma, small_blind, blur_rim) if blur_rim else distance_blur(image, sigma)
         filled = np.clip(np.rint(blurred), 0, 255).astype(np.uint8)
     up = cv2.resize(filled, (width, height), interpolation=cv2.INTER_LINEAR) if scale < 1 else filled
     return cv2.copyTo(input_rgb, observed, up)

@@ -73,7 +73,7 @@ def _sums(
         m = completion.completed_image[ys, xs].astype(np.float64)
         per_k = []
         for index, smoothing in enumerate(smoothings):
-            fill = frame_fill(observed, completion.blind_mask, policy.fill_long_side, smoothing)
+            fill = frame_fill(observed, completion.blind_mask, policy.fill_long_side, smoothing, policy.fill_blur_rim)
             fill_errors[index] += (((image[scored].astype(np.float64) - fill[scored]) ** 2).sum(), scored.sum())
             f = fill[ys, xs].astype(np.float64)
             terms = (((g - f) * (m - f)).sum(1), ((m - f) ** 2).sum(1), ((g - f) ** 2).sum(1), np.ones(len(flat)))
@@ -107,6 +107,7 @@ def calibrate(
     fill_long_side: int = DEFAULT_FILL_LONG_SIDE,
     smoothings: tuple[float, ...] = SMOOTHINGS,
     void_beyond_fov: bool = False,
+    fill_blur_rim: int = 0,
 ) -> BlendPolicy:
     """A calibrated ``BlendPolicy`` (mode blend) from ``[(derived set, split), …]``, measured with the model
     image ``deblock``-ed as it will be served.
@@ -116,10 +117,11 @@ def calibrate(
     least-squares table is then scaled by the factor of ``SHRINKS`` whose leave-one-group-out error
     (each source image held out in turn, the table fit on the others) is lowest: a model share that does not
     carry over to unseen images shrinks towards the fill. ``void_beyond_fov`` is the table's label rule (see
-    ``BlendPolicy``); the table is fitted on the model's own confidence either way.
+    ``BlendPolicy``); the table is fitted on the model's own confidence either way. ``fill_blur_rim`` is the
+    fill's (``model.blend``), fixed before k is chosen.
     """
     started = time.perf_counter()
-    base = BlendPolicy(deblock=deblock, fill_long_side=fill_long_side)  # not the weights' old table
+    base = BlendPolicy(deblock=deblock, fill_long_side=fill_long_side, fill_blur_rim=fill_blur_rim)  # no old table
     saved, predictor.blend = predictor.blend, base
     shape = (len(base.confidence_edges) - 1, len(base.radius_edges))
     found_sets: list[tuple[Path, str, dict[str, np.ndarray]]] = []
@@ -156,6 +158,7 @@ def calibrate(
     }  # fmt: skip
     return BlendPolicy(
         mode="blend", fill_long_side=base.fill_long_side, fill_smoothing=float(smoothings[chosen]),
+        fill_blur_rim=fill_blur_rim,
         confidence_edges=base.confidence_edges, radius_edges=base.radius_edges,
         weights=tuple(tuple(round(float(v), 4) for v in row) for row in weights), deblock=deblock,
         void_beyond_fov=void_beyond_fov, provenance=provenance,

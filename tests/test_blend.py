@@ -165,6 +165,29 @@ def test_fill_smoothing_keeps_observed_pixels_and_blurs_with_the_distance_from_t
     assert ripple(smooth, near) > 0.5 * ripple(plain, near)  # next to what was seen the structure stays
 
 
+def test_the_rim_blur_keeps_a_dark_rim_dark_where_the_plain_blur_carries_the_bright_subject_out() -> None:
+    # a bright subject on a black background that the circle cuts through (a fundus photo, a lit stage):
+    # beyond the circle the scene is black, and Navier-Stokes continues the black rim
+    height, width = 240, 320
+    ys, xs = np.mgrid[0:height, 0:width]
+    radius = np.hypot(xs - 160, ys - 120)
+    rgb = np.where((radius < 60)[..., None], np.array([230, 120, 40], np.uint8), np.uint8(0)).astype(np.uint8)
+    blind = (radius > 90).astype(np.uint8)
+    observed = np.where(blind[..., None] > 0, 0, rgb).astype(np.uint8)
+    hole = blind > 0
+    plain = frame_fill(observed, blind, 320, 1.5).astype(np.float64)
+    rim = frame_fill(observed, blind, 320, 1.5, blur_rim=8).astype(np.float64)
+    assert np.array_equal(rim[~hole], rgb[~hole])
+    assert plain[hole].max() > 5  # the plain blur reaches 1.5 × d into the circle, to the bright disc
+    assert rim[hole].max() == 0  # read over the fill and the rim only, the blind area stays black
+    with pytest.raises(BlendError, match="fill_blur_rim"):
+        BlendPolicy(fill_blur_rim=-1)
+    table = BlendPolicy(fill_blur_rim=8).to_dict()
+    assert BlendPolicy.from_dict(table).fill_blur_rim == 8
+    del table["fill_blur_rim"]  # a blend.json written before the rim blur existed: the plain blur
+    assert BlendPolicy.from_dict(table).fill_blur_rim == 0
+
+
 def test_a_blend_table_without_fill_smoothing_loads_as_the_plain_fill_and_a_bad_one_is_refused() -> None:
     table = BlendPolicy(fill_smoothing=1.0).to_dict()
     assert BlendPolicy.from_dict(table).fill_smoothing == 1.0

@@ -61,6 +61,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="let the labels beyond the FoV circle be void (default: the best real class there, since the scene "
         "goes on; keep void where your blind ring really shows unlabelled things, e.g. the ego vehicle)",
     )
+    blend.add_argument(
+        "--fill-blur-rim",
+        type=int,
+        default=0,
+        metavar="PX",
+        help="the fill's distance blur reads only the fill and the observed pixels within PX px of it (at fill "
+        "resolution), so it cannot carry a bright subject's colour out over a dark rim (default 0: every pixel)",
+    )
     blend.set_defaults(handler=_calibrate_blend)
 
 
@@ -97,10 +105,15 @@ def _calibrate_blend(args: argparse.Namespace) -> int:
             raise CommandError(f"{item!r}: give each set as DIR:SPLIT (e.g. data/photo-bf:train)")
         sets.append((Path(data), split))
     predictor = Predictor.load(args.weights)
-    policy = calibrate(predictor, sets, limit=args.limit, void_beyond_fov=args.void_beyond_fov)
+    policy = calibrate(
+        predictor, sets, limit=args.limit, void_beyond_fov=args.void_beyond_fov, fill_blur_rim=args.fill_blur_rim
+    )
     out = args.out or Path(args.weights or EMBEDDED_DEFAULT) / BLEND_FILE
     out.write_text(json.dumps(policy.to_dict(), indent=1) + "\n")
-    print(f"calibrate-blend: {sum(map(len, policy.weights))} cells, fill smoothing {policy.fill_smoothing} → {out}")
+    print(
+        f"calibrate-blend: {sum(map(len, policy.weights))} cells, fill smoothing {policy.fill_smoothing}, "
+        f"blur rim {policy.fill_blur_rim} px → {out}"
+    )
     for row, edge in zip(policy.weights, policy.confidence_edges, strict=False):
         print(f"  confidence ≥ {edge:.2f}: " + " ".join(f"{w:.2f}" for w in row))
     return 0
