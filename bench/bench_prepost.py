@@ -166,6 +166,10 @@ def main() -> int:
                 full.rgb, b, n, k, rim
             ),
         )
+        add(  # the baseline in the same run: the blur before the rim blur, reading every pixel
+            f"  the same fill, its blur reading every pixel (blur rim 0; served {served.fill_blur_rim} px)",
+            lambda b=blind, n=served.fill_long_side, k=served.fill_smoothing: frame_fill(full.rgb, b, n, k),
+        )
         add(  # the baseline in the same run: the fill before distance smoothing existed
             f"  the same fill without smoothing (long side {served.fill_long_side})",
             lambda b=blind, n=served.fill_long_side: frame_fill(full.rgb, b, n),

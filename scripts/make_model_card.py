@@ -252,11 +252,13 @@ truth, and the model's segmentation.
         sets = ", ".join(f"`{c['data']}:{c['split']}`" for c in blend["provenance"]["calibrated_on"])
         smoothing = blend.get("fill_smoothing", 0.0)
         candidates = ", ".join(blend["provenance"].get("fill_error_by_smoothing", {}) or ["0"])
+        rim = blend.get("fill_blur_rim", 0)
+        reads = f", reading only the fill and the observed pixels within {rim} px of it" if rim else ""
         text += f"""
 ## The served blend (`blend.json`)
 The completed image is `fill + w · (model − fill)` per blind pixel (`model/blend.py`): the fill is
 OpenCV's Navier-Stokes inpainting of the whole frame at long side {blend["fill_long_side"]} px, each filled
-pixel then blurred by a Gaussian of σ = {smoothing:g} × its distance from the observed area (k chosen from
+pixel then blurred by a Gaussian of σ = {smoothing:g} × its distance from the observed area{reads} (k chosen from
 {candidates} by the fill's own error on the calibration sets), upsampled; w comes from this table by the
 model's confidence and the normalised radius ρ = distance / r_FoV (0 beyond the model's canvas;
 de-blocking {"on" if blend.get("deblock") else "off"}). Calibrated with `fishdreamer calibrate-blend` on
