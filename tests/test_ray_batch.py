@@ -11,6 +11,7 @@ import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -133,11 +134,17 @@ def test_ray_batches_frames_and_resumes_where_it_stopped(tmp_path, local_ray, fr
             assert (out / name).stat().st_mtime_ns == mtime, f"{name} was rewritten"
 
 
-def test_the_grpc_engine_resumes_from_the_same_outputs(tmp_path, local_ray, frames, compact_weights, capsys):
-    good = tmp_path / "good"
-    good.mkdir()
+@pytest.fixture
+def good(tmp_path, frames) -> Path:
+    """A folder of the two frames that complete (no broken one)."""
+    folder = tmp_path / "good"
+    folder.mkdir()
     for index in range(2):
-        (good / f"f{index}.png").write_bytes((frames / f"f{index}.png").read_bytes())
+        (folder / f"f{index}.png").write_bytes((frames / f"f{index}.png").read_bytes())
+    return folder
+
+
+def test_the_grpc_engine_resumes_from_the_same_outputs(tmp_path, local_ray, good, compact_weights, capsys):
     out = tmp_path / "out"
     assert ray_batch(good, out, compact_weights) == 0
     capsys.readouterr()
@@ -149,12 +156,8 @@ def test_the_grpc_engine_resumes_from_the_same_outputs(tmp_path, local_ray, fram
 
 
 def test_a_resumed_batch_redoes_frames_that_lack_an_output_this_run_asks_for(
-    tmp_path, local_ray, frames, compact_weights, capsys
+    tmp_path, local_ray, good, compact_weights, capsys
 ):
-    good = tmp_path / "good"
-    good.mkdir()
-    for index in range(2):
-        (good / f"f{index}.png").write_bytes((frames / f"f{index}.png").read_bytes())
     out = tmp_path / "out"
     assert ray_batch(good, out, compact_weights) == 0
     assert not list(out.glob("*_source.png"))
