@@ -162,9 +162,7 @@ def main() -> int:
         add(
             f"  of which the classical fill (long side {served.fill_long_side}, smoothing {served.fill_smoothing:g}, "
             f"blur rim {served.fill_blur_rim} px)",
-            lambda b=blind, n=served.fill_long_side, k=served.fill_smoothing, rim=served.fill_blur_rim: frame_fill(
-                full.rgb, b, n, k, rim
-            ),
+            lambda b=blind, settings=served.fill_settings(): frame_fill(full.rgb, b, *settings),
         )
         add(  # the baseline in the same run: the blur before the rim blur, reading every pixel
             f"  the same fill, its blur reading every pixel (blur rim 0; served {served.fill_blur_rim} px)",

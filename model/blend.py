@@ -87,6 +87,10 @@ class BlendPolicy:
             if shape != expected:
                 raise BlendError(f"blend weights are {shape}, the edges need {expected}")
 
+    def fill_settings(self) -> tuple[int, float, int]:
+        """``frame_fill``'s arguments after the image and mask: the fill as this policy serves it."""
+        return self.fill_long_side, self.fill_smoothing, self.fill_blur_rim
+
     def with_mode(self, mode: str) -> BlendPolicy:
         if mode == "blend" and not self.weights:
             raise BlendError("these weights have no calibrated blend table (blend.json); use mode model or fill")

@@ -311,9 +311,7 @@ def finish_frame(
     input_rgb = prepared.input_rgb
     blind_mask = input_blind_mask(prepared)
     if input_rgb is not None:
-        filling = beside(
-            spare, frame_fill, input_rgb, blind_mask, policy.fill_long_side, policy.fill_smoothing, policy.fill_blur_rim
-        )
+        filling = beside(spare, frame_fill, input_rgb, blind_mask, *policy.fill_settings())
     x0, y0, x1, y1 = region = _region(geometry)
 
     model_index, max_logit = _argmax_and_max(logits)

@@ -2,6 +2,8 @@
 
     .venv/bin/python scripts/fill_study.py data/photo-calib:calib data/synthstreet-bf:calib:80
 
+Every fill here blurs reading every pixel (``fill_blur_rim`` 0, the served fill until dfba8db).
+
 Prints, per set, the mean blind-area PSNR (dB, frames with ground truth only, as ``fishdreamer evaluate``
 averages it) of the served fill (Navier-Stokes at long side 320 px, then the distance blur of
 ``model.blend``) for each smoothing k; the per-frame oracle k (the headroom of any per-frame choice);

@@ -43,7 +43,7 @@ def frames(data: str, split: str, limit: int | None, size: int) -> dict[str, tor
         mask = mask.astype(bool)
         has_truth = ground_truth_mask(image, label)
         observed = np.where(mask[..., None], 0, image).astype(np.uint8)
-        served = frame_fill(observed, mask, policy.fill_long_side, policy.fill_smoothing, policy.fill_blur_rim)
+        served = frame_fill(observed, mask, *policy.fill_settings())
         small = (size, size)
         truth.append(cv2.resize(image, small, interpolation=cv2.INTER_AREA))
         fill.append(cv2.resize(served, small, interpolation=cv2.INTER_AREA))

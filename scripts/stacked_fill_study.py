@@ -16,7 +16,8 @@ least-squares mix of several classical fills gains. The mix is linear, with weig
    upsampled stack as its outer boundary. A gain per band bin, fitted the same way, scales that correction.
 
 It prints the weights, then per ``--score`` set the mean blind-area PSNR (as ``fishdreamer evaluate``
-averages it) of the served fill, the stack and the stack with its band, and the CPU ms of each.
+averages it) of the served fill (the embedded default's ``blend.json``, rim blur included), the stack and
+the stack with its band, and the CPU ms of each. The stack's blurred images read every pixel (no rim blur).
 ``--held-out`` scores evaluation sets the same way. It is for reporting a variant after it was chosen or
 dropped on the sets above; never choose with it.
 """
@@ -129,11 +130,12 @@ def fit_band(specs: list[str], long_side: int, k: float, weights: np.ndarray) ->
     return numerator / np.maximum(denominator, 1e-9)
 
 
-def score(spec: str, long_side: int, k: float, weights: np.ndarray, gains: np.ndarray) -> None:
+def score(spec: str, served_fill: tuple[int, float, int], weights: np.ndarray, gains: np.ndarray) -> None:
+    long_side, k, _ = served_fill
     rows, cpu = [], np.zeros(3)
     for image, blind, scored, frame in frames([spec]):
         began = time.process_time()
-        served = frame_fill(frame, blind, long_side, k)
+        served = frame_fill(frame, blind, *served_fill)
         served_cpu = time.process_time() - began
         began = time.process_time()
         base = coarse(frame, blind, low_features(frame, blind, long_side, k), weights)
@@ -164,7 +166,7 @@ def main() -> None:
     print(f"band gains per bin {BAND_BINS[1:]} px: {gains}\n")
     print("| set (frames) | served fill | stack | stack + band |\n|---|---:|---:|---:|")
     for spec in itertools.chain(args.score, args.held_out):
-        score(spec, long_side, k, weights, gains)
+        score(spec, policy.fill_settings(), weights, gains)
 
 
 if __name__ == "__main__":

@@ -105,7 +105,7 @@ def test_fill_mode_uses_no_model_pixel_and_model_mode_fills_only_beyond_the_canv
     assert not np.any(fill.source_map == SOURCE_MODEL)
     assert np.array_equal(
         fill.completed_image,
-        frame_fill(observed, blind.astype(np.uint8), saved.fill_long_side, saved.fill_smoothing, saved.fill_blur_rim),
+        frame_fill(observed, blind.astype(np.uint8), *saved.fill_settings()),
     )
     model = results["model"]
     assert np.any(model.source_map == SOURCE_MODEL) and np.any(model.source_map == SOURCE_FILL)
