@@ -182,25 +182,29 @@ def render_panorama_views(panorama: np.ndarray, name: str, views: int, seed: int
     return rendered
 
 
-def write_panorama_views(out: Path, name: str, panorama: np.ndarray, views: int, seed: int) -> list[dict]:
-    """Render one tone-mapped panorama's views into ``out/test/<name>``; returns their manifest records."""
+def write_panorama_views(
+    out: Path, name: str, panorama: np.ndarray, views: int, seed: int, split: str = SPLIT
+) -> list[dict]:
+    """Render one tone-mapped panorama's views into ``out/<split>/<name>``; returns their manifest records."""
     records = []
     for index, (view, frame, mask) in enumerate(render_panorama_views(panorama, name, views, seed)):
         stem = f"{name}-v{index}"
-        folder = Path(out) / SPLIT / name
+        folder = Path(out) / split / name
         write_atomic(folder / f"{stem}{IMAGE_SUFFIX}", encode_png(frame, rgb=True))
         write_atomic(folder / f"{stem}{MASK_SUFFIX}", encode_png(mask))
         records.append({
-            "split": SPLIT, "city": name, "stem": stem, "view": asdict(view), "fov_circle": asdict(view.fov_circle),
+            "split": split, "city": name, "stem": stem, "view": asdict(view), "fov_circle": asdict(view.fov_circle),
         })  # fmt: skip
     return records
 
 
-def write_manifest(out: Path, files: list[dict], source: dict, views: int, seed: int) -> dict[str, object]:
+def write_manifest(
+    out: Path, files: list[dict], source: dict, views: int, seed: int, split: str = SPLIT
+) -> dict[str, object]:
     manifest = {
         "format": MANIFEST_FORMAT, "source": source, "seed": seed, "views_per_panorama": views,
         "frame_shapes": [list(s) for s in FRAME_SHAPES], "projection": "equidistant",
-        "splits": {SPLIT: len(files)}, "count": len(files), "files": files,
+        "splits": {split: len(files)}, "count": len(files), "files": files,
     }  # fmt: skip
     write_atomic(Path(out) / MANIFEST_NAME, (json.dumps(manifest, indent=1) + "\n").encode())
     return manifest

@@ -1,5 +1,5 @@
-"""Real-image commands: ``photo-set`` (training photographs), ``panorama-set`` (true-fisheye benchmark)
-and ``calibrate-blend`` (the served mix of model and classical fill)."""
+"""Real-image commands: ``photo-set`` (training photographs), ``panorama-set`` (true-fisheye benchmark),
+``skybox-set`` (true-fisheye calibration frames) and ``calibrate-blend`` (the served mix of model and fill)."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ from service.cli import CommandError
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    from model.data import debian_photos, panorama
+    from model.data import debian_photos, open3d_skies, panorama
 
     photos = subparsers.add_parser(
         "photo-set",
@@ -45,6 +45,21 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     panoramas.add_argument("--seed", type=int, default=panorama.DEFAULT_SEED)
     panoramas.set_defaults(handler=_panorama_set)
 
+    skies = subparsers.add_parser(
+        "skybox-set",
+        help="render true-fisheye calibration frames from the real skyboxes in Open3D's wheel",
+        description="The benchmark's frame shapes rendered from Open3D's HDR skyboxes (never the benchmark's "
+        f"panoramas) into OUT/SPLIT, for blend calibration and training. --fetch extracts them from the pinned "
+        f"{open3d_skies.WHEEL_FILE} (pip download, hash-checked) into --resources first.",
+    )
+    skies.add_argument("out", type=Path)
+    skies.add_argument("--resources", type=Path, default=open3d_skies.DEFAULT_RESOURCES, help="folder of *_skybox.ktx")
+    skies.add_argument("--fetch", action="store_true", help="extract the skyboxes from the pinned wheel first")
+    skies.add_argument("--views", type=int, default=open3d_skies.DEFAULT_VIEWS, help="frames per skybox")
+    skies.add_argument("--seed", type=int, default=open3d_skies.DEFAULT_SEED)
+    skies.add_argument("--split", default=open3d_skies.DEFAULT_SPLIT)
+    skies.set_defaults(handler=_skybox_set)
+
     blend = subparsers.add_parser(
         "calibrate-blend",
         help="fit the model's share of the completed image per confidence × radius cell (blend.json)",
@@ -69,6 +84,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="the fill's distance blur reads only the fill and the observed pixels within PX px of it (at fill "
         "resolution), so it cannot carry a bright subject's colour out over a dark rim (default 0: every pixel)",
     )
+    blend.add_argument(
+        "--fill-long-side",
+        type=int,
+        nargs="+",
+        default=None,
+        metavar="PX",
+        help="candidate fill resolutions (long side, px), chosen with the smoothing k by the fill's own error "
+        "(default: 320 only)",
+    )
     blend.set_defaults(handler=_calibrate_blend)
 
 
@@ -92,6 +116,17 @@ def _panorama_set(args: argparse.Namespace) -> int:
     return 0
 
 
+def _skybox_set(args: argparse.Namespace) -> int:
+    from model.data.open3d_skies import build_skybox_set, fetch_skyboxes
+
+    started = time.perf_counter()
+    if args.fetch:
+        print(f"skybox-set: {len(fetch_skyboxes(args.resources))} skyboxes → {args.resources}")
+    manifest = build_skybox_set(args.out, args.resources, args.views, args.seed, args.split)
+    print(f"skybox-set: {manifest['count']} frames → {args.out} ({time.perf_counter() - started:.1f} s)")
+    return 0
+
+
 def _calibrate_blend(args: argparse.Namespace) -> int:
     from model.blend import BLEND_FILE
     from model.blend_calibration import calibrate
@@ -106,13 +141,14 @@ def _calibrate_blend(args: argparse.Namespace) -> int:
         sets.append((Path(data), split))
     predictor = Predictor.load(args.weights)
     policy = calibrate(
-        predictor, sets, limit=args.limit, void_beyond_fov=args.void_beyond_fov, fill_blur_rim=args.fill_blur_rim
-    )
+        predictor, sets, limit=args.limit, void_beyond_fov=args.void_beyond_fov, fill_blur_rim=args.fill_blur_rim,
+        fill_long_sides=tuple(args.fill_long_side) if args.fill_long_side else None,
+    )  # fmt: skip
     out = args.out or Path(args.weights or EMBEDDED_DEFAULT) / BLEND_FILE
     out.write_text(json.dumps(policy.to_dict(), indent=1) + "\n")
     print(
-        f"calibrate-blend: {sum(map(len, policy.weights))} cells, fill smoothing {policy.fill_smoothing}, "
-        f"blur rim {policy.fill_blur_rim} px → {out}"
+        f"calibrate-blend: {sum(map(len, policy.weights))} cells, fill long side {policy.fill_long_side} px, "
+        f"smoothing {policy.fill_smoothing}, blur rim {policy.fill_blur_rim} px → {out}"
     )
     for row, edge in zip(policy.weights, policy.confidence_edges, strict=False):
         print(f"  confidence ≥ {edge:.2f}: " + " ".join(f"{w:.2f}" for w in row))
