@@ -8,9 +8,12 @@ normalised by its own pixel count before they are added, so a large synthetic se
 small set of photographs. Cells with fewer than ``MIN_PIXELS`` pixels get w = 0 (the fill), and the
 whole table is shrunk by the factor that predicts held-out source images best (``calibrate``).
 
-The fill's smoothing k (``model.blend``) is chosen first, from ``SMOOTHINGS``: the k whose fill alone
-has the least squared error over every blind pixel with ground truth (canvas or not), each set's error
-normalised by its pixel count; the table is then fit against that fill.
+The fill's smoothing k (``model.blend``) is chosen first, from ``SMOOTHINGS`` (and, where several are
+given, its resolution from the candidate long sides): the pair whose fill alone has the least mean
+per-frame error in dB, 10·log10 of a frame's MSE over its blind pixels with ground truth (canvas or not),
+averaged per set and then over the sets, i.e. the best mean blind-area PSNR, which is what ``evaluate``
+reports (a pooled squared error lets the few worst frames choose, and chose blurrier, coarser fills than
+the frames' mean PSNR favours); the table is then fit against that fill.
 
 Calibrate only on data that no evaluation uses and, best, that was not trained on either
 (``fishdreamer photo-set --calib``, SynthStreet-BF ``--calib``); ``fishdreamer calibrate-blend`` writes
@@ -19,6 +22,7 @@ Calibrate only on data that no evaluation uses and, best, that was not trained o
 
 from __future__ import annotations
 
+import itertools
 import time
 from pathlib import Path
 
@@ -40,10 +44,11 @@ def group_of(name: str) -> str:
 
 
 def _sums(
-    predictor, data: Path, split: str, limit: int | None, progress: bool, smoothings: tuple[float, ...]
+    predictor, data: Path, split: str, limit: int | None, progress: bool, fills: tuple[tuple[int, float], ...]
 ) -> tuple[dict[str, np.ndarray], np.ndarray]:
     """Per group: [K, 4, cells] sums of (g−f)(m−f), (m−f)², (g−f)² and pixel counts over its blind canvas
-    pixels, one slice per smoothing k; and [K, 2]: Σ(g−f)² and the pixel count over every blind pixel.
+    pixels, one slice per candidate fill (long side, k); and [K, 2]: the sum over frames of 10·log10 of the
+    fill's MSE over every blind pixel with ground truth, and the number of such frames.
 
     ``predictor.blend`` is in mode model (the model alone in its canvas), as ``calibrate`` sets it.
     """
@@ -53,7 +58,7 @@ def _sums(
     policy = predictor.blend
     cells = (len(policy.confidence_edges) - 1) * len(policy.radius_edges)
     groups: dict[str, np.ndarray] = {}
-    fill_errors = np.zeros((len(smoothings), 2))
+    fill_errors = np.zeros((len(fills), 2))
     samples = _samples(data, split, limit)
     circles, recorded = recorded_circles(Path(data)), RecordedCircle(Path(data))
     for sample in tqdm(samples, desc=f"calibrate {Path(data).name}", unit="sample", disable=not progress):
@@ -72,9 +77,11 @@ def _sums(
         g = image[ys, xs].astype(np.float64)
         m = completion.completed_image[ys, xs].astype(np.float64)
         per_k = []
-        for index, smoothing in enumerate(smoothings):
-            fill = frame_fill(observed, completion.blind_mask, policy.fill_long_side, smoothing, policy.fill_blur_rim)
-            fill_errors[index] += (((image[scored].astype(np.float64) - fill[scored]) ** 2).sum(), scored.sum())
+        for index, (long_side, smoothing) in enumerate(fills):
+            fill = frame_fill(observed, completion.blind_mask, long_side, smoothing, policy.fill_blur_rim)
+            if scored.any():
+                mse = ((image[scored].astype(np.float64) - fill[scored]) ** 2).mean()
+                fill_errors[index] += (10.0 * np.log10(max(mse, 1e-9)), 1.0)
             f = fill[ys, xs].astype(np.float64)
             terms = (((g - f) * (m - f)).sum(1), ((m - f) ** 2).sum(1), ((g - f) ** 2).sum(1), np.ones(len(flat)))
             per_k.append(np.stack([np.bincount(flat, t, cells) for t in terms]))
@@ -108,29 +115,33 @@ def calibrate(
     smoothings: tuple[float, ...] = SMOOTHINGS,
     void_beyond_fov: bool = False,
     fill_blur_rim: int = 0,
+    fill_long_sides: tuple[int, ...] | None = None,
 ) -> BlendPolicy:
     """A calibrated ``BlendPolicy`` (mode blend) from ``[(derived set, split), …]``, measured with the model
     image ``deblock``-ed as it will be served.
 
-    The fill's smoothing is the k of ``smoothings`` with the least set-normalised error of the fill alone.
+    The fill's smoothing is the k of ``smoothings`` with the least mean per-frame error (dB) of the fill
+    alone, averaged per set and then over the sets.
     Each set's sums are normalised by its pixel count (a large set does not outvote a small one). The
     least-squares table is then scaled by the factor of ``SHRINKS`` whose leave-one-group-out error
     (each source image held out in turn, the table fit on the others) is lowest: a model share that does not
     carry over to unseen images shrinks towards the fill. ``void_beyond_fov`` is the table's label rule (see
     ``BlendPolicy``); the table is fitted on the model's own confidence either way. ``fill_blur_rim`` is the
-    fill's (``model.blend``), fixed before k is chosen.
+    fill's (``model.blend``), fixed before k is chosen. ``fill_long_sides`` are candidate fill resolutions,
+    chosen with k (default: ``fill_long_side`` only).
     """
+    fills = tuple(itertools.product(fill_long_sides or (fill_long_side,), smoothings))
     started = time.perf_counter()
     base = BlendPolicy(deblock=deblock, fill_long_side=fill_long_side, fill_blur_rim=fill_blur_rim)  # no old table
     saved, predictor.blend = predictor.blend, base
     shape = (len(base.confidence_edges) - 1, len(base.radius_edges))
     found_sets: list[tuple[Path, str, dict[str, np.ndarray]]] = []
-    fill_error = np.zeros(len(smoothings))
+    fill_error = np.zeros(len(fills))
     try:
         for data, split in sets:
-            found, errors = _sums(predictor, Path(data), split, limit, progress, tuple(smoothings))
+            found, errors = _sums(predictor, Path(data), split, limit, progress, fills)
             found_sets.append((Path(data), split, found))
-            fill_error += errors[:, 0] / np.maximum(errors[:, 1], 1.0)  # each set's mean squared error per pixel
+            fill_error += errors[:, 0] / np.maximum(errors[:, 1], 1.0) / len(sets)  # each set's mean error, dB
     finally:
         predictor.blend = saved
     chosen = int(np.argmin(fill_error))
@@ -152,12 +163,15 @@ def calibrate(
     provenance = {
         "calibrated_on": per_set, "limit": limit, "min_pixels": MIN_PIXELS, "shrink": shrink,
         "held_out_error_by_shrink": {str(k): v for k, v in errors.items()},
-        "fill_error_by_smoothing": {str(k): round(float(v), 3) for k, v in zip(smoothings, fill_error, strict=True)},
+        "fill_error_db": {  # mean 10·log10 MSE per frame: lower is better
+            (str(k) if fill_long_sides is None else f"{side}:{k}"): round(float(v), 4)
+            for (side, k), v in zip(fills, fill_error, strict=True)
+        },
         "cell_pixels": total[3].reshape(shape).astype(int).tolist(), "weights_sha256": predictor.spec.weights_sha256,
         "seconds": round(time.perf_counter() - started, 1),
     }  # fmt: skip
     return BlendPolicy(
-        mode="blend", fill_long_side=base.fill_long_side, fill_smoothing=float(smoothings[chosen]),
+        mode="blend", fill_long_side=fills[chosen][0], fill_smoothing=float(fills[chosen][1]),
         fill_blur_rim=fill_blur_rim,
         confidence_edges=base.confidence_edges, radius_edges=base.radius_edges,
         weights=tuple(tuple(round(float(v), 4) for v in row) for row in weights), deblock=deblock,

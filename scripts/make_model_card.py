@@ -251,7 +251,13 @@ truth, and the model's segmentation.
             lines.append(f"| {lo:.2f}–{hi:.2f} | " + " | ".join(f"{w:.2f}" for w in weights) + " |")
         sets = ", ".join(f"`{c['data']}:{c['split']}`" for c in blend["provenance"]["calibrated_on"])
         smoothing = blend.get("fill_smoothing", 0.0)
-        candidates = ", ".join(blend["provenance"].get("fill_error_by_smoothing", {}) or ["0"])
+        tried = blend["provenance"].get("fill_error_db") or blend["provenance"].get("fill_error_by_smoothing") or {}
+        if any(":" in key for key in tried):  # long side × k candidates
+            sides = sorted({int(key.split(":")[0]) for key in tried})
+            ks = sorted({float(key.split(":")[1]) for key in tried})
+            candidates = f"{', '.join(f'{k:g}' for k in ks)}, with the long side from {', '.join(map(str, sides))} px,"
+        else:
+            candidates = ", ".join(tried) or "0"
         rim = blend.get("fill_blur_rim", 0)
         reads = f", reading only the fill and the observed pixels within {rim} px of it" if rim else ""
         text += f"""
@@ -259,7 +265,7 @@ truth, and the model's segmentation.
 The completed image is `fill + w · (model − fill)` per blind pixel (`model/blend.py`): the fill is
 OpenCV's Navier-Stokes inpainting of the whole frame at long side {blend["fill_long_side"]} px, each filled
 pixel then blurred by a Gaussian of σ = {smoothing:g} × its distance from the observed area{reads} (k chosen from
-{candidates} by the fill's own error on the calibration sets), upsampled; w comes from this table by the
+{candidates} by the fill's own mean blind-area PSNR on the calibration sets), upsampled; w comes from this table by the
 model's confidence and the normalised radius ρ = distance / r_FoV (0 beyond the model's canvas;
 de-blocking {"on" if blend.get("deblock") else "off"}). Calibrated with `fishdreamer calibrate-blend` on
 {sets} — data no evaluation above uses — as each cell's least-squares weight, shrunk by

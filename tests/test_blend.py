@@ -121,7 +121,7 @@ def test_the_calibrated_blend_is_no_worse_than_either_the_fill_or_the_model_on_i
     policy = calibrate(predictor, [(tmp_path, "test")], progress=False)
     assert policy.mode == "blend" and all(0.0 <= w <= 1.0 for row in policy.weights for w in row)
     assert policy.provenance["calibrated_on"][0]["pixels"] > 0
-    by_smoothing = {float(k): v for k, v in policy.provenance["fill_error_by_smoothing"].items()}
+    by_smoothing = {float(k): v for k, v in policy.provenance["fill_error_db"].items()}
     assert policy.fill_smoothing == min(by_smoothing, key=by_smoothing.get)  # the fill's own least error
     errors = {}
     for mode in ("blend", "model", "fill"):
@@ -132,6 +132,20 @@ def test_the_calibrated_blend_is_no_worse_than_either_the_fill_or_the_model_on_i
     assert errors["blend"] <= min(errors["fill"], errors["model"]) * 1.05
     roundtrip = BlendPolicy.from_dict(json.loads(json.dumps(policy.to_dict())))
     assert roundtrip == policy
+
+
+def test_calibration_given_several_fill_resolutions_serves_the_one_whose_fill_errs_least(tmp_path) -> None:
+    from model.blend_calibration import calibrate
+
+    files = write_panorama_views(tmp_path, "generated", generated_panorama(seed=4), 2, seed=6)
+    write_manifest(tmp_path, files, {"generated": True}, 2, 6)
+    policy = calibrate(Predictor.load(None), [(tmp_path, "test")], progress=False, smoothings=(0.0, 1.5),
+                       fill_long_sides=(24, 320), fill_blur_rim=8)  # fmt: skip
+    by_fill = policy.provenance["fill_error_db"]
+    assert sorted(by_fill) == ["24:0.0", "24:1.5", "320:0.0", "320:1.5"]
+    side, k = min(by_fill, key=by_fill.get).split(":")
+    assert policy.fill_settings() == (int(side), float(k), 8)
+    assert by_fill["24:0.0"] > by_fill["320:0.0"]  # a 24 px fill cannot hold the rim's detail
 
 
 def test_distance_blur_is_a_gaussian_of_the_given_sigma_and_the_identity_at_zero() -> None:
