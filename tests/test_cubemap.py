@@ -8,6 +8,7 @@ import struct
 
 import numpy as np
 import pytest
+from PIL import Image
 
 from model.data import DatasetError
 from model.data.cubemap import GL_R11F_G11F_B10F, KTX1_MAGIC, cubemap_to_equirect, decode_r11g11b10, read_ktx_cubemap
@@ -108,3 +109,24 @@ def test_the_skybox_set_renders_every_kept_sky_into_its_split_and_leaves_the_exc
     written = json.loads((tmp_path / "set" / "manifest.json").read_text())
     assert [f["stem"] for f in written["files"]] == ["street-v0", "street-v1"]
     assert all(f["split"] == "calib" for f in written["files"])
+
+
+def test_square_training_frames_render_from_a_sky_pack_and_an_unknown_shape_is_refused(tmp_path):
+    import cv2
+
+    from model.data.open3d_skies import PACK_FORMAT, PACK_INDEX, frame_shapes
+
+    pack = tmp_path / "pack"
+    pack.mkdir()
+    sky = np.zeros((128, 256, 3), np.uint8)
+    sky[:64] = (200, 120, 40)  # BGR on disk: a blue upper hemisphere once read back as RGB
+    cv2.imwrite(str(pack / "street.jpg"), sky, [cv2.IMWRITE_JPEG_QUALITY, 95])
+    (pack / PACK_INDEX).write_text(json.dumps({"format": PACK_FORMAT, "skies": ["street"]}))
+    manifest = build_skybox_set(tmp_path / "set", pack, views=3, seed=2, split="train", shapes=frame_shapes("square"))
+    assert manifest["source"]["packed"] and manifest["frame_shapes"] == [["square", 512, 512, 1.0, 0.0]]
+    assert all(f["view"]["shape"] == "square" for f in manifest["files"])
+    frame = np.asarray(Image.open(tmp_path / "set" / "train" / "street" / "street-v0_leftImg8bit.png"))
+    top = frame[12, 256].astype(int)  # looks ≥ 65° up (pitch ≤ 25°): the upper hemisphere
+    assert top[2] > 150 and top[0] < 80  # blue in RGB: the pack's BGR JPEG was read as such
+    with pytest.raises(DatasetError, match="unknown frame shape"):
+        frame_shapes("square,21:9")

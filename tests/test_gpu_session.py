@@ -78,12 +78,24 @@ def test_the_cli_trains_and_derives_without_the_serving_stack() -> None:
     assert done.returncode == 1 and "ModuleNotFoundError" in done.stderr and "cityscapesscripts" in done.stderr
 
 
+def _sky_pack(root: Path) -> Path:
+    """A sky pack as scripts/gpu_pack writes it (``skybox-set --pack``), of one generated panorama."""
+    from model.data.open3d_skies import PACK_FORMAT, PACK_INDEX
+
+    rng = np.random.default_rng(4)
+    sky = cv2.resize(rng.integers(0, 256, (8, 16, 3), dtype=np.uint8), (256, 128), cv2.INTER_CUBIC)
+    cv2.imwrite(str(root / "street.jpg"), sky, [cv2.IMWRITE_JPEG_QUALITY, 95])
+    (root / PACK_INDEX).write_text(json.dumps({"format": PACK_FORMAT, "skies": ["street"]}))
+    return root
+
+
 def test_the_gpu_session_dry_run_returns_a_delta_that_rebuilds_the_run(tmp_path: Path) -> None:
     from model.train.delta import DeltaError, apply_delta
     from model.weights import EMBEDDED_DEFAULT, load_state, state_sha256
 
     pack = _mkdir(tmp_path / "pack")
     _photo_pack(_mkdir(pack / "photos"))
+    _sky_pack(_mkdir(pack / "skies"))
     out, work = tmp_path / "out", tmp_path / "work"
     env = {
         **os.environ, "OUT": str(out), "GPU_SESSION_WORK": str(work), "GPU_SESSION_PACK": str(pack),
@@ -106,6 +118,10 @@ def test_the_gpu_session_dry_run_returns_a_delta_that_rebuilds_the_run(tmp_path:
         assert f"run.steps={record['planned_steps']}" in provenance["command"] and "manifest_sha256" in str(provenance)
     log = (out / "session.log").read_text()
     assert "steady_wall_step_s" in log and "gpu_session: [" in log and log.rstrip().endswith("done")
+    assert "skybox-set: 12 frames" in log  # the pack's one sky, 12 square views
+    if record["finished"]:  # the label-free stream is the photographs and the skies' square frames, one after another
+        roots = provenance["data"]["unlabelled"]["roots"]
+        assert [Path(r["root"]).name for r in roots] == ["photo-bf", "sky-train"] and roots[1]["samples"] == 12
 
     from safetensors.torch import load_file
 

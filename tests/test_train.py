@@ -432,6 +432,22 @@ def test_the_real_frame_configs_run_on_a_cpu_unchanged_but_for_data_and_device(
     assert resumed.step == 1 and _state_equal(resumed.generator.state_dict(), trainer.generator.state_dict())
 
 
+def test_the_label_free_stream_reads_several_roots_one_after_another(tiny_set: Path, tmp_path: Path) -> None:
+    from model.data.dataset import FisheyeDataset
+    from model.train.trainer import build_unlabelled_set
+
+    config = load_config(GPU_CONFIG)
+    config.data.unlabelled_root = f"{tiny_set}, {tiny_set}"  # two roots: photographs and skies, say
+    config.data.image_size = 64
+    single = FisheyeDataset(tiny_set, config.data.unlabelled_split, size=64)
+    stream = build_unlabelled_set(config)
+    assert len(stream) == 2 * len(single)
+    assert stream[len(single)]["name"] == single[0]["name"]  # the second root starts where the first ends
+    config.data.unlabelled_root = f"{tiny_set},{tmp_path / 'missing'}"
+    with pytest.raises(TrainConfigError, match="missing does not exist"):
+        build_unlabelled_set(config)
+
+
 def test_a_compact_checkpoint_holds_what_training_changed_and_resumes_exactly(tiny_set: Path, tmp_path: Path) -> None:
     """What a borrowed GPU can send back (≤ 16 MiB a file) for the next lease to go on from: a run that trains
     the image head keeps only its tensors (and the optimiser's), and --resume rebuilds the rest from init_from."""

@@ -74,9 +74,9 @@ class FisheyeView:
         return FovCircle(cx=self.cx, cy=self.cy, r=self.r)
 
 
-def draw_view(rng: np.random.Generator, index: int) -> FisheyeView:
-    """The ``index``-th view's frame shape (cycled through ``FRAME_SHAPES``), lens and orientation."""
-    shape, width, height, radius, offset = FRAME_SHAPES[index % len(FRAME_SHAPES)]
+def draw_view(rng: np.random.Generator, index: int, shapes: tuple[tuple, ...] = FRAME_SHAPES) -> FisheyeView:
+    """The ``index``-th view's frame shape (cycled through ``shapes``), lens and orientation."""
+    shape, width, height, radius, offset = shapes[index % len(shapes)]
     half = height / 2.0
     r = radius * half
     cx = width / 2.0 + float(rng.uniform(-offset, offset)) * half
@@ -172,22 +172,30 @@ def view_rng(seed: int, name: str) -> np.random.Generator:
     return np.random.default_rng([seed, zlib.crc32(name.encode())])
 
 
-def render_panorama_views(panorama: np.ndarray, name: str, views: int, seed: int) -> list[tuple[FisheyeView, ...]]:
+def render_panorama_views(
+    panorama: np.ndarray, name: str, views: int, seed: int, shapes: tuple[tuple, ...] = FRAME_SHAPES
+) -> list[tuple[FisheyeView, ...]]:
     """[(view, frame uint8, mask uint8), …] of one tone-mapped (uint8) panorama."""
     rng = view_rng(seed, name)
     rendered = []
     for index in range(views):
-        view = draw_view(rng, index)
+        view = draw_view(rng, index, shapes)
         rendered.append((view, render_fisheye(panorama, view), blind_mask(view)))
     return rendered
 
 
 def write_panorama_views(
-    out: Path, name: str, panorama: np.ndarray, views: int, seed: int, split: str = SPLIT
+    out: Path,
+    name: str,
+    panorama: np.ndarray,
+    views: int,
+    seed: int,
+    split: str = SPLIT,
+    shapes: tuple[tuple, ...] = FRAME_SHAPES,
 ) -> list[dict]:
     """Render one tone-mapped panorama's views into ``out/<split>/<name>``; returns their manifest records."""
     records = []
-    for index, (view, frame, mask) in enumerate(render_panorama_views(panorama, name, views, seed)):
+    for index, (view, frame, mask) in enumerate(render_panorama_views(panorama, name, views, seed, shapes)):
         stem = f"{name}-v{index}"
         folder = Path(out) / split / name
         write_atomic(folder / f"{stem}{IMAGE_SUFFIX}", encode_png(frame, rgb=True))
@@ -199,11 +207,17 @@ def write_panorama_views(
 
 
 def write_manifest(
-    out: Path, files: list[dict], source: dict, views: int, seed: int, split: str = SPLIT
+    out: Path,
+    files: list[dict],
+    source: dict,
+    views: int,
+    seed: int,
+    split: str = SPLIT,
+    shapes: tuple[tuple, ...] = FRAME_SHAPES,
 ) -> dict[str, object]:
     manifest = {
         "format": MANIFEST_FORMAT, "source": source, "seed": seed, "views_per_panorama": views,
-        "frame_shapes": [list(s) for s in FRAME_SHAPES], "projection": "equidistant",
+        "frame_shapes": [list(s) for s in shapes], "projection": "equidistant",
         "splits": {split: len(files)}, "count": len(files), "files": files,
     }  # fmt: skip
     write_atomic(Path(out) / MANIFEST_NAME, (json.dumps(manifest, indent=1) + "\n").encode())

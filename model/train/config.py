@@ -45,8 +45,9 @@ class DataSection:
     image_size: int = 0  # square side the samples are resized to; 0 keeps the derived size
     hflip: bool = True  # random horizontal flips (a fisheye image stays a valid fisheye image)
     num_workers: int = 0
-    # A second, label-free stream (an image-only derived set, e.g. `fishdreamer texture-bf`): each step
-    # adds this many of its frames to the batch; they feed the image losses only, never segmentation.
+    # A second, label-free stream (an image-only derived set, e.g. `fishdreamer texture-bf`; several roots
+    # joined by commas are read one after another): each step adds this many of its frames to the batch;
+    # they feed the image losses only, never segmentation.
     unlabelled_root: str = ""
     unlabelled_split: str = "train"
     unlabelled_batch_size: int = 0

@@ -163,18 +163,28 @@ def build_datasets(config: TrainConfig) -> tuple[Dataset, Dataset | None]:
     return train_set, val_set
 
 
+def unlabelled_roots(config: TrainConfig) -> list[Path]:
+    """``data.unlabelled_root`` as folders: one, or several joined by commas (photographs, skybox frames, …)."""
+    return [Path(part.strip()) for part in config.data.unlabelled_root.split(",") if part.strip()]
+
+
 def build_unlabelled_set(config: TrainConfig) -> Dataset | None:
-    """The label-free stream's split, or None when the config has none."""
+    """The label-free stream's split (the roots' splits one after another), or None when the config has none."""
+    from torch.utils.data import ConcatDataset
+
     from model.data.dataset import FisheyeDataset
 
-    if not config.data.unlabelled_root:
+    roots = unlabelled_roots(config)
+    if not roots:
         return None
-    root = Path(config.data.unlabelled_root)
-    if not root.is_dir():
-        raise TrainConfigError(
-            f"data.unlabelled_root {root} does not exist; create it with `fishdreamer texture-bf` or `derive`"
-        )
-    return FisheyeDataset(root, config.data.unlabelled_split, size=config.data.image_size or None)
+    for root in roots:
+        if not root.is_dir():
+            raise TrainConfigError(
+                f"data.unlabelled_root {root} does not exist; create it with `fishdreamer texture-bf`, "
+                "`photo-set`, `skybox-set` or `derive`"
+            )
+    sets = [FisheyeDataset(root, config.data.unlabelled_split, size=config.data.image_size or None) for root in roots]
+    return sets[0] if len(sets) == 1 else ConcatDataset(sets)
 
 
 def data_fingerprint(root: str | Path) -> dict[str, str]:
@@ -482,9 +492,16 @@ class Trainer:
     def _unlabelled_provenance(self) -> dict[str, Any]:
         if self.unlabelled_set is None:
             return {}
-        root = Path(self.config.data.unlabelled_root)
-        fingerprint = data_fingerprint(root) if root.is_dir() else {}
-        return {"unlabelled": {"root": str(root), **fingerprint, "samples": len(self.unlabelled_set)}}
+        roots = unlabelled_roots(self.config)
+        if len(roots) == 1:
+            fingerprint = data_fingerprint(roots[0]) if roots[0].is_dir() else {}
+            return {"unlabelled": {"root": str(roots[0]), **fingerprint, "samples": len(self.unlabelled_set)}}
+        parts = getattr(self.unlabelled_set, "datasets", [])
+        each = [
+            {"root": str(root), **(data_fingerprint(root) if root.is_dir() else {}), "samples": len(part)}
+            for root, part in zip(roots, parts, strict=False)
+        ]
+        return {"unlabelled": {"roots": each, "samples": len(self.unlabelled_set)}}
 
     def export(self, validation: dict[str, float], extra: dict[str, Any] | None = None) -> Path | None:
         if self.model_config is None:  # a stand-in generator has no variant to record

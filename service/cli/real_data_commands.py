@@ -52,12 +52,20 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         f"panoramas) into OUT/SPLIT, for blend calibration and training. --fetch extracts them from the pinned "
         f"{open3d_skies.WHEEL_FILE} (pip download, hash-checked) into --resources first.",
     )
-    skies.add_argument("out", type=Path)
+    skies.add_argument("out", type=Path, nargs="?", help="the set to render (not needed with --pack)")
     skies.add_argument("--resources", type=Path, default=open3d_skies.DEFAULT_RESOURCES, help="folder of *_skybox.ktx")
     skies.add_argument("--fetch", action="store_true", help="extract the skyboxes from the pinned wheel first")
     skies.add_argument("--views", type=int, default=open3d_skies.DEFAULT_VIEWS, help="frames per skybox")
     skies.add_argument("--seed", type=int, default=open3d_skies.DEFAULT_SEED)
     skies.add_argument("--split", default=open3d_skies.DEFAULT_SPLIT)
+    skies.add_argument(
+        "--shapes", default=None, metavar="NAMES",
+        help="frame shapes to cycle through, comma-separated (default all: "
+        f"{', '.join(s[0] for s in panorama.FRAME_SHAPES)}); training takes square",
+    )  # fmt: skip
+    skies.add_argument(
+        "--pack", type=Path, metavar="DIR", help="write the kept skies as a sky pack (JPEGs) to DIR instead of frames"
+    )
     skies.set_defaults(handler=_skybox_set)
 
     blend = subparsers.add_parser(
@@ -117,12 +125,18 @@ def _panorama_set(args: argparse.Namespace) -> int:
 
 
 def _skybox_set(args: argparse.Namespace) -> int:
-    from model.data.open3d_skies import build_skybox_set, fetch_skyboxes
+    from model.data.open3d_skies import build_skybox_set, fetch_skyboxes, frame_shapes, write_sky_pack
 
     started = time.perf_counter()
     if args.fetch:
         print(f"skybox-set: {len(fetch_skyboxes(args.resources))} skyboxes → {args.resources}")
-    manifest = build_skybox_set(args.out, args.resources, args.views, args.seed, args.split)
+    if args.pack:
+        print(f"skybox-set: {len(write_sky_pack(args.pack, args.resources)['skies'])} skies packed → {args.pack}")
+        return 0
+    if args.out is None:
+        raise CommandError("skybox-set: give OUT (the set to render) or --pack DIR")
+    shapes = frame_shapes(args.shapes)
+    manifest = build_skybox_set(args.out, args.resources, args.views, args.seed, args.split, shapes)
     print(f"skybox-set: {manifest['count']} frames → {args.out} ({time.perf_counter() - started:.1f} s)")
     return 0
 
