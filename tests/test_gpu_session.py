@@ -108,10 +108,12 @@ def test_the_gpu_session_dry_run_returns_a_delta_that_rebuilds_the_run(tmp_path:
     done = subprocess.run([str(REPO / "scripts" / "gpu_session")], cwd=REPO, env=env, capture_output=True,
                           text=True, timeout=600)  # fmt: skip
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
-    returned = sorted(p.name for p in out.iterdir())
-    assert returned == ["metrics.jsonl", "session.log", "trained.json", "trained.safetensors"]
-    assert all(p.stat().st_size < 16 << 20 for p in out.iterdir())  # what a device call can send back
     record = json.loads((out / "trained.json").read_text())
+    returned = sorted(p.name for p in out.iterdir())
+    # a busy host can make the 4 s run stop at its time limit: then it also sends back what resumes it
+    resumable = [] if record["finished"] else ["resume.pt"]
+    assert returned == sorted(["metrics.jsonl", "session.log", "trained.json", "trained.safetensors", *resumable])
+    assert all(p.stat().st_size < 16 << 20 for p in out.iterdir())  # what a device call can send back
     provenance = record["weights_config"]["provenance"]
     assert 1 <= record["steps"] <= record["planned_steps"] == provenance["train_config"]["run"]["steps"]
     if record["finished"]:  # the exported weights' provenance: the command, the data, the device
