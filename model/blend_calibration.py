@@ -111,11 +111,10 @@ def calibrate(
     limit: int | None = None,
     progress: bool = True,
     deblock: bool = True,
-    fill_long_side: int = DEFAULT_FILL_LONG_SIDE,
+    fill_long_sides: tuple[int, ...] = (DEFAULT_FILL_LONG_SIDE,),
     smoothings: tuple[float, ...] = SMOOTHINGS,
     void_beyond_fov: bool = False,
     fill_blur_rim: int = 0,
-    fill_long_sides: tuple[int, ...] | None = None,
 ) -> BlendPolicy:
     """A calibrated ``BlendPolicy`` (mode blend) from ``[(derived set, split), …]``, measured with the model
     image ``deblock``-ed as it will be served.
@@ -127,12 +126,12 @@ def calibrate(
     (each source image held out in turn, the table fit on the others) is lowest: a model share that does not
     carry over to unseen images shrinks towards the fill. ``void_beyond_fov`` is the table's label rule (see
     ``BlendPolicy``); the table is fitted on the model's own confidence either way. ``fill_blur_rim`` is the
-    fill's (``model.blend``), fixed before k is chosen. ``fill_long_sides`` are candidate fill resolutions,
-    chosen with k (default: ``fill_long_side`` only).
+    fill's (``model.blend``), fixed before k is chosen. ``fill_long_sides`` are the candidate fill resolutions,
+    chosen with k (default: 320 px only).
     """
-    fills = tuple(itertools.product(fill_long_sides or (fill_long_side,), smoothings))
+    fills = tuple(itertools.product(fill_long_sides, smoothings))
     started = time.perf_counter()
-    base = BlendPolicy(deblock=deblock, fill_long_side=fill_long_side, fill_blur_rim=fill_blur_rim)  # no old table
+    base = BlendPolicy(deblock=deblock, fill_long_side=fill_long_sides[0], fill_blur_rim=fill_blur_rim)  # no old table
     saved, predictor.blend = predictor.blend, base
     shape = (len(base.confidence_edges) - 1, len(base.radius_edges))
     found_sets: list[tuple[Path, str, dict[str, np.ndarray]]] = []
@@ -164,7 +163,7 @@ def calibrate(
         "calibrated_on": per_set, "limit": limit, "min_pixels": MIN_PIXELS, "shrink": shrink,
         "held_out_error_by_shrink": {str(k): v for k, v in errors.items()},
         "fill_error_db": {  # mean 10·log10 MSE per frame: lower is better
-            (str(k) if fill_long_sides is None else f"{side}:{k}"): round(float(v), 4)
+            (str(k) if len(fill_long_sides) == 1 else f"{side}:{k}"): round(float(v), 4)
             for (side, k), v in zip(fills, fill_error, strict=True)
         },
         "cell_pixels": total[3].reshape(shape).astype(int).tolist(), "weights_sha256": predictor.spec.weights_sha256,

@@ -114,7 +114,8 @@ def test_the_skybox_set_renders_every_kept_sky_into_its_split_and_leaves_the_exc
 def test_square_training_frames_render_from_a_sky_pack_and_an_unknown_shape_is_refused(tmp_path):
     import cv2
 
-    from model.data.open3d_skies import PACK_FORMAT, PACK_INDEX, frame_shapes
+    from model.data.open3d_skies import PACK_FORMAT, PACK_INDEX
+    from model.data.panorama import frame_shapes
 
     pack = tmp_path / "pack"
     pack.mkdir()

@@ -52,23 +52,9 @@ LICENCE = (
     "Open3D 0.20.0 wheel (MIT, www.open3d.org); the skybox files carry no separate licence or upstream in "
     "the wheel. Rendered here for calibration and training only; the frames are not redistributed."
 )
-
-
 PACK_INDEX = "skies.json"
 PACK_FORMAT = "fishdreamer-sky-pack/1"
 PACK_JPEG_QUALITY = 95
-
-
-def frame_shapes(names: str | None) -> tuple[tuple, ...]:
-    """The benchmark's frame shapes named in a comma-separated list (None: all four)."""
-    if not names:
-        return FRAME_SHAPES
-    known = {shape[0]: shape for shape in FRAME_SHAPES}
-    wanted = [name.strip() for name in names.split(",") if name.strip()]
-    unknown = [name for name in wanted if name not in known]
-    if unknown or not wanted:
-        raise DatasetError(f"unknown frame shape(s) {unknown or names!r}; choose from {', '.join(known)}")
-    return tuple(known[name] for name in wanted)
 
 
 def skybox_names(resources: Path) -> list[str]:

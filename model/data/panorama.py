@@ -74,6 +74,18 @@ class FisheyeView:
         return FovCircle(cx=self.cx, cy=self.cy, r=self.r)
 
 
+def frame_shapes(names: str | None) -> tuple[tuple, ...]:
+    """The frame shapes of ``FRAME_SHAPES`` named in a comma-separated list (None: all four)."""
+    if not names:
+        return FRAME_SHAPES
+    known = {shape[0]: shape for shape in FRAME_SHAPES}
+    wanted = [name.strip() for name in names.split(",") if name.strip()]
+    unknown = [name for name in wanted if name not in known]
+    if unknown or not wanted:
+        raise DatasetError(f"unknown frame shape(s) {unknown or names!r}; choose from {', '.join(known)}")
+    return tuple(known[name] for name in wanted)
+
+
 def draw_view(rng: np.random.Generator, index: int, shapes: tuple[tuple, ...] = FRAME_SHAPES) -> FisheyeView:
     """The ``index``-th view's frame shape (cycled through ``shapes``), lens and orientation."""
     shape, width, height, radius, offset = shapes[index % len(shapes)]

@@ -12,6 +12,7 @@ from service.cli import CommandError
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
+    from model.blend import DEFAULT_FILL_LONG_SIDE
     from model.data import debian_photos, open3d_skies, panorama
 
     photos = subparsers.add_parser(
@@ -96,10 +97,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--fill-long-side",
         type=int,
         nargs="+",
-        default=None,
+        default=[DEFAULT_FILL_LONG_SIDE],
         metavar="PX",
-        help="candidate fill resolutions (long side, px), chosen with the smoothing k by the fill's own error "
-        "(default: 320 only)",
+        help="candidate fill resolutions (long side, px), chosen with the smoothing k by the fill's own mean PSNR "
+        f"(default: {DEFAULT_FILL_LONG_SIDE} only)",
     )
     blend.set_defaults(handler=_calibrate_blend)
 
@@ -125,7 +126,8 @@ def _panorama_set(args: argparse.Namespace) -> int:
 
 
 def _skybox_set(args: argparse.Namespace) -> int:
-    from model.data.open3d_skies import build_skybox_set, fetch_skyboxes, frame_shapes, write_sky_pack
+    from model.data.open3d_skies import build_skybox_set, fetch_skyboxes, write_sky_pack
+    from model.data.panorama import frame_shapes
 
     started = time.perf_counter()
     if args.fetch:
@@ -156,7 +158,7 @@ def _calibrate_blend(args: argparse.Namespace) -> int:
     predictor = Predictor.load(args.weights)
     policy = calibrate(
         predictor, sets, limit=args.limit, void_beyond_fov=args.void_beyond_fov, fill_blur_rim=args.fill_blur_rim,
-        fill_long_sides=tuple(args.fill_long_side) if args.fill_long_side else None,
+        fill_long_sides=tuple(args.fill_long_side),
     )  # fmt: skip
     out = args.out or Path(args.weights or EMBEDDED_DEFAULT) / BLEND_FILE
     out.write_text(json.dumps(policy.to_dict(), indent=1) + "\n")
