@@ -41,6 +41,8 @@ _MIN_INLIER_SHARE = 0.4  # of the rim points off the frame edge; the rest is dar
 _RANSAC_TRIALS = 256
 _RANSAC_SCORING_POINTS = 400
 _RAYS = 720
+RIM_BAND_PX = 2.0  # inside a detected rim, border-dark pixels this close to it are completed, not observed
+_RIM_MARGIN = 8  # grey levels above the border's median that still count as border
 MIN_OBSERVED_PIXELS = 128  # below this nothing is left to complete from; the smallest frame the decoder
 # accepts (16×16, model.imageio.MIN_SIDE) has ~200 px in its inscribed circle, so it passes
 
@@ -269,6 +271,46 @@ def inside_circle_mask(circle: FovCircle, width: int, height: int) -> np.ndarray
     for row in np.flatnonzero(last >= first):  # one slice per row: 5-10× faster than a broadcast compare
         mask[row, first[row] : last[row] + 1] = True
     return mask
+
+
+def _annulus(circle: FovCircle, inner: float, outer: float, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
+    """(rows, cols) of the pixels whose centre is inside radius ``outer`` and not inside ``inner`` (same centre)."""
+    first_out, last_out = _row_chords(FovCircle(circle.cx, circle.cy, outer), width, height)
+    first_in, last_in = _row_chords(FovCircle(circle.cx, circle.cy, max(inner, 0.0)), width, height)
+    empty_in = last_in < first_in
+    first_in, last_in = np.where(empty_in, last_out + 1, first_in), np.where(empty_in, last_out, last_in)
+    rows, cols = [], []
+    for start, stop in (
+        (first_out, np.minimum(first_in, last_out + 1)),
+        (np.maximum(last_in + 1, first_out), last_out + 1),
+    ):
+        count = np.maximum(stop - start, 0)
+        row_index = np.repeat(np.arange(height), count)
+        offsets = np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count)
+        rows.append(row_index)
+        cols.append(np.repeat(start, count) + offsets)
+    return np.concatenate(rows), np.concatenate(cols)
+
+
+def border_pixels_inside(
+    rgb: np.ndarray, circle: FovCircle, band: float = RIM_BAND_PX
+) -> tuple[np.ndarray, np.ndarray]:
+    """(rows, cols) of the pixels inside a detected circle, within ``band`` px of its rim, that are as dark as the
+    border just beyond it (at most its median + ``_RIM_MARGIN`` in every channel).
+
+    A fit good to hundredths of a pixel still puts some border pixels' centres inside the circle, and a lens' rim
+    darkens to the border's black over a pixel or two: copied as observed they are black pixels in the completed
+    image, and the fill carries them outwards. These are completed instead; a clean rim has none, so nothing else
+    changes.
+    """
+    height, width = rgb.shape[:2]
+    out_rows, out_cols = _annulus(circle, circle.r, circle.r + band, width, height)
+    if out_rows.size < _MIN_RIM_POINTS:
+        return out_rows, out_cols  # the rim is (almost) all beyond the frame: no border to compare with
+    level = np.median(rgb[out_rows, out_cols].max(axis=1)) + _RIM_MARGIN
+    rows, cols = _annulus(circle, circle.r - band, circle.r, width, height)
+    dark = rgb[rows, cols].max(axis=1) <= level
+    return rows[dark], cols[dark]
 
 
 def observed_pixel_count(circle: FovCircle, width: int, height: int) -> int:

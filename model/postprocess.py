@@ -2,7 +2,9 @@
 
 Decisions:
 - ``completed = input`` wherever the input pixel's centre is inside the FoV circle (exactly, byte
-  for byte: the observed pixels are copied, only the blind ring is resampled from the model's image).
+  for byte: the observed pixels are copied, only the blind ring is resampled from the model's image),
+  except, when the circle was detected, pixels just inside its rim as dark as the border beyond it: those
+  are border the fit took in, and are completed (``model.fov.border_pixels_inside``).
 - Labels are the argmax of the logits bilinearly resampled to input pixels (as the release does),
   computed exactly but only where the four model pixels around an input pixel disagree: where they
   agree, that class wins every convex combination of their logits. Noisy logits (most quads
@@ -38,7 +40,7 @@ from model.blend import (
     normalised_radius,
     source_map,
 )
-from model.fov import inside_circle_mask
+from model.fov import border_pixels_inside, inside_circle_mask
 from model.frame import Completion, FrameGeometry, PreparedFrame
 from model.labels import CLASS_NAMES, MODEL_VOID_INDEX, NUM_CLASSES, VOID
 from model.spare import SpareCores, beside
@@ -274,13 +276,17 @@ def _fill_plus_residual(
 
 
 def input_blind_mask(prepared: PreparedFrame) -> np.ndarray:
-    """uint8 [H, W], 1 = outside the FoV circle (pixel-centre rule shared with pre-processing)."""
+    """uint8 [H, W], 1 = outside the FoV circle (pixel-centre rule shared with pre-processing), and, for a detected
+    circle, the border-dark pixels just inside its rim (``model.fov.border_pixels_inside``)."""
     geometry = prepared.geometry
     width, height = geometry.input_size
     identity = geometry.crop_box == (0, 0, width, height) and width == height == geometry.model_size
     if identity:
         return prepared.blind_mask.astype(np.uint8, copy=True)  # honours a dataset's own mask
-    return (~inside_circle_mask(geometry.fov_circle, width, height)).astype(np.uint8)
+    blind = (~inside_circle_mask(geometry.fov_circle, width, height)).astype(np.uint8)
+    if geometry.fov_source == "detected" and prepared.input_rgb is not None:
+        blind[border_pixels_inside(prepared.input_rgb, geometry.fov_circle)] = 1  # a given circle is the caller's
+    return blind
 
 
 def finish_frame(

@@ -234,3 +234,30 @@ def test_wrong_output_shapes_are_refused():
         finish_frame(prepared, image[:, :32], logits)
     with pytest.raises(ValueError, match=r"logits must be \[K, 64, 64\]"):
         finish_frame(prepared, image, logits[:, :, :32])
+
+
+def test_border_pixels_a_detected_circle_takes_in_are_completed_and_a_given_circle_is_kept():
+    """A fit a hair too large puts black border pixels inside the circle; copied as observed they would be black
+    pixels in the completed image. With the circle detected they are completed; a caller's circle is theirs."""
+    width, height, cx, cy, r = 320, 240, 161.3, 118.6, 100.0
+    rgb = fisheye_frame(width, height, cx, cy, r, noise=0)  # border exactly 0 beyond r
+    too_large = FovCircle(cx, cy, r + 0.4)
+    taken_in = inside_circle_mask(too_large, width, height) & ~inside_circle_mask(FovCircle(cx, cy, r), width, height)
+    assert taken_in.sum() > 50
+    outputs = random_outputs(64)
+    detected = finish_frame(prepare_array(rgb, 64, too_large, "detected"), *outputs, BlendPolicy(mode="fill"))
+    assert detected.blind_mask[taken_in].all(), "border pixels inside a detected circle must be completed"
+    assert detected.completed_image[taken_in].max(axis=1).min() > 8  # the fill continues the scene there
+    assert np.array_equal(detected.completed_image[detected.blind_mask == 0], rgb[detected.blind_mask == 0])
+    # nothing else changed: every other pixel inside the circle is observed
+    assert np.array_equal(detected.blind_mask == 0, inside_circle_mask(too_large, width, height) & ~taken_in)
+    given = finish_frame(prepare_array(rgb, 64, too_large), *outputs)
+    assert not given.blind_mask[taken_in].any()
+
+
+def test_a_clean_detected_rim_changes_no_observed_pixel():
+    width, height, cx, cy, r = 320, 240, 161.3, 118.6, 100.0
+    rgb = fisheye_frame(width, height, cx, cy, r)
+    circle = FovCircle(cx, cy, r - 0.3)
+    detected = finish_frame(prepare_array(rgb, 64, circle, "detected"), *random_outputs(64))
+    assert np.array_equal(detected.blind_mask == 0, inside_circle_mask(circle, width, height))
