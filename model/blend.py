@@ -199,7 +199,9 @@ def frame_fill(
         distance = cv2.distanceTransform(small_blind, cv2.DIST_L2, 5)  # px from the nearest observed one
         image, sigma = filled.astype(np.float32), smoothing * distance
         blurred = rim_blur(image, sigma, small_blind, blur_rim) if blur_rim else distance_blur(image, sigma)
-        filled = np.clip(np.rint(blurred), 0, 255).astype(np.uint8)
+        # only the hole is blurred: the rim blur reads nothing deep inside the circle, so it has no value there,
+        # and a blind sliver thinner than a fill pixel (a circle grazing the frame's edge) upsamples from there
+        filled = np.where(small_blind[..., None] > 0, np.clip(np.rint(blurred), 0, 255), filled).astype(np.uint8)
     up = cv2.resize(filled, (width, height), interpolation=cv2.INTER_LINEAR) if scale < 1 else filled
     return cv2.copyTo(input_rgb, observed, up)
 

@@ -16,6 +16,16 @@ Detection, for an RGB frame whose unobserved border is dark (the usual fisheye p
    spread over ≥ 120° of arc, little observed area outside it, frame not entirely inside it).
 5. The fit is refined on the full-resolution luminance along radial rays (sub-pixel mid-level
    crossing of the rim), which removes the downscaling error.
+6. The circle returned is the disc whose pixels show the scene unmixed with the border: the rim's
+   mid-level crossing less half a pixel (``PIXEL_INSET``: a pixel whose centre is inside then lies
+   wholly inside the rim, so a sensor's partly covered rim pixels are completed, not copied), and less
+   the rim's width where it is soft. ``rim_width`` measures how far inside the crossing the frame
+   reaches 90 % of the scene's level (median over rays; a software mask's crisp edge ~0.5 px, an
+   antialiased one ~0.75). Wider than 1.5 px is a lens' vignetted rim: its darkened pixels are
+   completed too, and the fill continues the scene from beyond them instead of carrying a dark ring
+   outwards (``scripts/camera_rim_check.py`` measures both). A caller's circle is used as given.
+   On any detected rim, the border-dark pixels a fit still takes in (within 1 px) are completed
+   (``border_pixels_inside``, applied by post-processing).
 
 No dark border (or nothing circle-like to fit) → the inscribed circle of the frame, which is what a
 frame already cropped to its FoV means. A caller who knows better passes the circle explicitly.
@@ -41,7 +51,12 @@ _MIN_INLIER_SHARE = 0.4  # of the rim points off the frame edge; the rest is dar
 _RANSAC_TRIALS = 256
 _RANSAC_SCORING_POINTS = 400
 _RAYS = 720
-RIM_BAND_PX = 2.0  # inside a detected rim, border-dark pixels this close to it are completed, not observed
+_RIM_REACH = 0.05  # the rim-width profile starts this share of r inside the rim (lens rims are narrower)
+_RIM_LEVEL = 0.9  # of the scene's level: where the rim's darkening has ended
+_SOFT_RIM_PX = 1.5  # a crisp mask measures ~0.5 px, an antialiased one ~0.75: wider is a lens' soft rim
+PIXEL_INSET = 0.5  # px: a pixel whose centre is inside the returned circle lies wholly inside the rim
+_MAX_INSET = 0.04  # of r: the detected circle never gives up more of the disc than this
+RIM_BAND_PX = 1.0  # inside a detected circle, border-dark pixels this close to it are completed (a fit's error)
 _RIM_MARGIN = 8  # grey levels above the border's median that still count as border
 MIN_OBSERVED_PIXELS = 128  # below this nothing is left to complete from; the smallest frame the decoder
 # accepts (16×16, model.imageio.MIN_SIDE) has ~200 px in its inscribed circle, so it passes
@@ -228,6 +243,42 @@ def _refine_on_rays(luma: np.ndarray, coarse: FovCircle, band: float) -> FovCirc
     return FovCircle(cx=cx, cy=cy, r=r)
 
 
+def rim_width(luma: np.ndarray, rim: FovCircle) -> float | None:
+    """How far inside the rim's mid-level crossing the frame reaches the scene's level (px; None: unmeasurable).
+
+    Per radial ray, the profile from ``_RIM_REACH`` × r inside the rim out to the black beyond it is normalised
+    to the scene level (the median of its inner part) and the black; the width is the distance from the rim
+    inwards to the first sample at ``_RIM_LEVEL`` of the scene level. A software mask's crisp edge measures about
+    0.4 px (the bilinear profile's ramp), a lens' vignetted or blurred rim several px; the median over the rays
+    ignores scene content.
+    """
+    height, width = luma.shape
+    step = 0.25
+    reach = max(4.0, _RIM_REACH * rim.r)
+    offsets = np.arange(-reach, 2.0 + step, step)
+    angles = np.linspace(0.0, 2 * np.pi, _RAYS, endpoint=False)
+    radii = rim.r + offsets
+    xs = rim.cx + np.cos(angles)[:, None] * radii[None, :]
+    ys = rim.cy + np.sin(angles)[:, None] * radii[None, :]
+    inside = (xs.min(1) >= 0.5) & (xs.max(1) <= width - 0.5) & (ys.min(1) >= 0.5) & (ys.max(1) <= height - 0.5)
+    if inside.sum() < _MIN_RIM_POINTS:
+        return None
+    profile = cv2.remap(
+        luma, (xs[inside] - 0.5).astype(np.float32), (ys[inside] - 0.5).astype(np.float32), cv2.INTER_LINEAR
+    )
+    scene = np.median(profile[:, offsets <= -0.6 * reach], axis=1)
+    black = np.median(profile[:, offsets >= 1.0], axis=1)
+    usable = scene - black > 8.0
+    if usable.sum() < _MIN_RIM_POINTS:
+        return None
+    level = (profile[usable] - black[usable, None]) / (scene - black)[usable, None]
+    within = offsets <= 0.0
+    # scanning inwards from the rim, the first sample at the scene's level
+    reached = (level[:, within] >= _RIM_LEVEL)[:, ::-1]
+    first = np.where(reached.any(axis=1), np.argmax(reached, axis=1), reached.shape[1] - 1)
+    return float(np.median(first) * step)
+
+
 def detect_fov(rgb: np.ndarray) -> tuple[FovCircle, FovSource]:
     """The fisheye FoV circle of an RGB uint8 [H, W, 3] frame and how it was found: ``"detected"``
     from a dark border, or ``"fallback"``, the inscribed circle, when none was found (a plain photo, an
@@ -240,7 +291,11 @@ def detect_fov(rgb: np.ndarray) -> tuple[FovCircle, FovSource]:
     if coarse is None:
         return inscribed_circle(width, height), "fallback"
     downscale = max(width, height) / min(max(width, height), _WORK_SIDE)
-    return _refine_on_rays(luma, coarse, band=max(4.0, 3.0 * downscale)), "detected"
+    rim = _refine_on_rays(luma, coarse, band=max(4.0, 3.0 * downscale))
+    soft = rim_width(luma, rim)
+    inset = soft if soft is not None and soft > _SOFT_RIM_PX else 0.0  # a lens' darkened rim: give it up (step 6)
+    inset += PIXEL_INSET
+    return FovCircle(cx=rim.cx, cy=rim.cy, r=rim.r - min(inset, _MAX_INSET * rim.r)), "detected"
 
 
 def detect_fov_circle(rgb: np.ndarray) -> FovCircle:

@@ -14,8 +14,9 @@ Reported per frame: the detected radius against the true one; the pixels of the 
 the completed image over the truth's in a band of ±3 px around the true rim (1.0: no dark ring); and the PSNR of
 the completed image over the true blind area and that band, against the photograph. Usage:
 
-    .venv/bin/python scripts/camera_rim_check.py [--url http://127.0.0.1:PORT]
+    .venv/bin/python scripts/camera_rim_check.py [--url http://127.0.0.1:PORT] [--data data/sky-calib:calib]
 
+``--data DIR:SPLIT`` takes a derived set's frames instead (a panorama or skybox set: ground truth everywhere).
 Without ``--url`` the embedded default runs in-process through ``decode_frame`` → ``Predictor``, the service's
 own path; with it each frame is POSTed to ``/complete``.
 """
@@ -26,6 +27,7 @@ import argparse
 import base64
 import io
 import json
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -60,10 +62,30 @@ def coverage(width: int, height: int, cx: float, cy: float, r: float, style: str
     return total / 16
 
 
-def frame(photo: str, width: int, height: int, cx: float, cy: float, r: float, style: str, soft_width: float):
-    truth = np.asarray(Image.fromarray(getattr(skdata, photo)()).convert("RGB").resize((width, height)))
-    lens = coverage(width, height, cx, cy, r, style, soft_width)
-    return truth, np.rint(truth * lens[..., None]).astype(np.uint8)
+def photographs():
+    """(name, truth, cx, cy, r) of the scikit-image photographs at camera sizes."""
+    for photo, width, height, cx, cy, r in FRAMES:
+        truth = np.asarray(Image.fromarray(getattr(skdata, photo)()).convert("RGB").resize((width, height)))
+        yield f"{photo} {width}×{height}", truth, cx, cy, r
+
+
+def derived_frames(spec: str):
+    """(name, truth, cx, cy, r) of a derived set's frames (``DIR:SPLIT[:LIMIT]``) with ground truth everywhere."""
+    from model.data.dataset import list_samples
+
+    root, split, *limit = spec.split(":")
+    circles = {
+        entry["stem"]: entry["fov_circle"] for entry in json.loads((Path(root) / "manifest.json").read_text())["files"]
+    }
+    for sample in list_samples(Path(root), split)[: int(limit[0]) if limit else None]:
+        truth = np.asarray(Image.open(sample.image).convert("RGB"))
+        circle = circles[sample.name]
+        yield sample.name, truth, circle["cx"], circle["cy"], circle["r"]
+
+
+def through_lens(truth: np.ndarray, cx: float, cy: float, r: float, style: str, soft_width: float) -> np.ndarray:
+    lens = coverage(truth.shape[1], truth.shape[0], cx, cy, r, style, soft_width)
+    return np.rint(truth * lens[..., None]).astype(np.uint8)
 
 
 def nearest_observed(truth: np.ndarray, observed: np.ndarray) -> np.ndarray:
@@ -115,6 +137,7 @@ def main() -> None:
     parser.add_argument("--url", help="a running service; default: the embedded weights in-process")
     parser.add_argument("--blend", choices=("blend", "model", "fill"), help="in-process: the blend mode to serve")
     parser.add_argument("--soft-width", type=float, default=0.02, help="the soft rim's width, share of r")
+    parser.add_argument("--data", metavar="DIR:SPLIT[:LIMIT]", help="a derived set's frames instead of the photographs")
     parser.add_argument("--json", help="also write the rows here")
     args = parser.parse_args()
     complete = over_http(args.url) if args.url else in_process(args.blend)
@@ -123,13 +146,14 @@ def main() -> None:
         "| frame | rim | format | detected r − true r | dark where the scene is lit | rim luminance ratio | PSNR dB |"
     )
     print("|---|---|---|---:|---:|---:|---:|")
-    for photo, width, height, cx, cy, r in FRAMES:
+    for name, truth, cx, cy, r in derived_frames(args.data) if args.data else photographs():
+        height, width = truth.shape[:2]
+        yy, xx = np.mgrid[0:height, 0:width] + 0.5
+        distance = np.hypot(xx - cx, yy - cy)
+        band = np.abs(distance - r) <= 3
+        nearest_lit = nearest_observed(truth, distance < r - 2).max(axis=2) >= LIT
         for style in STYLES:
-            truth, rgb = frame(photo, width, height, cx, cy, r, style, args.soft_width)
-            yy, xx = np.mgrid[0:height, 0:width] + 0.5
-            distance = np.hypot(xx - cx, yy - cy)
-            band = np.abs(distance - r) <= 3
-            nearest_lit = nearest_observed(truth, distance < r - 2).max(axis=2) >= LIT
+            rgb = through_lens(truth, cx, cy, r, style, args.soft_width)
             for fmt in ("PNG", "JPEG"):
                 completed, found_r = complete(encode(rgb, fmt))
                 dark = int(((completed.max(axis=2) < DARK) & (truth.max(axis=2) >= LIT) & nearest_lit).sum())
@@ -137,7 +161,7 @@ def main() -> None:
                 scored = band | (distance >= r)
                 error = np.mean((completed[scored].astype(np.float64) - truth[scored]) ** 2)
                 psnr = float(10 * np.log10(255.0**2 / max(error, 1e-12)))
-                row = {"frame": f"{photo} {width}×{height}", "rim": style, "format": fmt,
+                row = {"frame": name, "rim": style, "format": fmt,
                        "radius_error": found_r - r, "dark_pixels": dark, "rim_ratio": ratio, "psnr": psnr}  # fmt: skip
                 rows.append(row)
                 print(f"| {row['frame']} | {style} | {fmt} | {found_r - r:+.2f} | {dark} | {ratio:.3f} | {psnr:.2f} |")

@@ -203,6 +203,19 @@ def test_the_rim_blur_keeps_a_dark_rim_dark_where_the_plain_blur_carries_the_bri
     assert BlendPolicy.from_dict(table).fill_blur_rim == 0
 
 
+def test_a_blind_sliver_thinner_than_a_fill_pixel_is_filled_with_the_scene_not_black() -> None:
+    # a circle that grazes the frame's bottom edge leaves a blind sliver there, inside fill pixels that are
+    # observed and deep in the circle: the rim blur reads nothing there, so the fill must keep them as they are
+    height, width = 480, 640
+    rgb = np.full((height, width, 3), (150, 120, 90), np.uint8)
+    blind = np.zeros((height, width), np.uint8)
+    blind[:, :120] = 1  # the blind area, far from the sliver
+    blind[479, 300:330] = 1  # the sliver
+    filled = frame_fill(np.where(blind[..., None] > 0, 0, rgb).astype(np.uint8), blind, 320, 1.0, blur_rim=8)
+    np.testing.assert_allclose(filled[479, 300:330], rgb[479, 300:330], atol=1)
+    np.testing.assert_allclose(filled[:, :120], rgb[:, :120], atol=1)  # a flat scene continues flat
+
+
 def test_a_blend_table_without_fill_smoothing_loads_as_the_plain_fill_and_a_bad_one_is_refused() -> None:
     table = BlendPolicy(fill_smoothing=1.0).to_dict()
     assert BlendPolicy.from_dict(table).fill_smoothing == 1.0

@@ -68,12 +68,17 @@ def test_complete_returns_typed_outputs_with_the_observed_pixels_kept(shared_ser
     assert completion.metrics.fov_source == "detected" and completion.metrics.batch_size >= 1
     image = completion.completed_image
     assert image.shape == (80, 96, 3) and image.dtype == np.uint8
-    inside = inside_circle_mask(ModelFovCircle(**vars(completion.fov_circle)), 96, 80)
+    circle = ModelFovCircle(**vars(completion.fov_circle))
+    inside = inside_circle_mask(circle, 96, 80)
+    kept = completion.source_map == 0
     assert inside.mean() > 0.3
-    np.testing.assert_array_equal(image[inside], observed[inside])
+    np.testing.assert_array_equal(image[kept], observed[kept])
+    # every pixel inside the circle is kept but border-dark ones within a pixel of it (model.fov)
+    clear = inside_circle_mask(ModelFovCircle(circle.cx, circle.cy, circle.r - 1), 96, 80)
+    assert (kept <= inside).all() and kept[clear].all()
     assert completion.labels.shape == (80, 96) and set(np.unique(completion.labels)) <= {*range(19), 255}
     assert completion.confidence.dtype == np.float32 and 0 <= completion.confidence.min() <= 1
-    assert set(np.unique(completion.source_map)) <= {0, 1, 2} and (completion.source_map[inside] == 0).all()
+    assert set(np.unique(completion.source_map)) <= {0, 1, 2}
     assert sum(vars(completion.metrics.source_fractions).values()) == pytest.approx(1, abs=1e-6)
 
 

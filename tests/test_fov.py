@@ -11,6 +11,7 @@ from PIL import Image
 
 from model.errors import FovError
 from model.fov import (
+    PIXEL_INSET,
     detect_fov,
     detect_fov_circle,
     inscribed_circle,
@@ -30,7 +31,8 @@ def centre_grid(width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def assert_close(found: FovCircle, cx: float, cy: float, r: float, tol: float = TOLERANCE_PX) -> None:
-    error = (found.cx - cx, found.cy - cy, found.r - r)
+    """Centre within ``tol``, radius within ``tol`` of the rim less the half pixel detection gives up (model.fov)."""
+    error = (found.cx - cx, found.cy - cy, found.r + PIXEL_INSET - r)
     assert max(abs(e) for e in error) <= tol, f"found {found}, expected ({cx}, {cy}, {r}); error {error}"
 
 
@@ -78,7 +80,9 @@ def test_jpeg_artefacts_video_black_and_vignetting():
     xx, yy = centre_grid(320, 240)
     falloff = np.clip(1 - 0.7 * (np.hypot(xx - 160, yy - 120) / 110) ** 4, 0, 1)
     vignetted = (fisheye_frame(320, 240, 160, 120, 110) * falloff[..., None]).astype(np.uint8)
-    assert_close(detect_fov_circle(vignetted), 160, 120, 110)
+    found = detect_fov_circle(vignetted)  # its rim falls to 30 % of the scene: a soft rim, given up (model.fov)
+    assert abs(found.cx - 160) <= TOLERANCE_PX and abs(found.cy - 120) <= TOLERANCE_PX
+    assert 110 - 0.04 * 110 - 0.5 <= found.r < 110 - 1.5
 
 
 @pytest.mark.parametrize(
@@ -169,3 +173,32 @@ def test_valid_circles_pass_through():
 def test_unusable_circles_are_refused_with_a_reason(circle, message):
     with pytest.raises(FovError, match=message):
         validate_fov_circle(circle, 320, 240)
+
+
+def lens_rim_frame(width: int, height: int, cx: float, cy: float, r: float, soft: float) -> tuple[np.ndarray, ...]:
+    """A frame whose disc darkens linearly to black over its last ``soft`` px (4×4 supersampled), and that lens."""
+    scene = fisheye_frame(width, height, cx, cy, 10 * max(width, height), noise=0).astype(np.float64)
+    yy, xx = np.mgrid[0:height, 0:width].astype(np.float64)
+    lens = np.zeros((height, width))
+    for oy in (np.arange(4) + 0.5) / 4:
+        for ox in (np.arange(4) + 0.5) / 4:
+            lens += np.clip((r - np.hypot(xx + ox - cx, yy + oy - cy)) / soft, 0, 1) / 16
+    return np.rint(scene * lens[..., None]).astype(np.uint8), lens
+
+
+@pytest.mark.parametrize("soft", [4.0, 9.0])
+def test_a_soft_lens_rim_is_given_up_and_no_more(soft):
+    """The pixels a lens' soft rim darkens are not called observed (copied, they are a dark ring in the completed
+    image, and the fill carries it outwards), and little more than they are given up."""
+    frame, lens = lens_rim_frame(480, 360, 241.3, 178.6, 160.0, soft)
+    found = detect_fov_circle(frame)
+    assert abs(found.cx - 241.3) <= TOLERANCE_PX and abs(found.cy - 178.6) <= TOLERANCE_PX
+    observed = inside_circle_mask(found, 480, 360)
+    assert lens[observed].min() >= 0.85, f"r={found.r:.2f}: an observed pixel lets {lens[observed].min():.2f} through"
+    given_up = np.count_nonzero((lens >= 0.999) & ~observed)
+    assert given_up <= 2 * math.pi * 160 * 1.0, f"{given_up} px at the scene's level were given up"
+
+
+def test_a_crisp_rim_is_not_inset():
+    found = detect_fov_circle(lens_rim_frame(480, 360, 241.3, 178.6, 160.0, 0.5)[0])
+    assert abs(found.r + PIXEL_INSET - 160.0) <= TOLERANCE_PX

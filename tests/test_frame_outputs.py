@@ -96,7 +96,11 @@ def test_reduced_canvas_keeps_observed_pixels_exact_and_the_circle_close(camera_
     assert np.abs(from_reduced.model_input - from_full.model_input).mean() < 0.02
     completion = finish_frame(from_reduced, *outputs(128))
     inside = inside_circle_mask(detected_reduced, 640, 480)
-    assert np.array_equal(completion.completed_image[inside], full.rgb[inside])
+    observed = completion.blind_mask == 0
+    assert np.array_equal(completion.completed_image[observed], full.rgb[observed])
+    # only border-dark pixels within a pixel of the circle are taken from it (model.fov.border_pixels_inside)
+    clear = inside_circle_mask(FovCircle(detected_reduced.cx, detected_reduced.cy, detected_reduced.r - 1), 640, 480)
+    assert (observed <= inside).all() and observed[clear].all()
     assert completion.label_map.shape == (480, 640)
 
 

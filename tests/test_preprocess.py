@@ -8,7 +8,7 @@ import pytest
 from PIL import Image
 
 from model.errors import FovError
-from model.fov import inside_circle_mask
+from model.fov import PIXEL_INSET, inside_circle_mask
 from model.frame import FovCircle
 from model.preprocess import canvas_box, prepare_array, prepare_frame, prepare_square_sample
 from tests.fisheye_frames import fisheye_frame, random_rgb
@@ -104,7 +104,7 @@ def test_upscaling_a_small_fov_and_detecting_it(size):
     assert frame.model_input.shape == (3, size, size)
     assert frame.model_input.min() >= 0.0 and frame.model_input.max() <= 1.0
     assert np.all(frame.model_input[:, frame.blind_mask == 1] == 0)
-    assert abs(frame.geometry.fov_circle.r - 30) < 0.5
+    assert abs(frame.geometry.fov_circle.r + PIXEL_INSET - 30) < 0.5  # detection gives up half a pixel (model.fov)
 
 
 @pytest.mark.parametrize("mode", ["L", "RGBA", "P", "I;16"])
@@ -117,7 +117,7 @@ def test_prepare_frame_accepts_pil_modes(mode):
     frame = prepare_frame(image, 64)
     assert frame.input_rgb.shape == (64, 80, 3) and frame.input_rgb.dtype == np.uint8
     assert frame.model_input.shape == (3, 64, 64)
-    assert abs(frame.geometry.fov_circle.r - 30) < 1.0
+    assert abs(frame.geometry.fov_circle.r + PIXEL_INSET - 30) < 1.0
 
 
 def test_model_size_must_be_a_multiple_of_32():
