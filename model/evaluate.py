@@ -66,6 +66,14 @@ class RecordedCircle:
         return circle_from_mask(blind)  # no recorded circle (or a sample of another size): estimate
 
 
+def portable_path(path: str | Path) -> str:
+    """``path`` relative to the working directory when inside it: a committed result names no one's checkout."""
+    try:
+        return str(Path(path).resolve().relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(path)
+
+
 def ground_truth_mask(image: np.ndarray, label: np.ndarray | None) -> np.ndarray | None:
     """bool [H, W]: pixels with ground truth — all of an image-only sample; not black-and-void in a labelled one
     (the rule ``model.train.trainer.has_truth`` applies to the losses)."""
@@ -317,7 +325,7 @@ def _evaluate_loaded(
     spec = predictor.spec
     details = {
         "variant": spec.variant, "input_size": spec.input_size, "runtime": spec.runtime, "device": spec.device,
-        "precision": spec.precision, "weights": spec.weights_path, "weights_sha256": spec.weights_sha256,
+        "precision": spec.precision, "weights": portable_path(spec.weights_path), "weights_sha256": spec.weights_sha256,
         "fov_circle": recorded.source, "blend": predictor.blend.mode,
         "void_beyond_fov": predictor.blend.void_beyond_fov,  # the label rule the mIoU was measured under
     }  # fmt: skip

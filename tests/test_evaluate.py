@@ -71,6 +71,16 @@ def test_the_model_sees_the_blind_area_zeroed_and_is_scored(data, compact_weight
     assert all(np.any(batch[:, :, ~blind] > 0) for batch in seen)
     assert result["psnr_blind"] < result["psnr"]  # observed pixels are kept by the composite
     assert result["details"]["variant"] == "fishdreamer-compact"
+    assert Path(result["details"]["weights"]).resolve() == Path(compact_weights).resolve()
+
+
+def test_a_recorded_weights_path_inside_the_working_directory_is_relative(tmp_path, monkeypatch):
+    from model.evaluate import portable_path
+
+    (tmp_path / "w").mkdir()
+    monkeypatch.chdir(tmp_path)
+    assert portable_path(tmp_path / "w") == "w"
+    assert portable_path("/elsewhere/w") == "/elsewhere/w"
 
 
 def test_cli_evaluate_prints_the_table_and_writes_json(data, compact_weights, tmp_path, capsys):
