@@ -57,7 +57,9 @@ _SOFT_RIM_PX = 1.5  # a crisp mask measures ~0.5 px, an antialiased one ~0.75: w
 PIXEL_INSET = 0.5  # px: a pixel whose centre is inside the returned circle lies wholly inside the rim
 _MAX_INSET = 0.04  # of r: the detected circle never gives up more of the disc than this
 RIM_BAND_PX = 1.0  # inside a detected circle, border-dark pixels this close to it are completed (a fit's error)
-_RIM_MARGIN = 8  # grey levels above the border's median that still count as border
+_RIM_MARGIN = 8  # grey levels above the border's level that still count as border
+_BORDER_RING = 0.06  # of r: the ring beyond a detected circle read for the border's level (a soft rim is ≤ 0.04)
+_BORDER_SAMPLES = 4096
 MIN_OBSERVED_PIXELS = 128  # below this nothing is left to complete from; the smallest frame the decoder
 # accepts (16×16, model.imageio.MIN_SIDE) has ~200 px in its inscribed circle, so it passes
 
@@ -350,19 +352,23 @@ def _annulus(circle: FovCircle, inner: float, outer: float, width: int, height: 
 def border_pixels_inside(
     rgb: np.ndarray, circle: FovCircle, band: float = RIM_BAND_PX
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(rows, cols) of the pixels inside a detected circle, within ``band`` px of its rim, that are as dark as the
-    border just beyond it (at most its median + ``_RIM_MARGIN`` in every channel).
+    """(rows, cols) of the pixels inside a detected circle, within ``band`` px of it, that are as dark as the border
+    beyond the rim (at most its level + ``_RIM_MARGIN`` in every channel).
 
     A fit good to hundredths of a pixel still puts some border pixels' centres inside the circle, and a lens' rim
     darkens to the border's black over a pixel or two: copied as observed they are black pixels in the completed
     image, and the fill carries them outwards. These are completed instead; a clean rim has none, so nothing else
-    changes.
+    changes. The border's level is a low percentile of the ring beyond the circle: a detected circle lies inside
+    the rim by half a pixel and a soft rim's width (``detect_fov``), so that ring begins with some of the scene.
     """
     height, width = rgb.shape[:2]
-    out_rows, out_cols = _annulus(circle, circle.r, circle.r + band, width, height)
+    out_rows, out_cols = _annulus(
+        circle, circle.r + 1.0, circle.r + 1.0 + max(3.0, _BORDER_RING * circle.r), width, height
+    )
     if out_rows.size < _MIN_RIM_POINTS:
         return out_rows, out_cols  # the rim is (almost) all beyond the frame: no border to compare with
-    level = np.median(rgb[out_rows, out_cols].max(axis=1)) + _RIM_MARGIN
+    step = max(1, out_rows.size // _BORDER_SAMPLES)
+    level = np.percentile(rgb[out_rows[::step], out_cols[::step]].max(axis=1), 25) + _RIM_MARGIN
     rows, cols = _annulus(circle, circle.r - band, circle.r, width, height)
     dark = rgb[rows, cols].max(axis=1) <= level
     return rows[dark], cols[dark]

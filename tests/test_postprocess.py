@@ -255,9 +255,11 @@ def test_border_pixels_a_detected_circle_takes_in_are_completed_and_a_given_circ
     assert not given.blind_mask[taken_in].any()
 
 
-def test_a_clean_detected_rim_changes_no_observed_pixel():
+@pytest.mark.parametrize("inside_by", [0.3, 0.9, 3.0])
+def test_a_clean_detected_rim_changes_no_observed_pixel(inside_by):
+    # a detected circle lies inside the rim (half a pixel, a soft rim's width): the scene just beyond it is no border
     width, height, cx, cy, r = 320, 240, 161.3, 118.6, 100.0
     rgb = fisheye_frame(width, height, cx, cy, r)
-    circle = FovCircle(cx, cy, r - 0.3)
+    circle = FovCircle(cx, cy, r - inside_by)
     detected = finish_frame(prepare_array(rgb, 64, circle, "detected"), *random_outputs(64))
     assert np.array_equal(detected.blind_mask == 0, inside_circle_mask(circle, width, height))
