@@ -194,28 +194,30 @@ def _looks_like_disc(region: np.ndarray, rim: np.ndarray, cx: float, cy: float, 
     )
 
 
-def _refine_on_rays(luma: np.ndarray, coarse: FovCircle, band: float) -> FovCircle:
-    """Sub-pixel rim points along radial rays at full resolution, refitted; coarse if that fails."""
+def _ray_profiles(luma: np.ndarray, circle: FovCircle, offsets: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """Luminance [rays, offsets] sampled along ``_RAYS`` radial rays at radii r + ``offsets``, and the rays' angles;
+    only rays whose whole profile lies in the frame (a clipped rim is no edge of the disc). None: too few."""
     height, width = luma.shape
     angles = np.linspace(0.0, 2 * np.pi, _RAYS, endpoint=False)
-    step = 0.25
-    offsets = np.arange(-band, band + step, step)
-    radii = coarse.r + offsets
-    xs = coarse.cx + np.cos(angles)[:, None] * radii[None, :]
-    ys = coarse.cy + np.sin(angles)[:, None] * radii[None, :]
-    # Keep rays whose whole profile is inside the frame (a clipped rim is not an edge of the disc).
+    radii = circle.r + offsets
+    xs = circle.cx + np.cos(angles)[:, None] * radii[None, :]
+    ys = circle.cy + np.sin(angles)[:, None] * radii[None, :]
     inside = (xs.min(1) >= 0.5) & (xs.max(1) <= width - 0.5) & (ys.min(1) >= 0.5) & (ys.max(1) <= height - 0.5)
     if inside.sum() < _MIN_RIM_POINTS:
-        return coarse
-    xs, ys, angles = xs[inside], ys[inside], angles[inside]
+        return None
     # remap samples at pixel-index coordinates: continuous coordinate minus the half-pixel offset.
-    profile = cv2.remap(
-        luma,
-        (xs - 0.5).astype(np.float32),
-        (ys - 0.5).astype(np.float32),
-        cv2.INTER_LINEAR,
-        borderMode=cv2.BORDER_REPLICATE,
-    )
+    map_x, map_y = (xs[inside] - 0.5).astype(np.float32), (ys[inside] - 0.5).astype(np.float32)
+    return cv2.remap(luma, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE), angles[inside]
+
+
+def _refine_on_rays(luma: np.ndarray, coarse: FovCircle, band: float) -> FovCircle:
+    """Sub-pixel rim points along radial rays at full resolution, refitted; coarse if that fails."""
+    step = 0.25
+    offsets = np.arange(-band, band + step, step)
+    rays = _ray_profiles(luma, coarse, offsets)
+    if rays is None:
+        return coarse
+    profile, angles = rays
     quarter = max(2, len(offsets) // 4)
     level_in = np.median(profile[:, :quarter], axis=1)
     level_out = np.median(profile[:, -quarter:], axis=1)
@@ -254,20 +256,13 @@ def rim_width(luma: np.ndarray, rim: FovCircle) -> float | None:
     0.4 px (the bilinear profile's ramp), a lens' vignetted or blurred rim several px; the median over the rays
     ignores scene content.
     """
-    height, width = luma.shape
     step = 0.25
     reach = max(4.0, _RIM_REACH * rim.r)
     offsets = np.arange(-reach, 2.0 + step, step)
-    angles = np.linspace(0.0, 2 * np.pi, _RAYS, endpoint=False)
-    radii = rim.r + offsets
-    xs = rim.cx + np.cos(angles)[:, None] * radii[None, :]
-    ys = rim.cy + np.sin(angles)[:, None] * radii[None, :]
-    inside = (xs.min(1) >= 0.5) & (xs.max(1) <= width - 0.5) & (ys.min(1) >= 0.5) & (ys.max(1) <= height - 0.5)
-    if inside.sum() < _MIN_RIM_POINTS:
+    rays = _ray_profiles(luma, rim, offsets)
+    if rays is None:
         return None
-    profile = cv2.remap(
-        luma, (xs[inside] - 0.5).astype(np.float32), (ys[inside] - 0.5).astype(np.float32), cv2.INTER_LINEAR
-    )
+    profile = rays[0]
     scene = np.median(profile[:, offsets <= -0.6 * reach], axis=1)
     black = np.median(profile[:, offsets >= 1.0], axis=1)
     usable = scene - black > 8.0
