@@ -43,7 +43,13 @@ def make_matmul(option: Candidate) -> MatmulRuntime:
 @pytest.fixture
 def neighbours() -> Iterator[list[subprocess.Popen]]:
     """A busy-loop process per core: the machine a test suite or a batch job leaves a probe."""
-    spinners = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(os.cpu_count() or 1)]
+    spin = "print('spinning', flush=True)\nwhile True: pass"
+    spinners = [
+        subprocess.Popen([sys.executable, "-c", spin], stdout=subprocess.PIPE, text=True)
+        for _ in range(os.cpu_count() or 1)
+    ]
+    for spinner in spinners:  # busy before the probe starts: an interpreter still starting (reading a cold venv
+        spinner.stdout.readline()  # from disk) takes no CPU, and a probe of tiny matmuls is over by then
     yield spinners
     for spinner in spinners:
         spinner.kill()
