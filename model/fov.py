@@ -360,8 +360,8 @@ def border_pixels_inside(
     out_rows, out_cols = _annulus(
         circle, circle.r + 1.0, circle.r + 1.0 + max(3.0, _BORDER_RING * circle.r), width, height
     )
-    if out_rows.size < _MIN_RIM_POINTS:
-        return out_rows, out_cols  # the rim is (almost) all beyond the frame: no border to compare with
+    if out_rows.size < _MIN_RIM_POINTS:  # the rim is (almost) all beyond the frame: no border to compare with
+        return np.empty(0, np.int64), np.empty(0, np.int64)
     step = max(1, out_rows.size // _BORDER_SAMPLES)
     level = np.percentile(rgb[out_rows[::step], out_cols[::step]].max(axis=1), 25) + _RIM_MARGIN
     rows, cols = _annulus(circle, circle.r - band, circle.r, width, height)

@@ -46,14 +46,13 @@ DARK, LIT = 8, 24
 
 def coverage(width: int, height: int, cx: float, cy: float, r: float, style: str, soft_width: float) -> np.ndarray:
     """float32 [H, W] in [0, 1]: how much of each pixel the lens lets through."""
+    yy, xx = np.mgrid[0:height, 0:width].astype(np.float32)
     if style == "crisp":
-        yy, xx = np.mgrid[0:height, 0:width] + 0.5
-        return (np.hypot(xx - cx, yy - cy) < r).astype(np.float32)
+        return (np.hypot(xx + 0.5 - cx, yy + 0.5 - cy) < r).astype(np.float32)
     sub = (np.arange(4) + 0.5) / 4
     total = np.zeros((height, width), np.float32)
     for oy in sub:
         for ox in sub:
-            yy, xx = np.mgrid[0:height, 0:width].astype(np.float32)
             d = np.hypot(xx + ox - cx, yy + oy - cy)
             if style == "antialiased":
                 total += d < r
