@@ -17,8 +17,9 @@ Detection, for an RGB frame whose unobserved border is dark (the usual fisheye p
 5. The fit is refined on the full-resolution luminance along radial rays (sub-pixel mid-level
    crossing of the rim), which removes the downscaling error.
 6. The circle returned is the disc whose pixels show the scene unmixed with the border: the rim's
-   mid-level crossing less half a pixel (``PIXEL_INSET``: a pixel whose centre is inside then lies
-   wholly inside the rim, so a sensor's partly covered rim pixels are completed, not copied), and less
+   mid-level crossing less half a pixel of the served frame (``PIXEL_INSET``, also when detected on a
+   JPEG's reduced copy: a pixel whose centre is inside then lies wholly inside the rim, so a sensor's
+   partly covered rim pixels are completed, not copied), and less
    the rim's width where it is soft. ``rim_width`` measures how far inside the crossing the frame
    reaches 90 % of the scene's level (median over rays; a software mask's crisp edge ~0.5 px, an
    antialiased one ~0.75). Wider than 1.5 px is a lens' vignetted rim: its darkened pixels are
@@ -276,10 +277,12 @@ def rim_width(luma: np.ndarray, rim: FovCircle) -> float | None:
     return float(np.median(first) * step)
 
 
-def detect_fov(rgb: np.ndarray) -> tuple[FovCircle, FovSource]:
+def detect_fov(rgb: np.ndarray, pixel_scale: float = 1.0) -> tuple[FovCircle, FovSource]:
     """The fisheye FoV circle of an RGB uint8 [H, W, 3] frame and how it was found: ``"detected"``
     from a dark border, or ``"fallback"``, the inscribed circle, when none was found (a plain photo, an
-    all-black or all-white frame; see the module docstring)."""
+    all-black or all-white frame; see the module docstring). ``pixel_scale``: the served frame's pixels per
+    pixel of ``rgb`` (a JPEG's reduced copy is detected on, at 2, 4 or 8), so the half pixel given up is
+    the served frame's."""
     if rgb.ndim != 3 or rgb.shape[2] != 3:
         raise FovError(f"FoV detection needs an RGB image [H, W, 3], got shape {rgb.shape}")
     height, width = rgb.shape[:2]
@@ -291,7 +294,7 @@ def detect_fov(rgb: np.ndarray) -> tuple[FovCircle, FovSource]:
     rim = _refine_on_rays(luma, coarse, band=max(4.0, 3.0 * downscale))
     soft = rim_width(luma, rim)
     inset = soft if soft is not None and soft > _SOFT_RIM_PX else 0.0  # a lens' darkened rim: give it up (step 6)
-    inset += PIXEL_INSET
+    inset += PIXEL_INSET / pixel_scale
     return FovCircle(cx=rim.cx, cy=rim.cy, r=rim.r - min(inset, _MAX_INSET * rim.r)), "detected"
 
 

@@ -205,7 +205,7 @@ class Predictor:
                 found: dict[str, str] = {}
 
                 def detect() -> FovCircle:
-                    circle, found["source"] = detect_fov(pixels)
+                    circle, found["source"] = detect_fov(pixels, pixel_scale=factor)
                     return validate_fov_circle(scaled_circle(circle, factor), width, height)
 
                 circle, cached = self.fov_cache.circle_for(camera, width, height, detect)

@@ -167,7 +167,7 @@ def prepare_decoded(
         if find_circle is not None:
             fov_circle, fov_source = find_circle(source, factor, frame.width, frame.height)
         else:
-            found, fov_source = detect_fov(source)
+            found, fov_source = detect_fov(source, pixel_scale=factor)
             fov_circle = scaled_circle(found, factor)
     validate_fov_circle(fov_circle, frame.width, frame.height)
     if factor == 1:

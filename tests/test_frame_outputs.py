@@ -104,6 +104,18 @@ def test_reduced_canvas_keeps_observed_pixels_exact_and_the_circle_close(camera_
     assert completion.label_map.shape == (480, 640)
 
 
+@pytest.mark.parametrize(("model_size", "reduction"), [(128, 2), (64, 4)])
+def test_a_circle_detected_on_a_reduced_copy_gives_up_half_a_served_pixel(camera_jpeg, model_size, reduction) -> None:
+    """The half pixel inside the rim (model.fov, step 6) is the served frame's, not the reduced copy's, which would
+    give up ``reduction`` / 2 px at full resolution."""
+    data, _ = camera_jpeg
+    reduced = decode_frame(data, MAX_PIXELS, model_size=model_size)
+    assert reduced.reduction == reduction
+    from_full = prepare_decoded(decode_frame(data, MAX_PIXELS), model_size).geometry.fov_circle
+    from_reduced = prepare_decoded(reduced, model_size).geometry.fov_circle
+    assert abs(from_reduced.r - from_full.r) < 0.15, (from_reduced, from_full)
+
+
 def test_labels_only_needs_no_full_resolution_pixels(camera_jpeg) -> None:
     data, _ = camera_jpeg
     frame = decode_frame(data, MAX_PIXELS, model_size=64, full_resolution=False)
