@@ -18,9 +18,12 @@ Decisions:
   fill), so an untrained residual gives the full-resolution classical fill, not its 256 px blur.
 - Every blind pixel gets content (``model.blend``): the model's ring mixed with a classical fill
   inside the canvas by the weights' calibrated blend table, the fill alone beyond it (the side
-  bands of a non-square camera frame, clipped circles). Pixels outside the canvas have no model
-  output: label 255 (void) and confidence 0. ``Completion.source_map`` says per pixel what the
-  completed image holds (observed, model, fill); ``summarize`` reports the fractions.
+  bands of a non-square camera frame, clipped circles). ``Completion.source_map`` says per pixel what
+  the completed image holds (observed, model, fill); ``summarize`` reports the fractions.
+- Pixels outside the canvas have no model output, so their confidence is 0, and their label is filled
+  too: that of the nearest canvas pixel (edge replication; the canvas is an axis-aligned rectangle).
+  On SynthStreet-BF's calibration frames cut to 16:9, that extension of the true canvas labels is right
+  on 73 % of the side bands' pixels (a radial one on 71 %, void on none): ``scripts/side_band_labels.py``.
 """
 
 from __future__ import annotations
@@ -55,6 +58,17 @@ def _region(geometry: FrameGeometry) -> tuple[int, int, int, int]:
     width, height = geometry.input_size
     left, top, right, bottom = geometry.crop_box
     return max(left, 0), max(top, 0), min(right, width), min(bottom, height)
+
+
+def labels_beyond_canvas(label_map: np.ndarray, region: tuple[int, int, int, int]) -> np.ndarray:
+    """uint8 [H, W]: ``label_map`` with each pixel outside ``region`` (the canvas in the frame) given the label
+    of the region's nearest pixel, so a camera frame's side bands carry the scene's labels, not void."""
+    height, width = label_map.shape
+    x0, y0, x1, y1 = region
+    if x1 <= x0 or y1 <= y0 or (x0, y0, x1, y1) == (0, 0, width, height):
+        return label_map
+    inside = np.ascontiguousarray(label_map[y0:y1, x0:x1])
+    return cv2.copyMakeBorder(inside, y0, height - y1, x0, width - x1, cv2.BORDER_REPLICATE)
 
 
 def _sample_axis(start: int, stop: int, origin: int, scale: float, size: int) -> tuple[np.ndarray, ...]:
@@ -331,6 +345,7 @@ def finish_frame(
     confidence[y0:y1, x0:x1] = confidence_region
     if not policy.void_beyond_fov and logits.shape[0] > NUM_CLASSES:
         _no_void_beyond_fov(logits, max_logit, top_probability, geometry, region, blind_mask, label_map, confidence)
+    label_map = labels_beyond_canvas(label_map, region)
 
     circle = geometry.fov_circle
     # only a calibrated table reads the radius; the model / fill modes are constant weights
@@ -404,9 +419,9 @@ def _class_fractions(histogram: np.ndarray) -> dict[str, float]:
 def summarize(completion: Completion) -> dict[str, object]:
     """Per-frame metrics: blind fraction, class pixel fractions and mean confidence in / beyond the FoV.
 
-    "Beyond the FoV" means the blind pixels the model completed (inside the canvas); blind pixels
-    outside the canvas are reported only as ``uncovered_fraction``. Each region is a mask read by
-    OpenCV's masked histogram and mean (no copies of the selected pixels).
+    "Beyond the FoV" means the blind pixels the model completed (inside the canvas); the class fractions
+    and confidences leave out the blind pixels outside it, whose labels are the canvas edge's, not the
+    model's. Each region is a mask read by OpenCV's masked histogram and mean (no copies of the selected pixels).
     """
     codes = _region_codes(completion)
     labels, confidence = completion.label_map, completion.confidence

@@ -81,7 +81,8 @@ def test_every_pixel_of_a_camera_frame_is_completed_with_exact_source_fractions(
     beyond_square[max(top, 0) : top + side, max(left, 0) : left + side] = False  # the canvas, clipped to the frame
     assert beyond_square.any() and np.all(sources[beyond_square] == SOURCE_FILL)
     labels = completion.label_map  # the scene goes on beyond the circle: no void learned from training corners
-    assert not np.any(labels[blind & ~beyond_square] == VOID) and np.all(labels[beyond_square] == VOID)
+    assert not np.any(labels[blind] == VOID)  # nor beyond the canvas, where the nearest canvas label goes on
+    assert np.all(completion.confidence[beyond_square] == 0.0)  # which is no model output
     # the ground truth has no pixel darker than 60: a completion that continues the scene has none either
     assert completed[blind].max(axis=1).min() >= 40
     error = completed[blind].astype(np.float64) - truth[blind]

@@ -339,47 +339,53 @@ COUNT_PIXELS = """img => {
 }"""
 
 
-def _camera_frame() -> dict:
-    """A sample padded to a 4:3 camera frame: the side bands lie beyond the model's canvas, so they are void."""
-    import io
+@pytest.fixture(scope="module")
+def void_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[RunningServer]:
+    """The server on the default's weights with their learned void kept (blend.json ``void_beyond_fov`` true, as
+    weights calibrated before that rule have it): the segmentation then has void corners for the page to draw."""
+    import json
 
-    import numpy as np
-    from PIL import Image
+    from model.blend import BLEND_FILE
+    from model.weights import EMBEDDED_DEFAULT
 
-    with Image.open(_sample_paths()[0]) as sample:
-        square = np.asarray(sample.convert("RGB"))
-    side = square.shape[0]
-    frame = np.zeros((side, side * 4 // 3, 3), np.uint8)
-    frame[:, (frame.shape[1] - side) // 2 :][:, :side] = square
-    data = io.BytesIO()
-    Image.fromarray(frame).save(data, format="PNG")
-    return {"name": "camera.png", "mimeType": "image/png", "buffer": data.getvalue()}
+    _require(CHROMIUM.exists(), f"{CHROMIUM} is not installed (Debian packages chromium, chromium-driver)")
+    assert (EMBEDDED_DEFAULT / BLEND_FILE).is_file(), f"{EMBEDDED_DEFAULT} has no {BLEND_FILE}"
+    folder = tmp_path_factory.mktemp("void-server")
+    weights = folder / "weights"
+    weights.mkdir()
+    for path in EMBEDDED_DEFAULT.iterdir():
+        if path.is_file() and path.name != BLEND_FILE:
+            (weights / path.name).symlink_to(path)
+    blend = json.loads((EMBEDDED_DEFAULT / BLEND_FILE).read_text())
+    (weights / BLEND_FILE).write_text(json.dumps({**blend, "void_beyond_fov": True}))
+    with serve_entry_command(folder, {"FISHDREAMER_WEIGHTS": str(weights)}) as running:
+        yield running
 
 
-def test_void_is_not_drawn_black_like_the_border(page, server: RunningServer) -> None:
-    page.goto(server.base_url + "/")
-    page.set_input_files("#image-file", files=[_camera_frame()])
-    page.click("#complete-button")
-    page.wait_for_function(RESULT_OR_ERROR_SHOWN, timeout=RESULT_TIMEOUT_MS)
-    assert page.is_hidden("#error"), page.inner_text("#error")
-    black_served, _ = page.eval_on_selector(
-        "#download-label-color",
-        "a => new Promise(ok => { const img = new Image(); img.onload = () => ok(img); img.src = a.href; })"
-        ".then(img => (" + COUNT_PIXELS + ")(img))",
-    )
-    assert black_served > 0, "precondition: the service's segmentation has void (black) pixels"
-    black, checker = page.eval_on_selector("#label-image", COUNT_PIXELS)
-    assert black == 0 and checker == black_served, (black, checker, black_served)
-    legend = dict(
-        page.eval_on_selector_all(
-            "#legend tbody tr",
-            "rows => rows.map(r => [r.cells[1].textContent, r.cells[0].firstChild.style.background])",
+def test_void_is_not_drawn_black_like_the_border(void_server: RunningServer, tmp_path: Path) -> None:
+    with open_page(void_server, tmp_path) as page:
+        page.goto(void_server.base_url + "/")
+        page.set_input_files("#image-file", files=[str(_sample_paths()[0])])
+        page.click("#complete-button")
+        page.wait_for_function(RESULT_OR_ERROR_SHOWN, timeout=RESULT_TIMEOUT_MS)
+        assert page.is_hidden("#error"), page.inner_text("#error")
+        black_served, _ = page.eval_on_selector(
+            "#download-label-color",
+            "a => new Promise(ok => { const img = new Image(); img.onload = () => ok(img); img.src = a.href; })"
+            ".then(img => (" + COUNT_PIXELS + ")(img))",
         )
-    )
-    # the legend counts the pixels the model labelled (not the bands beyond its canvas): a void row, when there
-    # is one, gets the checkerboard swatch too; the caption keys the bands
-    assert "void" not in legend or "conic-gradient" in legend["void"], legend
-    assert "checkered" in page.inner_text("#results figcaption >> nth=2")
+        assert black_served > 0, "precondition: the service's segmentation has void (black) pixels"
+        black, checker = page.eval_on_selector("#label-image", COUNT_PIXELS)
+        assert black == 0 and checker == black_served, (black, checker, black_served)
+        legend = dict(
+            page.eval_on_selector_all(
+                "#legend tbody tr",
+                "rows => rows.map(r => [r.cells[1].textContent, r.cells[0].firstChild.style.background])",
+            )
+        )
+        # a void row of the legend, when there is one, gets the checkerboard swatch too; the caption keys it
+        assert "void" not in legend or "conic-gradient" in legend["void"], legend
+        assert "checkered" in page.inner_text("#results figcaption >> nth=2")
 
 
 def _plain_photo() -> dict:

@@ -85,7 +85,10 @@ def test_blind_pixels_get_the_clipped_model_image_in_the_canvas_and_the_fill_bey
     beyond = ~in_canvas
     expected_fill = frame_fill(rgb, completion.blind_mask, BlendPolicy().fill_long_side)
     assert np.array_equal(completion.completed_image[beyond], expected_fill[beyond])
-    assert np.all(completion.label_map[beyond] == VOID)
+    # no model output there: confidence 0, and each label that of the canvas pixel nearest it
+    rows = np.clip(np.arange(height), y0, y1 - 1)[:, None]
+    cols = np.clip(np.arange(width), x0, x1 - 1)[None, :]
+    assert np.array_equal(completion.label_map[beyond], completion.label_map[rows, cols][beyond])
     assert np.all(completion.confidence[beyond] == 0.0)
     assert np.array_equal(completion.source_map, np.where(blind, np.where(in_canvas, 1, 2), 0))
     extras = completion.extras
@@ -190,11 +193,12 @@ def test_without_void_beyond_the_fov_the_labels_there_are_the_best_real_class_an
     blind = after.blind_mask.astype(bool)
     inside = ~blind
     canvas = np.zeros_like(inside)
-    canvas[4:76, 24:96] = True  # the circle's bounding square: the labels beyond it are void by design (no model)
+    canvas[4:76, 24:96] = True  # the circle's bounding square: beyond it each label is that of its nearest pixel
     beyond = blind & canvas
     assert (before.label_map[beyond] == VOID).all()  # the learned void corners, as before
     assert (after.label_map[beyond] == 8).all()  # the best real class there
-    assert (after.label_map[~canvas] == VOID).all()
+    nearest = after.label_map[np.clip(np.arange(80), 4, 75)[:, None], np.clip(np.arange(120), 24, 95)[None, :]]
+    np.testing.assert_array_equal(after.label_map[~canvas], nearest[~canvas])
     np.testing.assert_array_equal(after.label_map[inside], before.label_map[inside])
     assert (after.label_map[inside] == VOID).any()  # void in the FoV stays the model's to say
     np.testing.assert_array_equal(after.completed_image, before.completed_image)
