@@ -189,9 +189,9 @@ class Predictor:
     ) -> PreparedFrame:
         """The model's canvas of one frame. With ``camera`` (a stream, a camera id) and no circle, the
         circle is detected once per camera and frame size and reused from ``fov_cache`` after that."""
-        from model.fov import detect_fov, validate_fov_circle
+        from model.fov import validate_fov_circle
         from model.imageio import rgb_array
-        from model.preprocess import prepare_decoded, scaled_circle
+        from model.preprocess import detect_decoded, prepare_decoded
 
         if not isinstance(image, DecodedFrame):
             rgb = rgb_array(image) if isinstance(image, Image.Image) else np.ascontiguousarray(image, dtype=np.uint8)
@@ -201,12 +201,13 @@ class Predictor:
         find_circle = None
         if camera is not None and fov_circle is None:
 
-            def find_circle(pixels: np.ndarray, factor: int, width: int, height: int) -> tuple[FovCircle, str]:
+            def find_circle(frame: DecodedFrame) -> tuple[FovCircle, str]:
                 found: dict[str, str] = {}
+                width, height = frame.width, frame.height
 
                 def detect() -> FovCircle:
-                    circle, found["source"] = detect_fov(pixels, pixel_scale=factor)
-                    return validate_fov_circle(scaled_circle(circle, factor), width, height)
+                    circle, found["source"] = detect_decoded(frame)
+                    return validate_fov_circle(circle, width, height)
 
                 circle, cached = self.fov_cache.circle_for(camera, width, height, detect)
                 source = "detected" if cached else found["source"]

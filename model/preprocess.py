@@ -147,28 +147,30 @@ def scaled_circle(circle: FovCircle, factor: float) -> FovCircle:
     return FovCircle(cx=circle.cx * factor, cy=circle.cy * factor, r=circle.r * factor)
 
 
+def detect_decoded(frame: DecodedFrame) -> tuple[FovCircle, FovSource]:
+    """The FoV circle of a decoded frame in its full-resolution pixels: found on its reduced copy when it has
+    one, the rim then refined and measured on the full pixels when those were decoded too (``detect_fov``)."""
+    source, factor = frame.model_source
+    return detect_fov(source, pixel_scale=factor, full=frame.rgb if factor > 1 else None)
+
+
 def prepare_decoded(
     frame: DecodedFrame,
     model_size: int,
     fov_circle: FovCircle | None = None,
     *,
-    find_circle: Callable[[np.ndarray, int, int, int], tuple[FovCircle, FovSource]] | None = None,
+    find_circle: Callable[[DecodedFrame], tuple[FovCircle, FovSource]] | None = None,
 ) -> PreparedFrame:
     """A ``DecodedFrame`` → ``PreparedFrame``; the canvas comes from its reduced copy when it has one.
 
-    ``find_circle(pixels, reduction, width, height)`` replaces plain detection when no circle is given
-    (the FoV cache); it gets the pixels detection would use, their scale-down factor and the full
-    frame's size, and returns the circle in full-resolution pixels and how it was found.
+    ``find_circle(frame)`` replaces ``detect_decoded`` when no circle is given (the FoV cache); it returns
+    the circle in full-resolution pixels and how it was found.
     """
     _check_model_size(model_size)
     source, factor = frame.model_source
     fov_source: FovSource = "given"
     if fov_circle is None:
-        if find_circle is not None:
-            fov_circle, fov_source = find_circle(source, factor, frame.width, frame.height)
-        else:
-            found, fov_source = detect_fov(source, pixel_scale=factor)
-            fov_circle = scaled_circle(found, factor)
+        fov_circle, fov_source = (find_circle or detect_decoded)(frame)
     validate_fov_circle(fov_circle, frame.width, frame.height)
     if factor == 1:
         prepared = prepare_array(source, model_size, fov_circle, fov_source)

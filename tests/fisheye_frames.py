@@ -44,3 +44,14 @@ def encoded(image: Image.Image, fmt: str = "PNG", **params) -> bytes:
     buffer = io.BytesIO()
     image.save(buffer, format=fmt, **params)
     return buffer.getvalue()
+
+
+def lens_rim_frame(width: int, height: int, cx: float, cy: float, r: float, soft: float) -> tuple[np.ndarray, ...]:
+    """A frame whose disc darkens linearly to black over its last ``soft`` px (4×4 supersampled), and that lens."""
+    scene = fisheye_frame(width, height, cx, cy, 10 * max(width, height), noise=0).astype(np.float64)
+    yy, xx = np.mgrid[0:height, 0:width].astype(np.float64)
+    lens = np.zeros((height, width))
+    for oy in (np.arange(4) + 0.5) / 4:
+        for ox in (np.arange(4) + 0.5) / 4:
+            lens += np.clip((r - np.hypot(xx + ox - cx, yy + oy - cy)) / soft, 0, 1) / 16
+    return np.rint(scene * lens[..., None]).astype(np.uint8), lens

@@ -20,7 +20,7 @@ from model.fov import (
     validate_fov_circle,
 )
 from model.frame import FovCircle
-from tests.fisheye_frames import encoded, fisheye_frame, random_rgb
+from tests.fisheye_frames import encoded, fisheye_frame, lens_rim_frame, random_rgb
 
 TOLERANCE_PX = 0.5
 
@@ -173,17 +173,6 @@ def test_valid_circles_pass_through():
 def test_unusable_circles_are_refused_with_a_reason(circle, message):
     with pytest.raises(FovError, match=message):
         validate_fov_circle(circle, 320, 240)
-
-
-def lens_rim_frame(width: int, height: int, cx: float, cy: float, r: float, soft: float) -> tuple[np.ndarray, ...]:
-    """A frame whose disc darkens linearly to black over its last ``soft`` px (4×4 supersampled), and that lens."""
-    scene = fisheye_frame(width, height, cx, cy, 10 * max(width, height), noise=0).astype(np.float64)
-    yy, xx = np.mgrid[0:height, 0:width].astype(np.float64)
-    lens = np.zeros((height, width))
-    for oy in (np.arange(4) + 0.5) / 4:
-        for ox in (np.arange(4) + 0.5) / 4:
-            lens += np.clip((r - np.hypot(xx + ox - cx, yy + oy - cy)) / soft, 0, 1) / 16
-    return np.rint(scene * lens[..., None]).astype(np.uint8), lens
 
 
 @pytest.mark.parametrize("soft", [4.0, 9.0])

@@ -29,7 +29,7 @@ from model.imageio import decode_image, decode_label_png
 from model.labels import MODEL_NUM_CLASSES, colorize
 from model.postprocess import finish_frame
 from model.preprocess import prepare_decoded
-from tests.fisheye_frames import encoded, fisheye_frame, random_rgb
+from tests.fisheye_frames import encoded, fisheye_frame, lens_rim_frame, random_rgb
 
 MAX_PIXELS = 4096 * 4096
 MODEL_SIZE = 64
@@ -116,6 +116,20 @@ def test_a_circle_detected_on_a_reduced_copy_gives_up_half_a_served_pixel(camera
     assert abs(from_reduced.r - from_full.r) < 0.15, (from_reduced, from_full)
 
 
+@pytest.mark.parametrize(("model_size", "reduction"), [(128, 2), (64, 4)])
+def test_a_soft_rim_found_on_a_reduced_copy_is_measured_and_given_up_at_full_resolution(model_size, reduction):
+    """A 4 px soft rim is 1 px at 1/4, where it reads as crisp; measured on the full pixels it is given up as in a
+    PNG (model.fov, step 6), so no darkened pixel is called observed."""
+    frame, lens = lens_rim_frame(640, 480, 321.3, 238.6, 220.0, 4.0)
+    reduced = decode_frame(encoded(Image.fromarray(frame), "JPEG", quality=95), MAX_PIXELS, model_size=model_size)
+    assert reduced.reduction == reduction
+    from_png = prepare_decoded(decode_frame(encoded(Image.fromarray(frame)), MAX_PIXELS), model_size)
+    circle = prepare_decoded(reduced, model_size).geometry.fov_circle
+    assert abs(circle.r - from_png.geometry.fov_circle.r) < 0.25, (circle, from_png.geometry.fov_circle)
+    observed = inside_circle_mask(circle, 640, 480)
+    assert lens[observed].min() >= 0.85, f"r={circle.r:.2f}: an observed pixel lets {lens[observed].min():.2f} through"
+
+
 def test_labels_only_needs_no_full_resolution_pixels(camera_jpeg) -> None:
     data, _ = camera_jpeg
     frame = decode_frame(data, MAX_PIXELS, model_size=64, full_resolution=False)
@@ -178,9 +192,9 @@ def test_predictor_reuses_a_cameras_circle_until_reset(compact_weights, monkeypa
     detections: list[tuple[int, int]] = []
     real_detect = fov.detect_fov
 
-    def counting(rgb: np.ndarray) -> tuple[FovCircle, str]:
+    def counting(rgb: np.ndarray, **options) -> tuple[FovCircle, str]:
         detections.append(rgb.shape[:2])
-        return real_detect(rgb)
+        return real_detect(rgb, **options)
 
     monkeypatch.setattr(fov, "detect_fov", counting)
     monkeypatch.setattr(preprocess, "detect_fov", counting)
