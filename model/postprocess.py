@@ -21,7 +21,8 @@ Decisions:
   bands of a non-square camera frame, clipped circles). ``Completion.source_map`` says per pixel what
   the completed image holds (observed, model, fill); ``summarize`` reports the fractions.
 - Pixels outside the canvas have no model output, so their confidence is 0, and their label is filled
-  too: that of the nearest canvas pixel (edge replication; the canvas is an axis-aligned rectangle).
+  too: that of the nearest canvas pixel (edge replication; the canvas is an axis-aligned rectangle), a
+  real class where the blend allows no void beyond the FoV.
   On SynthStreet-BF's calibration frames cut to 16:9, that extension of the true canvas labels is right
   on 73 % of the side bands' pixels (a radial one on 71 %, void on none): ``scripts/side_band_labels.py``.
 """
@@ -60,15 +61,26 @@ def _region(geometry: FrameGeometry) -> tuple[int, int, int, int]:
     return max(left, 0), max(top, 0), min(right, width), min(bottom, height)
 
 
-def labels_beyond_canvas(label_map: np.ndarray, region: tuple[int, int, int, int]) -> np.ndarray:
+def labels_beyond_canvas(label_map: np.ndarray, region: tuple[int, int, int, int], void: bool = True) -> np.ndarray:
     """uint8 [H, W]: ``label_map`` with each pixel outside ``region`` (the canvas in the frame) given the label
-    of the region's nearest pixel, so a camera frame's side bands carry the scene's labels, not void."""
+    of the region's nearest pixel, so a camera frame's side bands carry the scene's labels, not void. With
+    ``void`` false (the blend's ``void_beyond_fov``), an edge pixel the model called void (an observed one where
+    the circle touches the canvas' side) passes on the nearest real label instead: the bands are blind."""
     height, width = label_map.shape
     x0, y0, x1, y1 = region
     if x1 <= x0 or y1 <= y0 or (x0, y0, x1, y1) == (0, 0, width, height):
         return label_map
     inside = np.ascontiguousarray(label_map[y0:y1, x0:x1])
-    return cv2.copyMakeBorder(inside, y0, height - y1, x0, width - x1, cv2.BORDER_REPLICATE)
+    edges = (inside[:, 0], inside[:, -1], inside[0], inside[-1])
+    if not void and any((edge == VOID).any() for edge in edges) and not (inside == VOID).all():
+        _, nearest = cv2.distanceTransformWithLabels(
+            (inside != VOID).astype(np.uint8) ^ 1, cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_PIXEL
+        )  # fmt: skip
+        rows, cols = np.nonzero(inside != VOID)  # DIST_LABEL_PIXEL numbers the zero pixels in row-major order
+        inside = inside[rows[nearest - 1], cols[nearest - 1]]
+    out = cv2.copyMakeBorder(inside, y0, height - y1, x0, width - x1, cv2.BORDER_REPLICATE)
+    out[y0:y1, x0:x1] = label_map[y0:y1, x0:x1]
+    return out
 
 
 def _sample_axis(start: int, stop: int, origin: int, scale: float, size: int) -> tuple[np.ndarray, ...]:
@@ -345,7 +357,7 @@ def finish_frame(
     confidence[y0:y1, x0:x1] = confidence_region
     if not policy.void_beyond_fov and logits.shape[0] > NUM_CLASSES:
         _no_void_beyond_fov(logits, max_logit, top_probability, geometry, region, blind_mask, label_map, confidence)
-    label_map = labels_beyond_canvas(label_map, region)
+    label_map = labels_beyond_canvas(label_map, region, policy.void_beyond_fov)
 
     circle = geometry.fov_circle
     # only a calibrated table reads the radius; the model / fill modes are constant weights

@@ -834,8 +834,8 @@ def test_stalled_probe_messages_are_bounded_and_probes_still_answered(grpc_guard
             connection.close()
     # Unbounded, 24 × 31 MiB (744 MiB) were taken in and held (+758 MiB measured); now at most PROBE_CALLS
     # messages are in receipt at once, each for at most the header timeout (+225 MiB measured on a loaded host,
-    # where a timed-out message's buffer may outlive its successor's start: the slack is for that; 7 held at
-    # once would add ~320 MiB by the same arithmetic, 4 × 31 MiB and ~100 MiB of overhead)
+    # where a timed-out message's buffer may outlive its successor's start: the slack is for that). By the same
+    # arithmetic (31 MiB a message, ~100 MiB of overhead) it fails no cap and a cap of 7 or more, not one of 5-6.
     assert growth < PROBE_CALLS * 32 + 160, f"server RSS grew {growth:.0f} MiB; {sum(sent) >> 20} MiB were sent"
     watch.assert_responsive()
     assert "the request message did not arrive within" in server.log() or any(c.resets for c in connections)

@@ -346,9 +346,11 @@ def void_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[RunningSer
     import json
 
     from model.blend import BLEND_FILE
-    from model.weights import EMBEDDED_DEFAULT
+    from model.weights import EMBEDDED_DEFAULT, TENSORS_FILE
 
     _require(CHROMIUM.exists(), f"{CHROMIUM} is not installed (Debian packages chromium, chromium-driver)")
+    if not (EMBEDDED_DEFAULT / TENSORS_FILE).is_file():
+        pytest.skip(f"{EMBEDDED_DEFAULT} has no weights yet: the learned void is theirs")
     assert (EMBEDDED_DEFAULT / BLEND_FILE).is_file(), f"{EMBEDDED_DEFAULT} has no {BLEND_FILE}"
     folder = tmp_path_factory.mktemp("void-server")
     weights = folder / "weights"

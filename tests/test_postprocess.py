@@ -197,8 +197,18 @@ def test_without_void_beyond_the_fov_the_labels_there_are_the_best_real_class_an
     beyond = blind & canvas
     assert (before.label_map[beyond] == VOID).all()  # the learned void corners, as before
     assert (after.label_map[beyond] == 8).all()  # the best real class there
+    # beyond it, where the model said nothing, each label is the nearest canvas pixel's, and never void: where the
+    # circle touches the canvas' side the edge pixel is observed and void, and the nearest real label goes on
     nearest = after.label_map[np.clip(np.arange(80), 4, 75)[:, None], np.clip(np.arange(120), 24, 95)[None, :]]
-    np.testing.assert_array_equal(after.label_map[~canvas], nearest[~canvas])
+    bands = ~canvas
+    assert (nearest[bands] == VOID).any() and not (after.label_map[bands] == VOID).any()
+    real = bands & (nearest != VOID)
+    np.testing.assert_array_equal(after.label_map[real], nearest[real])
+    assert set(np.unique(after.label_map[bands & (nearest == VOID)])) == {8}
+    kept = before.label_map  # void_beyond_fov true: the model's void at the edge goes on, as everything else
+    np.testing.assert_array_equal(
+        kept[bands], kept[np.clip(np.arange(80), 4, 75)[:, None], np.clip(np.arange(120), 24, 95)[None, :]][bands]
+    )
     np.testing.assert_array_equal(after.label_map[inside], before.label_map[inside])
     assert (after.label_map[inside] == VOID).any()  # void in the FoV stays the model's to say
     np.testing.assert_array_equal(after.completed_image, before.completed_image)
