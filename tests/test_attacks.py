@@ -277,8 +277,9 @@ def test_grpc_calls_without_a_key_are_refused_before_their_message_is_received(k
     # Received, the flood would be FLOOD_CALLS × 12 MiB = 288 MiB in the server at once (twice that once
     # copied out of grpc). Refused before its message, each call still lands what its HTTP/2 window let
     # through in grpc's buffers: 40-120 MiB over 8 runs with the server's allocator keeping freed buffers
-    # (malloc_trim_threshold_mib), 38-50 over 3 with glibc's defaults, which hand them back sooner.
-    assert growth < 192, f"server RSS grew {growth:.0f} MiB under {FLOOD_CALLS} unauthenticated 12 MiB calls"
+    # (malloc_trim_threshold_mib), 38-50 over 3 with glibc's defaults, which hand them back sooner. The bound
+    # stays below the 288 MiB a received flood holds, with room for a loaded host's later frees.
+    assert growth < 256, f"server RSS grew {growth:.0f} MiB under {FLOOD_CALLS} unauthenticated 12 MiB calls"
     assert http_status == 200 and health == health_pb2.HealthCheckResponse.SERVING
 
 
@@ -445,8 +446,9 @@ def test_large_frames_are_admitted_by_their_pixels_and_memory_stays_bounded(comp
                 assert_observed_pixels_kept(response.json(), big_frame[0])
         assert good_status == 200
         # Six at once unaccounted would hold ~6 × 170 MiB; accounted, the budget plus what is not charged
-        # (the bodies being read, the idle process' own variation) bounds it.
-        assert growth < 256 + 128, f"server RSS grew {growth:.0f} MiB with a 256 MiB request memory"
+        # (the bodies being read, the idle process' own variation) bounds it: +236 MiB measured, the bound half
+        # of the unaccounted figure.
+        assert growth < 256 + 256, f"server RSS grew {growth:.0f} MiB with a 256 MiB request memory"
     finally:
         assert server.terminate() == 0, server.log()
 

@@ -50,7 +50,7 @@ def guarded(compact_weights, tmp_path_factory):
         max_batch_size=1,
         max_batch_delay_ms=0,
         max_queue=1,
-        fault_injection="hang@1:3",  # the first batch holds the queue's one place for 3 s
+        fault_injection="hang@1:10",  # the first batch holds the queue's one place for 10 s: time for two refusals
     )
     server.cert = cert
     yield server

@@ -238,15 +238,19 @@ def test_a_full_server_refuses_before_decoding(compact_weights):
     # Capacity = max queue 2 (held requests, wherever they are). The first batch hangs, so two requests
     # fill the server for a while.
     server = start_server(
-        compact_weights, max_batch_size=1, max_batch_delay_ms=0, max_queue=2, fault_injection="hang@1:4"
+        compact_weights, max_batch_size=1, max_batch_delay_ms=0, max_queue=2, fault_injection="hang@1:10"
     )
     try:
         images = [fisheye_png((64, 56), seed=725 + i) for i in range(2)]
 
+        def both_inside() -> bool:
+            hung = "injected fault: batch 1 hangs" in server.log()
+            return hung and metric(server.url, "fishdreamer_queue_depth") == 1
+
         async def fill_then_probe() -> tuple[list[httpx.Response], httpx.Response, object]:
             async with httpx.AsyncClient(base_url=server.url, timeout=60) as http:
                 filling = [asyncio.ensure_future(http.post("/complete", content=im, headers=PNG)) for im in images]
-                await asyncio.sleep(1.0)  # both inside: one in the hung batch, one queued
+                await asyncio.to_thread(wait_until, both_inside)  # one in the hung batch, one queued
                 garbage = b"not an image at all" * 10
                 probe = await http.post("/complete", content=garbage, headers=PNG)
                 grpc_probe = await _grpc_complete(server.grpc_address, garbage, "probe")
@@ -270,7 +274,9 @@ def test_a_full_server_refuses_before_decoding(compact_weights):
 # --- clients that go away -------------------------------------------------------------------------
 def test_a_client_that_disconnects_frees_its_queue_slot(compact_weights):
     # A queue of two and a long batch delay: frames sit in the queue, so the slots are visible.
-    server = start_server(compact_weights, max_batch_size=8, max_batch_delay_ms=4000, batch_wait="delay", max_queue=2)
+    # The window opens with the first frame and its cancellation does not restart it: 10 s leaves a busy host
+    # time for every step before the last request joins the second frame's batch (0.47 s of 4 s on a quiet one).
+    server = start_server(compact_weights, max_batch_size=8, max_batch_delay_ms=10_000, batch_wait="delay", max_queue=2)
     try:
         image = fisheye_png((64, 56), seed=730)
         queue_depth = "fishdreamer_queue_depth"

@@ -246,7 +246,9 @@ def test_operational_endpoints(client):
 
 
 def test_http_and_grpc_requests_share_batches(server):
-    """Two HTTP and two gRPC requests at once: a batch larger than 2 must mix the transports."""
+    """Two HTTP and two gRPC requests at once: a batch larger than 2 must mix the transports. Up to three rounds:
+    the pairs' arrival may straddle the shared server's 60 ms window (2 of 48 rounds did on a quiet host), while
+    transports that never share a batch fail every round."""
     from fishdreamer_client.grpc_gen import fishdreamer_pb2 as pb
     from fishdreamer_client.grpc_gen import fishdreamer_pb2_grpc as pb_grpc
 
@@ -266,7 +268,12 @@ def test_http_and_grpc_requests_share_batches(server):
             )
         return [r.json()["metrics"]["batch_size"] for r in replies[:2]] + [r.metrics.batch_size for r in replies[2:]]
 
-    assert max(asyncio.run(send_all())) > 2
+    rounds = []
+    for _ in range(3):
+        rounds.append(asyncio.run(send_all()))
+        if max(rounds[-1]) > 2:
+            break
+    assert max(rounds[-1]) > 2, f"batch sizes per round (HTTP, HTTP, gRPC, gRPC): {rounds}"
 
 
 def test_a_frame_without_a_fov_border_is_answered_as_a_visible_fallback(server, client):

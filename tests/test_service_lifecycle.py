@@ -136,9 +136,11 @@ def test_overload_is_rejected_at_once_and_nothing_else_breaks(started):
 
 @pytest.mark.parametrize("stop_signal", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
 def test_stop_signal_with_requests_in_flight_loses_none(compact_weights, stop_signal):
-    # A long batch delay holds every frame in the queue for a while: the signal surely finds them in flight.
+    # A long batch delay holds every frame in the queue for a while: the signal surely finds them in flight. The
+    # window opens with the abandoned frame and is not restarted by its cancellation: 10 s, not 3, leaves a busy
+    # host time to start the clients before the first batch (0.73 s of 3 s were used on a quiet one).
     server = start_server(
-        compact_weights, max_batch_size=16, max_batch_delay_ms=3000, batch_wait="delay", drain_timeout_s=60
+        compact_weights, max_batch_size=16, max_batch_delay_ms=10_000, batch_wait="delay", drain_timeout_s=60
     )
     # First, a client that hangs up while its frame waits: the frame must leave the queue unbatched.
     abandoned = abandoned_request(server, fisheye_png((80, 80), seed=399))
