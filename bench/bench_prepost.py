@@ -30,11 +30,11 @@ from bench.loadgen import camera_frames
 from model.baselines import inpaint_opencv
 from model.blend import frame_fill, load_policy
 from model.encode import encode_grey_png, encode_image, encode_palette_png
-from model.fov import detect_fov_circle
+from model.fov import detect_fov, detect_fov_circle
 from model.frame_decode import decode_frame
 from model.labels import MODEL_NUM_CLASSES, colorize
 from model.postprocess import finish_frame, input_blind_mask, summarize
-from model.preprocess import detect_decoded, prepare_decoded
+from model.preprocess import prepare_decoded
 from model.weights import EMBEDDED_DEFAULT
 
 MAX_PIXELS = 4096 * 4096
@@ -139,8 +139,8 @@ def main() -> int:
         )
         if reduced.reduced is not None:
             add(
-                f"detect_decoded: found on the 1/{reduced.reduction} copy, rim measured at full resolution",
-                lambda r=reduced: detect_decoded(r),
+                f"detect_fov on the 1/{reduced.reduction} copy (labels only: no full pixels)",
+                lambda r=reduced: detect_fov(r.reduced, pixel_scale=r.reduction),
             )
         add(f"prepare S={size}, full-resolution canvas, given circle", lambda s=size: prepare_decoded(full, s, circle))
         add(f"prepare S={size}, reduced canvas, given circle", lambda s=size, r=reduced: prepare_decoded(r, s, circle))

@@ -17,9 +17,9 @@ Detection, for an RGB frame whose unobserved border is dark (the usual fisheye p
 5. The fit is refined on the full-resolution luminance along radial rays (sub-pixel mid-level
    crossing of the rim), which removes the downscaling error.
 6. The circle returned is the disc whose pixels show the scene unmixed with the border: the rim's
-   mid-level crossing less half a pixel of the served frame (``PIXEL_INSET``; a JPEG found on its reduced
-   copy is refined and measured on its full pixels: a pixel whose centre is inside then lies wholly
-   inside the rim, so a sensor's partly covered rim pixels are completed, not copied), and less
+   mid-level crossing less half a pixel of the served frame (``PIXEL_INSET``: a pixel whose centre is
+   inside then lies wholly inside the rim, so a sensor's partly covered rim pixels are completed, not
+   copied), and less
    the rim's width where it is soft. ``rim_width`` measures how far inside the crossing the frame
    reaches 90 % of the scene's level (median over rays; a software mask's crisp edge ~0.5 px, an
    antialiased one ~0.75). Wider than 1.5 px is a lens' vignetted rim: its darkened pixels are
@@ -68,6 +68,10 @@ MIN_OBSERVED_PIXELS = 128  # below this nothing is left to complete from; the sm
 def inscribed_circle(width: int, height: int) -> FovCircle:
     """The largest circle centred in the frame: the FoV of a frame already cropped to it."""
     return FovCircle(cx=width / 2.0, cy=height / 2.0, r=min(width, height) / 2.0)
+
+
+def scaled_circle(circle: FovCircle, factor: float) -> FovCircle:
+    return FovCircle(cx=circle.cx * factor, cy=circle.cy * factor, r=circle.r * factor)
 
 
 def luminance(rgb: np.ndarray) -> np.ndarray:
@@ -277,18 +281,15 @@ def rim_width(luma: np.ndarray, rim: FovCircle) -> float | None:
     return float(np.median(first) * step)
 
 
-def detect_fov(
-    rgb: np.ndarray, pixel_scale: float = 1.0, full: np.ndarray | None = None
-) -> tuple[FovCircle, FovSource]:
+def detect_fov(rgb: np.ndarray, pixel_scale: float = 1.0) -> tuple[FovCircle, FovSource]:
     """The fisheye FoV circle of an RGB uint8 [H, W, 3] frame and how it was found: ``"detected"``
     from a dark border, or ``"fallback"``, the inscribed circle, when none was found (a plain photo, an
     all-black or all-white frame; see the module docstring).
 
-    ``rgb`` may be a reduced copy of the served frame (a JPEG decoded at 1/2, 1/4 or 1/8): ``pixel_scale`` is
-    the served frame's pixels per pixel of ``rgb``, and the circle is returned in the served frame's pixels.
-    With ``full``, the served frame itself, the rim found on the copy is refined and its width measured on
-    ``full`` (step 6 needs the rim at the served resolution: a 4 px soft rim is 1 px at 1/4); without it they
-    are measured on the copy and the half pixel given up is still the served frame's.
+    ``rgb`` may be a reduced copy of the served frame (a JPEG decoded at 1/2, 1/4 or 1/8, when its full pixels
+    were not decoded): ``pixel_scale`` is the served frame's pixels per pixel of ``rgb``, the circle is returned
+    in the served frame's pixels, and the half pixel given up is the served frame's. A soft rim is measured at
+    the copy's resolution then, where a 4 px one at 1/4 reads as crisp: detect on the full pixels when there are.
     """
     if rgb.ndim != 3 or rgb.shape[2] != 3:
         raise FovError(f"FoV detection needs an RGB image [H, W, 3], got shape {rgb.shape}")
@@ -298,20 +299,13 @@ def detect_fov(
     luma = luminance(rgb)
     coarse = _coarse_circle(luma)
     if coarse is None:
-        fallback = inscribed_circle(width, height)
-        return FovCircle(fallback.cx * pixel_scale, fallback.cy * pixel_scale, fallback.r * pixel_scale), "fallback"
+        return scaled_circle(inscribed_circle(width, height), pixel_scale), "fallback"
     downscale = max(width, height) / min(max(width, height), _WORK_SIDE)
     rim = _refine_on_rays(luma, coarse, band=max(4.0, 3.0 * downscale))
-    scale = pixel_scale
-    if full is not None and pixel_scale > 1.0:
-        luma = luminance(full)
-        rim = FovCircle(rim.cx * pixel_scale, rim.cy * pixel_scale, rim.r * pixel_scale)
-        rim = _refine_on_rays(luma, rim, band=max(4.0, 2.0 * pixel_scale))  # the copy's rim is within a pixel of it
-        scale = 1.0
     soft = rim_width(luma, rim)
     inset = soft if soft is not None and soft > _SOFT_RIM_PX else 0.0  # a lens' darkened rim: give it up (step 6)
-    inset = inset * scale + PIXEL_INSET
-    rim = FovCircle(rim.cx * scale, rim.cy * scale, rim.r * scale)
+    rim = scaled_circle(rim, pixel_scale)
+    inset = inset * pixel_scale + PIXEL_INSET
     return FovCircle(cx=rim.cx, cy=rim.cy, r=rim.r - min(inset, _MAX_INSET * rim.r)), "detected"
 
 

@@ -70,16 +70,17 @@ def labels_beyond_canvas(label_map: np.ndarray, region: tuple[int, int, int, int
     x0, y0, x1, y1 = region
     if x1 <= x0 or y1 <= y0 or (x0, y0, x1, y1) == (0, 0, width, height):
         return label_map
-    inside = np.ascontiguousarray(label_map[y0:y1, x0:x1])
+    inside = source = np.ascontiguousarray(label_map[y0:y1, x0:x1])
     edges = (inside[:, 0], inside[:, -1], inside[0], inside[-1])
     if not void and any((edge == VOID).any() for edge in edges) and not (inside == VOID).all():
         _, nearest = cv2.distanceTransformWithLabels(
             (inside != VOID).astype(np.uint8) ^ 1, cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_PIXEL
         )  # fmt: skip
         rows, cols = np.nonzero(inside != VOID)  # DIST_LABEL_PIXEL numbers the zero pixels in row-major order
-        inside = inside[rows[nearest - 1], cols[nearest - 1]]
-    out = cv2.copyMakeBorder(inside, y0, height - y1, x0, width - x1, cv2.BORDER_REPLICATE)
-    out[y0:y1, x0:x1] = label_map[y0:y1, x0:x1]
+        source = inside[rows[nearest - 1], cols[nearest - 1]]
+    out = cv2.copyMakeBorder(source, y0, height - y1, x0, width - x1, cv2.BORDER_REPLICATE)
+    if source is not inside:
+        out[y0:y1, x0:x1] = inside  # the canvas keeps the model's labels, its void in the FoV included
     return out
 
 

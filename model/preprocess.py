@@ -22,7 +22,7 @@ import cv2
 import numpy as np
 from PIL import Image
 
-from model.fov import detect_fov, inside_circle_mask, validate_fov_circle
+from model.fov import detect_fov, inside_circle_mask, scaled_circle, validate_fov_circle
 from model.frame import FovCircle, FovSource, FrameGeometry, PreparedFrame
 from model.frame_decode import DecodedFrame
 from model.imageio import rgb_array
@@ -143,15 +143,14 @@ def prepare_array(
     return PreparedFrame(model_input=model_input, blind_mask=blind_mask, geometry=geometry, input_rgb=rgb)
 
 
-def scaled_circle(circle: FovCircle, factor: float) -> FovCircle:
-    return FovCircle(cx=circle.cx * factor, cy=circle.cy * factor, r=circle.r * factor)
-
-
 def detect_decoded(frame: DecodedFrame) -> tuple[FovCircle, FovSource]:
-    """The FoV circle of a decoded frame in its full-resolution pixels: found on its reduced copy when it has
-    one, the rim then refined and measured on the full pixels when those were decoded too (``detect_fov``)."""
+    """The FoV circle of a decoded frame in its full-resolution pixels: found on them when they were decoded
+    (as cheap as the reduced copy plus a full-resolution rim, and the rim is the served frame's), else on the
+    reduced copy (``detect_fov``'s ``pixel_scale``)."""
+    if frame.rgb is not None:
+        return detect_fov(frame.rgb)
     source, factor = frame.model_source
-    return detect_fov(source, pixel_scale=factor, full=frame.rgb if factor > 1 else None)
+    return detect_fov(source, pixel_scale=factor)
 
 
 def prepare_decoded(

@@ -30,6 +30,7 @@ from model.data.dataset import list_samples
 from model.frame import FovCircle
 from model.labels import NUM_CLASSES, VOID
 from model.metrics import ConfusionMatrix
+from model.postprocess import labels_beyond_canvas
 
 SIDE, HEIGHT = 512, 288  # the derived square's side; the 16:9 window's height
 RADIUS = HEIGHT / 2
@@ -40,53 +41,34 @@ def window(array: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(array[top : top + HEIGHT])
 
 
-def grid() -> tuple[np.ndarray, np.ndarray, tuple[int, int, int, int]]:
-    ys, xs = np.mgrid[0:HEIGHT, 0:SIDE].astype(np.float32) + 0.5
-    centre = SIDE / 2
-    canvas = (int(centre - RADIUS), 0, int(centre + RADIUS), HEIGHT)
-    return xs, ys, canvas
+YS, XS = np.mgrid[0:HEIGHT, 0:SIDE].astype(np.float32) + 0.5  # pixel centres of the 16:9 window
+X0, X1 = int(SIDE / 2 - RADIUS), int(SIDE / 2 + RADIUS)  # the canvas' columns (it spans every row)
+IN_CIRCLE = (XS - SIDE / 2) ** 2 + (YS - HEIGHT / 2) ** 2 < RADIUS**2
+BANDS = (XS < X0) | (XS >= X1)
 
 
 def clamp(labels: np.ndarray) -> np.ndarray:
-    from model.postprocess import labels_beyond_canvas
-
-    _, _, canvas = grid()
-    return labels_beyond_canvas(labels, canvas)
+    return labels_beyond_canvas(labels, (X0, 0, X1, HEIGHT))
 
 
 def radial(labels: np.ndarray) -> np.ndarray:
-    xs, ys, (x0, _, x1, _) = grid()
-    dx, dy = xs - SIDE / 2, ys - HEIGHT / 2
+    dx, dy = XS - SIDE / 2, YS - HEIGHT / 2
     t = np.minimum(1.0, (RADIUS - 0.5) / np.maximum(np.abs(dx), 1e-6))  # where the ray meets the canvas' side
-    px = np.clip(SIDE / 2 + dx * t, x0, x1 - 1).astype(np.intp)
+    px = np.clip(SIDE / 2 + dx * t, X0, X1 - 1).astype(np.intp)
     py = np.clip(HEIGHT / 2 + dy * t, 0, HEIGHT - 1).astype(np.intp)
     return labels[py, px]
 
 
 def void(labels: np.ndarray) -> np.ndarray:
-    out = np.full_like(labels, VOID)
-    _, _, (x0, _, x1, _) = grid()
-    out[:, x0:x1] = labels[:, x0:x1]
-    return out
+    return np.where(BANDS, np.uint8(VOID), labels)
 
 
 RULES = {"clamp": clamp, "radial": radial, "void": void}
 
 
-def bands() -> np.ndarray:
-    xs, _, (x0, _, x1, _) = grid()
-    return (xs < x0) | (xs >= x1)
-
-
-def blind_in_canvas() -> np.ndarray:
-    xs, ys, _ = grid()
-    return ((xs - SIDE / 2) ** 2 + (ys - HEIGHT / 2) ** 2 >= RADIUS**2) & ~bands()
-
-
 def served_labels(predictor, image: np.ndarray) -> np.ndarray:
-    xs, ys, _ = grid()
-    observed = np.where(((xs - SIDE / 2) ** 2 + (ys - HEIGHT / 2) ** 2 < RADIUS**2)[..., None], image, 0)
-    frame = predictor.prepare(observed.astype(np.uint8), FovCircle(SIDE / 2, HEIGHT / 2, RADIUS))
+    observed = np.where(IN_CIRCLE[..., None], image, 0).astype(np.uint8)
+    frame = predictor.prepare(observed, FovCircle(SIDE / 2, HEIGHT / 2, RADIUS))
     return predictor.complete([frame])[0].label_map
 
 
@@ -102,7 +84,7 @@ def main() -> None:
     args = parser.parse_args()
     root, split = args.set.split(":")
     samples = list_samples(Path(root), split)[: args.limit]
-    side_bands, inside = bands(), blind_in_canvas()
+    side_bands, inside = BANDS, ~IN_CIRCLE & ~BANDS
     oracle = {name: ConfusionMatrix(NUM_CLASSES) for name in RULES}
     served = {"side bands": ConfusionMatrix(NUM_CLASSES), "blind, in the canvas": ConfusionMatrix(NUM_CLASSES)}
     predictor = None

@@ -114,6 +114,10 @@ def test_a_circle_detected_on_a_reduced_copy_gives_up_half_a_served_pixel(camera
     from_full = prepare_decoded(decode_frame(data, MAX_PIXELS), model_size).geometry.fov_circle
     from_reduced = prepare_decoded(reduced, model_size).geometry.fov_circle
     assert abs(from_reduced.r - from_full.r) < 0.15, (from_reduced, from_full)
+    labels_only = decode_frame(data, MAX_PIXELS, model_size=model_size, full_resolution=False)
+    assert labels_only.rgb is None  # only the copy to detect on
+    from_copy = prepare_decoded(labels_only, model_size).geometry.fov_circle
+    assert abs(from_copy.r - from_full.r) < 0.15, (from_copy, from_full)
 
 
 @pytest.mark.parametrize(("model_size", "reduction"), [(128, 2), (64, 4)])
