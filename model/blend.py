@@ -49,6 +49,7 @@ SMOOTHING_SIGMAS = (0.0, 1.0, 2.0, 4.0, 8.0, 16.0, 32.0)  # px at fill resolutio
 CONFIDENCE_EDGES = (0.0, 0.4, 0.55, 0.7, 0.85, 1.0)
 RADIUS_EDGES = (1.0, 1.1, 1.25, 1.45, 1.75)  # the last cell reaches every ρ beyond
 MAX_BLUR_RIM = 64  # px at fill resolution
+SERVED_BLUR_RIM = 8  # px at fill resolution: the served recipe (scripts/calibrate_default), calibrate-blend's default
 
 
 class BlendError(FishDreamerError, ValueError):

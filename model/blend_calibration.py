@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from model.blend import DEFAULT_FILL_LONG_SIDE, BlendPolicy, cell_index, frame_fill, normalised_radius
+from model.blend import DEFAULT_FILL_LONG_SIDE, SERVED_BLUR_RIM, BlendPolicy, cell_index, frame_fill, normalised_radius
 from model.evaluate import RecordedCircle, _circle, _samples, prepare_sample, recorded_circles
 
 MIN_PIXELS = 2000
@@ -114,7 +114,7 @@ def calibrate(
     fill_long_sides: tuple[int, ...] = (DEFAULT_FILL_LONG_SIDE,),
     smoothings: tuple[float, ...] = SMOOTHINGS,
     void_beyond_fov: bool = False,
-    fill_blur_rim: int = 0,
+    fill_blur_rim: int = SERVED_BLUR_RIM,
 ) -> BlendPolicy:
     """A calibrated ``BlendPolicy`` (mode blend) from ``[(derived set, split), …]``, measured with the model
     image ``deblock``-ed as it will be served.

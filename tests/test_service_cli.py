@@ -283,3 +283,15 @@ def test_batch_against_a_dead_grpc_port_gives_up_within_the_connect_timeout(tmp_
     assert result.returncode == 2
     assert f"cannot reach a gRPC server at {dead} within 2 s" in result.stderr, result.stderr
     assert elapsed < 15, f"took {elapsed:.1f} s"
+
+
+def test_calibrate_blend_defaults_to_the_embedded_default_s_fill_recipe():
+    # a bare `fishdreamer calibrate-blend SETS` refits the served table, not a different fill
+    from model.blend import load_policy
+    from model.weights import EMBEDDED_DEFAULT
+    from service.cli import build_parser
+
+    served = load_policy(EMBEDDED_DEFAULT)
+    args = build_parser().parse_args(["calibrate-blend", "data/photo-calib:calib"])
+    assert args.fill_blur_rim == served.fill_blur_rim
+    assert args.fill_long_side == [served.fill_long_side]

@@ -12,7 +12,7 @@ from service.cli import CommandError
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    from model.blend import DEFAULT_FILL_LONG_SIDE
+    from model.blend import DEFAULT_FILL_LONG_SIDE, SERVED_BLUR_RIM
     from model.data import debian_photos, open3d_skies, panorama
 
     photos = subparsers.add_parser(
@@ -88,10 +88,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     blend.add_argument(
         "--fill-blur-rim",
         type=int,
-        default=0,
+        default=SERVED_BLUR_RIM,
         metavar="PX",
         help="the fill's distance blur reads only the fill and the observed pixels within PX px of it (at fill "
-        "resolution), so it cannot carry a bright subject's colour out over a dark rim (default 0: every pixel)",
+        "resolution), so it cannot carry a bright subject's colour out over a dark rim (default "
+        f"{SERVED_BLUR_RIM}, as served; 0: every pixel)",
     )
     blend.add_argument(
         "--fill-long-side",
