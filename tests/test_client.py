@@ -371,3 +371,136 @@ def test_the_client_wheel_alone_in_a_fresh_venv_completes_a_real_photo(tmp_path,
             "labels": [192, 192],
             "fov_source": "detected",
         }
+
+
+# --- a frame over the gRPC message limit ----------------------------------------------------------
+def _noise_png(side: int, seed: int) -> bytes:
+    """Random RGB noise as PNG: it does not compress, so the file is about side² × 3 bytes."""
+    noise = np.random.default_rng(seed).integers(0, 256, (side, side, 3), dtype=np.uint8)
+    buffer = io.BytesIO()
+    Image.fromarray(noise).save(buffer, format="PNG", compress_level=1)
+    return buffer.getvalue()
+
+
+def test_a_grpc_stream_fails_a_frame_over_the_message_limit_alone(shared_server, tmp_path):
+    """A message over the server's max_body_bytes ends the whole call in grpc core; the client refuses that frame
+    before sending it (a file from its size alone), so it gets its own error and the other frames complete."""
+    from tests.service_support import SHARED_MAX_BODY
+
+    oversize = _noise_png(700, seed=90)
+    assert len(oversize) > SHARED_MAX_BODY
+    big_file = tmp_path / "big.png"
+    with big_file.open("wb") as handle:  # sparse: never read, refused from its size
+        handle.truncate(SHARED_MAX_BODY + 1)
+    frames = [("big-bytes", oversize)]
+    frames += [(f"frame-{i}", fisheye_png((64, 64), seed=91 + i)) for i in range(4)]
+    frames.insert(2, ("big-file", big_file))
+    with fc.GrpcClient(shared_server.grpc_address, max_message_bytes=SHARED_MAX_BODY) as client:
+        results = {result.frame_id: result for result in client.stream(frames, window=2)}
+        with pytest.raises(fc.InvalidRequestError) as unary:
+            client.complete(oversize)
+    assert set(results) == {frame_id for frame_id, _ in frames}
+    assert all(results[f"frame-{i}"].ok for i in range(4)), results
+    for frame_id in ("big-bytes", "big-file"):
+        error = results[frame_id].error
+        assert isinstance(error, fc.InvalidRequestError) and not error.retryable, (frame_id, error)
+        assert (error.code, error.status, results[frame_id].attempts) == ("message_too_large", "RESOURCE_EXHAUSTED", 1)
+        assert f"limit of {SHARED_MAX_BODY} bytes" in error.message
+    assert str(big_file) in results["big-file"].error.message
+    assert unary.value.code == "message_too_large"
+    with pytest.raises(ValueError, match="max_message_bytes"):
+        fc.AsyncGrpcClient(shared_server.grpc_address, max_message_bytes=0)
+
+
+def test_batch_writes_every_frame_but_the_one_over_the_message_limit(shared_server, tmp_path):
+    from tests.service_support import SHARED_MAX_BODY
+
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    (frames / "a_big.png").write_bytes(_noise_png(700, seed=95))  # first: it used to end the stream for all
+    for i in range(3):
+        (frames / f"frame_{i}.png").write_bytes(fisheye_png((64, 64), seed=96 + i))
+    env = {k: v for k, v in os.environ.items() if not k.startswith("FISHDREAMER_") or k == "FISHDREAMER_CACHE"}
+    done = subprocess.run(
+        [sys.executable, "-c", "import sys; from service.cli import main; sys.exit(main())", "batch", str(frames),
+         "--grpc", shared_server.grpc_address, "--max-message-bytes", str(SHARED_MAX_BODY)],
+        cwd=REPO, env=env, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert done.returncode == 1, done.stdout + done.stderr  # a frame failed; the others are written
+    assert "3/4 frames completed" in done.stdout and "failed a_big.png" in done.stdout, done.stdout
+    import csv
+
+    with (frames / "completed" / "metrics.csv").open(newline="") as handle:
+        rows = {row["frame"]: row for row in csv.DictReader(handle)}
+    assert {name: row["status"] for name, row in rows.items()} == {
+        "a_big.png": "failed",
+        **{f"frame_{i}.png": "ok" for i in range(3)},
+    }
+    assert rows["a_big.png"]["error"].startswith("RESOURCE_EXHAUSTED message_too_large: the file "), rows
+    assert all((frames / "completed" / f"frame_{i}_completed.png").is_file() for i in range(3))
+
+
+def test_a_stream_whose_message_is_over_the_limit_logs_no_server_error(shared_server):
+    """grpc core ends such a call itself; the handler saw its request stream end and its status send failed,
+    which grpc.aio logged as an ERROR with a traceback (in about a third of the calls)."""
+    import grpc
+    from fishdreamer_client.grpc_gen import fishdreamer_pb2 as pb
+    from fishdreamer_client.grpc_gen import fishdreamer_pb2_grpc as pb_grpc
+    from fishdreamer_client.grpc_transport import CHANNEL_OPTIONS
+
+    from tests.service_support import SHARED_MAX_BODY
+
+    oversize = pb.StreamFrame(frame_id="big", request=pb.CompleteRequest(image=os.urandom(SHARED_MAX_BODY + 1024)))
+    logged_before = shared_server.log_path.stat().st_size
+
+    async def send_oversize(times: int) -> list[str]:
+        codes = []
+        async with grpc.aio.insecure_channel(shared_server.grpc_address, options=CHANNEL_OPTIONS) as channel:
+            stub = pb_grpc.FishDreamerStub(channel)
+            for _ in range(times):
+                call = stub.CompleteStream()
+                try:
+                    await call.write(oversize)
+                    await call.done_writing()
+                    async for _ in call:
+                        pass
+                except grpc.aio.AioRpcError as exc:
+                    codes.append(exc.code().name)
+        return codes
+
+    assert asyncio.run(send_oversize(12)) == ["RESOURCE_EXHAUSTED"] * 12
+    with fc.GrpcClient(shared_server.grpc_address) as client:  # the server still serves
+        assert client.complete(fisheye_png((64, 64), seed=99)).width == 64
+    with shared_server.log_path.open("rb") as log:
+        log.seek(logged_before)
+        logged = log.read().decode(errors="replace")
+    assert "ERROR" not in logged and "Traceback" not in logged, logged
+
+
+def test_grpc_ended_call_errors_are_logged_as_one_warning_line(caplog):
+    import logging
+
+    from grpc._cython.cygrpc import ExecuteBatchError
+
+    from service.grpc.server import ENDED_CALL_LOG_FILTER, GRPC_AIO_LOGGER
+
+    grpc_log = logging.getLogger(GRPC_AIO_LOGGER)
+    installed = ENDED_CALL_LOG_FILTER in grpc_log.filters  # by a GrpcFrontEnd in this process
+    grpc_log.addFilter(ENDED_CALL_LOG_FILTER)
+    try:
+        with caplog.at_level(logging.INFO, logger=GRPC_AIO_LOGGER):
+            try:
+                raise ExecuteBatchError('Failed "execute_batch": (SendStatusFromServerOperation,)')
+            except ExecuteBatchError:
+                grpc_log.exception("ExecuteBatchError raised in core by servicer method [/x.Y/CompleteStream]")
+            try:
+                raise RuntimeError("a real bug")
+            except RuntimeError:
+                grpc_log.exception("Unexpected [RuntimeError] raised by servicer method [/x.Y/Complete]")
+    finally:
+        if not installed:
+            grpc_log.removeFilter(ENDED_CALL_LOG_FILTER)
+    ended, bug = caplog.records
+    assert ended.levelname == "WARNING" and ended.exc_info is None
+    assert ended.getMessage().startswith("/x.Y/CompleteStream: the call had ended in grpc core")
+    assert bug.levelname == "ERROR" and bug.exc_info is not None  # anything else is left as grpc logged it

@@ -157,6 +157,17 @@ def error_from_grpc(status_name: str, details: str, trailing: Iterable[tuple[str
     return cls(fallback_code, details, status_name, retry_after, request_id)
 
 
+def message_too_large(size: int, limit: int, what: str = "request message") -> InvalidRequestError:
+    """A request over the gRPC message limit, refused by the client before it is sent: grpc core on the server
+    would end the whole call (a CompleteStream with every frame on it), so the frame fails alone instead."""
+    return InvalidRequestError(
+        MESSAGE_TOO_LARGE,
+        f"the {what} is {size} bytes, over the gRPC message limit of {limit} bytes (the server's "
+        "max_body_bytes; the client's max_message_bytes); downscale or recompress the image",
+        "RESOURCE_EXHAUSTED",
+    )
+
+
 def error_from_frame(frame_error: Any) -> FishDreamerError:
     """One frame's error on a CompleteStream (``fishdreamer.v1.FrameError``)."""
     retry_after = frame_error.retry_after_s if frame_error.retry_after_s > 0 else None

@@ -13,7 +13,15 @@ from typing import Any
 import grpc
 
 from fishdreamer_client.base import DEFAULT_TIMEOUT_S, AsyncClientBase, Frame, RetryHook
-from fishdreamer_client.errors import UNREACHABLE, FishDreamerError, UnavailableError, error_from_frame, error_from_grpc
+from fishdreamer_client.errors import (
+    UNREACHABLE,
+    FishDreamerError,
+    InvalidRequestError,
+    UnavailableError,
+    error_from_frame,
+    error_from_grpc,
+    message_too_large,
+)
 from fishdreamer_client.images import encoded_image
 from fishdreamer_client.options import CompleteOptions
 from fishdreamer_client.results import Completion, Health, ModelInfo, StreamResult
@@ -22,6 +30,9 @@ from fishdreamer_client.retry import Retry
 # Answers carry up to four PNGs of the input's size: take more than grpcio's 4 MB default (the server's limit).
 MAX_RECEIVE_MESSAGE_BYTES = 256 * 1024 * 1024
 CHANNEL_OPTIONS = (("grpc.max_receive_message_length", MAX_RECEIVE_MESSAGE_BYTES), ("grpc.max_send_message_length", -1))
+# The server's receive limit (its max_body_bytes: 32 MiB unless configured; not advertised over gRPC). A message
+# over it ends the whole call in grpc core, a CompleteStream with every frame on it: the client checks first.
+DEFAULT_MAX_MESSAGE_BYTES = 32 * 1024 * 1024
 HEALTH_CHECK = "/grpc.health.v1.Health/Check"  # called with hand-made bytes: no grpcio-health-checking needed
 SERVING = 1  # grpc.health.v1.HealthCheckResponse.SERVING
 
@@ -34,7 +45,11 @@ class _Job:
 
 
 class AsyncGrpcClient(AsyncClientBase):
-    """``AsyncGrpcClient("127.0.0.1:50051")``; ``tls=True`` (system roots) or ``tls_ca=`` for a TLS server."""
+    """``AsyncGrpcClient("127.0.0.1:50051")``; ``tls=True`` (system roots) or ``tls_ca=`` for a TLS server.
+
+    ``max_message_bytes``: the server's ``max_body_bytes`` (default 32 MiB, the server's default). A request over
+    it is refused here, before it is sent (``InvalidRequestError`` ``message_too_large``; in a stream, that
+    frame's result), since the server's grpc would end the whole call; ``None`` checks nothing."""
 
     def __init__(
         self,
@@ -46,8 +61,12 @@ class AsyncGrpcClient(AsyncClientBase):
         timeout: float = DEFAULT_TIMEOUT_S,
         retry: Retry = Retry(),
         on_retry: RetryHook | None = None,
+        max_message_bytes: int | None = DEFAULT_MAX_MESSAGE_BYTES,
     ) -> None:
         super().__init__(api_key=api_key, timeout=timeout, retry=retry, on_retry=on_retry)
+        if max_message_bytes is not None and max_message_bytes < 1:
+            raise ValueError(f"max_message_bytes must be at least 1 (or None), got {max_message_bytes}")
+        self.max_message_bytes = max_message_bytes
         self.address = address
         self.tls = tls or tls_ca is not None
         self._root_certificates = Path(tls_ca).read_bytes() if tls_ca is not None else None
@@ -76,11 +95,18 @@ class AsyncGrpcClient(AsyncClientBase):
         except asyncio.TimeoutError:
             raise UnavailableError(UNREACHABLE, f"no gRPC server accepted a connection at {self.address}") from None
 
+    def _too_large(self, size: int, what: str = "request message") -> InvalidRequestError | None:
+        """The error for a message of ``size`` bytes over ``max_message_bytes``; None when it fits."""
+        if self.max_message_bytes is None or size <= self.max_message_bytes:
+            return None
+        return message_too_large(size, self.max_message_bytes, what)
+
     async def _complete_once(self, image: bytes, options: CompleteOptions, timeout: float) -> Completion:
+        request = options.grpc_request(image)
+        if (too_large := self._too_large(request.ByteSize())) is not None:
+            raise too_large
         try:
-            response = await self._stub().Complete(
-                options.grpc_request(image), timeout=timeout, metadata=self._metadata
-            )
+            response = await self._stub().Complete(request, timeout=timeout, metadata=self._metadata)
         except grpc.aio.AioRpcError as exc:
             raise _error(exc) from None
         return Completion.from_proto(response)
@@ -194,19 +220,26 @@ class _StreamRun:
                 job = await self._next_job()
                 if job is None:
                     break
+                failure: Exception | None
                 try:
-                    image = await asyncio.to_thread(encoded_image, job.frame.image)
+                    # a frame over the message limit fails alone: sent, it would end the call for every frame
+                    failure = await asyncio.to_thread(self._file_too_large, job.frame.image)
+                    if failure is None:
+                        image = await asyncio.to_thread(encoded_image, job.frame.image)
+                        wire_id = self._wire_id(job.frame.frame_id)
+                        message = pb.StreamFrame(frame_id=wire_id, request=self.options.grpc_request(image))
+                        failure = self.client._too_large(message.ByteSize())
                 except OSError as exc:  # an unreadable file fails its frame, not the stream
+                    failure = exc
+                if failure is not None:
                     window.release()
                     job.attempts += 1
-                    self._fail(job, exc)
+                    self._fail(job, failure)
                     continue
                 job.attempts += 1
                 job.sent_at = time.perf_counter()
-                wire_id = self._wire_id(job.frame.frame_id)
                 self.in_flight[wire_id] = job
-                request = self.options.grpc_request(image)
-                await call.write(pb.StreamFrame(frame_id=wire_id, request=request))
+                await call.write(message)
             await call.done_writing()
 
         sender = asyncio.create_task(send())
@@ -241,6 +274,12 @@ class _StreamRun:
         if failed is not None:  # raised here, not in the except: it keeps its own cause and traceback
             raise failed
         self.pending.extend(self._take_in_flight())  # the server ended the stream early: send them again
+
+    def _file_too_large(self, image: object) -> InvalidRequestError | None:
+        """A file that alone is over the message limit: refused from its size, without reading it."""
+        if not isinstance(image, (str, Path)) or self.client.max_message_bytes is None:
+            return None
+        return self.client._too_large(Path(image).stat().st_size, f"file {image}")
 
     def _wire_id(self, frame_id: str) -> str:
         wire_id = frame_id

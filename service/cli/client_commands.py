@@ -49,6 +49,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     complete.add_argument("--device", choices=("auto", "cpu", "cuda"), help="in-process only")
     complete.add_argument("--precision", choices=("fp32", "bf16", "fp16"), help="in-process only")
     complete.add_argument("--timeout", type=float, default=60.0, help="seconds to wait for a server (default 60)")
+    _add_message_limit(complete, "--grpc only: ")
     _add_access_options(complete)
     complete.set_defaults(handler=run_complete)
 
@@ -88,6 +89,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default=10.0,
         help="seconds to wait for the server to accept the connection before giving up (default 10)",
     )
+    _add_message_limit(grpc_engine)
     # batch streams over gRPC only; --url (complete's HTTP option) gets a one-line pointer, not argparse's "unknown"
     batch.add_argument("--url", help=argparse.SUPPRESS)
     ray_engine = batch.add_argument_group("--engine ray")
@@ -109,6 +111,23 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     _add_frame_options(batch)
     _add_access_options(batch, tls_help="TLS for --grpc: the server certificate or its CA to trust")
     batch.set_defaults(handler=run_batch)
+
+
+def _add_message_limit(parser: argparse._ActionsContainer, prefix: str = "") -> None:
+    parser.add_argument(
+        "--max-message-bytes",
+        type=int,
+        default=32 * 1024 * 1024,
+        metavar="BYTES",
+        help=f"{prefix}the server's --max-body-bytes (default 32 MiB, its default): a frame over it fails alone, "
+        "before it is sent, instead of ending the gRPC call",
+    )
+
+
+def _max_message_bytes(args: argparse.Namespace) -> int:
+    if args.max_message_bytes < 1:
+        raise CommandError("--max-message-bytes must be at least 1")
+    return args.max_message_bytes
 
 
 def _add_access_options(
@@ -261,7 +280,11 @@ def _complete_remote(
     from fishdreamer_client.errors import UNREACHABLE
 
     target = args.grpc or args.url
-    client = GrpcClient(target, timeout=args.timeout, **access.client_kw()) if args.grpc else None
+    if args.grpc:
+        limit = _max_message_bytes(args)
+        client = GrpcClient(target, timeout=args.timeout, max_message_bytes=limit, **access.client_kw())
+    else:
+        client = None
     client = client or HttpClient(target, timeout=args.timeout, **access.client_kw())
     options = {"fov_circle": fov, "include_confidence": args.include_confidence, "include_source": args.include_source}
     if args.require_fov:
@@ -539,7 +562,13 @@ async def _stream_batch(args: argparse.Namespace, images: list[Path], out_dir: P
     retry = Retry(attempts=retries + 1, backoff_s=args.backoff)
     frames = [Frame(f"{index:06d}:{path.name}", path) for index, path in enumerate(images)]
     rows: dict[str, dict[str, Any]] = {}
-    client = AsyncGrpcClient(address, retry=retry, on_retry=announce, **Access.from_args(args).client_kw())
+    client = AsyncGrpcClient(
+        address,
+        retry=retry,
+        on_retry=announce,
+        max_message_bytes=_max_message_bytes(args),
+        **Access.from_args(args).client_kw(),
+    )
     async with client:
         try:
             await client.wait_connected(args.connect_timeout)

@@ -399,6 +399,36 @@ def reflection_pool() -> descriptor_pool.DescriptorPool:
     return pool
 
 
+class EndedCallLogFilter(logging.Filter):
+    """grpc's own ERROR with a traceback for a send on a call that grpc core had already ended, as one WARNING line.
+
+    grpc core ends a call itself when its client cancels it, goes away, or sends a message over
+    ``max_body_bytes`` (RESOURCE_EXHAUSTED); the handler learns of it late, and an answer or the final status it
+    sends meanwhile fails with ``ExecuteBatchError``, which grpc.aio logs as ``ERROR … Traceback``. On a
+    CompleteStream whose first message was over the limit the request stream simply ends early, so the handler
+    finishes normally and its status send fails in about a third of such calls. That is the client's doing, not
+    the server's: no traceback.
+    """
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        failed = record.exc_info[0] if record.exc_info else None
+        if record.levelno >= logging.ERROR and failed is not None and failed.__name__ == "ExecuteBatchError":
+            said = record.getMessage()  # "ExecuteBatchError raised in core by servicer method [/pkg.Service/Method]"
+            method = said[said.find("[") + 1 : said.rfind("]")] if "[" in said and said.endswith("]") else "a call"
+            record.msg = (
+                "%s: the call had ended in grpc core (its client cancelled it, went away or sent a message over "
+                "the size limit) before the server's answer or status was sent"
+            )
+            record.args = (method,)
+            record.levelno, record.levelname = logging.WARNING, logging.getLevelName(logging.WARNING)
+            record.exc_info, record.exc_text = None, None
+        return True
+
+
+GRPC_AIO_LOGGER = "grpc._cython.cygrpc"  # where grpc.aio logs what a servicer method raised
+ENDED_CALL_LOG_FILTER = EndedCallLogFilter()
+
+
 # Probes and tooling need no key; every other service (fishdreamer.v1, inference, ...) does.
 OPEN_GRPC_PREFIXES = ("/grpc.health.v1.Health/", f"/{reflection.SERVICE_NAME}/")
 
@@ -420,6 +450,7 @@ class GrpcFrontEnd:
     def __init__(self, core: ServingCore) -> None:
         self.core = core
         settings = core.settings
+        logging.getLogger(GRPC_AIO_LOGGER).addFilter(ENDED_CALL_LOG_FILTER)  # once: the same filter is not added twice
         if stream_window(settings) < settings.stream_max_in_flight:
             log.warning(
                 "stream max in flight %d > max queue %d: each CompleteStream keeps at most %d frames in "
