@@ -526,3 +526,137 @@ def test_raw_as_a_request_parameter_for_clients_without_output_parameters(http, 
         ),
     )
     assert refused.status_code == 400 and "request parameter format='jpeg'" in refused.text
+
+
+# --- an input's name and datatype are checked before its data; the data's framing before use --------------
+_IMAGE_JSON = {"name": "IMAGE", "datatype": "BYTES", "shape": [1], "data": [base64.b64encode(GOOD).decode()]}
+HEADER_BAD = {
+    "IMAGE as FP32 with base64 data": (
+        [{"name": "IMAGE", "datatype": "FP32", "shape": [1], "data": [base64.b64encode(GOOD).decode()]}],
+        None,
+        "input IMAGE must be BYTES (one encoded image per batch element), not FP32",
+    ),
+    "IMAGE as UINT8 with base64 data": (
+        [{"name": "IMAGE", "datatype": "UINT8", "shape": [1], "data": [base64.b64encode(GOOD).decode()]}],
+        None,
+        "input IMAGE must be BYTES (one encoded image per batch element), not UINT8",
+    ),
+    "FOV_CIRCLE as BYTES": (
+        [_IMAGE_JSON, {"name": "FOV_CIRCLE", "datatype": "BYTES", "shape": [3], "data": ["a", "b", "c"]}],
+        None,
+        "input FOV_CIRCLE must be FP32 (cx, cy, r in pixels), not BYTES",
+    ),
+    "a later input's datatype before an earlier input's data": (
+        [
+            {"name": "IMAGE", "datatype": "BYTES", "shape": [1], "data": ["%%% not base64"]},
+            {"name": "FOV_CIRCLE", "datatype": "FP64", "shape": [3], "data": [1, 2, 3]},
+        ],
+        None,
+        "input FOV_CIRCLE must be FP32",
+    ),
+    "unknown input with non-base64 data": (
+        [{"name": "X", "datatype": "BYTES", "shape": [1], "data": ["%%% not base64"]}],
+        None,
+        "unknown input 'X'; the inputs are IMAGE and FOV_CIRCLE",
+    ),
+    "unknown input with non-numeric data": (
+        [{"name": "X", "datatype": "FP32", "shape": [1], "data": ["zz"]}],
+        None,
+        "unknown input 'X'; the inputs are IMAGE and FOV_CIRCLE",
+    ),
+    "negative binary_data_size": (
+        [{"name": "IMAGE", "datatype": "BYTES", "shape": [1], "parameters": {"binary_data_size": -5}}],
+        b"\0" * 8,
+        "input IMAGE: parameter binary_data_size must be a non-negative integer",
+    ),
+    "binary_data_size as a string": (
+        [{"name": "IMAGE", "datatype": "BYTES", "shape": [1], "parameters": {"binary_data_size": "8"}}],
+        b"\0" * 8,
+        "input IMAGE: parameter binary_data_size must be a non-negative integer",
+    ),
+    "binary_data_size as a bool": (
+        [{"name": "IMAGE", "datatype": "BYTES", "shape": [1], "parameters": {"binary_data_size": True}}],
+        b"\0" * 8,
+        "input IMAGE: parameter binary_data_size must be a non-negative integer",
+    ),
+}
+
+
+@pytest.mark.parametrize("case", list(HEADER_BAD))
+def test_rest_names_datatypes_and_binary_sizes_are_checked_before_any_data(http, case):
+    inputs, tail, message = HEADER_BAD[case]
+    head = json.dumps({"inputs": inputs}).encode()
+    headers = {"inference-header-content-length": str(len(head))} if tail is not None else {}
+    response = http.post(f"/v2/models/{MODEL}/infer", content=head + (tail or b""), headers=headers)
+    assert response.status_code == 400, response.text
+    assert set(response.json()) == {"error"} and message in response.json()["error"], response.json()["error"]
+
+
+def _grpc_infer(server, request):
+    from fishdreamer_client.grpc_gen import grpc_service_pb2_grpc as pb_grpc
+
+    with grpc.insecure_channel(server.grpc_address) as channel:
+        return pb_grpc.GRPCInferenceServiceStub(channel).ModelInfer(request, timeout=60)
+
+
+def _grpc_refusal(server, request) -> tuple[grpc.StatusCode, str]:
+    with pytest.raises(grpc.RpcError) as raised:
+        _grpc_infer(server, request)
+    return raised.value.code(), raised.value.details()
+
+
+def test_grpc_names_and_datatypes_are_checked_before_any_data(server):
+    from fishdreamer_client.grpc_gen import grpc_service_pb2 as pb
+
+    framed = len(GOOD).to_bytes(4, "little") + GOOD
+    mistyped = pb.ModelInferRequest(model_name=MODEL, raw_input_contents=[framed])
+    mistyped.inputs.add(name="IMAGE", datatype="FP32", shape=[1])  # raw bytes of the wrong length for FP32 [1]
+    code, details = _grpc_refusal(server, mistyped)
+    assert code == grpc.StatusCode.INVALID_ARGUMENT
+    assert details == "input IMAGE must be BYTES (one encoded image per batch element), not FP32"
+    unknown = pb.ModelInferRequest(model_name=MODEL, raw_input_contents=[b"\x01"])  # not BYTES framing either
+    unknown.inputs.add(name="X", datatype="BYTES", shape=[1])
+    code, details = _grpc_refusal(server, unknown)
+    assert code == grpc.StatusCode.INVALID_ARGUMENT
+    assert details == "unknown input 'X'; the inputs are IMAGE and FOV_CIRCLE"
+
+
+def test_grpc_contents_and_raw_input_contents_for_one_input_are_refused(server):
+    """The protocol: raw_input_contents replaces contents, and giving both is an error (not one silently picked)."""
+    from fishdreamer_client.grpc_gen import grpc_service_pb2 as pb
+
+    framed = len(GOOD).to_bytes(4, "little") + GOOD
+    request = pb.ModelInferRequest(model_name=MODEL, raw_input_contents=[framed])
+    request.inputs.add(name="IMAGE", datatype="BYTES", shape=[1]).contents.bytes_contents.append(GOOD)
+    code, details = _grpc_refusal(server, request)
+    assert code == grpc.StatusCode.INVALID_ARGUMENT
+    assert "contents.bytes_contents and raw_input_contents" in details and "send them in one" in details
+    del request.inputs[0].contents.bytes_contents[:]  # either alone is served
+    assert _grpc_infer(server, request).outputs[0].name == "COMPLETED_IMAGE"
+
+
+@pytest.mark.parametrize("transport", TRANSPORTS)
+def test_unknown_request_parameters_are_ignored_as_triton_does(clients, http, transport):
+    """Triton's parameters extension: request parameters are free-form (gateways and clients add their own);
+    ours are read, the rest ignored, including the reserved ones tritonclient sets itself."""
+    result = infer(
+        clients, transport, [GOOD], parameters={"my_gateway_tag": "abc", "include_confidnce": True}, outputs=["LABEL"]
+    )
+    assert result.as_numpy("LABEL").shape == (1,)
+    document = {
+        "parameters": {
+            "binary_data_output": False,
+            "sequence_id": 7,
+            "sequence_start": True,
+            "priority": 1,
+            "timeout": 60_000_000,
+            "triton_enable_empty_final_response": False,
+            "shared_memory_region": "none",
+            "something_else": [1, {"a": 2}],
+        },
+        "inputs": [_IMAGE_JSON],
+        "outputs": [{"name": "LABEL", "parameters": {"binary_data": False, "classification": 0}}],
+    }
+    response = http.post(f"/v2/models/{MODEL}/infer", content=json.dumps(document))
+    assert response.status_code == 200, response.text
+    assert [o["name"] for o in response.json()["outputs"]] == ["LABEL"]

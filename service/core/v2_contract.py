@@ -286,16 +286,30 @@ def _camera_id_parameter(parameters: dict[str, Any]) -> str | None:
     return value
 
 
+# The model's inputs and their one datatype each: checked before any input's data is decoded, so a mistake is
+# answered with the name or datatype to fix rather than with what its data lack (not base64, not FP32 numbers)
+INPUT_DATATYPES = {IMAGE: ("BYTES", "one encoded image per batch element"), FOV_CIRCLE: ("FP32", "cx, cy, r in pixels")}
+
+
+def check_input_names(inputs: list[tuple[str, str]]) -> None:
+    """400 / INVALID_ARGUMENT for an unknown, repeated or mistyped input, given as (name, datatype) pairs."""
+    seen: set[str] = set()
+    for name, datatype in inputs:
+        if name not in INPUT_DATATYPES:
+            raise bad_request(f"unknown input {name!r}; the inputs are {' and '.join(INPUT_DATATYPES)}")
+        if name in seen:
+            raise bad_request(f"input {name} is given twice")
+        seen.add(name)
+        wanted, meaning = INPUT_DATATYPES[name]
+        if datatype != wanted:
+            raise bad_request(f"input {name} must be {wanted} ({meaning}), not {datatype}")
+
+
 def plan_request(request: InferRequest, max_batch_size: int) -> InferPlan:
     """Every check a request passes before any decoding or inference; the frames it becomes."""
     check_model(request.model_name, request.model_version)
-    by_name: dict[str, Tensor] = {}
-    for tensor in request.inputs:
-        if tensor.name not in (IMAGE, FOV_CIRCLE):
-            raise bad_request(f"unknown input {tensor.name!r}; the inputs are {IMAGE} and {FOV_CIRCLE}")
-        if tensor.name in by_name:
-            raise bad_request(f"input {tensor.name} is given twice")
-        by_name[tensor.name] = tensor
+    check_input_names([(tensor.name, tensor.datatype) for tensor in request.inputs])
+    by_name = {tensor.name: tensor for tensor in request.inputs}
     if IMAGE not in by_name:
         raise bad_request(f"missing input {IMAGE} (BYTES, one encoded image per batch element)")
     images = _image_elements(by_name[IMAGE], max_batch_size)
@@ -340,8 +354,6 @@ def _timeout_s(timeout: Any) -> float | None:
 
 
 def _image_elements(tensor: Tensor, max_batch_size: int) -> list[bytes]:
-    if tensor.datatype != "BYTES":
-        raise bad_request(f"input {IMAGE} must be BYTES (one encoded image per batch element), not {tensor.datatype}")
     if len(tensor.shape) not in (1, 2) or (len(tensor.shape) == 2 and tensor.shape[1] != 1):
         raise bad_request(f"input {IMAGE} has shape {tensor.shape}; send [N] or [N, 1] (one image per element)")
     count = tensor.shape[0]
@@ -360,8 +372,6 @@ def _image_elements(tensor: Tensor, max_batch_size: int) -> list[bytes]:
 def _fov_circles(tensor: Tensor | None, count: int) -> list[Any]:
     if tensor is None:
         return [None] * count
-    if tensor.datatype != "FP32":
-        raise bad_request(f"input {FOV_CIRCLE} must be FP32 (cx, cy, r in pixels), not {tensor.datatype}")
     if list(tensor.shape) == [3]:
         rows = [tensor.data] * count
     elif len(tensor.shape) == 2 and tensor.shape[1] == 3 and tensor.shape[0] in (1, count):

@@ -50,12 +50,27 @@ def set_parameter(parameter: pb.InferParameter, value: Any) -> None:
         parameter.string_param = str(value)
 
 
+def check_input_headers(message: pb.ModelInferRequest) -> None:
+    """INVALID_ARGUMENT for an unknown, repeated or mistyped input, or one whose data are both in
+    ``contents`` and in ``raw_input_contents`` (the protocol forbids both), before any data is decoded."""
+    v2.check_input_names([(tensor.name, tensor.datatype) for tensor in message.inputs])
+    for tensor in message.inputs:
+        if message.raw_input_contents and tensor.HasField("contents"):
+            given = [field.name for field, _ in tensor.contents.ListFields()]
+            if given:
+                raise v2.bad_request(
+                    f"input {tensor.name}: its data are in both contents.{given[0]} and raw_input_contents; "
+                    "send them in one: raw_input_contents (one entry per input, in order) or contents"
+                )
+
+
 def to_infer_request(message: pb.ModelInferRequest) -> v2.InferRequest:
     raw = list(message.raw_input_contents)
     if raw and len(raw) != len(message.inputs):
         raise v2.bad_request(
             f"raw_input_contents has {len(raw)} entries for {len(message.inputs)} inputs; give one per input, in order"
         )
+    check_input_headers(message)  # names, datatypes and where the data are, before any input's data
     inputs = []
     for index, tensor in enumerate(message.inputs):
         shape = list(tensor.shape)

@@ -162,6 +162,22 @@ def check_json_size(document: bytes) -> None:
         )
 
 
+def check_input_headers(tensors: list[InputJson]) -> None:
+    """400 for an unknown, repeated or mistyped input, or a bad binary_data_size, before any data is decoded.
+
+    Otherwise decoding an input's data first would answer with what its data lack (not base64 text, not FP32
+    numbers) rather than what to fix: its name or its datatype.
+    """
+    v2.check_input_names([(tensor.name, tensor.datatype) for tensor in tensors])
+    for tensor in tensors:
+        size = tensor.parameters.get("binary_data_size")
+        if size is not None and (not isinstance(size, int) or isinstance(size, bool) or size < 0):
+            raise v2.bad_request(
+                f"input {tensor.name}: parameter binary_data_size must be a non-negative integer "
+                f"(the byte count of its binary data after the JSON), got {repr(size)[:40]}"
+            )
+
+
 def parse_infer_body(body: bytes, header_length: str | None, model_name: str, model_version: str) -> v2.InferRequest:
     """The JSON header (and binary tensor data after it) → an :class:`~service.core.v2_contract.InferRequest`.
 
@@ -182,13 +198,14 @@ def parse_infer_body(body: bytes, header_length: str | None, model_name: str, mo
     except ValidationError as exc:
         problems = "; ".join(f"{'.'.join(str(p) for p in e['loc']) or 'body'}: {e['msg']}" for e in exc.errors())
         raise v2.bad_request(f"the inference request JSON is not valid: {problems}") from None
+    check_input_headers(document.inputs)  # names, datatypes and sizes of all before any input's data
     binary = memoryview(body)[json_size:]
     offset = 0
     inputs = []
     for tensor in document.inputs:
         size = tensor.parameters.get("binary_data_size")
         if size is not None:
-            if not isinstance(size, int) or isinstance(size, bool) or size < 0 or offset + size > len(binary):
+            if offset + size > len(binary):
                 raise v2.bad_request(
                     f"input {tensor.name}: binary_data_size {size!r} runs past the body's "
                     f"{len(binary) - offset} remaining binary bytes"
