@@ -216,6 +216,18 @@ def test_method_not_allowed_names_the_allowed_methods(http_server):
     good_request(http_server)
 
 
+def test_a_request_framed_by_both_transfer_encoding_and_content_length_is_refused_and_closed(http_server):
+    with socket.create_connection(("127.0.0.1", http_server.http_port), timeout=10) as sock:
+        sock.sendall(
+            b"POST /complete HTTP/1.1\r\nHost: x\r\nContent-Type: image/png\r\nContent-Length: 5\r\n"
+            b"Transfer-Encoding: chunked\r\n\r\n0\r\n\r\n"
+        )
+        answer = closed_by_server(sock, 5.0)  # RFC 9112 §6.1: closed after the answer, not kept alive
+    assert answer is not None and answer.startswith(b"HTTP/1.1 400"), answer
+    assert b"both Transfer-Encoding and Content-Length" in answer
+    good_request(http_server)
+
+
 # --- D2: many concurrent big gRPC messages ---------------------------------------------------------
 FLOOD_CALLS = 24
 FLOOD_MESSAGE_BYTES = 12 * 1024 * 1024
@@ -397,6 +409,62 @@ def test_stalled_uploads_fill_only_the_body_buffer(small_server):
     finally:
         for sock in stalled:
             sock.close()
+
+
+def _streamed(size: int, chunk: int = 64 * 1024, pause_s: float = 0.01):
+    sent = 0
+    while sent < size:
+        piece = min(chunk, size - sent)
+        yield b"\0" * piece
+        sent += piece
+        time.sleep(pause_s)  # a real upload: the server refuses mid-body, with bytes still on their way
+
+
+def test_a_body_refused_mid_upload_is_drained_so_the_client_reads_the_429(small_server):
+    server = small_server
+    stalled = _slow_upload(server, 2_000_000)
+    try:
+        stalled.sendall(b"\x89PNG" + b"\0" * (700 * 1024 - 4))  # 700 of the 1024 KiB buffer held
+        wait_until(lambda: metric(server.url, BODY_BUFFER_HELD) >= 700 * 1024)
+        size = 600 * 1024  # fits the body limit and the buffer alone, not beside the stalled one
+        response = httpx.post(  # httpx sends its whole body before it reads: a reset would be a ReadError
+            server.url + "/complete", content=_streamed(size), headers={**PNG, "content-length": str(size)}, timeout=30
+        )
+        assert response.status_code == 429, response.text
+        assert "request bodies at once" in response.json()["detail"] and response.headers["retry-after"]
+    finally:
+        stalled.close()
+    wait_until(lambda: metric(server.url, BODY_BUFFER_HELD) == 0, timeout=BODY_TIMEOUT_S + 5.0)
+    good_request(server)
+
+
+@pytest.fixture(scope="module")
+def buffer_server(compact_weights):
+    """An 8 MiB body buffer under the 32 MiB body limit: a body can be refused after megabytes have arrived."""
+    server = start_server(compact_weights, max_batch_size=2, max_queue=2, max_body_buffer_mib=8)
+    yield server
+    assert server.terminate() == 0, server.log()
+
+
+def test_a_body_larger_than_the_whole_buffer_is_413_and_reaches_the_client(buffer_server):
+    size = 12_000_000  # under max_body_bytes (32 MiB), over the 8 MiB the server receives at once
+    headers = {**PNG, "content-length": str(size)}
+
+    # paced, so that 4 MB are still to come when it is refused at 8 MiB: not drained, that reads as a reset
+    # (httpx.AsyncClient: ReadError), and the 429 it used to get told the client to retry what can never fit
+    async def body():
+        for _ in range(size // 500_000):
+            yield b"\0" * 500_000
+            await asyncio.sleep(0.05)
+
+    async def post() -> httpx.Response:
+        async with httpx.AsyncClient(timeout=30) as client:
+            return await client.post(buffer_server.url + "/complete", content=body(), headers=headers)
+
+    response = asyncio.run(post())
+    assert response.status_code == 413, response.text
+    assert "max_body_buffer_mib" in response.json()["detail"]
+    good_request(buffer_server)
 
 
 # --- D3: large frames are accounted by their pixels; the deadline holds after the batch -----------

@@ -117,7 +117,8 @@ class ServiceSettings(BaseSettings):
         256,
         ge=1,
         description="HTTP request bodies being received before admission, all connections together (MiB, by "
-        "bytes actually received); a body that would pass it gets 429. A slow upload holds no inference slot.",
+        "bytes actually received); a body that would pass it gets 429, one larger than all of it 413. A slow upload "
+        "holds no inference slot.",
     )
     http_body_timeout_s: float = Field(
         60.0,

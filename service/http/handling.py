@@ -23,6 +23,7 @@ from service.core.memory import MemoryAccount, mib
 from service.core.serving import ServingCore, sanitized_request_id
 
 DISCARD_FACTOR = 4  # an oversized body is read (and dropped) up to this × the limit, so the client sees 413
+DRAIN_IDLE_S = 0.5  # a body refused mid-upload is drained until it ends or pauses this long, then answered
 
 
 class BodyCharge:
@@ -33,6 +34,12 @@ class BodyCharge:
         self.bytes = 0
 
     def add(self, nbytes: int) -> None:
+        if self.bytes + nbytes > self.account.budget_bytes:  # alone more than the whole buffer: no retry helps
+            raise ServiceError(
+                ErrorCode.BODY_TOO_LARGE,
+                f"body is over {self.account.budget_bytes} bytes, all the server receives at once "
+                "(max_body_buffer_mib); downscale or recompress",
+            )
         if not self.account.try_charge(nbytes):
             raise QueueFullError(
                 0,
@@ -55,19 +62,33 @@ async def read_limited_body(request: Request, limit: int, charge: BodyCharge | N
         raise ServiceError(ErrorCode.BODY_TOO_LARGE, f"body is {int(declared)} bytes, the limit is {limit} bytes")
     chunks: list[bytes] = []
     size = 0
+    refused: Exception | None = None  # the buffer's answer, given once the rest of the body is drained
+    stream = request.stream()
     try:
-        async for chunk in request.stream():
-            size += len(chunk)
-            if size <= limit:
-                if charge is not None:
-                    charge.add(len(chunk))
-                chunks.append(chunk)
-            elif size > limit * DISCARD_FACTOR:
+        while True:
+            try:  # a refused body is drained while it flows, so the client reads the answer, not a reset
+                chunk = await (asyncio.wait_for(anext(stream), DRAIN_IDLE_S) if refused else anext(stream))
+            except (StopAsyncIteration, asyncio.TimeoutError):
                 break
+            size += len(chunk)
+            if size > limit * DISCARD_FACTOR:
+                break
+            if size > limit or refused is not None:
+                continue
+            if charge is not None:
+                try:
+                    charge.add(len(chunk))
+                except (QueueFullError, ServiceError) as exc:
+                    refused, chunks = exc, []
+                    charge.release()  # what this body held goes back to the others at once
+                    continue
+            chunks.append(chunk)
     except ClientDisconnect:  # the client's doing, not a server fault: 499, no traceback
         raise ServiceError(ErrorCode.CLIENT_DISCONNECTED, f"the client went away after {size} body bytes") from None
     if size > limit:
         raise ServiceError(ErrorCode.BODY_TOO_LARGE, f"body is over {limit} bytes (the limit); downscale or recompress")
+    if refused is not None:
+        raise refused
     return b"".join(chunks)
 
 
