@@ -147,10 +147,20 @@ def _open_lazily(data: bytes, max_pixels: int | None) -> Image.Image:
     except Image.DecompressionBombError as exc:
         raise _bomb_error(exc, max_pixels) from None
     except _ERRORS_WHILE_DECODING as exc:
+        _refuse_metadata_bomb(exc)
         raise ImageError(f"image header is corrupt: {exc}") from None
     if image.format == "JPEG":
         _check_jpeg_scans(data)
     return image
+
+
+def _refuse_metadata_bomb(exc: Exception) -> None:
+    """A valid PNG whose text or ICC chunks pass Pillow's bound is refused as that, not as a corrupt image."""
+    if "MAX_TEXT_CHUNK" in str(exc) or "MAX_TEXT_MEMORY" in str(exc):
+        raise ImageError(
+            "the PNG's metadata (text or ICC chunks) inflates past the decoder's safety limit; strip the "
+            "metadata (re-save the image without it) and send it again"
+        ) from None
 
 
 def _load_pixels(image: Image.Image) -> None:
@@ -159,6 +169,7 @@ def _load_pixels(image: Image.Image) -> None:
     except Image.DecompressionBombError as exc:
         raise _bomb_error(exc, None) from None
     except _ERRORS_WHILE_DECODING as exc:
+        _refuse_metadata_bomb(exc)
         raise ImageError(
             f"image data is truncated or corrupt ({image.format or 'unknown format'} "
             f"{image.width}×{image.height}): {exc}"
@@ -212,6 +223,8 @@ def decode_label_png(data: bytes, max_pixels: int | None = None) -> np.ndarray:
     Mode P files give their palette indices (the labels), not the palette colours.
     """
     image = _open_lazily(data, max_pixels)
+    if image.format == "JPEG":  # lossy: its labels are off at every class edge, which no metric should score
+        raise ImageError("label map is a JPEG, whose compression changes labels at every edge; send it as a PNG")
     if max_pixels is not None:
         _check_size(image.width, image.height, max_pixels, None, 1)
     _load_pixels(image)

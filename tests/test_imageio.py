@@ -260,3 +260,22 @@ def test_label_png_refuses_colour_renderings_and_out_of_range_values():
     with pytest.raises(ImageError, match="truncated or corrupt"):
         data = encode_png(np.random.default_rng(5).integers(0, 19, (64, 64)).astype(np.uint8))
         decode_label_png(data[: len(data) // 2])
+
+
+def test_a_png_whose_metadata_passes_the_decoder_bound_is_refused_as_that_not_as_corrupt():
+    from PIL import PngImagePlugin
+
+    early = io.BytesIO()
+    info = PngImagePlugin.PngInfo()
+    info.add_text("comment", "x" * 2_000_000, zip=True)  # a zTXt chunk before the pixels: read with the header
+    Image.new("RGB", (64, 64)).save(early, format="PNG", pnginfo=info)
+    plain = io.BytesIO()
+    Image.new("RGB", (64, 64)).save(plain, format="PNG")
+    payload = b"comment\x00\x00" + zlib.compress(b"x" * 3_000_000)  # one after the pixels: read by load()
+    chunk = struct.pack(">I", len(payload)) + b"zTXt" + payload + struct.pack(">I", zlib.crc32(b"zTXt" + payload))
+    iend = plain.getvalue().rindex(b"IEND") - 4
+    late = plain.getvalue()[:iend] + chunk + plain.getvalue()[iend:]
+    for data in (early.getvalue(), late):
+        with pytest.raises(ImageError, match="metadata .* strip the metadata") as refused:
+            decode_image(data, 10**7)
+        assert "corrupt" not in str(refused.value) and "MAX_TEXT" not in str(refused.value)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import base64
+import gzip
 import io
 import re
 import struct
@@ -338,3 +339,63 @@ def test_model_info_has_a_palette_and_void_is_the_label_value(client):
     body = client.post("/complete", content=fisheye_png(seed=24), headers={"content-type": "image/png"}).json()
     labels = decode_png(base64.b64decode(body["label_png"]))
     assert set(np.unique(labels)) <= {entry["train_id"] for entry in info["classes"]}
+
+
+# --- what a request says once, and only once -----------------------------------------------------
+def test_a_repeated_field_or_image_part_is_refused_not_guessed(client):
+    image = fisheye_png((64, 64), seed=31)
+    twice = client.post("/complete", files=[("image", ("a.png", image, "image/png")), ("image", ("b.png", image))])
+    assert twice.status_code == 422 and "'image' given more than once" in twice.json()["detail"], twice.text
+    radii = client.post(
+        "/complete", files={"image": ("a.png", image)}, data={"r": ["30", "20"], "cx": "32", "cy": "32"}
+    )
+    assert radii.status_code == 422 and "'r' given more than once" in radii.json()["detail"], radii.text
+    query = client.post("/complete?r=30&r=20&cx=32&cy=32", content=image, headers=PNG)
+    assert query.status_code == 422 and "query parameter 'r'" in query.json()["detail"], query.text
+
+
+def test_a_circle_split_between_query_and_form_is_one_circle(client):
+    image = fisheye_png((64, 64), seed=32)
+    response = client.post("/complete?cx=32&cy=32", files={"image": ("a.png", image)}, data={"r": "20"})
+    assert response.status_code == 200, response.text
+    assert response.json()["fov_circle"] == {"cx": 32.0, "cy": 32.0, "r": 20.0}
+    partial = client.post("/complete?cx=32", files={"image": ("a.png", image)}, data={"cy": "32"})
+    assert partial.status_code == 422 and "missing r" in partial.json()["detail"], partial.text
+
+
+def test_a_gzip_body_is_inflated_and_an_unknown_coding_is_415(client):
+    image = fisheye_png((64, 64), seed=33)
+    plain = client.post("/complete", content=image, headers=PNG | {"accept": "image/png"})
+    gzipped = client.post(
+        "/complete", content=gzip.compress(image), headers=PNG | {"accept": "image/png", "content-encoding": "gzip"}
+    )
+    assert gzipped.status_code == 200, gzipped.text
+    np.testing.assert_array_equal(decode_png(gzipped.content), decode_png(plain.content))
+    brotli = client.post("/complete", content=image, headers=PNG | {"content-encoding": "br"})
+    assert brotli.status_code == 415 and "gzip, deflate or unencoded" in brotli.json()["detail"], brotli.text
+    assert brotli.headers["accept-encoding"] == "gzip, deflate, identity"
+
+
+def test_a_camera_id_with_a_slash_reads_back_and_an_invisible_character_is_refused(client):
+    image = fisheye_png((64, 64), seed=34)
+    assert client.post("/complete", content=image, headers=PNG, params={"camera_id": "site-3/cam 1"}).status_code == 200
+    record = client.get("/v1/cameras/site-3%2Fcam%201")
+    assert record.status_code == 200 and record.json()["camera_id"] == "site-3/cam 1", record.text
+    for hidden in ("cam\x001", "cam\u202e1"):
+        refused = client.post("/complete", content=image, headers=PNG, params={"camera_id": hidden})
+        assert refused.status_code == 400 and "visible characters" in refused.json()["detail"], refused.text
+
+
+def test_ground_truth_labels_must_be_lossless_train_ids(client):
+    observed, _ = fisheye_frame((64, 64), seed=35)
+    labels = np.full((64, 64), 7, np.uint8)
+    jpeg = io.BytesIO()
+    Image.fromarray(labels).save(jpeg, format="JPEG")
+    cases = {
+        "a JPEG": (jpeg.getvalue(), "send it as a PNG"),
+        "labelIds": (png_bytes(np.full((64, 64), 26, np.uint8)), "26, which are no trainId"),
+    }
+    for name, (data, message) in cases.items():
+        files = {"image": ("frame.png", png_bytes(observed)), "gt_label": ("gt.png", data)}
+        response = client.post("/complete", files=files)
+        assert response.status_code == 400 and message in response.json()["detail"], (name, response.text)

@@ -223,3 +223,31 @@ def test_stream_frames_of_one_camera_share_its_circle_and_others_keep_their_own(
     assert shared["0"] == shared["1"]  # the camera's circle, detected on its first frame
     own = circles("")  # no camera_id (e.g. a folder of frames from many cameras): each frame is detected
     assert own["1"][2] < own["0"][2] - 5
+
+
+@pytest.mark.parametrize(
+    ("accept", "media_type"),
+    [
+        ("image/jpeg;q=0.1, application/json;q=0.9", "application/json"),
+        ("image/*", "image/png"),
+        ("*/*", "application/json"),
+        ("application/json, image/*", "application/json"),
+        ("image/webp;q=0.4, image/jpeg;q=0.8, */*;q=0.1", "image/jpeg"),
+    ],
+)
+def test_accept_q_values_choose_between_json_and_the_image(client, accept: str, media_type: str):
+    response = post(client, fisheye_png((96, 80), seed=26), accept=accept)
+    assert response.status_code == 200, response.text
+    assert response.headers["content-type"] == media_type
+
+
+@pytest.mark.parametrize(
+    ("params", "accept", "message"),
+    [
+        ({}, "image/png;q=0", "names no image type this service produces"),
+        ({"include_completed": "false"}, "image/png", "include_completed=false for none of it"),
+    ],
+)
+def test_an_accept_header_that_rules_everything_out_is_a_400(client, params: dict, accept: str, message: str):
+    response = post(client, fisheye_png((96, 80), seed=27), params, accept)
+    assert response.status_code == 400 and message in response.json()["detail"], response.text

@@ -10,6 +10,7 @@ from __future__ import annotations
 import asyncio
 import math
 import time
+import unicodedata
 import uuid
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -24,6 +25,7 @@ from model.errors import FishDreamerError, FovError, FovNotFoundError, ImageErro
 from model.frame import Completion, FovCircle, PreparedFrame
 from model.frame_decode import DecodedFrame, decode_frame
 from model.imageio import decode_image, decode_label_png
+from model.labels import NUM_CLASSES, VOID
 from model.spare import SpareCores, beside
 from service.core.batcher import Batcher, DeadlineExceededError, InferenceError, InferenceResult
 from service.core.frame_metrics import TIMING_KEYS, FrameMetrics
@@ -46,6 +48,25 @@ class UnknownCameraError(FishDreamerError):
 
 class OutputFormatError(FishDreamerError):
     """An output format or quality the service cannot produce."""
+
+
+class CameraIdError(FishDreamerError):
+    """A camera_id that could not be named back: control or invisible format characters in it."""
+
+
+_UNNAMEABLE = {"Cc", "Cf", "Cs", "Co", "Cn", "Zl", "Zp"}  # control, format (e.g. RTL override), unassigned…
+
+
+def check_camera_id(camera_id: str | None) -> None:
+    """Refuse a camera_id that logs, metrics and ``GET /v1/cameras/{id}`` could not show as it was sent."""
+    if camera_id is None:
+        return
+    bad = next((c for c in camera_id if unicodedata.category(c) in _UNNAMEABLE), None)
+    if bad is not None:
+        raise CameraIdError(
+            f"camera_id holds the character U+{ord(bad):04X} ({unicodedata.category(bad)}); use visible "
+            "characters, e.g. letters, digits and . _ - : /"
+        )
 
 
 @dataclass(frozen=True)
@@ -107,6 +128,9 @@ class CompletionRequest:
     linger: Callable[[asyncio.Future[Any]], None] | None = None
     trace: Any = None  # a service.core.tracing.RequestTrace: the stages become its child spans
 
+    def __post_init__(self) -> None:
+        check_camera_id(self.camera_id)
+
 
 @dataclass
 class DecodedRequest:
@@ -162,6 +186,18 @@ def reset_camera_stage(predictor: Any, request: CompletionRequest) -> None:
         )
 
 
+def _check_train_ids(labels: np.ndarray) -> None:
+    """Refuse a ground-truth map that is not trainIds: its quality metrics would be silently empty or wrong."""
+    counts = np.bincount(labels.ravel(), minlength=256)
+    stray = np.flatnonzero(counts[NUM_CLASSES:VOID]) + NUM_CLASSES
+    if stray.size:
+        raise ImageError(
+            f"gt_label holds values {', '.join(map(str, stray[:5]))}{'…' if stray.size > 5 else ''}, which are no "
+            f"trainId: send Cityscapes trainIds 0..{NUM_CLASSES - 1} with {VOID} for void (a labelIds map needs "
+            "converting first)"
+        )
+
+
 def decode_stage(request: CompletionRequest, max_pixels: int, model_size: int | None = None) -> DecodedRequest:
     """Bytes → RGB frame (+ ground truth), refusing unusable input with ``ImageError``.
 
@@ -177,6 +213,7 @@ def decode_stage(request: CompletionRequest, max_pixels: int, model_size: int | 
     if request.gt_label:
         gt_label = decode_label_png(request.gt_label, max_pixels)
         _check_same_size("gt_label", gt_label.shape[1], gt_label.shape[0], frame)
+        _check_train_ids(gt_label)
     return DecodedRequest(frame, gt_image, gt_label)
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import base64
 import logging
 import time
@@ -32,7 +33,10 @@ from service.core.pipeline import (
 from service.core.serving import NotReadyError, RequestHandling, ServingCore, classify
 from service.core.tracing import TRACE_RESPONSE_HEADER
 from service.http import cameras as camera_http
+from service.http import content_encoding
+from service.http.accept import IMAGE_TYPES, NotAcceptable, negotiated_image_format
 from service.http.auth import HttpApiKeyMiddleware
+from service.http.framing import AmbiguousFramingMiddleware
 from service.http.handling import (
     BodyCharge,
     error_response,
@@ -138,7 +142,11 @@ class CompleteOptions(BaseModel):
     def outputs(self, accepted_format: str | None = None) -> OutputOptions:
         """The output options; ``OutputFormatError`` (400) names what is supported when a format is not."""
         explicit = "image_format" in self.model_fields_set
-        if self.image_format.lower() not in ACCEPTED_IMAGE_TYPES.values():
+        if accepted_format is not None and "include_completed" in self.model_fields_set and not self.include_completed:
+            raise OutputFormatError(
+                "Accept asks for the completed image alone, and include_completed=false for none of it; drop one"
+            )
+        if self.image_format.lower() not in IMAGE_TYPES.values():
             raise OutputFormatError(
                 f"image_format {self.image_format!r} is not supported over HTTP; use png, jpeg or webp "
                 "(raw uint8 pixels are a gRPC option)"
@@ -178,6 +186,12 @@ def _shown(name: str, limit: int = 40) -> str:
 
 def parse_options(values: Any, where: str = "query parameter", uploads: tuple[str, ...] = ()) -> CompleteOptions:
     """Query parameters or form fields → options, each value parsed once; a blank value counts as absent."""
+    repeated = sorted(name for name in set(values.keys()) if len(values.getlist(name)) > 1)
+    if repeated:  # which of two values was meant is the caller's to say, not ours to guess
+        raise ServiceError(
+            ErrorCode.INVALID_REQUEST,
+            f"{where} {', '.join(map(_shown, repeated[:5]))} given more than once; give each once",
+        )
     unknown = sorted(set(values.keys()) - {*OPTION_FIELDS, *uploads})
     if unknown:  # a misspelt option would be ignored without a word: the caller would never learn it did nothing
         known = (*OPTION_FIELDS, *uploads)
@@ -283,11 +297,17 @@ async def parse_complete_request(
             "field, or the image bytes with Content-Type image/png (or image/jpeg, application/octet-stream)",
         )
     options = parse_options(request.query_params)
-    options.fov_circle()  # cheap checks before reading the body
+    if not is_multipart or options.model_fields_set >= FOV_FIELDS:  # else form fields may complete the circle
+        options.fov_circle()  # cheap checks before reading the body
     options.outputs(accepted_image_format(request))
+    encoding = request.headers.get("content-encoding")
+    content_encoding.check_codings(encoding)  # 415 naming what is accepted, before the body is read
     received = time.perf_counter()
     body = await read_body_in_time(request, core, charge)
     trace_body_receive(request, received, len(body))
+    if content_encoding.codings(encoding):  # the limits apply to what it inflates to; off the event loop
+        body = await asyncio.to_thread(content_encoding.inflate, body, encoding, core.settings.max_body_bytes)
+        charge.add(len(body))
     if not body:
         raise ServiceError(ErrorCode.EMPTY_BODY, "the request body is empty; send an image")
     gt_image = gt_label = None
@@ -325,28 +345,21 @@ async def parse_complete_request(
     )
 
 
-ACCEPTED_IMAGE_TYPES = {"image/png": "png", "image/jpeg": "jpeg", "image/webp": "webp"}
-
-
 def accepted_image_format(request: Request) -> str | None:
-    """The completed-image format an ``Accept`` header asks for alone (image bytes, no JSON), else None.
+    """The completed-image format an ``Accept`` header prefers to JSON (image bytes alone), else None.
 
-    The first supported image type in the header wins; a header naming only image types we cannot
-    produce is refused (400) rather than answered with JSON the caller did not ask for.
+    q-values count (``service.http.accept``); a header that names only image types we cannot produce is
+    refused (400) rather than answered with JSON the caller did not ask for.
     """
     accept = request.headers.get("accept", "")
-    types = [part.split(";")[0].strip().lower() for part in accept.split(",") if part.strip()]
-    for media_type in types:
-        if media_type in ACCEPTED_IMAGE_TYPES:
-            return ACCEPTED_IMAGE_TYPES[media_type]
-    image_types = [t for t in types if t.startswith("image/")]
-    if image_types and len(image_types) == len(types):
+    try:
+        return negotiated_image_format(accept)
+    except NotAcceptable:
         raise ServiceError(
             ErrorCode.BAD_REQUEST,
             f"Accept: {accept} names no image type this service produces; accept image/png, image/jpeg, "
             "image/webp or application/json",
-        )
-    return None
+        ) from None
 
 
 def _b64(data: bytes | None) -> str | None:
@@ -453,6 +466,7 @@ def create_app(core: ServingCore) -> FastAPI:
     )
     app.state.core = core
     app.add_middleware(HeadAsGetMiddleware)  # innermost: auth and metrics see the request as sent
+    app.add_middleware(AmbiguousFramingMiddleware)  # before auth: a smuggling shape is refused whoever sends it
     if core.settings.api_key is not None:  # added first, so the metrics middleware around it counts the 401s
         app.add_middleware(HttpApiKeyMiddleware, api_key=core.settings.api_key.get_secret_value())
     app.add_middleware(RequestMetricsMiddleware, core=core)
@@ -462,6 +476,8 @@ def create_app(core: ServingCore) -> FastAPI:
         response = error_response(exc, getattr(request.state, "request_id", None))
         if getattr(request.state, "close_connection", False):  # refused before its body was all read
             response.headers["Connection"] = "close"
+        if exc.code is ErrorCode.UNSUPPORTED_MEDIA_TYPE and request.headers.get("content-encoding"):
+            response.headers["Accept-Encoding"] = content_encoding.ACCEPT_ENCODING  # RFC 7694
         return response
 
     @app.exception_handler(StarletteHTTPException)

@@ -69,7 +69,7 @@ def create_router(store: CameraHealth) -> APIRouter:
         return JSONResponse({**store.summary(), "cameras": records_as_dicts(store.recent(limit, only))})
 
     @router.get(
-        "/{camera_id}",
+        "/{camera_id:path}",  # an id may hold "/" (sent URL-encoded or not)
         response_model=CameraHealthRecord,
         responses={404: {"model": CameraError, "description": "No frame of this camera_id is in the store."}, **ERRORS},
         summary="Camera health: one camera",
