@@ -83,13 +83,22 @@ def test_completed_image_as_jpeg_or_webp_in_json(client, fmt: str, pil_format: s
         ("image/webp", "image/webp"),
         ("image/png", "image/png"),
         ("image/gif, image/webp", "image/webp"),
+        # q-values count (RFC 9110 §12.5.1); a tie goes to the more specific match, then to the one named first
+        ("image/jpeg;q=0.1, application/json;q=0.9", "application/json"),
+        ("image/*", "image/png"),
+        ("*/*", "application/json"),
+        ("application/json, image/*", "application/json"),
+        ("image/webp;q=0.4, image/jpeg;q=0.8, */*;q=0.1", "image/jpeg"),
     ],
 )
 def test_accept_header_answers_with_the_image_alone(client, accept: str, media_type: str):
     response = post(client, fisheye_png((96, 80), seed=23), accept=accept)
     assert response.status_code == 200, response.text
     assert response.headers["content-type"] == media_type
-    assert Image.open(io.BytesIO(response.content)).size == (96, 80)
+    if media_type == "application/json":
+        assert response.json()["width"] == 96
+    else:
+        assert Image.open(io.BytesIO(response.content)).size == (96, 80)
 
 
 @pytest.mark.parametrize(
@@ -223,22 +232,6 @@ def test_stream_frames_of_one_camera_share_its_circle_and_others_keep_their_own(
     assert shared["0"] == shared["1"]  # the camera's circle, detected on its first frame
     own = circles("")  # no camera_id (e.g. a folder of frames from many cameras): each frame is detected
     assert own["1"][2] < own["0"][2] - 5
-
-
-@pytest.mark.parametrize(
-    ("accept", "media_type"),
-    [
-        ("image/jpeg;q=0.1, application/json;q=0.9", "application/json"),
-        ("image/*", "image/png"),
-        ("*/*", "application/json"),
-        ("application/json, image/*", "application/json"),
-        ("image/webp;q=0.4, image/jpeg;q=0.8, */*;q=0.1", "image/jpeg"),
-    ],
-)
-def test_accept_q_values_choose_between_json_and_the_image(client, accept: str, media_type: str):
-    response = post(client, fisheye_png((96, 80), seed=26), accept=accept)
-    assert response.status_code == 200, response.text
-    assert response.headers["content-type"] == media_type
 
 
 @pytest.mark.parametrize(
