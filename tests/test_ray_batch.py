@@ -221,3 +221,33 @@ def test_an_unreachable_ray_address_is_a_one_line_error(frames, tmp_path, addres
 def test_engine_flags_that_do_not_fit_are_one_line_errors(frames, tmp_path, args, message, capsys):
     assert main(["batch", str(frames), "--out", str(tmp_path / "out"), *args]) == 2
     assert message in capsys.readouterr().err
+
+
+def test_linked_missing_and_unreadable_frames_are_named_as_listed(tmp_path, local_ray, frames, compact_weights, capsys):
+    # frames are named by the path listed, as the gRPC engine names them: a link's outputs are the link's, and a
+    # frame that cannot be read fails alone instead of ending the job
+    folder = tmp_path / "linked"
+    folder.mkdir()
+    (folder / "a.png").write_bytes((frames / "f0.png").read_bytes())
+    (folder / "b.png").symlink_to("a.png")
+    (folder / "c.png").symlink_to(frames / "f1.png")
+    (folder / "dangling.png").symlink_to(tmp_path / "gone.png")
+    listing = tmp_path / "frames.txt"
+    names = ["a.png", "b.png", "c.png", "dangling.png"]
+    missing = [tmp_path / "missing.png", f"file://{tmp_path / 'missing-uri.png'}"]
+    listing.write_text("\n".join([*(str(folder / name) for name in names), *map(str, missing)]) + "\n")
+    out = tmp_path / "out"
+    assert ray_batch(listing, out, compact_weights) == 1
+    printed = capsys.readouterr().out
+    assert "3/6 frames completed" in printed, printed
+    by_frame = rows(out)
+    assert list(by_frame) == [*names, "missing.png", "missing-uri.png"]
+    assert [by_frame[name]["status"] for name in ("a.png", "b.png", "c.png")] == ["ok"] * 3
+    assert sorted(p.name for p in out.glob("*_metrics.json")) == ["a_metrics.json", "b_metrics.json", "c_metrics.json"]
+    assert by_frame["dangling.png"]["error"].endswith(
+        "is a dangling symbolic link (to " + str(tmp_path / "gone.png") + ")"
+    )
+    assert "No such file or directory" in by_frame["missing.png"]["error"]
+    assert by_frame["missing-uri.png"]["error"] == f"cannot read the frame: Ray Data found no file at {missing[1]}"
+    for name in ("dangling.png", "missing.png", "missing-uri.png"):
+        assert by_frame[name]["status"] == "failed" and f"failed {name}: cannot read the frame" in printed

@@ -295,3 +295,59 @@ def test_calibrate_blend_defaults_to_the_embedded_default_s_fill_recipe():
     args = build_parser().parse_args(["calibrate-blend", "data/photo-calib:calib"])
     assert args.fill_blur_rim == served.fill_blur_rim
     assert args.fill_long_side == [served.fill_long_side]
+
+
+def test_batch_refuses_frames_whose_outputs_would_clash_or_be_listed_as_frames(tmp_path):
+    # outputs are named by the stem: a.png and a.jpg would both write a_completed.png (one result lost)
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    (frames / "a.png").write_bytes(fisheye_png((64, 64), seed=35))
+    (frames / "a.jpg").write_bytes(fisheye_png((64, 64), seed=36))
+    result = fishdreamer("batch", str(frames), "--grpc", "127.0.0.1:1", "--out", str(tmp_path / "out"))
+    assert result.returncode == 2 and len(result.stderr.strip().splitlines()) == 1, result.stderr
+    assert f"{frames / 'a.jpg'} and {frames / 'a.png'} would both write a_* outputs" in result.stderr
+    assert not (tmp_path / "out").exists()
+    # --out the folder of the frames: a rerun would complete the outputs as frames (a_label_color_label_color.png)
+    (frames / "a.jpg").unlink()
+    (tmp_path / "link").symlink_to(frames)
+    for out in (frames, tmp_path / "link"):
+        result = fishdreamer("batch", str(frames), "--grpc", "127.0.0.1:1", "--out", str(out))
+        assert result.returncode == 2, result.stderr
+        assert f"--out {out} is the folder of the frames" in result.stderr, result.stderr
+    assert sorted(p.name for p in frames.iterdir()) == ["a.png"]
+
+
+@pytest.mark.parametrize("command", ["complete", "batch"])
+def test_an_output_folder_that_cannot_be_written_is_a_one_line_error(tmp_path, command):
+    image = tmp_path / "frames" / "f.png"
+    image.parent.mkdir()
+    image.write_bytes(fisheye_png((64, 64), seed=37))
+    flag, source = ("--out-dir", str(image)) if command == "complete" else ("--out", str(image.parent))
+    bad = {image: "a file of that name is in the way", image / "x": "part of that path is a file, not a folder"}
+    for out, message in bad.items():
+        result = fishdreamer(command, source, "--grpc", "127.0.0.1:1", flag, str(out))
+        assert result.returncode == 2, result.stderr
+        assert result.stderr.strip() == f"fishdreamer {command}: error: {flag} {out}: {message}; give a folder"
+
+
+def test_batch_lists_frames_it_cannot_read_as_failed(tmp_path, server):
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    (frames / "good.png").write_bytes(fisheye_png((64, 64), seed=38))
+    (frames / "dangling.png").symlink_to(tmp_path / "gone.png")
+    os.mkfifo(frames / "fifo.png")  # read, it would block the batch
+    listing = tmp_path / "frames.txt"
+    listing.write_text(f"{frames / 'good.png'}\n{tmp_path / 'missing.png'}\n")
+    for source, out in ((frames, tmp_path / "out"), (listing, tmp_path / "listed")):
+        result = fishdreamer("batch", str(source), "--grpc", server.grpc_address, "--out", str(out))
+        assert result.returncode == 1, result.stderr
+        rows = {row["frame"]: row for row in csv.DictReader((out / "metrics.csv").open())}
+        assert rows.pop("good.png")["status"] == "ok"
+        assert {row["status"] for row in rows.values()} == {"failed"}
+        assert f"1/{len(rows) + 1} frames completed" in result.stdout
+        for name in rows:
+            assert f"failed {name}: cannot read the frame: " in result.stdout
+    errors = {row["frame"]: row["error"] for row in csv.DictReader((tmp_path / "out" / "metrics.csv").open())}
+    assert errors["dangling.png"].endswith(f"is a dangling symbolic link (to {tmp_path / 'gone.png'})")
+    assert errors["fifo.png"].endswith("is a FIFO, not an image file")
+    assert "No such file or directory" in result.stdout  # the listing's missing.png

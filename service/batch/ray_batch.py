@@ -153,9 +153,20 @@ def complete_with_ray(
     # A block per model batch: each batch's outputs come back (and are written, so a rerun resumes
     # after them) as soon as it is done, not when a large block is.
     blocks = min(MAX_BLOCKS, max(1, math.ceil(len(paths) / batch_size)))
-    frames = ray.data.read_binary_files(
-        paths, include_paths=True, num_cpus=0, concurrency=replicas, override_num_blocks=blocks
-    )
+    # A missing file fails its frame alone (the caller lists the paths that never come back), not the job.
+    try:
+        frames = ray.data.read_binary_files(
+            paths,
+            include_paths=True,
+            ignore_missing_paths=True,
+            num_cpus=0,
+            concurrency=replicas,
+            override_num_blocks=blocks,
+        )
+    except ValueError as exc:
+        if "No files found" in str(exc):  # every path is missing: no frame comes back
+            return
+        raise
     completed = frames.map_batches(
         FrameCompleter,
         fn_constructor_kwargs={

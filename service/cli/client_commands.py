@@ -7,7 +7,9 @@ import asyncio
 import csv
 import json
 import os
+import stat
 import sys
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -76,7 +78,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="where frames are completed: grpc (implied by --grpc) or ray (a Ray cluster, or a local Ray "
         "started on this machine without --ray-address); one of them must be given",
     )
-    batch.add_argument("--out", type=Path, help="output folder (default DIR/completed)")
+    batch.add_argument("--out", type=Path, help="output folder (default DIR/completed; not DIR itself)")
     batch.add_argument("--overwrite", action="store_true", help="complete every frame again, even those done")
     grpc_engine = batch.add_argument_group("--engine grpc")
     grpc_engine.add_argument("--grpc", metavar="ADDR", help="the server's gRPC address")
@@ -218,10 +220,31 @@ def write_outputs(image_path: Path, out_dir: Path, files: dict[str, bytes], metr
     return written
 
 
+def writable_folder(folder: Path, what: str) -> None:
+    """Check ``folder`` can be created (if need be) and written to: a one-line error, before any work. What it
+    creates for the check it removes again, so a run that fails later leaves no empty folder behind."""
+    created = [p for p in (folder, *folder.parents) if not p.exists() and not p.is_symlink()]
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=folder, prefix=".fishdreamer-write-check-"):
+            pass
+        for path in created:  # deepest first
+            path.rmdir()
+    except FileExistsError:
+        raise CommandError(f"{what}: a file of that name is in the way; give a folder") from None
+    except NotADirectoryError:
+        raise CommandError(f"{what}: part of that path is a file, not a folder; give a folder") from None
+    except OSError as exc:
+        raise CommandError(f"{what}: cannot write there ({exc.strerror or exc}); give a writable folder") from None
+
+
 # --- complete ------------------------------------------------------------------------------------
 def run_complete(args: argparse.Namespace) -> int:
     if not args.image.is_file():
         raise CommandError(f"{args.image} is not a file")
+    out_dir = args.out_dir or args.image.parent
+    where = f"--out-dir {out_dir}" if args.out_dir else f"{out_dir} (beside the image; give --out-dir)"
+    writable_folder(out_dir, where)
     image = args.image.read_bytes()
     fov = _fov_from_args(args)
     access = Access.from_args(args)
@@ -229,7 +252,7 @@ def run_complete(args: argparse.Namespace) -> int:
         files, metrics = _complete_remote(args, image, fov, access)
     else:
         files, metrics = _complete_in_process(args, image, fov)
-    written = write_outputs(args.image, args.out_dir or args.image.parent, files, metrics)
+    written = write_outputs(args.image, out_dir, files, metrics)
     frame_metrics = metrics.get("metrics", {})
     timings = frame_metrics.get("timings_ms", {})
     source = frame_metrics.get("fov_source", "")
@@ -353,20 +376,25 @@ def run_batch(args: argparse.Namespace) -> int:
         raise CommandError(f"{args.directory} names URIs: only --engine ray reads them; use local files")
     if (remote or listing) and args.out is None:
         raise CommandError(f"give --out for {args.directory}: the local folder the outputs go to")
-    if len({_name(image) for image in images}) != len(images):
-        raise CommandError(f"{args.directory} names two frames with the same file name; their outputs would clash")
+    _refuse_clashing_outputs(args.directory, images)
     if not images:
         raise CommandError(f"{args.directory} holds no images ({', '.join(IMAGE_SUFFIXES)})")
     out_dir: Path = args.out or Path(args.directory) / "completed"
+    _refuse_outputs_among_frames(images, out_dir)
+    if engine == "grpc" and args.max_in_flight < 1:
+        raise CommandError("--max-in-flight must be at least 1")
+    writable_folder(out_dir, f"--out {out_dir}" if args.out else f"{out_dir} (the default output folder; give --out)")
     todo, earlier = resume(images, out_dir, args.overwrite, requested_outputs(args))
+    unreadable = {image: reason for image in todo if (reason := unreadable_frame(image))}
+    todo = [image for image in todo if image not in unreadable]
     if engine == "grpc":
-        if args.max_in_flight < 1:
-            raise CommandError("--max-in-flight must be at least 1")
         rows = asyncio.run(_stream_batch(args, [Path(p) for p in todo], out_dir)) if todo else []
     else:
         rows = _run_ray_batch(args, todo, out_dir)
+    rows += [{"frame": _name(p), "status": "failed", "error": why, "attempts": 0} for p, why in unreadable.items()]
     rows_by_frame = {**earlier, **{row["frame"]: row for row in rows}}
-    all_rows = [rows_by_frame.get(_name(p), {"frame": _name(p), "status": "not_sent"}) for p in images]
+    not_sent = {"status": "not_sent", "error": "no result came back for this frame"}
+    all_rows = [rows_by_frame.get(_name(p), {"frame": _name(p), **not_sent}) for p in images]
     write_metrics_csv(out_dir, all_rows)
     failed = [row for row in all_rows if row.get("status") not in ("ok", "resumed")]
     resumed = f" ({len(earlier)} done in an earlier run)" if earlier else ""
@@ -395,6 +423,49 @@ def _name(path: str | Path) -> str:
     return str(path).rstrip("/").rsplit("/", 1)[-1]
 
 
+def _refuse_clashing_outputs(source: str, images: list[str]) -> None:
+    """Outputs are named by the frame's stem (``a_completed.png``): two frames with one stem would overwrite each
+    other's (``a.png`` and ``a.jpg``, or ``a.png`` in two folders of a listing)."""
+    by_stem: dict[str, str] = {}
+    for image in images:
+        stem = Path(_name(image)).stem
+        if stem in by_stem:
+            raise CommandError(
+                f"{source}: {by_stem[stem]} and {image} would both write {stem}_* outputs; rename one, or complete "
+                "them in separate runs with different --out folders"
+            )
+        by_stem[stem] = image
+
+
+def _refuse_outputs_among_frames(images: list[str], out_dir: Path) -> None:
+    """Outputs go straight into ``out_dir``: a frame listed from that folder means the next run would take the
+    outputs (``a_completed.png``, …) for frames to complete."""
+    out = os.path.realpath(out_dir)
+    for image in images:
+        if "://" not in image and os.path.realpath(os.path.dirname(os.path.abspath(image))) == out:
+            raise CommandError(
+                f"--out {out_dir} is the folder of the frames ({image}): a rerun would take the outputs for frames; "
+                "give another folder (the default is DIR/completed)"
+            )
+
+
+def unreadable_frame(image: str) -> str | None:
+    """Why a local frame cannot be sent (a missing file, a dangling link, a FIFO, a folder), or None: such a frame
+    fails alone, listed with this reason, before either engine reads it (a FIFO would block the read)."""
+    if "://" in image:
+        return None  # a URI: the Ray engine reads it (one it cannot find is listed as failed after the job)
+    try:
+        mode = os.stat(image).st_mode
+    except OSError as exc:
+        if os.path.islink(image):
+            return f"cannot read the frame: {image} is a dangling symbolic link (to {os.readlink(image)})"
+        return f"cannot read the frame: {exc}"
+    if not stat.S_ISREG(mode):
+        kind = "a folder" if stat.S_ISDIR(mode) else "a FIFO" if stat.S_ISFIFO(mode) else "not a regular file"
+        return f"cannot read the frame: {image} is {kind}, not an image file"
+    return None
+
+
 def _read_listing(listing: Path) -> list[str]:
     """A text file of frames, one path or URI per line (blank lines and # comments skipped)."""
     if not listing.is_file():
@@ -406,7 +477,8 @@ def _read_listing(listing: Path) -> list[str]:
 def _list_folder(directory: Path) -> list[str]:
     if not directory.is_dir():
         raise CommandError(f"{directory} is not a directory")
-    return [str(p) for p in sorted(directory.iterdir()) if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES]
+    # every entry named like an image but a folder: a dangling link or a FIFO is then listed as a failed frame
+    return [str(p) for p in sorted(directory.iterdir()) if p.suffix.lower() in IMAGE_SUFFIXES and not p.is_dir()]
 
 
 def _list_uris(uri: str) -> list[str]:
@@ -514,7 +586,8 @@ def _run_ray_batch(args: argparse.Namespace, todo: list[str], out_dir: Path) -> 
         raise CommandError(str(exc)) from None
     # On a cluster, read local files on this (the driver's) node; workers need not see the folder.
     local = "local://" if args.ray_address else ""
-    paths = [p if "://" in p else f"{local}{Path(p).resolve()}" for p in todo]
+    # absolute, not resolved: a symbolic link keeps its own name (Ray Data echoes the path it was given)
+    paths = [p if "://" in p else f"{local}{os.path.abspath(p)}" for p in todo]
     model = {k: getattr(settings, k) for k in ("weights", "runtime", "device", "precision", "torch_threads")}
     rows = []
     with tqdm(total=len(todo), unit="frame", desc="completing") as progress:
@@ -539,7 +612,12 @@ def _run_ray_batch(args: argparse.Namespace, todo: list[str], out_dir: Path) -> 
                 error = frame_error_text(pb.FrameError.FromString(outcome.error))
                 rows.append({"frame": name, "status": "failed", "error": error, "attempts": 1})
             progress.update(1)
-    return rows
+    returned = {row["frame"] for row in rows}
+    return rows + [
+        {"frame": _name(p), "status": "failed", "error": f"cannot read the frame: Ray Data found no file at {p}"}
+        for p in todo
+        if _name(p) not in returned
+    ]
 
 
 async def _stream_batch(args: argparse.Namespace, images: list[Path], out_dir: Path) -> list[dict[str, Any]]:
