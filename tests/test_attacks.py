@@ -228,6 +228,17 @@ def test_a_request_framed_by_both_transfer_encoding_and_content_length_is_refuse
     good_request(http_server)
 
 
+def test_made_up_method_tokens_share_one_metrics_series(http_server):
+    for index in range(40):  # each distinct token used to add 16 series to /metrics, with no key needed
+        with socket.create_connection(("127.0.0.1", http_server.http_port), timeout=10) as sock:
+            sock.sendall(f"X{index:04d} /complete HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n".encode())
+            answer = closed_by_server(sock, 5.0)
+        assert answer is not None and answer.startswith(b"HTTP/1.1 405"), answer
+    text = httpx.get(http_server.url + "/metrics", timeout=10).text
+    assert "X0001" not in text and 'route="OTHER /complete"' in text
+    good_request(http_server)
+
+
 # --- D2: many concurrent big gRPC messages ---------------------------------------------------------
 FLOOD_CALLS = 24
 FLOOD_MESSAGE_BYTES = 12 * 1024 * 1024

@@ -198,3 +198,21 @@ def test_stop_signal_with_requests_in_flight_loses_none(compact_weights, stop_si
     assert decode_png(stream_results[0].result.completed_image_png).shape == (72, 72, 3)
     with pytest.raises(httpx.ConnectError):
         httpx.get(server.url + "/healthz", timeout=2)
+
+
+def test_an_upload_still_arriving_at_shutdown_gets_a_503_before_the_drain_ends(compact_weights):
+    import socket
+
+    server = start_server(compact_weights, drain_timeout_s=3)
+    with socket.create_connection(("127.0.0.1", server.http_port), timeout=15) as sock:
+        head = "POST /complete HTTP/1.1\r\nHost: x\r\nContent-Type: image/png\r\nContent-Length: 100000\r\n\r\n"
+        sock.sendall(head.encode() + b"\x89PNG" + b"\0" * 996)  # then nothing: the rest never comes
+        wait_until(lambda: metric(server.url, 'fishdreamer_held_bytes{account="body_buffer"}') >= 1000)
+        server.process.send_signal(signal.SIGTERM)
+        answer = b""
+        while chunk := sock.recv(65536):  # uvicorn's graceful timeout used to cancel it: text 500, a traceback
+            answer += chunk
+    assert answer.startswith(b"HTTP/1.1 503"), answer
+    assert b"shut down before this request's body had arrived" in answer and b"retry-after" in answer.lower()
+    assert server.terminate() == 0, server.log()
+    assert "Traceback" not in server.log() and "ERROR" not in server.log(), server.log()

@@ -89,6 +89,16 @@ def test_inflate_across_its_chunk_boundaries(chunks, extra):
     assert content_encoding.inflate(gzip.compress(body) * 2, "gzip", limit) == body * 2  # members past a chunk
 
 
+def test_a_gzip_body_of_many_members_is_refused_before_it_costs_quadratic_time():
+    empty = gzip.compress(b"")
+    allowed = empty * (content_encoding.MAX_GZIP_MEMBERS - 1) + gzip.compress(b"frame")
+    assert content_encoding.inflate(allowed, "gzip", 1 << 20) == b"frame"
+    # each member used to start with a copy of all after it: 100k empty members took 3.4 s, a 32 MiB body ~15 min
+    with pytest.raises(ServiceError, match="over 16 members; compress the body as one stream") as raised:
+        content_encoding.inflate(empty * 100_000 + gzip.compress(b"frame"), "gzip", 32 << 20)
+    assert raised.value.code is ErrorCode.BAD_REQUEST
+
+
 def test_inflate_stops_one_byte_past_the_limit():
     body = b"x" * 5000
     assert content_encoding.inflate(gzip.compress(body), "gzip", 5000) == body

@@ -42,11 +42,12 @@ def inflate(body: bytes, header: str | None, limit: int) -> bytes:
 
 
 CHUNK = 1 << 20  # inflate 1 MiB at a time: a refused bomb holds at most limit + 1 MiB
+MAX_GZIP_MEMBERS = 16  # concatenated gzip files; tritonclient and HTTP clients send one
 
 
 def _inflate_one(data: bytes, coding: str, limit: int) -> bytes:
     pieces: list[bytes] = []
-    size = 0
+    size, members = 0, 1
     inflater = zlib.decompressobj(_WBITS[coding])
     while True:
         try:
@@ -61,6 +62,12 @@ def _inflate_one(data: bytes, coding: str, limit: int) -> bytes:
             )
         if inflater.eof:  # checked first: at the end, what follows shows in unconsumed_tail too
             if inflater.unused_data and coding == "gzip":  # gzip allows several members one after another
+                members += 1
+                if members > MAX_GZIP_MEMBERS:  # each starts with a copy of all after it: many would cost n²
+                    raise ServiceError(
+                        ErrorCode.BAD_REQUEST,
+                        f"the gzip body has over {MAX_GZIP_MEMBERS} members; compress the body as one stream",
+                    )
                 data, inflater = inflater.unused_data, zlib.decompressobj(_WBITS[coding])
                 continue
             if inflater.unused_data:

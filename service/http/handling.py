@@ -24,6 +24,7 @@ from service.core.serving import ServingCore, sanitized_request_id
 
 DISCARD_FACTOR = 4  # an oversized body is read (and dropped) up to this × the limit, so the client sees 413
 DRAIN_IDLE_S = 0.5  # a body refused mid-upload is drained until it ends or pauses this long, then answered
+DRAIN_MARGIN_S = 1.0  # a body still arriving when the server shuts down is answered this long before the drain ends
 
 
 class BodyCharge:
@@ -92,11 +93,37 @@ async def read_limited_body(request: Request, limit: int, charge: BodyCharge | N
     return b"".join(chunks)
 
 
-async def read_body_in_time(request: Request, core: ServingCore, charge: BodyCharge) -> bytes:
-    """The body within ``http_body_timeout_s`` of the head (a slow upload is cut off with 408)."""
-    timeout_s = core.settings.http_body_timeout_s
+async def _unless_shut_down(reading: asyncio.Future[bytes], core: ServingCore) -> bytes:
+    """``reading``'s body, or 503 when the server began to shut down and the drain ends before the body does.
+
+    The answer comes ``DRAIN_MARGIN_S`` before uvicorn's own graceful timeout would cancel the request (then a
+    text 500 and a traceback in the log)."""
+    shutdown = asyncio.ensure_future(core.draining.wait())
     try:
-        return await asyncio.wait_for(read_limited_body(request, core.settings.max_body_bytes, charge), timeout_s)
+        done, _ = await asyncio.wait({reading, shutdown}, return_when=asyncio.FIRST_COMPLETED)
+        if reading not in done:
+            done, _ = await asyncio.wait({reading}, timeout=max(0.0, core.settings.drain_timeout_s - DRAIN_MARGIN_S))
+        if reading in done:
+            return reading.result()
+        raise ServiceError(
+            ErrorCode.NOT_READY,
+            "the server shut down before this request's body had arrived; send it to another instance",
+            1.0,
+        )
+    finally:
+        shutdown.cancel()
+        reading.cancel()  # a no-op once it is done
+
+
+async def read_body_in_time(request: Request, core: ServingCore, charge: BodyCharge) -> bytes:
+    """The body within ``http_body_timeout_s`` of the head (a slow upload is cut off with 408), and before a
+    shutdown's drain ends (503)."""
+    timeout_s = core.settings.http_body_timeout_s
+    reading = asyncio.ensure_future(
+        asyncio.wait_for(read_limited_body(request, core.settings.max_body_bytes, charge), timeout_s)
+    )
+    try:
+        return await _unless_shut_down(reading, core)
     except asyncio.TimeoutError:  # TimeoutError itself only from 3.11; we support 3.10
         request.state.close_connection = True
         raise ServiceError(
@@ -169,8 +196,12 @@ def trace_body_receive(request: Request, received_perf_s: float, body_bytes: int
         trace.stage("body receive", received_perf_s, time.perf_counter() - received_perf_s, body_bytes=body_bytes)
 
 
+HTTP_METHODS = frozenset({"GET", "HEAD", "POST", "PUT", "DELETE", "CONNECT", "OPTIONS", "TRACE", "PATCH"})
+
+
 def route_label(method: str, path: str) -> str:
-    return f"{method} {path}"
+    """The metrics' route label; any other method token is OTHER, so a client cannot mint a series per request."""
+    return f"{method if method in HTTP_METHODS else 'OTHER'} {path}"
 
 
 @contextlib.contextmanager
