@@ -384,6 +384,9 @@ def test_a_camera_id_with_a_slash_reads_back_and_an_invisible_character_is_refus
     for hidden in ("cam\x001", "cam\u202e1"):
         refused = client.post("/complete", content=image, headers=PNG, params={"camera_id": hidden})
         assert refused.status_code == 400 and "visible characters" in refused.json()["detail"], refused.text
+    for raw, message in (("%FF", "not UTF-8"), ("%20%20", "white space"), ("cam%201%20", "white space")):
+        refused = client.post(f"/complete?camera_id={raw}", content=image, headers=PNG)  # %FF, %FE: one camera
+        assert refused.status_code == 400 and message in refused.json()["detail"], (raw, refused.text)
 
 
 def test_ground_truth_labels_must_be_lossless_train_ids(client):
@@ -399,3 +402,20 @@ def test_ground_truth_labels_must_be_lossless_train_ids(client):
         files = {"image": ("frame.png", png_bytes(observed)), "gt_label": ("gt.png", data)}
         response = client.post("/complete", files=files)
         assert response.status_code == 400 and message in response.json()["detail"], (name, response.text)
+
+
+def test_repeated_accept_and_content_encoding_headers_are_read_as_one_list(client):
+    image = fisheye_png((64, 64), seed=36)
+    accept = [("content-type", "image/png"), ("accept", "application/json;q=0.1"), ("accept", "image/png")]
+    answered = client.post("/complete", content=image, headers=accept)
+    assert answered.status_code == 200 and answered.headers["content-type"] == "image/png", answered.text
+    coded = [("content-type", "image/png"), ("content-encoding", "identity"), ("content-encoding", "gzip")]
+    inflated = client.post("/complete", content=gzip.compress(image), headers=coded)
+    assert inflated.status_code == 200, inflated.text
+
+
+def test_an_empty_ground_truth_part_is_refused_not_scored_as_nothing(client):
+    observed, _ = fisheye_frame((64, 64), seed=37)
+    files = {"image": ("frame.png", png_bytes(observed)), "gt_label": ("gt.png", b"")}
+    response = client.post("/complete", files=files)
+    assert response.status_code == 400 and "'gt_label' field is empty" in response.json()["detail"], response.text

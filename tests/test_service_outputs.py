@@ -112,7 +112,7 @@ def test_accept_header_answers_with_the_image_alone(client, accept: str, media_t
             "palette (one 8-bit palette PNG in label_png that is both); gray (label_png only)",
         ),
         ({"image_format": "png", "image_quality": 50}, None, "applies to jpeg and webp only"),
-        ({}, "image/gif", "names no image type this service produces"),
+        ({}, "image/gif", "accepts neither JSON nor an image type this service produces"),
         ({"camera_id": "never-seen-camera", "reset_camera": "true"}, None, "has no cached FoV circle to reset"),
         ({"reset_camera": "true"}, None, "reset_camera needs a camera_id"),
     ],
@@ -237,7 +237,7 @@ def test_stream_frames_of_one_camera_share_its_circle_and_others_keep_their_own(
 @pytest.mark.parametrize(
     ("params", "accept", "message"),
     [
-        ({}, "image/png;q=0", "names no image type this service produces"),
+        ({}, "image/png;q=0", "accepts neither JSON nor an image type this service produces"),
         ({"include_completed": "false"}, "image/png", "include_completed=false for none of it"),
     ],
 )

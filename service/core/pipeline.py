@@ -61,12 +61,16 @@ def check_camera_id(camera_id: str | None) -> None:
     """Refuse a camera_id that logs, metrics and ``GET /v1/cameras/{id}`` could not show as it was sent."""
     if camera_id is None:
         return
-    bad = next((c for c in camera_id if unicodedata.category(c) in _UNNAMEABLE), None)
+    bad = next((c for c in camera_id if unicodedata.category(c) in _UNNAMEABLE or c == "\ufffd"), None)
+    if bad == "\ufffd":  # what a decoder puts for bytes that were not UTF-8: two such cameras would be one
+        raise CameraIdError("camera_id holds U+FFFD, which stands in for bytes that are not UTF-8; send it as UTF-8")
     if bad is not None:
         raise CameraIdError(
             f"camera_id holds the character U+{ord(bad):04X} ({unicodedata.category(bad)}); use visible "
             "characters, e.g. letters, digits and . _ - : /"
         )
+    if camera_id != camera_id.strip():  # "cam 1" and "cam 1 " would be two cameras that read the same
+        raise CameraIdError(f"camera_id {camera_id[:40]!r} starts or ends with white space; send it trimmed")
 
 
 @dataclass(frozen=True)

@@ -9,6 +9,8 @@ produce, is refused; one naming neither (``text/html``) gets JSON.
 
 from __future__ import annotations
 
+import math
+
 JSON = "application/json"
 IMAGE_TYPES = {"image/png": "png", "image/jpeg": "jpeg", "image/webp": "webp"}
 
@@ -29,9 +31,10 @@ def media_ranges(header: str) -> list[tuple[str, float]]:
             key, _, value = param.partition("=")
             if key.strip().lower() == "q":
                 try:
-                    q = min(max(float(value), 0.0), 1.0)
+                    q = float(value)
                 except ValueError:
                     q = 1.0
+                q = min(max(q, 0.0), 1.0) if math.isfinite(q) else 1.0  # q=nan would compare false to all
         ranges.append((name.lower(), q))
     return ranges
 

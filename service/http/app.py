@@ -281,7 +281,10 @@ async def _read_upload(form: Any, name: str, required: bool) -> bytes | None:
         return None
     if not isinstance(part, UploadFile):
         raise ServiceError(ErrorCode.BAD_REQUEST, f"multipart field {name!r} must be a file, not a text value")
-    return await part.read()
+    data = await part.read()
+    if not data and not required:  # an empty ground truth would score nothing without a word
+        raise ServiceError(ErrorCode.EMPTY_BODY, f"the {name!r} field is empty; attach the file or leave it out")
+    return data
 
 
 async def parse_complete_request(
@@ -300,7 +303,7 @@ async def parse_complete_request(
     if not is_multipart or options.model_fields_set >= FOV_FIELDS:  # else form fields may complete the circle
         options.fov_circle()  # cheap checks before reading the body
     options.outputs(accepted_image_format(request))
-    encoding = request.headers.get("content-encoding")
+    encoding = ", ".join(request.headers.getlist("content-encoding")) or None  # several headers are one list
     content_encoding.check_codings(encoding)  # 415 naming what is accepted, before the body is read
     received = time.perf_counter()
     body = await read_body_in_time(request, core, charge)
@@ -351,14 +354,14 @@ def accepted_image_format(request: Request) -> str | None:
     q-values count (``service.http.accept``); a header that names only image types we cannot produce is
     refused (400) rather than answered with JSON the caller did not ask for.
     """
-    accept = request.headers.get("accept", "")
+    accept = ", ".join(request.headers.getlist("accept"))  # several Accept headers are one list (RFC 9110 §5.3)
     try:
         return negotiated_image_format(accept)
     except NotAcceptable:
         raise ServiceError(
             ErrorCode.BAD_REQUEST,
-            f"Accept: {accept} names no image type this service produces; accept image/png, image/jpeg, "
-            "image/webp or application/json",
+            f"Accept: {accept[:200]} accepts neither JSON nor an image type this service produces; accept "
+            "image/png, image/jpeg, image/webp or application/json",
         ) from None
 
 

@@ -78,7 +78,7 @@ def create_router(store: CameraHealth) -> APIRouter:
         record = store.get(camera_id)
         if record is None:
             detail = (
-                f"camera_id {camera_id!r} is not in the camera health store (no frame carried it, or it was the "
+                f"camera_id {camera_id[:128]!r} is not in the camera health store (no frame carried it, or it was the "
                 f"least recently seen of more than {store.max_cameras}); send frames with this camera_id"
             )
             return JSONResponse({"error": ErrorCode.NOT_FOUND.value, "detail": detail}, status_code=404)

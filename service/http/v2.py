@@ -338,7 +338,7 @@ def create_router(core: ServingCore) -> APIRouter:
         try:
             with handling(request, core, path, status_of=v2_status_of) as handled:
                 v2.check_model(name, version)  # before the body is read
-                encoding = request.headers.get("content-encoding")
+                encoding = ", ".join(request.headers.getlist("content-encoding")) or None  # several headers: one list
                 content_encoding.check_codings(encoding)  # 415 naming what is accepted, before the body too
                 charge = BodyCharge(core.body_buffer)  # a slow upload costs buffer, not a slot, while it arrives
                 try:
