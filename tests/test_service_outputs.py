@@ -238,6 +238,7 @@ def test_stream_frames_of_one_camera_share_its_circle_and_others_keep_their_own(
     ("params", "accept", "message"),
     [
         ({}, "image/png;q=0", "accepts neither JSON nor an image type this service produces"),
+        ({}, "*/*;q=0", "accepts neither JSON nor an image type this service produces"),
         ({"include_completed": "false"}, "image/png", "include_completed=false for none of it"),
     ],
 )

@@ -660,3 +660,14 @@ def test_unknown_request_parameters_are_ignored_as_triton_does(clients, http, tr
     response = http.post(f"/v2/models/{MODEL}/infer", content=json.dumps(document))
     assert response.status_code == 200, response.text
     assert [o["name"] for o in response.json()["outputs"]] == ["LABEL"]
+
+
+@pytest.mark.parametrize("transport", TRANSPORTS)
+def test_a_bad_element_of_a_batch_is_named_in_the_refusal(clients, transport):
+    module = _module(transport)
+    batch = _bytes_input(module, "IMAGE", [3], [GOOD, GOOD, b"this is not an image"])
+    with pytest.raises(InferenceServerException) as raised:
+        clients[transport].infer(MODEL, batch)
+    expected_status = "400" if transport == "http" else "StatusCode.INVALID_ARGUMENT"
+    assert raised.value.status() == expected_status, raised.value
+    assert "element 2: data is not a recognised image" in raised.value.message(), raised.value.message()

@@ -30,6 +30,7 @@ import numpy as np
 from model.errors import FovError
 from service.core.errors import ErrorCode, ServiceError
 from service.core.pipeline import CompletionRequest, CompletionResult, OutputOptions, checked_fov_circle
+from service.core.serving import classify
 
 MODEL_NAME = "fishdreamer"
 MODEL_VERSION = "1"
@@ -422,7 +423,11 @@ async def run_frames(complete: Any, frames: list[CompletionRequest]) -> list[Com
         for task in pending:
             task.cancel()
         await asyncio.gather(*pending, return_exceptions=True)
-        raise failed.exception()  # type: ignore[misc]
+        error = failed.exception()
+        if len(frames) == 1:
+            raise error  # type: ignore[misc]
+        known = classify(error)  # a batch fails whole: its caller must learn which element to fix
+        raise ServiceError(known.code, f"element {tasks.index(failed)}: {known.detail}", known.retry_after_s) from None
     return [task.result() for task in tasks]
 
 

@@ -64,7 +64,7 @@ def negotiated_image_format(header: str | None) -> str | None:
     )
     image_q, image_specificity, image_position, image_format = images[0]
     if image_q == 0.0 and json_q == 0.0:
-        if any(name.startswith("image/") for name, _ in ranges):  # the caller wanted an image we cannot make
+        if json_specificity or any(name.startswith("image/") for name, _ in ranges):  # JSON or images refused
             raise NotAcceptable(header)
         return None  # e.g. text/html only: JSON, as an API without negotiation would answer
     if image_q != json_q:
