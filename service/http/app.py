@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import asyncio
 import base64
 import logging
 import time
@@ -41,10 +40,9 @@ from service.http.handling import (
     BodyCharge,
     error_response,
     handling,
-    read_body_in_time,
+    read_request_body,
     route_label,
     run_until_disconnect,
-    trace_body_receive,
 )
 from service.http.head import HeadAsGetMiddleware, allowed_methods
 from service.http.v2 import create_router
@@ -303,14 +301,7 @@ async def parse_complete_request(
     if not is_multipart or options.model_fields_set >= FOV_FIELDS:  # else form fields may complete the circle
         options.fov_circle()  # cheap checks before reading the body
     options.outputs(accepted_image_format(request))
-    encoding = ", ".join(request.headers.getlist("content-encoding")) or None  # several headers are one list
-    content_encoding.check_codings(encoding)  # 415 naming what is accepted, before the body is read
-    received = time.perf_counter()
-    body = await read_body_in_time(request, core, charge)
-    trace_body_receive(request, received, len(body))
-    if content_encoding.codings(encoding):  # the limits apply to what it inflates to; off the event loop
-        body = await asyncio.to_thread(content_encoding.inflate, body, encoding, core.settings.max_body_bytes)
-        charge.add(len(body))
+    body = await read_request_body(request, core, charge)
     if not body:
         raise ServiceError(ErrorCode.EMPTY_BODY, "the request body is empty; send an image")
     gt_image = gt_label = None

@@ -21,6 +21,7 @@ from service.core.batcher import QueueFullError
 from service.core.errors import ErrorCode, ServiceError
 from service.core.memory import MemoryAccount, mib
 from service.core.serving import ServingCore, sanitized_request_id
+from service.http import content_encoding
 
 DISCARD_FACTOR = 4  # an oversized body is read (and dropped) up to this × the limit, so the client sees 413
 DRAIN_IDLE_S = 0.5  # a body refused mid-upload is drained until it ends or pauses this long, then answered
@@ -38,8 +39,8 @@ class BodyCharge:
         if self.bytes + nbytes > self.account.budget_bytes:  # alone more than the whole buffer: no retry helps
             raise ServiceError(
                 ErrorCode.BODY_TOO_LARGE,
-                f"body is over {self.account.budget_bytes} bytes, all the server receives at once "
-                "(max_body_buffer_mib); downscale or recompress",
+                f"the request needs over {self.account.budget_bytes} bytes while it is received, all the server "
+                "holds at once for bodies (max_body_buffer_mib); downscale or recompress",
             )
         if not self.account.try_charge(nbytes):
             raise QueueFullError(
@@ -133,6 +134,21 @@ async def read_body_in_time(request: Request, core: ServingCore, charge: BodyCha
     except Exception:  # refused mid-body (too large, buffer full): the rest may still be on its way
         request.state.close_connection = True
         raise
+
+
+async def read_request_body(request: Request, core: ServingCore, charge: BodyCharge) -> bytes:
+    """The body in time and within its limits (``read_body_in_time``), traced, with its ``Content-Encoding``
+    undone: 415 for a coding we do not take, before any of it is read; inflated off the event loop within
+    ``max_body_bytes``, and what it inflates to charged to the body buffer too."""
+    encoding = ", ".join(request.headers.getlist("content-encoding")) or None  # several headers are one list
+    content_encoding.check_codings(encoding)
+    received = time.perf_counter()
+    body = await read_body_in_time(request, core, charge)
+    trace_body_receive(request, received, len(body))
+    if content_encoding.codings(encoding):
+        body = await asyncio.to_thread(content_encoding.inflate, body, encoding, core.settings.max_body_bytes)
+        charge.add(len(body))
+    return body
 
 
 def request_id_of(request: Request) -> str:

@@ -16,7 +16,6 @@ import binascii
 import functools
 import json
 import re
-import time
 from typing import Any
 
 import numpy as np
@@ -33,9 +32,8 @@ from service.http.handling import (
     BodyCharge,
     error_response,
     handling,
-    read_body_in_time,
+    read_request_body,
     run_until_disconnect,
-    trace_body_receive,
 )
 
 HEADER_LENGTH = "inference-header-content-length"
@@ -338,17 +336,9 @@ def create_router(core: ServingCore) -> APIRouter:
         try:
             with handling(request, core, path, status_of=v2_status_of) as handled:
                 v2.check_model(name, version)  # before the body is read
-                encoding = ", ".join(request.headers.getlist("content-encoding")) or None  # several headers: one list
-                content_encoding.check_codings(encoding)  # 415 naming what is accepted, before the body too
                 charge = BodyCharge(core.body_buffer)  # a slow upload costs buffer, not a slot, while it arrives
                 try:
-                    received = time.perf_counter()
-                    body = await read_body_in_time(request, core, charge)
-                    trace_body_receive(request, received, len(body))
-                    if content_encoding.codings(encoding):  # the limits apply to what it inflates to
-                        limit = core.settings.max_body_bytes  # inflating up to 32 MiB: off the event loop
-                        body = await asyncio.to_thread(content_encoding.inflate, body, encoding, limit)
-                        charge.add(len(body))
+                    body = await read_request_body(request, core, charge)
                     charge.add(JSON_EXPANSION * len(body))  # parsed, it is held twice more until admitted
                     infer_request, plan = await asyncio.to_thread(
                         _parse_and_plan, body, request.headers.get(HEADER_LENGTH), name, version, core.max_batch_size
